@@ -1,0 +1,24 @@
+"""nhoa-gen: obstacle-avoiding oscillating feedback for second-degree nonholonomic systems.
+
+The flow runs one way: ``load_spec`` (TOML -> Spec) -> ``design`` (CasADi symbolics) -> the
+generated C package -> build, simulate, verify. :mod:`generator.reference` is an independent
+sympy/numpy oracle and imports nothing from the CasADi side; importing this package does not
+import CasADi either.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from .spec import Spec, SpecError, load_spec
+
+if TYPE_CHECKING:
+    from .symbolic import Design
+
+__version__ = "0.1.0"
+__all__ = ["Spec", "SpecError", "load_spec", "design", "__version__"]
+
+
+def design(spec: Spec, samples: int = 2000, seed: int = 0) -> "Design":
+    """Derive the design of a spec (see :func:`generator.design.design`)."""
+    from .symbolic import design as _design
+    return _design(spec, samples=samples, seed=seed)

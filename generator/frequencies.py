@@ -1,0 +1,93 @@
+"""Integer frequencies of the oscillating controls: Assumption 1 of the paper and defaults.
+
+Assumption 1 is sufficient, not necessary (ERRATA.md): the rigid body's K = (1, 3) breaks it
+harmlessly and the disc's K12 = 1 resonates with (3, 7) although it holds. Here it is only
+evaluated and reported; the exact resonance analysis is a later stage.
+"""
+from __future__ import annotations
+
+from itertools import product
+from typing import Sequence
+
+Triple = tuple[int, int, int]
+
+
+def s3_components(K1: int, K2: int) -> tuple[int, int, int, int]:
+    """``(K1, K2, K3, K4)`` with ``K3 = K1 + K2`` and ``K4 = K2 - K1`` (eq. ``phi``)."""
+    return K1, K2, K1 + K2, K2 - K1
+
+
+def assumption1(S2: Sequence[tuple[int, int]], K2: Sequence[int], S3: Sequence[Triple],
+                K3: Sequence[tuple[int, int]]) -> list[str]:
+    """Every way the given frequencies break Assumption 1, as readable sentences."""
+    problems = []
+    for a in range(len(K2)):
+        for b in range(a + 1, len(K2)):
+            if abs(K2[a]) == abs(K2[b]):
+                problems.append(f"S2 brackets {list(S2[a])} and {list(S2[b])} share the "
+                                f"frequency |K| = {abs(K2[a])}")
+    terms = [(value, s, q) for q, pair in enumerate(K3)
+             for s, value in enumerate(s3_components(*pair), start=1)]
+    seen = set()
+    for (v1, s1, q1), (v2, s2, q2), (v3, s3, q3) in product(terms, repeat=3):
+        allowed = len({s1, s2, s3}) == 3 and q1 == q2 == q3
+        if allowed:
+            continue
+        for c1, c2, c3 in product((1, -1), repeat=3):
+            if c1 * v1 + c2 * v2 == c3 * v3:
+                key = _relation((c1, s1, q1), (c2, s2, q2), (-c3, s3, q3))
+                if key not in seen:
+                    seen.add(key)
+                    problems.append(
+                        f"{_term(c1, s1, S3[q1], True)} {_term(c2, s2, S3[q2])} = "
+                        f"{_term(c3, s3, S3[q3], True)} ({c1 * v1} {'+' if c2 > 0 else '-'} "
+                        f"{v2} = {c3 * v3})")
+                break
+    return problems
+
+
+def _relation(*terms: tuple[int, int, int]) -> tuple[tuple[int, int, int], ...]:
+    """A relation ``sum c K = 0`` up to order and overall sign, to report it once."""
+    ordered = sorted(terms, key=lambda t: (t[1], t[2], t[0]))
+    if ordered[0][0] < 0:
+        ordered = [(-c, s, q) for c, s, q in ordered]
+    return tuple(ordered)
+
+
+def _term(c: int, s: int, triple: Triple, first: bool = False) -> str:
+    sign = ("" if c > 0 else "-") if first else ("+" if c > 0 else "-")
+    return f"{sign}K{s}{''.join(str(i) for i in triple)}" if first else \
+        f"{sign} K{s}{''.join(str(i) for i in triple)}"
+
+
+def complete(S2: Sequence[tuple[int, int]], K2: Sequence[int | None], S3: Sequence[Triple],
+             K3: Sequence[tuple[int, int] | None]) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
+    """Fill in missing frequencies with the smallest integers that keep Assumption 1.
+
+    Given frequencies are kept as they are (and reported by :func:`assumption1` if they break
+    it). S2 gets the smallest unused positive integers; S3 entries the first pair (K1 < K2,
+    ordered by K2 then K1) that adds no violation.
+    """
+    out2: list[int] = []
+    for K in K2:
+        if K is None:
+            used = {abs(k) for k in K2 if k is not None} | set(out2)
+            K = next(k for k in range(1, len(K2) + len(used) + 2) if k not in used)
+        out2.append(K)
+    out3: list[tuple[int, int]] = [k for k in K3 if k is not None]
+    fixed = [q for q, k in enumerate(K3) if k is not None]
+    order = fixed[:]
+    for q, K in enumerate(K3):
+        if K is not None:
+            continue
+        baseline = len(assumption1((), (), [S3[i] for i in order], out3))
+        for pair in ((K1, K2_) for K2_ in range(2, 400) for K1 in range(1, K2_)):
+            trial = [S3[i] for i in order] + [S3[q]]
+            if len(assumption1((), (), trial, out3 + [pair])) == baseline:
+                out3.append(pair)
+                order.append(q)
+                break
+        else:  # pragma: no cover - a pair is always found well below the bound
+            raise RuntimeError("no frequency pair satisfies Assumption 1")
+    by_entry = dict(zip(order, out3))
+    return tuple(out2), tuple(by_entry[q] for q in range(len(K3)))

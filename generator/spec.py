@@ -1,0 +1,384 @@
+"""System specs: the TOML format, its dataclasses, and validation with field paths in errors.
+
+A :class:`Spec` is the validated text of a spec file: names, expression strings (checked
+against the whitelist of :mod:`generator.expressions`), index sets and numbers. It holds no
+symbolic objects, so both the CasADi design and the sympy reference start from it.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import expressions
+from .expressions import ExpressionError
+
+MAX_STATES = 32
+MAX_INPUTS = 32
+MAX_OBSTACLES = 256
+MAX_SUBSTEPS = 100_000
+MAX_DURATION = 1e7
+
+
+class SpecError(Exception):
+    """Bad input in a spec file: names the file, the field and what is wrong, on one line."""
+
+    def __init__(self, path: str, field: str, message: str) -> None:
+        self.path, self.field, self.message = path, field, message
+        super().__init__(f"{path}: {field}: {message}" if field else f"{path}: {message}")
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated spec. Index sets are 1-based, as in the paper and the file."""
+
+    path: str
+    sha256: str
+    name: str
+    description: str
+    parameters: dict[str, float]
+    states: tuple[str, ...]
+    fields: tuple[tuple[str, ...], ...]          # m fields, n expressions each
+    has_brackets: bool
+    S1: tuple[int, ...]
+    S2: tuple[tuple[int, int], ...]
+    S3: tuple[tuple[int, int, int], ...]
+    K2: tuple[int | None, ...]                   # per S2 entry; None: choose automatically
+    K3: tuple[tuple[int, int] | None, ...]       # per S3 entry: (K1, K2)
+    target: tuple[float, ...]
+    workspace: str                               # beta_0(x) >= 0 inside the workspace
+    obstacles: tuple[str, ...]                   # beta_j(x) > 0 outside obstacle j
+    kappa: float
+    potential: str | None                        # custom potential instead of eq. p_nav
+    bounds: tuple[tuple[float, float], ...] | None
+    epsilon: float
+    gamma: float
+    substeps: int
+    x0: tuple[float, ...]
+    duration: float
+
+    @property
+    def n(self) -> int:
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        return len(self.fields)
+
+    @property
+    def betas(self) -> tuple[str, ...]:
+        """beta_0 (workspace) followed by the obstacles' beta_j."""
+        return (self.workspace, *self.obstacles)
+
+
+_TOP = {"name", "description", "parameters", "system", "brackets", "navigation", "control",
+        "simulation"}
+_KEYS = {
+    "system": {"states", "fields"},
+    "brackets": {"S1", "S2", "S3"},
+    "navigation": {"target", "workspace", "obstacles", "kappa", "potential", "bounds"},
+    "control": {"epsilon", "gamma", "substeps"},
+    "simulation": {"x0", "duration"},
+}
+
+
+def load_spec(path: str | Path) -> Spec:
+    """Read and validate a spec file; raises :class:`SpecError` on any problem."""
+    path_str = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise SpecError(path_str, "", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise SpecError(path_str, "", "not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path_str, "", f"invalid TOML: {exc}") from None
+    return _Reader(path_str).spec(doc, hashlib.sha256(raw).hexdigest())
+
+
+class _Reader:
+    """Validation helpers that know the file name, so every error names file and field."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def fail(self, field: str, message: str) -> SpecError:
+        return SpecError(self.path, field, message)
+
+    # -- the document ---------------------------------------------------------------------
+    def spec(self, doc: dict[str, Any], sha256: str) -> Spec:
+        self.known_keys(doc, _TOP, "")
+        for table, keys in _KEYS.items():
+            if table in doc:
+                self.known_keys(self.table(doc, table, required=False), keys, table + ".")
+        name = self.identifier(self.require(doc, "name", "name"), "name")
+        description = doc.get("description", "")
+        if not isinstance(description, str):
+            raise self.fail("description", "must be a string")
+        parameters = self.parameters(self.table(doc, "parameters", required=False))
+
+        system = self.table(doc, "system")
+        states = self.states(system)
+        n = len(states)
+        names = set(states) | set(parameters)
+        clash = set(states) & set(parameters)
+        if clash:
+            raise self.fail("parameters", f"{sorted(clash)[0]!r} is also a state name")
+        fields = self.fields(system, n, names)
+        m = len(fields)
+        brackets = self.table(doc, "brackets", required=False)
+        S1, S2, K2, S3, K3 = self.brackets(brackets, m, n)
+
+        nav = self.table(doc, "navigation")
+        target = self.vector(self.require(nav, "target", "navigation.target"),
+                             "navigation.target", n, parameters)
+        workspace = self.expression(self.require(nav, "workspace", "navigation.workspace"),
+                                    "navigation.workspace", names)
+        obstacles = self.obstacles(nav, names)
+        kappa = self.positive(nav.get("kappa", 2), "navigation.kappa")
+        potential = None
+        if "potential" in nav:
+            potential = self.expression(nav["potential"], "navigation.potential", names)
+        bounds = self.bounds(nav, n, parameters) if "bounds" in nav else None
+
+        control = self.table(doc, "control")
+        epsilon = self.positive(self.require(control, "epsilon", "control.epsilon"),
+                                "control.epsilon")
+        gamma = self.positive(self.require(control, "gamma", "control.gamma"), "control.gamma")
+        substeps = self.integer(control.get("substeps", 100), "control.substeps", 1, MAX_SUBSTEPS)
+
+        sim = self.table(doc, "simulation")
+        x0 = self.vector(self.require(sim, "x0", "simulation.x0"), "simulation.x0", n,
+                         parameters)
+        duration = self.positive(sim.get("duration", 100 * epsilon), "simulation.duration")
+        if duration > MAX_DURATION:
+            raise self.fail("simulation.duration", f"{duration:g} exceeds the limit {MAX_DURATION:g}")
+
+        betas = (workspace, *obstacles)
+        self.inside(x0, "simulation.x0", states, parameters, betas)
+        self.inside(target, "navigation.target", states, parameters, betas)
+        if bounds is not None:
+            for field, point in (("simulation.x0", x0), ("navigation.target", target)):
+                if any(not lo <= v <= hi for v, (lo, hi) in zip(point, bounds)):
+                    raise self.fail("navigation.bounds", f"do not contain {field} = {list(point)}")
+        return Spec(
+            path=self.path, sha256=sha256, name=name, description=description,
+            parameters=parameters, states=states, fields=fields,
+            has_brackets=brackets is not None, S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
+            target=target, workspace=workspace, obstacles=obstacles, kappa=kappa,
+            potential=potential, bounds=bounds, epsilon=epsilon, gamma=gamma,
+            substeps=substeps, x0=x0, duration=duration)
+
+    # -- structure --------------------------------------------------------------------------
+    def known_keys(self, table: dict[str, Any], allowed: set[str], prefix: str) -> None:
+        for key in table:
+            if key not in allowed:
+                raise self.fail(prefix + key, f"unknown key (expected one of {sorted(allowed)})")
+
+    def require(self, table: dict[str, Any], key: str, field: str) -> Any:
+        if key not in table:
+            raise self.fail(field, "missing")
+        return table[key]
+
+    def table(self, doc: dict[str, Any], key: str, required: bool = True) -> Any:
+        if key not in doc:
+            if required:
+                raise self.fail(key, "missing table")
+            return None
+        if not isinstance(doc[key], dict):
+            raise self.fail(key, "must be a table")
+        return doc[key]
+
+    def array(self, value: Any, field: str, length: int | None = None) -> list[Any]:
+        if not isinstance(value, list):
+            raise self.fail(field, f"must be an array, got {_kind(value)}")
+        if length is not None and len(value) != length:
+            raise self.fail(field, f"must have {length} entries, has {len(value)}")
+        return value
+
+    # -- scalars ----------------------------------------------------------------------------
+    def identifier(self, value: Any, field: str) -> str:
+        if not isinstance(value, str) or not value.isidentifier() or not value.isascii():
+            raise self.fail(field, f"{value!r} is not a C identifier")
+        if value.startswith("__"):
+            raise self.fail(field, f"{value!r} may not start with '__'")
+        return value
+
+    def number(self, value: Any, field: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(field, f"must be a number, got {_kind(value)}")
+        if not math.isfinite(value):
+            raise self.fail(field, f"must be finite, got {value}")
+        return float(value)
+
+    def positive(self, value: Any, field: str) -> float:
+        number = self.number(value, field)
+        if number <= 0:
+            raise self.fail(field, f"must be positive, got {number:g}")
+        return number
+
+    def integer(self, value: Any, field: str, lo: int, hi: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(field, f"must be an integer, got {_kind(value)}")
+        if not lo <= value <= hi:
+            raise self.fail(field, f"must be between {lo} and {hi}, got {value}")
+        return value
+
+    def constant(self, value: Any, field: str, parameters: dict[str, float]) -> float:
+        """A number, or a constant expression string such as ``"pi/4"``."""
+        if isinstance(value, str):
+            try:
+                return expressions.evaluate_float(expressions.parse(value), parameters)
+            except ExpressionError as exc:
+                raise self.fail(field, str(exc)) from None
+        return self.number(value, field)
+
+    def vector(self, value: Any, field: str, n: int, parameters: dict[str, float]
+               ) -> tuple[float, ...]:
+        items = self.array(value, field, n)
+        return tuple(self.constant(v, f"{field}[{i}]", parameters) for i, v in enumerate(items))
+
+    def expression(self, value: Any, field: str, names: set[str]) -> str:
+        try:
+            expr = expressions.parse(value)
+        except ExpressionError as exc:
+            raise self.fail(field, str(exc)) from None
+        unknown = sorted(expr.names - names - set(expressions.CONSTANTS))
+        if unknown:
+            raise self.fail(field, f"unknown name {unknown[0]!r}")
+        return value
+
+    # -- sections ---------------------------------------------------------------------------
+    def parameters(self, table: dict[str, Any] | None) -> dict[str, float]:
+        values: dict[str, float] = {}
+        for key, value in (table or {}).items():
+            field = f"parameters.{key}"
+            self.name_ok(key, field)
+            values[key] = self.constant(value, field, values)
+        return values
+
+    def name_ok(self, name: Any, field: str) -> None:
+        self.identifier(name, field)
+        if name in expressions.RESERVED:
+            raise self.fail(field, f"{name!r} is reserved (a function or constant name)")
+
+    def states(self, system: dict[str, Any]) -> tuple[str, ...]:
+        states = self.array(self.require(system, "states", "system.states"), "system.states")
+        if not 2 <= len(states) <= MAX_STATES:
+            raise self.fail("system.states", f"must list 2 to {MAX_STATES} states, has {len(states)}")
+        for i, name in enumerate(states):
+            self.name_ok(name, f"system.states[{i}]")
+            if name in states[:i]:
+                raise self.fail(f"system.states[{i}]", f"duplicate state name {name!r}")
+        return tuple(states)
+
+    def fields(self, system: dict[str, Any], n: int, names: set[str]
+               ) -> tuple[tuple[str, ...], ...]:
+        fields = self.array(self.require(system, "fields", "system.fields"), "system.fields")
+        if not 1 <= len(fields) <= min(n, MAX_INPUTS):
+            raise self.fail("system.fields", f"must list 1 to {min(n, MAX_INPUTS)} vector fields "
+                                             f"(one per input), has {len(fields)}")
+        out = []
+        for i, field in enumerate(fields):
+            path = f"system.fields[{i}]"
+            items = self.array(field, path, n)
+            out.append(tuple(self.expression(e, f"{path}[{k}]", names) for k, e in enumerate(items)))
+        return tuple(out)
+
+    def index(self, value: Any, field: str, m: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(field, f"must be an input index (integer), got {_kind(value)}")
+        if not 1 <= value <= m:
+            raise self.fail(field, f"input index {value} out of range 1..{m}")
+        return value
+
+    def brackets(self, table: dict[str, Any] | None, m: int, n: int) -> tuple[Any, ...]:
+        if table is None:
+            return (), (), (), (), ()
+        S1 = tuple(self.index(v, f"brackets.S1[{i}]", m)
+                   for i, v in enumerate(self.array(table.get("S1", []), "brackets.S1")))
+        if len(set(S1)) != len(S1):
+            raise self.fail("brackets.S1", "lists an input twice")
+        S2, K2 = [], []
+        for i, entry in enumerate(self.array(table.get("S2", []), "brackets.S2")):
+            pair, K = self.entry(entry, f"brackets.S2[{i}]", "pair", 2, m)
+            if pair[0] == pair[1]:
+                raise self.fail(f"brackets.S2[{i}]", f"[f{pair[0]}, f{pair[1]}] is identically zero")
+            S2.append(pair)
+            K2.append(None if K is None else self.integer(K, f"brackets.S2[{i}].K", 1, 10_000))
+        S3, K3 = [], []
+        for i, entry in enumerate(self.array(table.get("S3", []), "brackets.S3")):
+            triple, K = self.entry(entry, f"brackets.S3[{i}]", "triple", 3, m)
+            if triple[0] == triple[1]:
+                raise self.fail(f"brackets.S3[{i}]", "[[f_l1, f_l2], f_l3] with l1 = l2 is zero")
+            S3.append(triple)
+            K3.append(None if K is None else self.k_pair(K, f"brackets.S3[{i}].K"))
+        for what, items in (("S2", S2), ("S3", S3)):
+            if len(set(items)) != len(items):
+                raise self.fail(f"brackets.{what}", "lists a bracket twice")
+        total = len(S1) + len(S2) + len(S3)
+        if total != n:
+            raise self.fail("brackets", f"|S1|+|S2|+|S3| = {total} but the system has n = {n} states")
+        return S1, tuple(S2), tuple(K2), tuple(S3), tuple(K3)
+
+    def entry(self, entry: Any, field: str, key: str, size: int, m: int
+              ) -> tuple[tuple[int, ...], Any]:
+        """``[j1, j2]`` or ``{ pair = [j1, j2], K = 1 }`` (and the same for triples)."""
+        K = None
+        if isinstance(entry, dict):
+            self.known_keys(entry, {key, "K"}, field + ".")
+            K = entry.get("K")
+            entry = self.require(entry, key, f"{field}.{key}")
+            field = f"{field}.{key}"
+        items = self.array(entry, field, size)
+        return tuple(self.index(v, f"{field}[{i}]", m) for i, v in enumerate(items)), K
+
+    def k_pair(self, value: Any, field: str) -> tuple[int, int]:
+        K1, K2 = (self.integer(v, f"{field}[{i}]", 1, 10_000)
+                  for i, v in enumerate(self.array(value, field, 2)))
+        if K1 == K2:
+            raise self.fail(field, "K1 and K2 must differ (the amplitude has K2^2 - K1^2)")
+        return K1, K2
+
+    def obstacles(self, nav: dict[str, Any], names: set[str]) -> tuple[str, ...]:
+        items = self.array(nav.get("obstacles", []), "navigation.obstacles")
+        if len(items) > MAX_OBSTACLES:
+            raise self.fail("navigation.obstacles", f"more than {MAX_OBSTACLES} obstacles")
+        return tuple(self.expression(e, f"navigation.obstacles[{i}]", names)
+                     for i, e in enumerate(items))
+
+    def bounds(self, nav: dict[str, Any], n: int, parameters: dict[str, float]
+               ) -> tuple[tuple[float, float], ...]:
+        out = []
+        for i, row in enumerate(self.array(nav["bounds"], "navigation.bounds", n)):
+            lo, hi = self.vector(row, f"navigation.bounds[{i}]", 2, parameters)
+            if not lo < hi:
+                raise self.fail(f"navigation.bounds[{i}]", f"lower bound {lo:g} is not below {hi:g}")
+            out.append((lo, hi))
+        return tuple(out)
+
+    def inside(self, point: tuple[float, ...], field: str, states: tuple[str, ...],
+               parameters: dict[str, float], betas: tuple[str, ...]) -> None:
+        """The point must lie in the interior of the free space: every beta_j > 0."""
+        env = dict(parameters) | dict(zip(states, point))
+        for j, text in enumerate(betas):
+            where = "navigation.workspace" if j == 0 else f"navigation.obstacles[{j - 1}]"
+            try:
+                value = expressions.evaluate_float(expressions.parse(text), env)
+            except ExpressionError as exc:
+                raise self.fail(where, f"at {field}: {exc}") from None
+            if value <= 0:
+                place = "outside the workspace" if j == 0 else f"inside obstacle {j - 1}"
+                raise self.fail(field, f"{list(point)} is {place} ({where} = {value:.6g} <= 0)")
+
+
+def _kind(value: Any) -> str:
+    names: dict[type, str] = {str: "a string", bool: "a boolean", int: "an integer",
+                              float: "a number", list: "an array", dict: "a table"}
+    return names.get(type(value), type(value).__name__)
+

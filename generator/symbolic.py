@@ -1,0 +1,221 @@
+"""The design: everything the controller needs, derived symbolically from a spec with CasADi.
+
+``design(spec)`` builds the vector fields, F(x) (eq. ``fmatrix``), the potential and its
+gradient, the controls (eqs. ``cont``/``phi``), completes the frequencies, evaluates
+Assumption 1 and checks the rank condition over sampled free space.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import expressions, freespace, frequencies
+from .controls import controls
+from .lie import fmatrix
+from .potential import gradient, navigation
+from .spec import Spec, SpecError
+
+#: F counts as singular where sigma_min <= SINGULAR * sigma_max.
+SINGULAR = 1e-10
+
+CASADI = expressions.Backend(
+    number=float,
+    constants={"pi": np.pi, "e": np.e},
+    functions={
+        "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos,
+        "atan": ca.atan, "atan2": ca.atan2, "sinh": ca.sinh, "cosh": ca.cosh, "tanh": ca.tanh,
+        "exp": ca.exp, "log": ca.log, "sqrt": ca.sqrt, "abs": ca.fabs,
+    },
+)
+
+
+@dataclass(frozen=True)
+class RankReport:
+    """The rank condition over sampled free space (``alpha`` bounds ||F^-1||, Theorem 1)."""
+
+    ok: bool
+    samples: int
+    min_singular_value: float
+    alpha: float
+    worst_point: tuple[float, ...]
+    box: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
+class Symbolic:
+    """The CasADi side of a design: SX expressions and the Functions built from them."""
+
+    x: ca.SX
+    fields: tuple[ca.SX, ...]
+    F: ca.SX
+    P: ca.SX
+    grad_P: ca.SX
+    betas: ca.SX
+    tau: ca.SX
+    a: ca.SX
+    u: ca.SX
+    F_fun: ca.Function = field(repr=False)
+    grad_fun: ca.Function = field(repr=False)
+    P_fun: ca.Function = field(repr=False)
+    betas_fun: ca.Function = field(repr=False)
+    control_fun: ca.Function = field(repr=False)
+    dynamics_fun: ca.Function = field(repr=False)
+
+
+@dataclass(frozen=True)
+class Design:
+    """A spec turned into a controller: index sets (1-based), frequencies, parameters."""
+
+    spec: Spec
+    S1: tuple[int, ...]
+    S2: tuple[tuple[int, int], ...]
+    S3: tuple[tuple[int, int, int], ...]
+    K2: tuple[int, ...]
+    K3: tuple[tuple[int, int], ...]
+    epsilon: float
+    gamma: float
+    substeps: int
+    rank: RankReport
+    warnings: tuple[str, ...]
+    symbolic: Symbolic = field(repr=False)
+
+    @property
+    def n(self) -> int:
+        return self.spec.n
+
+    @property
+    def m(self) -> int:
+        return self.spec.m
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    # -- numeric evaluation (float64, through the CasADi Functions) --------------------------
+    def fmatrix(self, x: Any) -> np.ndarray:
+        return np.array(self.symbolic.F_fun(np.asarray(x, float)), dtype=float)
+
+    def grad_P(self, x: Any) -> np.ndarray:
+        return np.array(self.symbolic.grad_fun(np.asarray(x, float)), dtype=float).ravel()
+
+    def potential(self, x: Any) -> float:
+        return float(self.symbolic.P_fun(np.asarray(x, float)))
+
+    def clearance(self, x: Any) -> float:
+        """min_j beta_j(x), beta_0 included: positive inside the free space."""
+        return float(np.min(np.array(self.symbolic.betas_fun(np.asarray(x, float)))))
+
+    def coefficients(self, x: Any) -> np.ndarray:
+        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``), by an LU solve."""
+        return -self.gamma * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
+
+    def control(self, tau: float, a: Any) -> np.ndarray:
+        return np.array(self.symbolic.control_fun(tau, np.asarray(a, float)), dtype=float).ravel()
+
+
+def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
+    """Derive the design of a spec; raises :class:`SpecError` if the rank condition fails."""
+    if not spec.has_brackets:
+        raise SpecError(spec.path, "brackets", "missing: list S1, S2 and S3 (the automatic "
+                                               "bracket choice is not available yet)")
+    K2, K3 = frequencies.complete(spec.S2, spec.K2, spec.S3, spec.K3)
+    sym = build_symbolic(spec, K2, K3)
+    warnings = tuple(f"Assumption 1 does not hold: {p}"
+                     for p in frequencies.assumption1(spec.S2, K2, spec.S3, K3))
+    box = sampling_box(spec, sym)
+    rank = rank_check(sym, free_samples(spec, sym, box, samples, seed), box)
+    if not rank.ok:
+        raise SpecError(
+            spec.path, "brackets",
+            f"F(x) is singular at x = {_fmt(rank.worst_point)} (smallest singular value "
+            f"{rank.min_singular_value:.3g}): the chosen fields and brackets do not span R^{spec.n}")
+    return Design(spec=spec, S1=spec.S1, S2=spec.S2, S3=spec.S3, K2=K2, K3=K3,
+                  epsilon=spec.epsilon, gamma=spec.gamma, substeps=spec.substeps,
+                  rank=rank, warnings=warnings, symbolic=sym)
+
+
+def build_symbolic(spec: Spec, K2: tuple[int, ...], K3: tuple[tuple[int, int], ...]) -> Symbolic:
+    """Build the SX expressions and Functions of a spec."""
+    n, m = spec.n, spec.m
+    x = ca.SX.sym("x", n)
+    env: dict[str, Any] = dict(spec.parameters)
+    env.update({name: x[i] for i, name in enumerate(spec.states)})
+
+    def sx(text: str) -> ca.SX:
+        return ca.SX(expressions.evaluate(expressions.parse(text), env, CASADI))
+
+    fields = tuple(ca.vertcat(*[sx(e) for e in f]) for f in spec.fields)
+    betas = [sx(b) for b in spec.betas]
+    P = sx(spec.potential) if spec.potential else navigation(x, spec.target, betas, spec.kappa)
+    grad_P = gradient(P, x)
+    F = fmatrix(fields, x, spec.S1, spec.S2, spec.S3)
+    tau = ca.SX.sym("tau")
+    a = ca.SX.sym("a", n)
+    u = controls(tau, a, m, spec.S1, spec.S2, spec.S3, K2, K3, spec.epsilon)
+    uu = ca.SX.sym("u", m)
+    xdot = sum((uu[i] * fields[i] for i in range(m)), ca.SX.zeros(n))
+    beta_vec = ca.vertcat(*betas)
+    return Symbolic(
+        x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=beta_vec, tau=tau, a=a, u=u,
+        F_fun=ca.Function("F", [x], [F]),
+        grad_fun=ca.Function("grad_P", [x], [grad_P]),
+        P_fun=ca.Function("P", [x], [P]),
+        betas_fun=ca.Function("betas", [x], [beta_vec]),
+        control_fun=ca.Function("control", [tau, a], [u]),
+        dynamics_fun=ca.Function("dynamics", [x, uu], [xdot]),
+    )
+
+
+def sampling_box(spec: Spec, sym: Symbolic) -> np.ndarray:
+    """``navigation.bounds`` if given, else a box derived from x0, the target and beta_0."""
+    if spec.bounds is not None:
+        return np.array(spec.bounds, dtype=float)
+    workspace = batch(sym.betas_fun, 0)
+    try:
+        return freespace.derive_box([spec.x0, spec.target], workspace)
+    except freespace.FreeSpaceError as exc:
+        raise SpecError(spec.path, "navigation.workspace", str(exc)) from None
+
+
+def batch(fun: ca.Function, row: int | None = None):
+    """A Function of x, evaluated on points ``(N, n)``; one output row, or the min over rows."""
+    def evaluate(points: np.ndarray) -> np.ndarray:
+        values = np.array(fun.map(points.shape[0])(points.T), dtype=float)
+        return values[row] if row is not None else values.min(axis=0)
+    return evaluate
+
+
+def free_samples(spec: Spec, sym: Symbolic, box: np.ndarray, count: int, seed: int = 0
+                 ) -> np.ndarray:
+    """``count`` uniform samples of the free space in ``box``, plus x0 and the target."""
+    try:
+        points = freespace.sample(box, count, batch(sym.betas_fun), seed)
+    except freespace.FreeSpaceError as exc:
+        raise SpecError(spec.path, "navigation", str(exc)) from None
+    return np.vstack([np.array([spec.x0, spec.target]), points])
+
+
+def rank_check(sym: Symbolic, points: np.ndarray, box: np.ndarray) -> RankReport:
+    """Smallest singular value of F and largest ||F^-1||_2 over the sample points."""
+    N, n = points.shape
+    values = np.array(sym.F_fun.map(N)(points.T), dtype=float)      # n x (n N), blocks of F
+    Fs = values.reshape(n, N, n).transpose(1, 0, 2)
+    finite = np.isfinite(Fs).all(axis=(1, 2))
+    sigma = np.zeros((N, n))
+    sigma[finite] = np.linalg.svd(Fs[finite], compute_uv=False)
+    smallest = np.where(finite, sigma[:, -1], 0.0)
+    relative = np.where(finite, smallest / np.maximum(sigma[:, 0], 1e-300), 0.0)
+    worst = int(np.argmin(relative))
+    ok = bool(relative[worst] > SINGULAR)
+    return RankReport(
+        ok=ok, samples=N, min_singular_value=float(smallest.min()),
+        alpha=float(1.0 / smallest.min()) if ok else float("inf"),
+        worst_point=tuple(float(v) for v in points[worst]),
+        box=tuple((float(lo), float(hi)) for lo, hi in box))
+
+
+def _fmt(point: tuple[float, ...]) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in point) + "]"
