@@ -82,12 +82,17 @@ def parse(text: str) -> Expression:
     try:
         tree = ast.parse(source, mode="eval").body
     except SyntaxError as exc:
-        raise ExpressionError(f"syntax error in {text!r}: {exc.msg}") from None
+        raise ExpressionError(f"syntax error in {_short(text)}: {exc.msg}") from None
     except (RecursionError, MemoryError):
         raise ExpressionError(f"expression nests deeper than {MAX_DEPTH} levels") from None
     names: set[str] = set()
     _check(tree, names, 0)
     return Expression(text=text, tree=tree, names=frozenset(names))
+
+
+def _short(text: str, limit: int = 60) -> str:
+    """``text`` quoted for a message, cut to ``limit`` characters."""
+    return repr(text if len(text) <= limit else text[:limit] + "...")
 
 
 def _check(node: ast.AST, names: set[str], depth: int) -> None:
@@ -130,7 +135,7 @@ def _check(node: ast.AST, names: set[str], depth: int) -> None:
 def _check_call(node: ast.Call, names: set[str], depth: int) -> None:
     func = node.func
     if not isinstance(func, ast.Name):
-        raise ExpressionError("only calls of the whitelisted functions are allowed")
+        raise ExpressionError("calls are not allowed except of the whitelisted functions")
     if func.id not in FUNCTIONS:
         raise ExpressionError(
             f"call of {func.id!r} is not allowed (functions: {', '.join(FUNCTIONS)})")
@@ -213,9 +218,9 @@ def evaluate_float(expr: Expression, env: Mapping[str, float]) -> float:
     try:
         value = evaluate(expr, env, FLOAT)
     except ZeroDivisionError:
-        raise ExpressionError(f"division by zero in {expr.text!r}") from None
+        raise ExpressionError(f"division by zero in {_short(expr.text)}") from None
     except OverflowError:
-        raise ExpressionError(f"{expr.text!r} overflows") from None
+        raise ExpressionError(f"{_short(expr.text)} overflows") from None
     if not math.isfinite(value):
-        raise ExpressionError(f"{expr.text!r} evaluates to {value}, not a finite number")
+        raise ExpressionError(f"{_short(expr.text)} evaluates to {value}, not a finite number")
     return float(value)

@@ -364,17 +364,24 @@ class _Reader:
 
     def inside(self, point: tuple[float, ...], field: str, states: tuple[str, ...],
                parameters: dict[str, float], betas: tuple[str, ...]) -> None:
-        """The point must lie in the interior of the free space: every beta_j > 0."""
-        env = dict(parameters) | dict(zip(states, point))
-        for j, text in enumerate(betas):
-            where = "navigation.workspace" if j == 0 else f"navigation.obstacles[{j - 1}]"
-            try:
-                value = expressions.evaluate_float(expressions.parse(text), env)
-            except ExpressionError as exc:
-                raise self.fail(where, f"at {field}: {exc}") from None
-            if value <= 0:
-                place = "outside the workspace" if j == 0 else f"inside obstacle {j - 1}"
-                raise self.fail(field, f"{list(point)} is {place} ({where} = {value:.6g} <= 0)")
+        try:
+            problem = outside_free_space(point, states, parameters, betas)
+        except ExpressionError as exc:
+            raise self.fail(field, str(exc)) from None
+        if problem:
+            raise self.fail(field, problem)
+
+
+def outside_free_space(point: tuple[float, ...], states: tuple[str, ...],
+                       parameters: dict[str, float], betas: tuple[str, ...]) -> str | None:
+    """Why ``point`` is not in the interior of the free space (some beta_j <= 0), or None."""
+    env = dict(parameters) | dict(zip(states, point))
+    for j, text in enumerate(betas):
+        value = expressions.evaluate_float(expressions.parse(text), env)
+        if value <= 0:
+            where = "outside the workspace" if j == 0 else f"inside obstacle {j}"
+            return f"{list(point)} is {where} (beta_{j} = {value:.6g} <= 0)"
+    return None
 
 
 def _kind(value: Any) -> str:

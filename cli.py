@@ -1,0 +1,173 @@
+"""The ``nhoa-gen`` command line: argument parsing and exit codes; the work is in ``generator``.
+
+Exit codes: 0 success, 1 a check ran and failed, 2 bad input (spec or arguments).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Sequence
+
+import generator
+from generator import expressions
+from generator.spec import Spec, SpecError, outside_free_space
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class UsageError(Exception):
+    """A bad command-line argument (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit code 2
+        print(f"nhoa-gen: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="nhoa-gen", description="Obstacle-avoiding oscillating feedback for "
+                "second-degree nonholonomic systems (Grushkovskaya & Zuyev).")
+    p.add_argument("--version", action="version", version=f"nhoa-gen {generator.__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    check = sub.add_parser("check", help="derive the design and check the rank condition")
+    check.add_argument("spec", help="spec file (TOML)")
+    check.add_argument("--json", action="store_true", help="print the design as JSON")
+
+    sim = sub.add_parser("simulate", help="simulate the pi_eps closed loop from x0")
+    sim.add_argument("spec", help="spec file (TOML)")
+    sim.add_argument("--duration", type=float, help="simulated time (default: the spec's)")
+    sim.add_argument("--x0", help="initial state, comma-separated (default: the spec's)")
+    sim.add_argument("--backend", choices=["casadi", "reference"], default="casadi",
+                     help="what integrates the intervals (default: casadi)")
+    sim.add_argument("-o", "--output", help="write the trajectory as CSV")
+    sim.add_argument("--json", action="store_true", help="print the result as JSON")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.command == "check":
+            return cmd_check(args)
+        return cmd_simulate(args)
+    except (SpecError, UsageError) as exc:
+        print(f"nhoa-gen: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("nhoa-gen: interrupted", file=sys.stderr)
+        return 130
+
+
+def _design(path: str) -> Any:
+    return generator.design(generator.load_spec(path))
+
+
+# -- check --------------------------------------------------------------------------------------
+def cmd_check(args: argparse.Namespace) -> int:
+    d = _design(args.spec)
+    report = {
+        "name": d.name, "n": d.n, "m": d.m,
+        "S1": list(d.S1), "S2": [list(p) for p in d.S2], "S3": [list(t) for t in d.S3],
+        "frequencies": {"S2": list(d.K2), "S3": [list(k) for k in d.K3]},
+        "rank_ok": d.rank.ok, "min_singular_value": d.rank.min_singular_value,
+        "alpha": d.rank.alpha, "samples": d.rank.samples,
+        "box": [list(b) for b in d.rank.box], "warnings": list(d.warnings),
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"{d.name}: n = {d.n} states, m = {d.m} inputs")
+        print(f"  S1 = {report['S1']}  S2 = {report['S2']}  S3 = {report['S3']}")
+        print(f"  frequencies: S2 K = {report['frequencies']['S2']}, "
+              f"S3 (K1, K2) = {report['frequencies']['S3']}")
+        print(f"  rank condition holds at {d.rank.samples} free-space samples: smallest singular "
+              f"value of F {d.rank.min_singular_value:.4g}, alpha = max ||F^-1|| = {d.rank.alpha:.4g}")
+        for w in d.warnings:
+            print(f"  warning: {w}")
+    return EXIT_OK if d.rank.ok else EXIT_FAILED
+
+
+# -- simulate -----------------------------------------------------------------------------------
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from generator.simulate import CasadiStepper, simulate
+
+    spec = generator.load_spec(args.spec)
+    x0 = _x0(args.x0, spec) if args.x0 is not None else spec.x0
+    duration = spec.duration if args.duration is None else args.duration
+    if not (math.isfinite(duration) and 0 < duration <= 1e7):
+        raise UsageError(f"--duration: must be a positive number up to 1e7, got {duration:g}")
+    if args.output and not Path(args.output).resolve().parent.is_dir():
+        raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
+    d = generator.design(spec)
+    intervals = max(1, round(duration / d.epsilon))
+    if args.backend == "reference":
+        from generator.reference import Reference
+        stepper: Any = Reference(d)
+    else:
+        stepper = CasadiStepper(d)
+    traj = simulate(d, stepper, x0, intervals)
+    if args.output:
+        _write_csv(Path(args.output), d, traj)
+    final = traj.x[-1]
+    distance = float(math.dist(final, spec.target))
+    result = {
+        "backend": args.backend, "final_x": [float(v) for v in final],
+        "final_distance": distance, "min_clearance": traj.min_clearance,
+        "intervals": traj.intervals, "wall_s": traj.wall_s, "status": traj.status,
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{d.name}: {traj.intervals} of {traj.requested} intervals (t = "
+              f"{traj.t[-1]:g}) with the {args.backend} backend in {traj.wall_s:.2f} s: {traj.status}")
+        print(f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
+              f"{distance:.4g}, P = {d.potential(final):.4g}")
+        print(f"  smallest clearance min_j beta_j over all substeps: {traj.min_clearance:.4g}")
+    return EXIT_OK if traj.ok else EXIT_FAILED
+
+
+def _x0(text: str, spec: Spec) -> tuple[float, ...]:
+    parts = text.split(",")
+    if len(parts) != spec.n:
+        raise UsageError(f"--x0: expected {spec.n} comma-separated values, got {len(parts)}")
+    try:
+        x0 = tuple(expressions.evaluate_float(expressions.parse(p), spec.parameters)
+                   for p in parts)
+    except expressions.ExpressionError as exc:
+        raise UsageError(f"--x0: {exc}") from None
+    try:
+        problem = outside_free_space(x0, spec.states, spec.parameters, spec.betas)
+    except expressions.ExpressionError as exc:
+        raise UsageError(f"--x0: {exc}") from None
+    if problem:
+        raise UsageError(f"--x0: {problem}")
+    return x0
+
+
+def _write_csv(path: Path, d: Any, traj: Any) -> None:
+    """Columns ``t, <states>, distance, P, clearance``, one row per sample; written atomically."""
+    header = ["t", *d.spec.states, "distance", "P", "clearance"]
+    rows = [",".join(header)]
+    for t, x in zip(traj.t, traj.x):
+        values = [t, *x, math.dist(x, d.spec.target), d.potential(x), d.clearance(x)]
+        rows.append(",".join(repr(float(v)) for v in values))
+    path = path.resolve()
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as out:
+            out.write("\n".join(rows) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

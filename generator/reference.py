@@ -1,0 +1,292 @@
+"""The independent oracle: the controller derived again with sympy and evaluated with numpy.
+
+This module re-derives everything from the paper's general formulas and a :class:`Spec`:
+the vector fields, F(x) (eq. ``fmatrix``, bracket ``[f, g] = (dg/dx) f - (df/dx) g`` as in
+ERRATA.md), the potential (eq. ``p_nav`` or the spec's own) and its gradient, the coefficients
+(eq. ``a``) and the oscillating controls (eqs. ``cont``/``phi``, ERRATA typo 1 applied), and
+integrates one pi_eps interval with a fixed-step classic RK4.
+
+It imports nothing from the CasADi side (no ``casadi``, ``generator.symbolic``, ``lie``,
+``potential``, ``controls`` or ``design``): only :mod:`generator.spec` and
+:mod:`generator.expressions`, so that agreement with the design is evidence, not an echo.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+import sympy
+
+from . import expressions
+from .spec import Spec
+
+Index2 = tuple[int, int]
+Index3 = tuple[int, int, int]
+
+
+def _exact(value: int | float) -> sympy.Expr:
+    """An exact sympy number: ints as Integer, floats as the Rational of their shortest repr."""
+    if isinstance(value, bool):
+        raise TypeError("booleans are not numbers here")
+    if isinstance(value, int):
+        return sympy.Integer(value)
+    if float(value).is_integer():
+        return sympy.Integer(int(value))
+    return sympy.Rational(repr(float(value)))
+
+
+SYMPY = expressions.Backend(
+    number=_exact,
+    constants={"pi": sympy.pi, "e": sympy.E},
+    functions={
+        "sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "asin": sympy.asin,
+        "acos": sympy.acos, "atan": sympy.atan, "atan2": sympy.atan2, "sinh": sympy.sinh,
+        "cosh": sympy.cosh, "tanh": sympy.tanh, "exp": sympy.exp, "log": sympy.log,
+        "sqrt": sympy.sqrt, "abs": sympy.Abs,
+    },
+    power=lambda a, b: sympy.Pow(a, b),
+)
+assert set(SYMPY.functions) == set(expressions.FUNCTIONS)
+
+
+class DesignLike(Protocol):
+    """What the reference reads from a design (``generator.symbolic.Design`` or :class:`Settings`)."""
+
+    spec: Spec
+    S1: tuple[int, ...]
+    S2: tuple[Index2, ...]
+    S3: tuple[Index3, ...]
+    K2: tuple[int, ...]
+    K3: tuple[Index2, ...]
+    epsilon: float
+    gamma: float
+    substeps: int
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The plain values a reference is built from; index sets are 1-based."""
+
+    spec: Spec
+    S1: tuple[int, ...]
+    S2: tuple[Index2, ...]
+    S3: tuple[Index3, ...]
+    K2: tuple[int, ...]
+    K3: tuple[Index2, ...]
+    epsilon: float
+    gamma: float
+    substeps: int
+
+    @classmethod
+    def of(cls, design: DesignLike) -> "Settings":
+        """Copy the plain values out of a design (nothing else of it is kept)."""
+        return cls(spec=design.spec, S1=tuple(design.S1), S2=tuple(map(tuple, design.S2)),
+                   S3=tuple(map(tuple, design.S3)), K2=tuple(int(k) for k in design.K2),
+                   K3=tuple((int(k1), int(k2)) for k1, k2 in design.K3),
+                   epsilon=float(design.epsilon), gamma=float(design.gamma),
+                   substeps=int(design.substeps))
+
+
+# -- symbolic derivation (sympy) --------------------------------------------------------------
+def bracket(f: sympy.Matrix, g: sympy.Matrix, x: sympy.Matrix) -> sympy.Matrix:
+    """The Lie bracket ``[f, g] = (dg/dx) f - (df/dx) g`` (ERRATA.md, Conventions)."""
+    return g.jacobian(x) * f - f.jacobian(x) * g
+
+
+def fmatrix_columns(fields: Sequence[sympy.Matrix], x: sympy.Matrix, S1: Sequence[int],
+                    S2: Sequence[Index2], S3: Sequence[Index3]) -> list[sympy.Matrix]:
+    """Columns of F (eq. ``fmatrix``): f_i, [f_j1, f_j2], [[f_l1, f_l2], f_l3]; 1-based."""
+    cols = [fields[i - 1] for i in S1]
+    cols += [bracket(fields[j1 - 1], fields[j2 - 1], x) for j1, j2 in S2]
+    cols += [bracket(bracket(fields[l1 - 1], fields[l2 - 1], x), fields[l3 - 1], x)
+             for l1, l2, l3 in S3]
+    return cols
+
+
+def navigation(x: sympy.Matrix, target: Sequence[float], betas: Sequence[sympy.Expr],
+               kappa: float) -> sympy.Expr:
+    """Eq. ``p_nav`` with general kappa: ``P = d2 / (d2^kappa + prod_j beta_j)^(1/kappa)``."""
+    k = _exact(kappa)
+    d2 = sum(((xi - _exact(ti)) ** 2 for xi, ti in zip(x, target)), sympy.Integer(0))
+    return d2 / (d2 ** k + sympy.Mul(*betas)) ** (1 / k)
+
+
+@dataclass(frozen=True)
+class Derivation:
+    """The sympy expressions of a spec, in state symbols ``x``."""
+
+    x: sympy.Matrix
+    fields: tuple[sympy.Matrix, ...]
+    F: sympy.Matrix
+    P: sympy.Expr
+    grad_P: sympy.Matrix
+    betas: tuple[sympy.Expr, ...]
+
+
+def derive(spec: Spec, S1: Sequence[int], S2: Sequence[Index2], S3: Sequence[Index3]
+           ) -> Derivation:
+    """Parse the spec's texts with the sympy backend and derive F, P and grad P."""
+    n = spec.n
+    # Internal symbol names, so that state names never meet Python keywords in lambdify.
+    x = sympy.Matrix([sympy.Symbol(f"x{i + 1}", real=True) for i in range(n)])
+    env: dict[str, Any] = {name: _exact(v) for name, v in spec.parameters.items()}
+    env.update({name: x[i] for i, name in enumerate(spec.states)})
+
+    def expr(text: str) -> sympy.Expr:
+        return sympy.sympify(expressions.evaluate(expressions.parse(text), env, SYMPY))
+
+    fields = tuple(sympy.Matrix([expr(e) for e in f]) for f in spec.fields)
+    betas = tuple(expr(b) for b in spec.betas)
+    P = expr(spec.potential) if spec.potential else navigation(x, spec.target, betas, spec.kappa)
+    grad_P = sympy.Matrix([sympy.diff(P, xi) for xi in x])
+    F = sympy.Matrix.hstack(*fmatrix_columns(fields, x, S1, S2, S3))
+    return Derivation(x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=betas)
+
+
+def _lambdify(args: list[Any], expr: Any) -> Callable[..., Any]:
+    return sympy.lambdify(args, expr, modules="math", cse=True)
+
+
+# -- the oracle ---------------------------------------------------------------------------------
+class Reference:
+    """Numeric F, grad P, a(x), the controls and the pi_eps integration, from sympy."""
+
+    def __init__(self, design: DesignLike, substeps: int | None = None) -> None:
+        s = Settings.of(design)
+        spec = s.spec
+        n, m = spec.n, spec.m
+        if len(s.S1) + len(s.S2) + len(s.S3) != n:
+            raise ValueError(f"|S1|+|S2|+|S3| = {len(s.S1) + len(s.S2) + len(s.S3)} != n = {n}")
+        if len(s.K2) != len(s.S2) or len(s.K3) != len(s.S3):
+            raise ValueError("need one K per S2 entry and one (K1, K2) per S3 entry")
+        self.settings = s
+        self.spec = spec
+        self.n, self.m = n, m
+        self.S1, self.S2, self.S3, self.K2, self.K3 = s.S1, s.S2, s.S3, s.K2, s.K3
+        self.epsilon, self.gamma = s.epsilon, s.gamma
+        self.substeps = int(substeps if substeps is not None else s.substeps)
+        if self.substeps < 1:
+            raise ValueError("substeps must be at least 1")
+
+        d = derive(spec, s.S1, s.S2, s.S3)
+        self.derivation = d
+        xs = list(d.x)
+        us = [sympy.Symbol(f"u{k + 1}", real=True) for k in range(m)]
+        xdot = sum((us[k] * d.fields[k] for k in range(m)), sympy.zeros(n, 1))
+        self._F = _lambdify([xs], d.F.tolist())
+        self._grad = _lambdify([xs], list(d.grad_P))
+        self._P = _lambdify([xs], d.P)
+        self._betas = _lambdify([xs], list(d.betas))
+        self._xdot = _lambdify([xs, us], list(xdot))
+
+    @classmethod
+    def from_values(cls, spec: Spec, S1: Sequence[int], S2: Sequence[Index2],
+                    S3: Sequence[Index3], K2: Sequence[int], K3: Sequence[Index2],
+                    epsilon: float, gamma: float, substeps: int) -> "Reference":
+        """A reference from plain values instead of a design."""
+        return cls(Settings(spec=spec, S1=tuple(S1), S2=tuple(S2), S3=tuple(S3), K2=tuple(K2),
+                            K3=tuple(K3), epsilon=epsilon, gamma=gamma, substeps=substeps))
+
+    # -- fields, potential, coefficients ---------------------------------------------------------
+    def fmatrix(self, x: Any) -> np.ndarray:
+        """F(x) of eq. ``fmatrix``, n x n."""
+        return np.array(self._F(_vec(x)), dtype=float)
+
+    def grad_P(self, x: Any) -> np.ndarray:
+        return np.array(self._grad(_vec(x)), dtype=float)
+
+    def potential(self, x: Any) -> float:
+        return float(self._P(_vec(x)))
+
+    def betas(self, x: Any) -> np.ndarray:
+        """beta_0 (workspace), beta_1..beta_N (obstacles) at x."""
+        return np.array(self._betas(_vec(x)), dtype=float)
+
+    def clearance(self, x: Any) -> float:
+        """min_j beta_j(x): positive inside the free space."""
+        return float(min(self._betas(_vec(x))))
+
+    def coefficients(self, x: Any) -> np.ndarray:
+        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``); order S1, S2, S3."""
+        return -self.gamma * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
+
+    # -- controls ------------------------------------------------------------------------------
+    def controls(self, taus: Any, a: Any) -> np.ndarray:
+        """The controls of eqs. ``cont``/``phi`` at the times ``taus`` (shape ``(T, m)``).
+
+        ``tau = t - t_j`` in ``[0, eps)``, ``w = 2 pi / eps``, a held over the interval.
+        """
+        tau = np.atleast_1d(np.asarray(taus, dtype=float))
+        a = np.asarray(a, dtype=float)
+        eps = self.epsilon
+        w = 2.0 * math.pi / eps
+        u = np.zeros((tau.size, self.m))
+        col = 0
+        for i in self.S1:
+            u[:, i - 1] += a[col]
+            col += 1
+        for (j1, j2), K in zip(self.S2, self.K2):
+            amp = eps ** -0.5 * math.sqrt(abs(a[col])) * 2.0 * math.sqrt(math.pi * K)
+            u[:, j1 - 1] += amp * np.sign(a[col]) * np.cos(K * w * tau)
+            u[:, j2 - 1] += amp * np.sin(K * w * tau)
+            col += 1
+        for (l1, l2, l3), (K1, K2) in zip(self.S3, self.K3):
+            # 2 cbrt(2 pi^2 K3 K4) with K3 = K1 + K2, K4 = K2 - K1; delta_{k l1} (typo 1).
+            c = (eps ** (-2.0 / 3.0) * float(np.cbrt(a[col]))
+                 * 2.0 * float(np.cbrt(2.0 * math.pi ** 2 * (K1 + K2) * (K2 - K1))))
+            cos1, sin2 = np.cos(K1 * w * tau), np.sin(K2 * w * tau)
+            u[:, l1 - 1] += c * cos1
+            u[:, l2 - 1] += c * sin2
+            u[:, l3 - 1] += c * cos1 * sin2
+            col += 1
+        return u
+
+    def control(self, tau: float, a: Any) -> np.ndarray:
+        """``u^eps(tau, a)``, shape (m,): eqs. ``cont``/``phi`` at one time."""
+        return self.controls([tau], a)[0]
+
+    def dynamics(self, x: Any, u: Any) -> np.ndarray:
+        """``sum_k u_k f_k(x)`` (eq. ``Sigma``)."""
+        return np.array(self._xdot(_vec(x), list(u)), dtype=float)
+
+    # -- integration -------------------------------------------------------------------------------
+    def step(self, x: Any) -> np.ndarray:
+        """One pi_eps interval: a held at a(x), classic RK4 with ``substeps`` steps of eps/substeps."""
+        return self._integrate(x, track=False)[0]
+
+    def step_with_clearance(self, x: Any) -> tuple[np.ndarray, float]:
+        """One interval and the least clearance over the start and every RK4 substep state."""
+        return self._integrate(x, track=True)
+
+    def simulate(self, x0: Any, intervals: int) -> np.ndarray:
+        """``intervals`` pi_eps intervals from x0: rows x(t_0), ..., x(t_intervals)."""
+        out = np.empty((intervals + 1, self.n))
+        out[0] = np.asarray(x0, dtype=float)
+        for j in range(intervals):
+            out[j + 1] = self.step(out[j])
+        return out
+
+    def _integrate(self, x0: Any, track: bool) -> tuple[np.ndarray, float]:
+        x = np.array(x0, dtype=float)
+        N = self.substeps
+        h = self.epsilon / N
+        # Stage times tau_k, tau_k + h/2, tau_k + h on the grid of half steps.
+        U = self.controls(np.arange(2 * N + 1) * (h / 2.0), self.coefficients(x)).tolist()
+        f = self._xdot
+        least = self.clearance(x) if track else math.inf
+        for k in range(N):
+            u0, um, u1 = U[2 * k], U[2 * k + 1], U[2 * k + 2]
+            k1 = np.array(f(x, u0))
+            k2 = np.array(f(x + (h / 2.0) * k1, um))
+            k3 = np.array(f(x + (h / 2.0) * k2, um))
+            k4 = np.array(f(x + h * k3, u1))
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            if track:
+                least = min(least, self.clearance(x))
+        return x, least
+
+
+def _vec(x: Any) -> list[float]:
+    return [float(v) for v in np.asarray(x, dtype=float).ravel()]

@@ -1,0 +1,102 @@
+"""pi_eps simulation: sample a(x) at t_j, hold it, integrate the interval by RK4 (substeps).
+
+A backend is anything with ``step(x) -> (x_next, min_clearance)``, where the clearance is
+min_j beta_j over every RK4 substep state of the interval. :class:`CasadiStepper` integrates the
+design's CasADi Functions; the reference and the compiled C controller provide the same method.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+from .symbolic import Design
+
+
+class Stepper(Protocol):
+    def step_with_clearance(self, x: np.ndarray) -> tuple[np.ndarray, float]: ...
+
+
+class CasadiStepper:
+    """One pi_eps interval as a CasADi Function: RK4 substeps folded with ``mapaccum``."""
+
+    backend = "casadi"
+
+    def __init__(self, design: Design) -> None:
+        self.design = design
+        sym = design.symbolic
+        n, N = design.n, design.substeps
+        h = design.epsilon / N
+        x, a, tau = ca.SX.sym("x", n), ca.SX.sym("a", n), ca.SX.sym("tau")
+
+        def xdot(state: ca.SX, t: ca.SX) -> ca.SX:
+            return sym.dynamics_fun(state, sym.control_fun(t, a))
+
+        k1 = xdot(x, tau)
+        k2 = xdot(x + h / 2 * k1, tau + h / 2)
+        k3 = xdot(x + h / 2 * k2, tau + h / 2)
+        k4 = xdot(x + h * k3, tau + h)
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        substep = ca.Function("substep", [x, tau, a],
+                              [x_next, ca.mmin(sym.betas_fun(x_next))])
+        self._interval = substep.mapaccum("interval", N)
+        self._taus = ca.DM(np.arange(N) * h).T
+
+    def step_with_clearance(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        a = self.design.coefficients(x)
+        states, clearances = self._interval(x, self._taus, a)
+        x_next = np.array(states[:, -1], dtype=float).ravel()
+        start = self.design.clearance(x)
+        return x_next, min(start, float(np.min(np.array(clearances))))
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        return self.step_with_clearance(np.asarray(x, float))[0]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Samples x(t_j) of a pi_eps solution and how the run ended."""
+
+    backend: str
+    t: np.ndarray              # (k+1,)
+    x: np.ndarray              # (k+1, n)
+    min_clearance: float       # over every RK4 substep state
+    intervals: int             # intervals completed
+    requested: int
+    status: str                # "ok" or why the run stopped
+    wall_s: float
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def simulate(design: Design, stepper: Stepper, x0: np.ndarray, intervals: int) -> Trajectory:
+    """Run up to ``intervals`` pi_eps intervals; stop at the first one that fails."""
+    xs = [np.asarray(x0, dtype=float)]
+    min_clearance = design.clearance(xs[0])
+    status = "ok"
+    start = time.perf_counter()
+    for j in range(intervals):
+        try:
+            x_next, clearance = stepper.step_with_clearance(xs[-1])
+        except np.linalg.LinAlgError:
+            status = f"F(x) is singular at the start of interval {j}"
+            break
+        min_clearance = min(min_clearance, clearance)
+        if not np.all(np.isfinite(x_next)):
+            status = f"the state became non-finite in interval {j}"
+            break
+        if clearance <= 0:
+            status = f"left the free space in interval {j} (clearance {clearance:.3g})"
+            break
+        xs.append(x_next)
+    wall = time.perf_counter() - start
+    x = np.array(xs)
+    return Trajectory(backend=getattr(stepper, "backend", type(stepper).__name__),
+                      t=design.epsilon * np.arange(len(xs)), x=x,
+                      min_clearance=float(min_clearance), intervals=len(xs) - 1,
+                      requested=intervals, status=status, wall_s=wall)

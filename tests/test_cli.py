@@ -1,0 +1,57 @@
+"""End-to-end tests of the CLI's good paths: check and simulate, text, JSON and CSV."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import cli
+from conftest import EXAMPLES
+
+RIGID = str(EXAMPLES / "rigid_body.toml")
+DISC = str(EXAMPLES / "rolling_disc.toml")
+
+
+def test_check_json_has_the_documented_keys(capsys):
+    assert cli.main(["check", DISC, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in ["name", "n", "m", "S1", "S2", "S3", "frequencies", "rank_ok",
+                "min_singular_value", "alpha", "samples"]:
+        assert key in report
+    assert report["S1"] == [1, 2] and report["S2"] == [[1, 2]] and report["S3"] == [[1, 2, 2]]
+    assert report["frequencies"] == {"S2": [1], "S3": [[3, 7]]}
+    assert report["rank_ok"] is True
+    # closed form: the disc's F^T F is block-diagonal with [[2, -1], [-1, 1]] on (f1, [[f1,f2],f2])
+    # and 1 on f2 and [f1, f2], so sigma_min = sqrt((3 - sqrt 5)/2) = (sqrt 5 - 1)/2 everywhere
+    assert math.isclose(report["min_singular_value"], (math.sqrt(5) - 1) / 2, rel_tol=1e-12)
+    assert math.isclose(report["alpha"], 1 / report["min_singular_value"], rel_tol=1e-12)
+
+
+def test_check_reports_the_assumption_1_violation_of_the_rigid_body(capsys):
+    assert cli.main(["check", RIGID]) == 0
+    out = capsys.readouterr().out
+    assert "S3 = [[1, 2, 1]]" in out
+    assert "warning: Assumption 1 does not hold: K1121 + K1121 = K4121" in out
+
+
+def test_simulate_json_and_csv(tmp_path, capsys):
+    out = tmp_path / "traj.csv"
+    assert cli.main(["simulate", RIGID, "--duration", "5", "--json", "-o", str(out)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    for key in ["backend", "final_x", "final_distance", "min_clearance", "intervals", "wall_s"]:
+        assert key in result
+    assert result["intervals"] == 10
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0]) == ["t", "x1", "x2", "x3", "distance", "P", "clearance"]
+    assert len(rows) == 11
+    assert [float(r["x3"]) for r in rows][0] == -3.0
+    last = rows[-1]
+    assert math.isclose(float(last["distance"]), result["final_distance"], rel_tol=1e-12)
+    # min_clearance covers every substep, so it cannot exceed the clearance at the samples
+    assert result["min_clearance"] <= min(float(r["clearance"]) for r in rows)
+
+
+def test_simulate_x0_override_and_text_output(capsys):
+    assert cli.main(["simulate", RIGID, "--duration", "1", "--x0", "0.1, 0, -pi"]) == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 intervals" in out and "ok" in out
