@@ -15,6 +15,7 @@ from typing import Any, Sequence
 
 import generator
 from generator import expressions
+from generator.codegen import OutputError
 from generator.spec import Spec, SpecError, outside_free_space
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -44,10 +45,18 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("spec", help="spec file (TOML)")
     sim.add_argument("--duration", type=float, help="simulated time (default: the spec's)")
     sim.add_argument("--x0", help="initial state, comma-separated (default: the spec's)")
-    sim.add_argument("--backend", choices=["casadi", "reference"], default="casadi",
-                     help="what integrates the intervals (default: casadi)")
+    sim.add_argument("--backend", choices=["c", "casadi", "reference"], default="c",
+                     help="what integrates the intervals: the generated C (default), the "
+                          "CasADi Functions, or the sympy/numpy reference")
     sim.add_argument("-o", "--output", help="write the trajectory as CSV")
     sim.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    gen = sub.add_parser("generate", help="write the standalone C package of a spec")
+    gen.add_argument("spec", help="spec file (TOML)")
+    gen.add_argument("-o", "--output", help="output directory (default: generated/<name>)")
+    gen.add_argument("--precision", choices=["double", "float"], default="double")
+    gen.add_argument("--force", action="store_true",
+                     help="write into an existing directory that nhoa-gen did not write (deletes nothing)")
     return p
 
 
@@ -56,8 +65,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "check":
             return cmd_check(args)
+        if args.command == "generate":
+            return cmd_generate(args)
         return cmd_simulate(args)
-    except (SpecError, UsageError) as exc:
+    except (SpecError, UsageError, OutputError) as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
@@ -94,6 +105,22 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK if d.rank.ok else EXIT_FAILED
 
 
+# -- generate -----------------------------------------------------------------------------------
+def cmd_generate(args: argparse.Namespace) -> int:
+    from generator import codegen
+
+    d = _design(args.spec)
+    outdir = Path(args.output) if args.output else Path("generated") / d.name
+    files = codegen.render(d, args.precision)
+    written = codegen.write(files, outdir, force=args.force)
+    ops = json.loads(files["manifest.json"])["ops"]
+    print(f"{d.name}: wrote {len(files)} files ({args.precision}) to {written}")
+    print("  kernel operations: " + ", ".join(f"{k} {v}" for k, v in ops.items()))
+    for w in d.warnings:
+        print(f"  warning: {w}")
+    return EXIT_OK
+
+
 # -- simulate -----------------------------------------------------------------------------------
 def cmd_simulate(args: argparse.Namespace) -> int:
     from generator.simulate import CasadiStepper, simulate
@@ -107,12 +134,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
     d = generator.design(spec)
     intervals = max(1, round(duration / d.epsilon))
-    if args.backend == "reference":
-        from generator.reference import Reference
-        stepper: Any = Reference(d)
+    if args.backend == "c":
+        from generator.simulate import simulate_compiled
+        traj = simulate_compiled(d, generator.build(d), x0, intervals)
     else:
-        stepper = CasadiStepper(d)
-    traj = simulate(d, stepper, x0, intervals)
+        if args.backend == "reference":
+            from generator.reference import Reference
+            stepper: Any = Reference(d)
+        else:
+            stepper = CasadiStepper(d)
+        traj = simulate(d, stepper, x0, intervals)
     if args.output:
         _write_csv(Path(args.output), d, traj)
     final = traj.x[-1]

@@ -15,10 +15,16 @@ if TYPE_CHECKING:
     from .symbolic import Design
 
 __version__ = "0.1.0"
-__all__ = ["Spec", "SpecError", "load_spec", "design", "__version__"]
+__all__ = ["Spec", "SpecError", "load_spec", "design", "build", "__version__"]
 
 
 def design(spec: Spec, samples: int = 2000, seed: int = 0) -> "Design":
     """Derive the design of a spec (see :func:`generator.design.design`)."""
     from .symbolic import design as _design
     return _design(spec, samples=samples, seed=seed)
+
+
+def build(design: "Design", precision: str = "double") -> "Controller":
+    """Generate and compile the C controller of a design (see :func:`generator.bindings.build`)."""
+    from .bindings import build as _build
+    return _build(design, precision)

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import casadi as ca
 import numpy as np
 
 from .symbolic import Design
+
+if TYPE_CHECKING:
+    from .bindings import Controller
 
 
 class Stepper(Protocol):
@@ -100,3 +103,22 @@ def simulate(design: Design, stepper: Stepper, x0: np.ndarray, intervals: int) -
                       t=design.epsilon * np.arange(len(xs)), x=x,
                       min_clearance=float(min_clearance), intervals=len(xs) - 1,
                       requested=intervals, status=status, wall_s=wall)
+
+
+def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
+                      intervals: int) -> Trajectory:
+    """The whole run inside the generated C (``<name>_simulate``), as a :class:`Trajectory`."""
+    from .bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
+
+    start = time.perf_counter()
+    x, min_clearance, completed, status = controller.run(x0, intervals)
+    wall = time.perf_counter() - start
+    if status == OK:
+        text = "ok"
+    elif status == STEP_LEFT_FREE_SPACE:
+        text = f"left the free space in interval {completed} (clearance {min_clearance:.3g})"
+    else:
+        text = f"{STATUS.get(status, 'status ' + str(status))} in interval {completed}"
+    return Trajectory(backend="c", t=design.epsilon * np.arange(len(x)), x=x,
+                      min_clearance=min_clearance, intervals=completed, requested=intervals,
+                      status=text, wall_s=wall)

@@ -1,0 +1,191 @@
+"""The generated C package: kernels from the design, one template context, a deterministic writer.
+
+``render(design, precision)`` returns the package as ``{file name: text}``; ``write`` puts it on
+disk atomically. The templates see one description of the problem (the manifest, plus the
+printed kernels and the control terms) and nothing else.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.resources
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import jinja2
+
+from . import __version__
+from .kernels import PRECISIONS, Kernel, Precision, print_kernel
+from .symbolic import Design
+
+TEMPLATES = {
+    "{p}.h": "header.h.j2",
+    "{p}.c": "controller.c.j2",
+    "{p}_sim.c": "sim.c.j2",
+    "main_{p}.c": "main.c.j2",
+    "Makefile": "Makefile.j2",
+    "CMakeLists.txt": "CMakeLists.txt.j2",
+    "README.md": "README.md.j2",
+}
+
+
+class OutputError(Exception):
+    """The output directory cannot be written as asked."""
+
+
+def template_dir() -> Path:
+    """The templates: package data when installed, ``templates/`` beside ``generator/`` in a checkout."""
+    try:
+        installed = importlib.resources.files("generator.templates")
+        if installed.joinpath("header.h.j2").is_file():
+            return Path(str(installed))
+    except ModuleNotFoundError:
+        pass
+    return Path(__file__).resolve().parent.parent / "templates"
+
+
+def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
+    """The printed SX kernels: F (row-major), grad P, (P, betas) and the dynamics."""
+    sym = design.symbolic
+    x, u = ca.SX.sym("x", design.n), ca.SX.sym("u", design.m)
+    F, grad, P, betas = (ca.substitute(e, sym.x, x) for e in (sym.F, sym.grad_P, sym.P, sym.betas))
+    xdot = sym.dynamics_fun(x, u)
+
+    def fun(name: str, ins: list[ca.SX], outs: list[ca.SX]) -> ca.Function:
+        return ca.Function(name, ins, [ca.cse(ca.densify(o)) for o in outs])
+
+    return {
+        "fmatrix": print_kernel("fmatrix", fun("fmatrix", [x], [ca.vec(F.T)]), ["x"], ["F"], prec),
+        "grad_P": print_kernel("grad_P", fun("grad_P", [x], [grad]), ["x"], ["g"], prec),
+        "potential": print_kernel("potential", fun("potential", [x], [P, betas]), ["x"],
+                                  ["P", "beta"], prec),
+        "dynamics": print_kernel("dynamics", fun("dynamics", [x, u], [xdot]), ["x", "u"],
+                                 ["xdot"], prec),
+    }
+
+
+def manifest(design: Design, precision: str) -> dict[str, Any]:
+    """The serialized design: what the package implements, from which spec, by which tools."""
+    spec = design.spec
+    columns = [f"f{i}" for i in design.S1]
+    columns += [f"[f{j1}, f{j2}]" for j1, j2 in design.S2]
+    columns += [f"[[f{a}, f{b}], f{c}]" for a, b, c in design.S3]
+    potential = (f"the custom potential {spec.potential}" if spec.potential else
+                 f"the navigation function of eq. p_nav with kappa = {spec.kappa:g}")
+    ks = [*design.K2, *(k for pair in design.K3 for k in (pair[0], pair[1], sum(pair)))]
+    return {
+        "name": design.name, "description": spec.description,
+        "spec_file": Path(spec.path).name, "spec_sha256": spec.sha256,
+        "precision": precision, "tool": {"nhoa_gen": __version__, "casadi": ca.__version__},
+        "n": design.n, "m": design.m, "states": list(spec.states), "nbeta": len(spec.betas),
+        "S1": list(design.S1), "S2": [list(p) for p in design.S2],
+        "S3": [list(t) for t in design.S3],
+        "K2": list(design.K2), "K3": [list(k) for k in design.K3], "columns": columns,
+        "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
+        "kappa": spec.kappa, "potential_kind": potential,
+        "target": list(spec.target), "x0": list(spec.x0),
+        "intervals": max(1, round(spec.duration / design.epsilon)),
+        "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),
+        "parameters": dict(spec.parameters),
+    }
+
+
+def control_terms(design: Design) -> dict[str, list[dict[str, Any]]]:
+    """The terms of eqs. cont/phi with their amplitudes and angular frequencies (0-based)."""
+    eps = design.epsilon
+    w = 2.0 * math.pi / eps
+    col = 0
+    out: dict[str, list[dict[str, Any]]] = {"S1": [], "S2": [], "S3": []}
+    for i in design.S1:
+        out["S1"].append({"input": i - 1, "col": col, "label": str(i)})
+        col += 1
+    for (j1, j2), K in zip(design.S2, design.K2):
+        out["S2"].append({"j1": j1 - 1, "j2": j2 - 1, "col": col, "K": K, "freq": K * w,
+                          "amp": eps ** -0.5 * 2.0 * math.sqrt(math.pi * K)})
+        col += 1
+    for (l1, l2, l3), (K1, K2) in zip(design.S3, design.K3):
+        amp = eps ** (-2.0 / 3.0) * 2.0 * math.cbrt(2.0 * math.pi ** 2 * (K1 + K2) * (K2 - K1))
+        out["S3"].append({"l1": l1 - 1, "l2": l2 - 1, "l3": l3 - 1, "col": col, "K1": K1,
+                          "K2": K2, "freq1": K1 * w, "freq2": K2 * w, "amp": amp})
+        col += 1
+    return out
+
+
+def render(design: Design, precision: str = "double") -> dict[str, str]:
+    """The whole package as ``{file name: text}``, byte-for-byte deterministic."""
+    prec = PRECISIONS[precision]
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
+                             undefined=jinja2.StrictUndefined, autoescape=False,
+                             keep_trailing_newline=True)
+    env.filters["lit"] = prec.literal
+    p = design.name
+    context = {"m": manifest(design, precision), "kernels": kernels(design, prec),
+               "controls": control_terms(design), "p": p, "P": p.upper(),
+               "real": prec.ctype, "lit": prec.literal, "fn": prec.fn}
+    files = {out.format(p=p): env.get_template(tpl).render(context)
+             for out, tpl in TEMPLATES.items()}
+    meta = dict(context["m"])
+    meta["ops"] = {name: k.ops for name, k in context["kernels"].items()}
+    meta["package_sha256"] = hashlib.sha256(
+        "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
+    files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    return files
+
+
+def write(files: dict[str, str], outdir: Path, force: bool = False) -> Path:
+    """Write the package into ``outdir``; a reader never sees a half-written package.
+
+    A new ``outdir``, or one that holds a package of ours (its ``manifest.json``), is replaced
+    as a whole: the files go to a temporary directory that is moved into place. Into any other
+    existing directory nhoa-gen writes only with ``force``, file by file, deleting nothing.
+    """
+    outdir = outdir.resolve()
+    if outdir.exists() and not outdir.is_dir():
+        raise OutputError(f"{outdir} exists and is not a directory")
+    foreign = outdir.is_dir() and any(outdir.iterdir()) and not _ours(outdir)
+    if foreign and not force:
+        raise OutputError(f"{outdir} exists and was not generated by nhoa-gen "
+                          f"(no manifest.json of ours); use --force to write into it")
+    if foreign:
+        for name, text in files.items():
+            _write_file(outdir / name, text)
+        return outdir
+    outdir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
+    try:
+        for name, text in files.items():
+            (tmp / name).write_text(text)
+        if outdir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old.", dir=outdir.parent))
+            os.replace(outdir, old / "package")
+            os.replace(tmp, outdir)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, outdir)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return outdir
+
+
+def _write_file(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as out:
+            out.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def _ours(outdir: Path) -> bool:
+    try:
+        return "package_sha256" in json.loads((outdir / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False

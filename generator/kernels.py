@@ -1,0 +1,138 @@
+"""C kernels from CasADi SX Functions: a printer over the SX instruction list.
+
+CasADi's own code generator writes double literals and double math calls even with
+``casadi_real=float``; this printer knows the target precision, so ``float`` kernels are single
+precision throughout (``2.5f``, ``sinf``, ``sqrtf``), and small constant powers become products.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+
+
+@dataclass(frozen=True)
+class Precision:
+    """One C target precision: the real type, literal suffix and math-function suffix."""
+
+    name: str          # "double" or "float"
+    ctype: str
+    suffix: str        # "" or "f", for literals and <math.h> functions
+    digits: int        # significant digits that round-trip
+    pivot_tol: float   # LU pivots below this (relative to max |F_ij|) count as singular
+
+    def literal(self, value: float) -> str:
+        """A C literal of ``value`` in this precision (round-trips exactly)."""
+        if not math.isfinite(value):
+            raise ValueError(f"non-finite constant {value!r} in a kernel")
+        text = repr(float(value)) if self.name == "double" else f"{value:.{self.digits}g}"
+        if "e" not in text and "." not in text:
+            text += ".0"
+        return text + self.suffix
+
+    def fn(self, name: str) -> str:
+        """The <math.h> function of this precision: ``sin`` or ``sinf``."""
+        return name + self.suffix
+
+
+DOUBLE = Precision("double", "double", "", 17, 1e-12)
+FLOAT = Precision("float", "float", "f", 9, 1e-6)
+PRECISIONS = {"double": DOUBLE, "float": FLOAT}
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """The body of one generated C function: statements over a work array ``w``."""
+
+    name: str
+    lines: tuple[str, ...]
+    work: int          # size of the work array
+    ops: int           # arithmetic operations (the lower bound on the work)
+
+
+_UNARY = {
+    ca.OP_EXP: "exp", ca.OP_LOG: "log", ca.OP_SQRT: "sqrt", ca.OP_SIN: "sin", ca.OP_COS: "cos",
+    ca.OP_TAN: "tan", ca.OP_ASIN: "asin", ca.OP_ACOS: "acos", ca.OP_ATAN: "atan",
+    ca.OP_SINH: "sinh", ca.OP_COSH: "cosh", ca.OP_TANH: "tanh", ca.OP_FABS: "fabs",
+}
+_BINARY_FN = {ca.OP_POW: "pow", ca.OP_ATAN2: "atan2", ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax"}
+_INFIX = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
+
+
+def print_kernel(name: str, fun: ca.Function, inputs: list[str], outputs: list[str],
+                 prec: Precision) -> Kernel:
+    """Print ``fun`` (SX, dense outputs) as statements reading ``inputs`` and writing ``outputs``.
+
+    ``inputs[i]``/``outputs[i]`` are the C array names of the Function's i-th input/output.
+    """
+    if not fun.is_a("SXFunction"):
+        raise TypeError(f"kernel {name}: expected an SX Function")
+    lines: list[str] = []
+    consts: dict[int, float] = {}          # work slots currently holding a known constant
+    ops = 0
+    for k in range(fun.n_instructions()):
+        op = fun.instruction_id(k)
+        args = fun.instruction_input(k)
+        out = fun.instruction_output(k)
+        w = [_operand(i, consts, prec) for i in args]
+        if op == ca.OP_INPUT:
+            lines.append(f"w[{out[0]}] = {inputs[args[0]]}[{args[1]}];")
+            consts.pop(out[0], None)
+            continue
+        if op == ca.OP_OUTPUT:
+            lines.append(f"{outputs[out[0]]}[{out[1]}] = {w[0]};")
+            continue
+        if op == ca.OP_CONST:       # constants are written into the expressions that use them
+            consts[out[0]] = float(fun.instruction_constant(k))
+            continue
+        expr = _expression(op, w, args, consts, prec, name)
+        ops += 1
+        consts.pop(out[0], None)
+        lines.append(f"w[{out[0]}] = {expr};")
+    unread = [f"(void){arg};" for arg in inputs if not any(f"= {arg}[" in l for l in lines)]
+    work = fun.sz_w() if any("w[" in line for line in lines) else 0
+    return Kernel(name=name, lines=tuple(unread + lines), work=work, ops=ops)
+
+
+def _operand(slot: int, consts: dict[int, float], prec: Precision) -> str:
+    """A work slot, or the literal it holds."""
+    if slot not in consts:
+        return f"w[{slot}]"
+    text = prec.literal(consts[slot])
+    return f"({text})" if text.startswith("-") else text
+
+
+def _expression(op: int, w: list[str], args: list[int], consts: dict[int, float],
+                prec: Precision, name: str) -> str:
+    if op in _INFIX:
+        return f"{w[0]} {_INFIX[op]} {w[1]}"
+    if op == ca.OP_NEG:
+        return f"-{w[0]}"
+    if op == ca.OP_SQ:
+        return f"{w[0]} * {w[0]}"
+    if op == ca.OP_TWICE:
+        return f"{w[0]} + {w[0]}"
+    if op == ca.OP_INV:
+        return f"{prec.literal(1.0)} / {w[0]}"
+    if op == ca.OP_SIGN:
+        one, zero = prec.literal(1.0), prec.literal(0.0)
+        return f"({w[0]} > {zero} ? {one} : ({w[0]} < {zero} ? -{one} : {zero}))"
+    if op in _UNARY:
+        return f"{prec.fn(_UNARY[op])}({w[0]})"
+    if op == ca.OP_CONSTPOW:
+        return _constpow(w[0], consts.get(args[1]), w[1], prec)
+    if op in _BINARY_FN:
+        return f"{prec.fn(_BINARY_FN[op])}({w[0]}, {w[1]})"
+    raise NotImplementedError(f"kernel {name}: CasADi operation {op} has no C translation")
+
+
+def _constpow(base: str, exponent: float | None, exponent_slot: str, prec: Precision) -> str:
+    """``base ** exponent`` for a constant exponent: products for small integers."""
+    if exponent is not None and exponent == int(exponent) and 1 <= exponent <= 4:
+        return " * ".join([base] * int(exponent))
+    if exponent == -1:
+        return f"{prec.literal(1.0)} / {base}"
+    if exponent == 0.5:
+        return f"{prec.fn('sqrt')}({base})"
+    return f"{prec.fn('pow')}({base}, {exponent_slot})"
