@@ -7,7 +7,6 @@ printed kernels and the control terms) and nothing else.
 from __future__ import annotations
 
 import hashlib
-import importlib.resources
 import json
 import math
 import os
@@ -39,14 +38,10 @@ class OutputError(Exception):
 
 
 def template_dir() -> Path:
-    """The templates: package data when installed, ``templates/`` beside ``generator/`` in a checkout."""
-    try:
-        installed = importlib.resources.files("generator.templates")
-        if installed.joinpath("header.h.j2").is_file():
-            return Path(str(installed))
-    except ModuleNotFoundError:
-        pass
-    return Path(__file__).resolve().parent.parent / "templates"
+    """The templates: package data of an installed nhoa-gen, else ``templates/`` of the checkout."""
+    here = Path(__file__).resolve().parent
+    installed = here / "templates"
+    return installed if installed.is_dir() else here.parent / "templates"
 
 
 def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
