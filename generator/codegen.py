@@ -119,13 +119,13 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
                              keep_trailing_newline=True)
     env.filters["lit"] = prec.literal
     p = design.name
-    context = {"m": manifest(design, precision), "kernels": kernels(design, prec),
-               "controls": control_terms(design), "p": p, "P": p.upper(),
-               "real": prec.ctype, "lit": prec.literal, "fn": prec.fn}
+    printed = kernels(design, prec)
+    meta = manifest(design, precision)
+    meta["ops"] = {name: k.ops for name, k in printed.items()}
+    context = {"m": meta, "kernels": printed, "controls": control_terms(design), "p": p,
+               "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn}
     files = {out.format(p=p): env.get_template(tpl).render(context)
              for out, tpl in TEMPLATES.items()}
-    meta = dict(context["m"])
-    meta["ops"] = {name: k.ops for name, k in context["kernels"].items()}
     meta["package_sha256"] = hashlib.sha256(
         "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
     files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
