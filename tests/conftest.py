@@ -1,6 +1,7 @@
 """Shared fixtures: the paper's two examples, loaded and designed once per session."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -19,3 +20,16 @@ def rigid_body():
 @pytest.fixture(scope="session")
 def rolling_disc():
     return generator.design(generator.load_spec(EXAMPLES / "rolling_disc.toml"))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def build_cache(tmp_path_factory):
+    """A per-session build cache, so the tests never write into ~/.cache."""
+    saved = os.environ.get("NHOA_GEN_CACHE")
+    path = tmp_path_factory.mktemp("nhoa-gen-cache")
+    os.environ["NHOA_GEN_CACHE"] = str(path)
+    yield path
+    if saved is None:
+        os.environ.pop("NHOA_GEN_CACHE", None)
+    else:
+        os.environ["NHOA_GEN_CACHE"] = saved

@@ -55,3 +55,29 @@ def test_simulate_x0_override_and_text_output(capsys):
     assert cli.main(["simulate", RIGID, "--duration", "1", "--x0", "0.1, 0, -pi"]) == 0
     out = capsys.readouterr().out
     assert "2 of 2 intervals" in out and "ok" in out
+
+
+def test_the_three_backends_agree_over_short_runs(capsys):
+    finals = {}
+    for backend in ["c", "casadi", "reference"]:
+        assert cli.main(["simulate", DISC, "--duration", "15", "--json",
+                         "--backend", backend]) == 0
+        result = json.loads(capsys.readouterr().out)
+        assert result["backend"] == backend and result["intervals"] == 20
+        finals[backend] = result["final_x"]
+    for backend in ["casadi", "reference"]:
+        assert max(abs(a - b) for a, b in zip(finals["c"], finals[backend])) < 1e-9, finals
+
+
+def test_generate_writes_the_package_and_refuses_a_foreign_directory(tmp_path, capsys):
+    out = tmp_path / "pkg"
+    assert cli.main(["generate", RIGID, "-o", str(out), "--precision", "float"]) == 0
+    assert (out / "rigid_body.h").read_text().count("typedef float rigid_body_real;") == 1
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    capsys.readouterr()
+    assert cli.main(["generate", RIGID, "-o", str(foreign)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--force" in err
+    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]

@@ -268,12 +268,18 @@ static int lu_solve(real F[RIGID_BODY_NX * RIGID_BODY_NX], real g[RIGID_BODY_NX]
     return RIGID_BODY_OK;
 }
 
+/* The smallest entry, or NaN if any entry is NaN (a NaN beta is never "free"). */
 static real min_of(const real *v, int count)
 {
     real smallest = v[0];
     int i;
     for (i = 1; i < count; ++i) {
-        smallest = v[i] < smallest ? v[i] : smallest;
+        if (isnan(v[i]) || v[i] < smallest) {
+            smallest = v[i];
+            if (isnan(smallest)) {
+                break;
+            }
+        }
     }
     return smallest;
 }
@@ -351,5 +357,11 @@ int rigid_body_potential(const real x[RIGID_BODY_NX], real *P, real *clearance)
     }
     potential(x, P, beta);
     *clearance = min_of(beta, RIGID_BODY_NBETA);
+    if (!(*clearance > 0.0)) {
+        return RIGID_BODY_OUTSIDE_FREE_SPACE;   /* *clearance is written, *P is not defined */
+    }
+    if (!isfinite(*P) || !isfinite(*clearance)) {
+        return RIGID_BODY_NONFINITE_RESULT;
+    }
     return RIGID_BODY_OK;
 }

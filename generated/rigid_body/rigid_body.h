@@ -43,7 +43,9 @@ int rigid_body_coefficients(const rigid_body_real x[RIGID_BODY_NX], rigid_body_r
 /* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps). */
 int rigid_body_control(rigid_body_real tau, const rigid_body_real a[RIGID_BODY_NX], rigid_body_real u[RIGID_BODY_NU]);
 
-/* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space). */
+/* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space).
+ * Outside the free space it returns OUTSIDE_FREE_SPACE with *clearance set (<= 0, or NaN
+ * where some beta_j is NaN) and *P undefined. */
 int rigid_body_potential(const rigid_body_real x[RIGID_BODY_NX], rigid_body_real *P, rigid_body_real *clearance);
 
 /* One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). On success x holds
@@ -53,7 +55,9 @@ int rigid_body_step(rigid_body_real x[RIGID_BODY_NX], rigid_body_real *min_clear
 
 /* `intervals` steps from x. trajectory (may be NULL) receives (intervals + 1) * NX values,
  * row j = x(t_j). Stops at the first failing interval: returns its status, leaves x at the
- * start of that interval and sets *completed (may be NULL) to the intervals completed. */
+ * start of that interval and sets *completed (may be NULL) to the intervals completed (0 when
+ * x itself is rejected). *min_clearance covers the completed intervals and, when a substep left
+ * the free space, that substep's clearance. */
 int rigid_body_simulate(rigid_body_real x[RIGID_BODY_NX], long intervals, rigid_body_real *trajectory,
                     rigid_body_real *min_clearance, long *completed);
 

@@ -74,19 +74,22 @@ int rigid_body_step(real x[RIGID_BODY_NX], real *min_clearance)
     if (status != RIGID_BODY_OK) {
         return status;
     }
-    rigid_body_potential(x, &P, &smallest);
+    (void)rigid_body_potential(x, &P, &smallest);   /* x is in the free space: checked above */
     for (i = 0; i < RIGID_BODY_NX; ++i) y[i] = x[i];
     for (k = 0; k < RIGID_BODY_SUBSTEPS; ++k) {
         status = rk4(y, a, (real)k * H);
         if (status != RIGID_BODY_OK) {
             return status;
         }
-        rigid_body_potential(y, &P, &clearance);
-        smallest = clearance < smallest ? clearance : smallest;
-        if (!(clearance > 0.0)) {
+        status = rigid_body_potential(y, &P, &clearance);
+        if (status == RIGID_BODY_OUTSIDE_FREE_SPACE) {
             *min_clearance = clearance;
             return RIGID_BODY_STEP_LEFT_FREE_SPACE;
         }
+        if (status != RIGID_BODY_OK) {
+            return status;
+        }
+        smallest = clearance < smallest ? clearance : smallest;
     }
     for (i = 0; i < RIGID_BODY_NX; ++i) x[i] = y[i];
     *min_clearance = smallest;
@@ -98,12 +101,19 @@ int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory,
 {
     real P, clearance, smallest;
     long j;
-    int i, status = RIGID_BODY_OK;
+    int i, status;
+    if (completed) {
+        *completed = 0;
+    }
     if (!x || !min_clearance || intervals < 0) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
-    if (rigid_body_potential(x, &P, &smallest) != RIGID_BODY_OK) {
-        return RIGID_BODY_NONFINITE_INPUT;
+    status = rigid_body_potential(x, &P, &smallest);
+    if (status == RIGID_BODY_OUTSIDE_FREE_SPACE) {
+        *min_clearance = smallest;   /* where x itself lies: clearance <= 0 */
+    }
+    if (status != RIGID_BODY_OK) {
+        return status;
     }
     if (trajectory) {
         for (i = 0; i < RIGID_BODY_NX; ++i) trajectory[i] = x[i];

@@ -348,12 +348,18 @@ static int lu_solve(real F[ROLLING_DISC_NX * ROLLING_DISC_NX], real g[ROLLING_DI
     return ROLLING_DISC_OK;
 }
 
+/* The smallest entry, or NaN if any entry is NaN (a NaN beta is never "free"). */
 static real min_of(const real *v, int count)
 {
     real smallest = v[0];
     int i;
     for (i = 1; i < count; ++i) {
-        smallest = v[i] < smallest ? v[i] : smallest;
+        if (isnan(v[i]) || v[i] < smallest) {
+            smallest = v[i];
+            if (isnan(smallest)) {
+                break;
+            }
+        }
     }
     return smallest;
 }
@@ -437,5 +443,11 @@ int rolling_disc_potential(const real x[ROLLING_DISC_NX], real *P, real *clearan
     }
     potential(x, P, beta);
     *clearance = min_of(beta, ROLLING_DISC_NBETA);
+    if (!(*clearance > 0.0)) {
+        return ROLLING_DISC_OUTSIDE_FREE_SPACE;   /* *clearance is written, *P is not defined */
+    }
+    if (!isfinite(*P) || !isfinite(*clearance)) {
+        return ROLLING_DISC_NONFINITE_RESULT;
+    }
     return ROLLING_DISC_OK;
 }

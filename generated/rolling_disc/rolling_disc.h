@@ -43,7 +43,9 @@ int rolling_disc_coefficients(const rolling_disc_real x[ROLLING_DISC_NX], rollin
 /* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps). */
 int rolling_disc_control(rolling_disc_real tau, const rolling_disc_real a[ROLLING_DISC_NX], rolling_disc_real u[ROLLING_DISC_NU]);
 
-/* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space). */
+/* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space).
+ * Outside the free space it returns OUTSIDE_FREE_SPACE with *clearance set (<= 0, or NaN
+ * where some beta_j is NaN) and *P undefined. */
 int rolling_disc_potential(const rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real *P, rolling_disc_real *clearance);
 
 /* One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). On success x holds
@@ -53,7 +55,9 @@ int rolling_disc_step(rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real *m
 
 /* `intervals` steps from x. trajectory (may be NULL) receives (intervals + 1) * NX values,
  * row j = x(t_j). Stops at the first failing interval: returns its status, leaves x at the
- * start of that interval and sets *completed (may be NULL) to the intervals completed. */
+ * start of that interval and sets *completed (may be NULL) to the intervals completed (0 when
+ * x itself is rejected). *min_clearance covers the completed intervals and, when a substep left
+ * the free space, that substep's clearance. */
 int rolling_disc_simulate(rolling_disc_real x[ROLLING_DISC_NX], long intervals, rolling_disc_real *trajectory,
                     rolling_disc_real *min_clearance, long *completed);
 

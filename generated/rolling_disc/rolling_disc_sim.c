@@ -73,19 +73,22 @@ int rolling_disc_step(real x[ROLLING_DISC_NX], real *min_clearance)
     if (status != ROLLING_DISC_OK) {
         return status;
     }
-    rolling_disc_potential(x, &P, &smallest);
+    (void)rolling_disc_potential(x, &P, &smallest);   /* x is in the free space: checked above */
     for (i = 0; i < ROLLING_DISC_NX; ++i) y[i] = x[i];
     for (k = 0; k < ROLLING_DISC_SUBSTEPS; ++k) {
         status = rk4(y, a, (real)k * H);
         if (status != ROLLING_DISC_OK) {
             return status;
         }
-        rolling_disc_potential(y, &P, &clearance);
-        smallest = clearance < smallest ? clearance : smallest;
-        if (!(clearance > 0.0)) {
+        status = rolling_disc_potential(y, &P, &clearance);
+        if (status == ROLLING_DISC_OUTSIDE_FREE_SPACE) {
             *min_clearance = clearance;
             return ROLLING_DISC_STEP_LEFT_FREE_SPACE;
         }
+        if (status != ROLLING_DISC_OK) {
+            return status;
+        }
+        smallest = clearance < smallest ? clearance : smallest;
     }
     for (i = 0; i < ROLLING_DISC_NX; ++i) x[i] = y[i];
     *min_clearance = smallest;
@@ -97,12 +100,19 @@ int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *traject
 {
     real P, clearance, smallest;
     long j;
-    int i, status = ROLLING_DISC_OK;
+    int i, status;
+    if (completed) {
+        *completed = 0;
+    }
     if (!x || !min_clearance || intervals < 0) {
         return ROLLING_DISC_BAD_ARGUMENT;
     }
-    if (rolling_disc_potential(x, &P, &smallest) != ROLLING_DISC_OK) {
-        return ROLLING_DISC_NONFINITE_INPUT;
+    status = rolling_disc_potential(x, &P, &smallest);
+    if (status == ROLLING_DISC_OUTSIDE_FREE_SPACE) {
+        *min_clearance = smallest;   /* where x itself lies: clearance <= 0 */
+    }
+    if (status != ROLLING_DISC_OK) {
+        return status;
     }
     if (trajectory) {
         for (i = 0; i < ROLLING_DISC_NX; ++i) trajectory[i] = x[i];
