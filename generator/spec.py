@@ -42,7 +42,7 @@ class Spec:
     parameters: dict[str, float]
     states: tuple[str, ...]
     fields: tuple[tuple[str, ...], ...]          # m fields, n expressions each
-    has_brackets: bool
+    given: frozenset[str]                        # which of "S1", "S2", "S3" the file lists
     S1: tuple[int, ...]
     S2: tuple[tuple[int, int], ...]
     S3: tuple[tuple[int, int, int], ...]
@@ -67,6 +67,11 @@ class Spec:
     @property
     def m(self) -> int:
         return len(self.fields)
+
+    @property
+    def has_brackets(self) -> bool:
+        """All of S1, S2 and S3 are given (none is left to the automatic choice)."""
+        return self.given == {"S1", "S2", "S3"}
 
     @property
     def betas(self) -> tuple[str, ...]:
@@ -169,7 +174,8 @@ class _Reader:
         return Spec(
             path=self.path, sha256=sha256, name=name, description=description,
             parameters=parameters, states=states, fields=fields,
-            has_brackets=brackets is not None, S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
+            given=frozenset(k for k in ("S1", "S2", "S3") if k in (brackets or {})),
+            S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
             target=target, workspace=workspace, obstacles=obstacles, kappa=kappa,
             potential=potential, bounds=bounds, epsilon=epsilon, gamma=gamma,
             substeps=substeps, x0=x0, duration=duration)
@@ -322,7 +328,7 @@ class _Reader:
             if len(set(items)) != len(items):
                 raise self.fail(f"brackets.{what}", "lists a bracket twice")
         total = len(S1) + len(S2) + len(S3)
-        if total != n:
+        if total > n or (total != n and {"S1", "S2", "S3"} <= set(table)):
             raise self.fail("brackets", f"|S1|+|S2|+|S3| = {total} but the system has n = {n} states")
         return S1, tuple(S2), tuple(K2), tuple(S3), tuple(K3)
 

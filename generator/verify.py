@@ -1,0 +1,201 @@
+"""``nhoa-gen verify``: the checks that say whether a design does what Theorem 1 promises.
+
+Each check returns a :class:`Check` with its own ``ok`` and figures: the rank condition, the
+exact frequency (resonance) analysis, the one-step property on the compiled C controller, C
+against the reference per interval, RK4 substep convergence, and P decreasing over every
+interval from x0 at the spec's eps (Step 3 of the proof).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .bindings import Controller, ControllerError, build
+from .reference import Reference
+from .symbolic import Design, design, free_samples, sampling_box
+
+ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
+ORDER_SLOPE = 0.25       # median log-log slope required (the theorem's remainder gives 1/3)
+EQUIVALENCE_TOL = 1e-10  # relative, per interval, double precision
+SUBSTEP_TOL = 1e-3       # SUBSTEPS vs 2 SUBSTEPS, relative to the interval's displacement
+ROUNDOFF = 1e-12         # a rise of P smaller than this (relative) is round-off at a critical point
+
+
+@dataclass(frozen=True)
+class Check:
+    """One verification: passed or not, a one-line summary and the figures behind it."""
+
+    name: str
+    ok: bool
+    summary: str
+    details: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"ok": self.ok, "summary": self.summary, **self.details}
+
+
+@dataclass(frozen=True)
+class Verification:
+    checks: tuple[Check, ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(c.ok for c in self.checks)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"ok": self.ok, "checks": {c.name: c.to_json() for c in self.checks}}
+
+
+def verify(d: Design, states: int = 12, seed: int = 1) -> Verification:
+    """Run every check on a design (compiling the C controller as needed)."""
+    controller = build(d)
+    points = _states(d, 4 * states, seed)
+    staying = _staying(controller, _states(d, 400, seed + 1), 20)
+    return Verification(checks=(
+        check_rank(d),
+        check_frequencies(d),
+        check_order(d, points, states),
+        check_equivalence(d, controller, staying),
+        check_substeps(d, controller, staying),
+        check_monotone(d, controller),
+    ))
+
+
+def _staying(controller: Controller, points: np.ndarray, count: int) -> np.ndarray:
+    """The first ``count`` states whose interval stays in the free space (at the paper's eps
+    most random states leave it within one interval: the controls are large)."""
+    keep = [x for x, y in zip(points, _steps(controller, points)) if y is not None]
+    return np.array(keep[:count])
+
+
+def _states(d: Design, count: int, seed: int) -> np.ndarray:
+    """Random free-space states (not x0 or the target) where grad P is not negligible."""
+    box = sampling_box(d.spec, d.symbolic)
+    pts = free_samples(d.spec, d.symbolic, box, 4 * count, seed)[2:]
+    keep = [x for x in pts if np.linalg.norm(d.grad_P(x)) > 1e-3]
+    return np.array(keep[:count])
+
+
+def _variant(d: Design, **changes: Any) -> Design:
+    """The same design with other runtime constants (eps, substeps): frequencies are kept."""
+    spec = dataclasses.replace(d.spec, K2=d.K2, K3=d.K3, S1=d.S1, S2=d.S2, S3=d.S3,
+                               given=frozenset({"S1", "S2", "S3"}), **changes)
+    return design(spec, samples=200)
+
+
+def check_rank(d: Design) -> Check:
+    r = d.rank
+    return Check("rank", r.ok,
+                 f"F(x) nonsingular at {r.samples} free-space samples: smallest singular value "
+                 f"{r.min_singular_value:.3g}, alpha = max ||F^-1|| = {r.alpha:.3g}",
+                 {"samples": r.samples, "min_singular_value": r.min_singular_value,
+                  "alpha": r.alpha})
+
+
+def check_frequencies(d: Design) -> Check:
+    from . import frequencies, resonance
+
+    report = resonance.check(d.m, d.S1, d.S2, d.S3, d.K2, d.K3)
+    literal = frequencies.assumption1(d.S2, d.K2, d.S3, d.K3)
+    if report.ok:
+        summary = "no unintended bracket term below the eps^(4/3) remainder"
+    else:
+        summary = "; ".join(t.describe() for t in report.harmful)
+    details = report.to_json()
+    details["assumption1_violations"] = literal
+    return Check("frequencies", report.ok, summary, details)
+
+
+def check_order(d: Design, points: np.ndarray, count: int) -> Check:
+    """The one-step property on the C controller: ``x(eps) - x0 = -eps gamma grad P + O(eps^(4/3))``."""
+    errors: list[list[float]] = [[] for _ in points]
+    for eps in ORDER_EPS:
+        ctl = build(_variant(d, epsilon=eps, substeps=max(400, d.substeps)))
+        for i, x in enumerate(points):
+            target = -d.gamma * d.grad_P(x)
+            try:
+                moved = (ctl.step(x) - x) / eps
+            except ControllerError:
+                errors[i].append(np.nan)
+                continue
+            errors[i].append(float(np.linalg.norm(moved - target) / np.linalg.norm(target)))
+    good = [e for e in errors if np.all(np.isfinite(e)) and min(e) > 0][:count]
+    if not good:
+        return Check("order", False, "no state kept the free space over one interval at every eps")
+    logs = np.log(np.array(ORDER_EPS))
+    slopes = [float(np.polyfit(logs, np.log(e), 1)[0]) for e in good]
+    slope = float(np.median(slopes))
+    return Check("order", slope >= ORDER_SLOPE,
+                 f"relative error of (x(eps)-x0)/eps vs -gamma grad P: median log-log slope "
+                 f"{slope:.3f} over eps in {list(ORDER_EPS)} at {len(good)} states "
+                 f"(need >= {ORDER_SLOPE}; Theorem 1: 1/3)",
+                 {"slope": slope, "slopes": slopes, "eps": list(ORDER_EPS), "states": len(good),
+                  "median_error": [float(v) for v in np.median(np.array(good), axis=0)]})
+
+
+def _steps(ctl: Controller | Reference, points: np.ndarray) -> list[np.ndarray | None]:
+    out: list[np.ndarray | None] = []
+    for x in points:
+        try:
+            y, clearance = ctl.step_with_clearance(x)
+        except ControllerError:
+            y, clearance = None, -1.0
+        out.append(y if clearance > 0 else None)
+    return out
+
+
+def check_equivalence(d: Design, controller: Controller, points: np.ndarray) -> Check:
+    """C against the independent reference, one interval at each state."""
+    ref = _steps(Reference(d), points)
+    ours = _steps(controller, points)
+    pairs = [(c, r) for c, r in zip(ours, ref) if c is not None and r is not None]
+    disagree = sum((c is None) != (r is None) for c, r in zip(ours, ref))
+    errs = [float(np.linalg.norm(c - r) / np.linalg.norm(r)) for c, r in pairs]
+    worst = max(errs, default=float("nan"))
+    ok = bool(pairs) and worst <= EQUIVALENCE_TOL and disagree == 0
+    return Check("equivalence", ok,
+                 f"C vs reference over one interval at {len(pairs)} states: max relative error "
+                 f"{worst:.2g} (tolerance {EQUIVALENCE_TOL:g})",
+                 {"max_rel_err": worst, "states": len(pairs), "disagree_on_leaving": disagree})
+
+
+def check_substeps(d: Design, controller: Controller, points: np.ndarray) -> Check:
+    """RK4 with SUBSTEPS against 2*SUBSTEPS: the integration error of one interval."""
+    fine = build(_variant(d, substeps=2 * d.substeps))
+    rels = []
+    for x, y, z in zip(points, _steps(controller, points), _steps(fine, points)):
+        if y is not None and z is not None:
+            rels.append(float(np.linalg.norm(y - z) / max(np.linalg.norm(z - x), 1e-300)))
+    worst = max(rels, default=float("nan"))
+    ok = bool(rels) and worst <= SUBSTEP_TOL
+    return Check("substeps", ok,
+                 f"{d.substeps} vs {2 * d.substeps} RK4 substeps: max difference {worst:.2g} of the "
+                 f"interval's displacement at {len(rels)} states (tolerance {SUBSTEP_TOL:g})",
+                 {"substeps": d.substeps, "max_rel_diff": worst, "states": len(rels),
+                  "tolerance": SUBSTEP_TOL})
+
+
+def check_monotone(d: Design, controller: Controller) -> Check:
+    """P decreases over every interval of the simulation from x0 (Step 3 of the proof)."""
+    intervals = max(1, round(d.spec.duration / d.epsilon))
+    traj, clearance, completed, status = controller.run(d.spec.x0, intervals)
+    P = np.array(d.symbolic.P_fun.map(len(traj))(traj.T), dtype=float).ravel()
+    increases = np.flatnonzero(np.diff(P) > ROUNDOFF * np.abs(P[:-1]))
+    first = int(increases[0]) if len(increases) else None
+    ok = status == 0 and first is None
+    if status != 0:
+        summary = f"the simulation stopped in interval {completed} (status {status})"
+    elif first is None:
+        summary = (f"P decreases over all {intervals} intervals from x0 (to {P[-1]:.6g}; rises "
+                   f"below {ROUNDOFF:g} relative count as round-off)")
+    else:
+        summary = (f"P increases over {len(increases)} of {intervals} intervals, first in "
+                   f"interval {first} (from {P[first]:.6g} to {P[first + 1]:.6g})")
+    return Check("monotone", ok, summary,
+                 {"intervals": intervals, "completed": completed, "status": status,
+                  "increases": int(len(increases)), "first_increase": first,
+                  "max_increase": float(np.max(np.diff(P), initial=0.0)),
+                  "min_clearance": clearance})
