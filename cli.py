@@ -7,9 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -51,6 +49,17 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("-o", "--output", help="write the trajectory as CSV")
     sim.add_argument("--json", action="store_true", help="print the result as JSON")
 
+    ver = sub.add_parser("verify", help="run the checks of Theorem 1 on the design and its C")
+    ver.add_argument("spec", help="spec file (TOML)")
+    ver.add_argument("--json", action="store_true", help="print the checks as JSON")
+
+    run = sub.add_parser("run", help="the main job: check, verify, generate, build, simulate, "
+                                     "diagnose and write a report")
+    run.add_argument("spec", help="spec file (TOML)")
+    run.add_argument("-o", "--output", help="output directory (default: out/<name>)")
+    run.add_argument("--force", action="store_true",
+                     help="write into an existing directory that nhoa-gen did not write")
+
     gen = sub.add_parser("generate", help="write the standalone C package of a spec")
     gen.add_argument("spec", help="spec file (TOML)")
     gen.add_argument("-o", "--output", help="output directory (default: generated/<name>)")
@@ -67,6 +76,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_check(args)
         if args.command == "generate":
             return cmd_generate(args)
+        if args.command == "verify":
+            return cmd_verify(args)
+        if args.command == "run":
+            return cmd_run(args)
         return cmd_simulate(args)
     except (SpecError, UsageError, OutputError) as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
@@ -103,6 +116,83 @@ def cmd_check(args: argparse.Namespace) -> int:
         for w in d.warnings:
             print(f"  warning: {w}")
     return EXIT_OK if d.rank.ok else EXIT_FAILED
+
+
+# -- verify -------------------------------------------------------------------------------------
+def cmd_verify(args: argparse.Namespace) -> int:
+    from generator.verify import verify
+
+    d = _design(args.spec)
+    result = verify(d)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2, default=str))
+    else:
+        print(f"{d.name}: {sum(c.ok for c in result.checks)} of {len(result.checks)} checks pass")
+        for c in result.checks:
+            print(f"  {'pass' if c.ok else 'FAIL'}  {c.name:<12} {c.summary}")
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+# -- run ----------------------------------------------------------------------------------------
+def cmd_run(args: argparse.Namespace) -> int:
+    from generator import codegen, diagnose, report
+    from generator.simulate import simulate_compiled, trajectory_csv
+    from generator.verify import verify
+
+    spec = generator.load_spec(args.spec)
+    outdir = Path(args.output) if args.output else Path("out") / spec.name
+    codegen.check_writable(outdir, args.force, marker="run.json")
+    d = generator.design(spec)
+    print(f"{d.name}: design ok (rank condition at {d.rank.samples} samples, alpha = "
+          f"{d.rank.alpha:.3g}); verifying ...")
+    checks = verify(d)
+    for c in checks.checks:
+        print(f"  {'pass' if c.ok else 'FAIL'}  {c.name:<12} {c.summary}")
+    package = codegen.render(d)
+    intervals = max(1, round(spec.duration / d.epsilon))
+    traj = simulate_compiled(d, generator.build(d), spec.x0, intervals, progress=_progress)
+    diagnosis = diagnose.diagnose(d, traj.x)
+    files: dict[str, str | bytes] = {f"c/{name}": text for name, text in package.items()}
+    files["trajectory.csv"] = trajectory_csv(d, traj)
+    listing = {"c/": "the generated C package (see c/README.md)",
+               "trajectory.csv": "t, states, distance, P, clearance at every sample",
+               "figure.png": "trajectory, distance to the target, ln(1 + prod beta)",
+               "run.json": "everything above as JSON"}
+    files["report.md"] = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings))
+    files["figure.png"] = report.figure_png(d, traj)
+    summary = {"nhoa_gen": generator.__version__, "name": d.name,
+               "verify": checks.to_json(), "diagnosis": diagnosis.to_json(),
+               "result": _result(d, traj)}
+    files["run.json"] = json.dumps(summary, indent=2, default=str) + "\n"
+    written = codegen.write(files, outdir, force=args.force, marker="run.json")
+    res = summary["result"]
+    print(f"  simulated {traj.intervals} of {intervals} intervals in {traj.wall_s:.2f} s: "
+          f"{traj.status}")
+    print(f"  final distance to the target {res['final_distance']:.4g}, min clearance "
+          f"{res['min_clearance']:.4g}")
+    for line in diagnosis.summary()[:3]:
+        print(f"  {line}")
+    print(f"  report: {written / 'report.md'}")
+    return EXIT_OK if checks.ok and traj.ok else EXIT_FAILED
+
+
+def _result(d: Any, traj: Any) -> dict[str, Any]:
+    final = traj.x[-1]
+    return {"backend": traj.backend, "final_x": [float(v) for v in final],
+            "final_distance": float(math.dist(final, d.spec.target)),
+            "min_clearance": traj.min_clearance, "intervals": traj.intervals,
+            "wall_s": traj.wall_s, "status": traj.status}
+
+
+def _progress(done: int, total: int) -> None:
+    """A progress bar on stderr, when it is a terminal."""
+    if not sys.stderr.isatty():
+        return
+    width = 40
+    filled = width * done // max(total, 1)
+    end = "\n" if done >= total else ""
+    print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} intervals",
+          end=end, file=sys.stderr, flush=True)
 
 
 # -- generate -----------------------------------------------------------------------------------
@@ -145,14 +235,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             stepper = CasadiStepper(d)
         traj = simulate(d, stepper, x0, intervals)
     if args.output:
-        _write_csv(Path(args.output), d, traj)
-    final = traj.x[-1]
-    distance = float(math.dist(final, spec.target))
-    result = {
-        "backend": args.backend, "final_x": [float(v) for v in final],
-        "final_distance": distance, "min_clearance": traj.min_clearance,
-        "intervals": traj.intervals, "wall_s": traj.wall_s, "status": traj.status,
-    }
+        from generator.codegen import write_file
+        from generator.simulate import trajectory_csv
+        write_file(Path(args.output).resolve(), trajectory_csv(d, traj))
+    result = _result(d, traj) | {"backend": args.backend}
+    final, distance = traj.x[-1], result["final_distance"]
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -180,24 +267,6 @@ def _x0(text: str, spec: Spec) -> tuple[float, ...]:
     if problem:
         raise UsageError(f"--x0: {problem}")
     return x0
-
-
-def _write_csv(path: Path, d: Any, traj: Any) -> None:
-    """Columns ``t, <states>, distance, P, clearance``, one row per sample; written atomically."""
-    header = ["t", *d.spec.states, "distance", "P", "clearance"]
-    rows = [",".join(header)]
-    for t, x in zip(traj.t, traj.x):
-        values = [t, *x, math.dist(x, d.spec.target), d.potential(x), d.clearance(x)]
-        rows.append(",".join(repr(float(v)) for v in values))
-    path = path.resolve()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as out:
-            out.write("\n".join(rows) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 if __name__ == "__main__":

@@ -6,9 +6,10 @@ design's CasADi Functions; the reference and the compiled C controller provide t
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Callable, Protocol
 
 import casadi as ca
 import numpy as np
@@ -106,19 +107,47 @@ def simulate(design: Design, stepper: Stepper, x0: np.ndarray, intervals: int) -
 
 
 def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
-                      intervals: int) -> Trajectory:
-    """The whole run inside the generated C (``<name>_simulate``), as a :class:`Trajectory`."""
+                      intervals: int, progress: Callable[[int, int], None] | None = None,
+                      chunks: int = 50) -> Trajectory:
+    """The run inside the generated C (``<name>_simulate``), in ``chunks`` calls so that
+    ``progress(done, total)`` can report, as a :class:`Trajectory`."""
     from .bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
 
     start = time.perf_counter()
-    x, min_clearance, completed, status = controller.run(x0, intervals)
+    pieces = [np.asarray(x0, dtype=float)[None, :]]
+    min_clearance, done, status = math.inf, 0, OK
+    size = max(1, -(-intervals // chunks))
+    while done < intervals and status == OK:
+        x, clearance, completed, status = controller.run(pieces[-1][-1], min(size, intervals - done))
+        pieces.append(x[1:])
+        min_clearance = min(min_clearance, clearance)
+        done += completed
+        if progress:
+            progress(done, intervals)
+    if intervals == 0:
+        min_clearance = design.clearance(x0)
     wall = time.perf_counter() - start
     if status == OK:
         text = "ok"
     elif status == STEP_LEFT_FREE_SPACE:
-        text = f"left the free space in interval {completed} (clearance {min_clearance:.3g})"
+        text = f"left the free space in interval {done} (clearance {min_clearance:.3g})"
     else:
-        text = f"{STATUS.get(status, 'status ' + str(status))} in interval {completed}"
+        text = f"{STATUS.get(status, 'status ' + str(status))} in interval {done}"
+    x = np.vstack(pieces)
     return Trajectory(backend="c", t=design.epsilon * np.arange(len(x)), x=x,
-                      min_clearance=min_clearance, intervals=completed, requested=intervals,
+                      min_clearance=float(min_clearance), intervals=done, requested=intervals,
                       status=text, wall_s=wall)
+
+
+def trajectory_csv(design: Design, traj: Trajectory) -> str:
+    """Columns ``t, <states>, distance, P, clearance``, one row per sample x(t_j)."""
+    sym = design.symbolic
+    count = len(traj.x)
+    P = np.array(sym.P_fun.map(count)(traj.x.T), dtype=float).ravel()
+    clearance = np.array(sym.betas_fun.map(count)(traj.x.T), dtype=float).min(axis=0)
+    distance = np.linalg.norm(traj.x - np.array(design.spec.target), axis=1)
+    rows = [",".join(["t", *design.spec.states, "distance", "P", "clearance"])]
+    for j in range(count):
+        values = [traj.t[j], *traj.x[j], distance[j], P[j], clearance[j]]
+        rows.append(",".join(repr(float(v)) for v in values))
+    return "\n".join(rows) + "\n"
