@@ -95,14 +95,18 @@ def _design(path: str) -> Any:
 
 # -- check --------------------------------------------------------------------------------------
 def cmd_check(args: argparse.Namespace) -> int:
+    from generator import resonance
+
     d = _design(args.spec)
+    exact = resonance.check(d.m, d.S1, d.S2, d.S3, d.K2, d.K3)
     report = {
         "name": d.name, "n": d.n, "m": d.m,
         "S1": list(d.S1), "S2": [list(p) for p in d.S2], "S3": [list(t) for t in d.S3],
         "frequencies": {"S2": list(d.K2), "S3": [list(k) for k in d.K3]},
         "rank_ok": d.rank.ok, "min_singular_value": d.rank.min_singular_value,
         "alpha": d.rank.alpha, "samples": d.rank.samples,
-        "box": [list(b) for b in d.rank.box], "warnings": list(d.warnings),
+        "box": [list(b) for b in d.rank.box], "resonance": exact.to_json(),
+        "chosen": sorted({"S1", "S2", "S3"} - d.spec.given), "warnings": list(d.warnings),
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -111,8 +115,13 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"  S1 = {report['S1']}  S2 = {report['S2']}  S3 = {report['S3']}")
         print(f"  frequencies: S2 K = {report['frequencies']['S2']}, "
               f"S3 (K1, K2) = {report['frequencies']['S3']}")
+        if report["chosen"]:
+            print(f"  chosen automatically: {', '.join(report['chosen'])}")
         print(f"  rank condition holds at {d.rank.samples} free-space samples: smallest singular "
               f"value of F {d.rank.min_singular_value:.4g}, alpha = max ||F^-1|| = {d.rank.alpha:.4g}")
+        worst = exact.worst_order
+        print(f"  exact frequency check: {'ok' if exact.ok else 'HARMFUL RESONANCE'}"
+              + (f" (smallest unintended order eps^({worst}))" if worst is not None else ""))
         for w in d.warnings:
             print(f"  warning: {w}")
     return EXIT_OK if d.rank.ok else EXIT_FAILED

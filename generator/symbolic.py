@@ -1,18 +1,19 @@
 """The design: everything the controller needs, derived symbolically from a spec with CasADi.
 
-``design(spec)`` builds the vector fields, F(x) (eq. ``fmatrix``), the potential and its
-gradient, the controls (eqs. ``cont``/``phi``), completes the frequencies, evaluates
-Assumption 1 and checks the rank condition over sampled free space.
+``design(spec)`` builds the vector fields, chooses the index sets and frequencies the spec
+leaves out, builds F(x) (eq. ``fmatrix``), the potential and its gradient and the controls
+(eqs. ``cont``/``phi``), and checks the rank condition over sampled free space.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Protocol
 
 import casadi as ca
 import numpy as np
 
-from . import expressions, freespace, frequencies
+from . import brackets, expressions, freespace, frequencies, resonance
 from .controls import controls
 from .lie import fmatrix
 from .potential import gradient, navigation
@@ -117,36 +118,92 @@ class Design:
 
 
 def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
-    """Derive the design of a spec; raises :class:`SpecError` if the rank condition fails."""
-    if not spec.has_brackets:
-        raise SpecError(spec.path, "brackets", "missing: list S1, S2 and S3 (the automatic "
-                                               "bracket choice is not available yet)")
-    K2, K3 = frequencies.complete(spec.S2, spec.K2, spec.S3, spec.K3)
-    sym = build_symbolic(spec, K2, K3)
-    warnings = tuple(f"Assumption 1 does not hold: {p}"
-                     for p in frequencies.assumption1(spec.S2, K2, spec.S3, K3))
-    box = sampling_box(spec, sym)
-    rank = rank_check(sym, free_samples(spec, sym, box, samples, seed), box)
+    """Derive the design of a spec; raises :class:`SpecError` if no index sets span R^n.
+
+    Index sets the spec leaves out are chosen by :func:`generator.brackets.choose`, frequencies
+    it leaves out by :func:`generator.resonance.choose` (Assumption 1 and the exact resonance
+    check); given ones are kept and checked, with warnings.
+    """
+    geometry = build_geometry(spec)
+    box = sampling_box(spec, geometry)
+    points = free_samples(spec, geometry, box, samples, seed)
+    S1, S2, S3 = _index_sets(spec, geometry, points)
+    F = ca.Function("F", [geometry.x], [fmatrix(geometry.fields, geometry.x, S1, S2, S3)])
+    rank = rank_check(F, points, box)
     if not rank.ok:
         raise SpecError(
             spec.path, "brackets",
             f"F(x) is singular at x = {_fmt(rank.worst_point)} (smallest singular value "
             f"{rank.min_singular_value:.3g}): the chosen fields and brackets do not span R^{spec.n}")
-    return Design(spec=spec, S1=spec.S1, S2=spec.S2, S3=spec.S3, K2=K2, K3=K3,
+    K2_given = spec.K2 if "S2" in spec.given else (None,) * len(S2)
+    K3_given = spec.K3 if "S3" in spec.given else (None,) * len(S3)
+    if None in K2_given or None in K3_given:
+        try:
+            K2, K3 = resonance.choose(spec.m, S1, S2, S3, K2_given, K3_given)
+        except ValueError as exc:
+            raise SpecError(spec.path, "brackets", str(exc)) from None
+    else:                           # all given: kept as they are, checked in _warnings
+        K2, K3 = K2_given, K3_given
+    sets = dataclasses.replace(spec, S1=S1, S2=S2, S3=S3)
+    sym = build_symbolic(sets, K2, K3)
+    return Design(spec=spec, S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
                   epsilon=spec.epsilon, gamma=spec.gamma, substeps=spec.substeps,
-                  rank=rank, warnings=warnings, symbolic=sym)
+                  rank=rank, warnings=_warnings(spec.m, S1, S2, S3, K2, K3), symbolic=sym)
+
+
+def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray) -> tuple[Any, Any, Any]:
+    """The spec's S1, S2, S3, with the missing ones chosen automatically."""
+    if spec.has_brackets:
+        return spec.S1, spec.S2, spec.S3
+    given = tuple(getattr(spec, k) if k in spec.given else None for k in ("S1", "S2", "S3"))
+    try:
+        choice = brackets.choose(geometry.fields, geometry.x, points, spec.n, given)
+    except brackets.BracketError as exc:
+        raise SpecError(spec.path, "brackets", str(exc)) from None
+    return choice.S1, choice.S2, choice.S3
+
+
+def _warnings(m: int, S1: Any, S2: Any, S3: Any, K2: Any, K3: Any) -> tuple[str, ...]:
+    """Assumption 1 broken literally (often harmless) and harmful resonances (never harmless)."""
+    out = [f"Assumption 1 does not hold literally: {p} (the exact check decides whether it "
+           f"matters)" for p in frequencies.assumption1(S2, K2, S3, K3)]
+    report = resonance.check(m, S1, S2, S3, K2, K3)
+    out += [f"harmful resonance: {t.describe()}" for t in report.harmful]
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """What a spec fixes before any bracket is chosen: the fields and the free space."""
+
+    x: ca.SX
+    fields: tuple[ca.SX, ...]
+    betas_fun: ca.Function
+
+
+def build_geometry(spec: Spec) -> Geometry:
+    x = ca.SX.sym("x", spec.n)
+    sx = _reader(spec, x)
+    fields = tuple(ca.vertcat(*[sx(e) for e in f]) for f in spec.fields)
+    betas = ca.vertcat(*[sx(b) for b in spec.betas])
+    return Geometry(x=x, fields=fields, betas_fun=ca.Function("betas", [x], [betas]))
+
+
+def _reader(spec: Spec, x: ca.SX) -> Callable[[str], ca.SX]:
+    """Spec text to SX, with the states bound to ``x`` and the parameters to their values."""
+    env: dict[str, Any] = dict(spec.parameters)
+    env.update({name: x[i] for i, name in enumerate(spec.states)})
+
+    def sx(text: str) -> ca.SX:
+        return ca.SX(expressions.evaluate(expressions.parse(text), env, CASADI))
+    return sx
 
 
 def build_symbolic(spec: Spec, K2: tuple[int, ...], K3: tuple[tuple[int, int], ...]) -> Symbolic:
     """Build the SX expressions and Functions of a spec."""
     n, m = spec.n, spec.m
     x = ca.SX.sym("x", n)
-    env: dict[str, Any] = dict(spec.parameters)
-    env.update({name: x[i] for i, name in enumerate(spec.states)})
-
-    def sx(text: str) -> ca.SX:
-        return ca.SX(expressions.evaluate(expressions.parse(text), env, CASADI))
-
+    sx = _reader(spec, x)
     fields = tuple(ca.vertcat(*[sx(e) for e in f]) for f in spec.fields)
     betas = [sx(b) for b in spec.betas]
     P = sx(spec.potential) if spec.potential else navigation(x, spec.target, betas, spec.kappa)
@@ -169,7 +226,11 @@ def build_symbolic(spec: Spec, K2: tuple[int, ...], K3: tuple[tuple[int, int], .
     )
 
 
-def sampling_box(spec: Spec, sym: Symbolic) -> np.ndarray:
+class HasBetas(Protocol):
+    betas_fun: ca.Function
+
+
+def sampling_box(spec: Spec, sym: HasBetas) -> np.ndarray:
     """``navigation.bounds`` if given, else a box derived from x0, the target and beta_0."""
     if spec.bounds is not None:
         return np.array(spec.bounds, dtype=float)
@@ -188,7 +249,7 @@ def batch(fun: ca.Function, row: int | None = None):
     return evaluate
 
 
-def free_samples(spec: Spec, sym: Symbolic, box: np.ndarray, count: int, seed: int = 0
+def free_samples(spec: Spec, sym: HasBetas, box: np.ndarray, count: int, seed: int = 0
                  ) -> np.ndarray:
     """``count`` uniform samples of the free space in ``box``, plus x0 and the target."""
     try:
@@ -198,10 +259,10 @@ def free_samples(spec: Spec, sym: Symbolic, box: np.ndarray, count: int, seed: i
     return np.vstack([np.array([spec.x0, spec.target]), points])
 
 
-def rank_check(sym: Symbolic, points: np.ndarray, box: np.ndarray) -> RankReport:
+def rank_check(F_fun: ca.Function, points: np.ndarray, box: np.ndarray) -> RankReport:
     """Smallest singular value of F and largest ||F^-1||_2 over the sample points."""
     N, n = points.shape
-    values = np.array(sym.F_fun.map(N)(points.T), dtype=float)      # n x (n N), blocks of F
+    values = np.array(F_fun.map(N)(points.T), dtype=float)          # n x (n N), blocks of F
     Fs = values.reshape(n, N, n).transpose(1, 0, 2)
     finite = np.isfinite(Fs).all(axis=(1, 2))
     sigma = np.zeros((N, n))

@@ -31,7 +31,16 @@ def test_check_reports_the_assumption_1_violation_of_the_rigid_body(capsys):
     assert cli.main(["check", RIGID]) == 0
     out = capsys.readouterr().out
     assert "S3 = [[1, 2, 1]]" in out
-    assert "warning: Assumption 1 does not hold: K1121 + K1121 = K4121" in out
+    assert "warning: Assumption 1 does not hold literally: K1121 + K1121 = K4121" in out
+    assert "exact frequency check: ok" in out          # ERRATA: harmless, all on input 1
+
+
+def test_check_flags_the_resonance_of_the_paper_disc(capsys):
+    assert cli.main(["check", DISC, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["resonance"]["ok"] is False
+    (term,) = report["resonance"]["harmful"]
+    assert term["kinds"] == "S2-S3-S3" and term["order"] == "7/6"
 
 
 def test_simulate_json_and_csv(tmp_path, capsys):
