@@ -53,6 +53,11 @@ def parser() -> argparse.ArgumentParser:
     ver.add_argument("spec", help="spec file (TOML)")
     ver.add_argument("--json", action="store_true", help="print the checks as JSON")
 
+    diag = sub.add_parser("diagnose", help="critical points of P, the ideal flow from x0, "
+                                           "kappa, control effort and eps")
+    diag.add_argument("spec", help="spec file (TOML)")
+    diag.add_argument("--json", action="store_true", help="print the diagnosis as JSON")
+
     run = sub.add_parser("run", help="the main job: check, verify, generate, build, simulate, "
                                      "diagnose and write a report")
     run.add_argument("spec", help="spec file (TOML)")
@@ -80,6 +85,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_verify(args)
         if args.command == "run":
             return cmd_run(args)
+        if args.command == "diagnose":
+            return cmd_diagnose(args)
         return cmd_simulate(args)
     except (SpecError, UsageError, OutputError) as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
@@ -142,6 +149,21 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
+# -- diagnose -----------------------------------------------------------------------------------
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    from generator.diagnose import diagnose
+
+    d = _design(args.spec)
+    result = diagnose(d)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2, default=str))
+    else:
+        print(f"{d.name}:")
+        for line in result.summary():
+            print(f"  {line}")
+    return EXIT_OK
+
+
 # -- run ----------------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
     from generator import codegen, diagnose, report
@@ -179,7 +201,7 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"{traj.status}")
     print(f"  final distance to the target {res['final_distance']:.4g}, min clearance "
           f"{res['min_clearance']:.4g}")
-    for line in diagnosis.summary()[:3]:
+    for line in diagnosis.headlines():
         print(f"  {line}")
     print(f"  report: {written / 'report.md'}")
     return EXIT_OK if checks.ok and traj.ok else EXIT_FAILED

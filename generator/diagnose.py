@@ -50,7 +50,7 @@ FLOW_TOL = 1e-8
 #: relative size of the perturbations of x0 (times the box diagonal) when the flow ends at a saddle
 PERTURBATION = 1e-6
 #: an increase of P over one interval counts only above this times |P| (round-off)
-ROUNDOFF = 1e-13
+ROUNDOFF = 1e-12
 #: intervals simulated per eps at most in :func:`largest_decreasing_eps`
 MAX_INTERVALS = 20_000
 
@@ -591,10 +591,11 @@ def _eps_run(design: Design, e: float, intervals: int) -> tuple[np.ndarray, int,
 
 
 def decrease_flags(P: np.ndarray) -> dict:
-    """Where P(x_{j+1}) exceeds P(x_j) by more than round-off (ROUNDOFF * |P|)."""
+    """Where P(x_{j+1}) exceeds P(x_j) by more than round-off: ROUNDOFF times the larger of
+    |P_j| and |P(x0)| (near the target P is tiny and its round-off is set by the states)."""
     P = np.asarray(P, float)
     dP = np.diff(P)
-    tol = ROUNDOFF * np.maximum(np.abs(P[:-1]), np.abs(P[1:]))
+    tol = ROUNDOFF * np.maximum(np.abs(P[:-1]), abs(P[0]))
     up = np.flatnonzero(dP > tol)
     return {"increases": int(up.size), "raw_increases": int(np.count_nonzero(dP > 0)),
             "first_increase": int(up[0]) if up.size else None,
@@ -634,7 +635,7 @@ def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
             "max_intervals": max_intervals,
             "note": f"each eps simulated min(duration/eps, {max_intervals}) intervals from x0 "
                     f"with the generated C (double); 'decreasing' means P(x_(j+1)) <= P(x_j) "
-                    f"up to {ROUNDOFF:g}|P| for every interval and the run stayed in the "
+                    f"up to {ROUNDOFF:g} max(|P|, P(x0)) for every interval and the run stayed in the "
                     f"free space"}
 
 
@@ -663,6 +664,14 @@ class Diagnosis:
 
     def summary(self) -> list[str]:
         """The findings in plain words, one sentence per line."""
+        return (self._point_lines() + self._flow_lines() + self._kappa_lines()
+                + self._effort_lines() + self._eps_lines())
+
+    def headlines(self) -> list[str]:
+        """The few lines a terminal summary shows: what P has, where the flow goes, which eps."""
+        return self._point_lines()[:1] + self._flow_lines() + self._eps_lines()
+
+    def _point_lines(self) -> list[str]:
         lines = []
         cps = self.critical_points
         others = [c for c in cps if not c.is_target]
@@ -677,6 +686,10 @@ class Diagnosis:
                     "maximum": "a local maximum", "degenerate": "a degenerate critical point"}
             lines.append(f"{what[c.kind]} at {_fmt(c.x)} (P = {c.P:.4g}, Hessian eigenvalues "
                          f"{_fmt(c.eigenvalues, 3)})")
+        return lines
+
+    def _flow_lines(self) -> list[str]:
+        lines = []
         f = self.flow
         if f.reaches_target:
             lines.append(f"the ideal gradient flow from x0 reaches the target (|grad P| tiny "
@@ -702,6 +715,10 @@ class Diagnosis:
         else:
             lines.append(f"the ideal gradient flow from x0 did not settle ({f.status}); it "
                          f"was at {_fmt(f.end)} (P = {f.P:.4g}) at t = {f.time:.4g}.")
+        return lines
+
+    def _kappa_lines(self) -> list[str]:
+        lines = []
         if self.kappa:
             parts = []
             for r in self.kappa:
@@ -717,22 +734,28 @@ class Diagnosis:
                                 f"the free space: unreliable]" if r["flat_fraction"] > 0.05
                                 else ""))
             lines.append("kappa scan: " + "; ".join(parts) + ".")
+        return lines
+
+    def _effort_lines(self) -> list[str]:
         e = self.effort
-        lines.append(
+        return [
             f"controls: largest |u_k| = {e['max_abs_u']:.4g} and largest sum |u_k| = "
             f"{e['max_sum_abs_u']:.4g} over {e['samples']} sample(s) (est_u bound there "
             f"{e['bound_at_argmax']:.4g}; at x0 {e['bound_x0']:.4g}); highest frequency "
             f"{e['max_frequency_rad_s']:.4g} rad/s ({e['max_frequency_term']}), "
-            f"{e['product_frequency_rad_s']:.4g} rad/s in the S3 product term.")
+            f"{e['product_frequency_rad_s']:.4g} rad/s in the S3 product term."]
+
+    def _eps_lines(self) -> list[str]:
+        lines = []
         r = self.eps
         tested = ", ".join(f"{row['epsilon']:g}" + ("" if row["decreasing"] else
                                                      f" ({_why(row)})") for row in r["grid"])
         largest = r["largest"]
         lines.append(
-            (f"P decreased over every simulated interval, inside the free space, for eps = "
-             f"{largest:g} at most" if largest is not None else
-             "P did not decrease over every interval inside the free space for any eps")
-            + f" of the grid: {tested}.")
+            (f"the largest eps of the grid for which P decreased over every simulated interval "
+             f"inside the free space is {largest:g}" if largest is not None else
+             "P did not decrease over every interval inside the free space for any eps of the "
+             "grid") + f" (grid: {tested}).")
         capped = [row for row in r["grid"] if row["capped"]]
         if capped:
             lines.append(

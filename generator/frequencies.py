@@ -1,8 +1,8 @@
-"""Integer frequencies of the oscillating controls: Assumption 1 of the paper and defaults.
+"""Assumption 1 of the paper, evaluated literally on the integer frequencies.
 
 Assumption 1 is sufficient, not necessary (ERRATA.md): the rigid body's K = (1, 3) breaks it
-harmlessly and the disc's K12 = 1 resonates with (3, 7) although it holds. Here it is only
-evaluated and reported; the exact resonance analysis is a later stage.
+harmlessly and the disc's K12 = 1 resonates with (3, 7) although it holds. It is reported as a
+warning; :mod:`generator.resonance` decides exactly and chooses the frequencies.
 """
 from __future__ import annotations
 
@@ -58,36 +58,3 @@ def _term(c: int, s: int, triple: Triple, first: bool = False) -> str:
     sign = ("" if c > 0 else "-") if first else ("+" if c > 0 else "-")
     return f"{sign}K{s}{''.join(str(i) for i in triple)}" if first else \
         f"{sign} K{s}{''.join(str(i) for i in triple)}"
-
-
-def complete(S2: Sequence[tuple[int, int]], K2: Sequence[int | None], S3: Sequence[Triple],
-             K3: Sequence[tuple[int, int] | None]) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
-    """Fill in missing frequencies with the smallest integers that keep Assumption 1.
-
-    Given frequencies are kept as they are (and reported by :func:`assumption1` if they break
-    it). S2 gets the smallest unused positive integers; S3 entries the first pair (K1 < K2,
-    ordered by K2 then K1) that adds no violation.
-    """
-    out2: list[int] = []
-    for K in K2:
-        if K is None:
-            used = {abs(k) for k in K2 if k is not None} | set(out2)
-            K = next(k for k in range(1, len(K2) + len(used) + 2) if k not in used)
-        out2.append(K)
-    out3: list[tuple[int, int]] = [k for k in K3 if k is not None]
-    fixed = [q for q, k in enumerate(K3) if k is not None]
-    order = fixed[:]
-    for q, K in enumerate(K3):
-        if K is not None:
-            continue
-        baseline = len(assumption1((), (), [S3[i] for i in order], out3))
-        for pair in ((K1, K2_) for K2_ in range(2, 400) for K1 in range(1, K2_)):
-            trial = [S3[i] for i in order] + [S3[q]]
-            if len(assumption1((), (), trial, out3 + [pair])) == baseline:
-                out3.append(pair)
-                order.append(q)
-                break
-        else:  # pragma: no cover - a pair is always found well below the bound
-            raise RuntimeError("no frequency pair satisfies Assumption 1")
-    by_entry = dict(zip(order, out3))
-    return tuple(out2), tuple(by_entry[q] for q in range(len(K3)))

@@ -625,8 +625,7 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
 
     Given frequencies are kept (if they break Assumption 1 literally, the free ones add no
     further violation); free ones (``None``) are searched by increasing largest free
-    value, then lexicographically (S2 values, then S3 pairs ``(K1, K2)`` with ``K1 < K2`` as in
-    :func:`generator.frequencies.complete`). A depth-first search prunes a prefix as soon as
+    value, then lexicographically (S2 values, then S3 pairs ``(K1, K2)`` with ``K1 < K2``). A depth-first search prunes a prefix as soon as
     its entries alone resonate (a resonance of a subsystem stays one of the whole system)."""
     S2 = [tuple(p) for p in S2]
     S3 = [tuple(t) for t in S3]

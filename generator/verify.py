@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from .bindings import Controller, ControllerError, build
+from .bindings import STATUS, Controller, ControllerError, build
+from .diagnose import ROUNDOFF, decrease_flags
 from .reference import Reference
 from .symbolic import Design, design, free_samples, sampling_box
 
@@ -21,7 +22,6 @@ ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
 ORDER_SLOPE = 0.25       # median log-log slope required (the theorem's remainder gives 1/3)
 EQUIVALENCE_TOL = 1e-10  # relative, per interval, double precision
 SUBSTEP_TOL = 1e-3       # SUBSTEPS vs 2 SUBSTEPS, relative to the interval's displacement
-ROUNDOFF = 1e-12         # a rise of P smaller than this (relative) is round-off at a critical point
 
 
 @dataclass(frozen=True)
@@ -183,19 +183,19 @@ def check_monotone(d: Design, controller: Controller) -> Check:
     intervals = max(1, round(d.spec.duration / d.epsilon))
     traj, clearance, completed, status = controller.run(d.spec.x0, intervals)
     P = np.array(d.symbolic.P_fun.map(len(traj))(traj.T), dtype=float).ravel()
-    increases = np.flatnonzero(np.diff(P) > ROUNDOFF * np.abs(P[:-1]))
-    first = int(increases[0]) if len(increases) else None
+    flags = decrease_flags(P)
+    first = flags["first_increase"]
     ok = status == 0 and first is None
     if status != 0:
-        summary = f"the simulation stopped in interval {completed} (status {status})"
+        summary = (f"the simulation from x0 stopped in interval {completed}: "
+                   f"{STATUS.get(status, status)} (P decreased until then: "
+                   f"{'yes' if first is None else 'no'})")
     elif first is None:
         summary = (f"P decreases over all {intervals} intervals from x0 (to {P[-1]:.6g}; rises "
-                   f"below {ROUNDOFF:g} relative count as round-off)")
+                   f"below {ROUNDOFF:g} max(|P|, P(x0)) count as round-off)")
     else:
-        summary = (f"P increases over {len(increases)} of {intervals} intervals, first in "
+        summary = (f"P increases over {flags['increases']} of {intervals} intervals, first in "
                    f"interval {first} (from {P[first]:.6g} to {P[first + 1]:.6g})")
     return Check("monotone", ok, summary,
                  {"intervals": intervals, "completed": completed, "status": status,
-                  "increases": int(len(increases)), "first_increase": first,
-                  "max_increase": float(np.max(np.diff(P), initial=0.0)),
-                  "min_clearance": clearance})
+                  **flags, "min_clearance": clearance})

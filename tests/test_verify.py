@@ -1,0 +1,61 @@
+"""verify on the paper's examples and on the three extra systems whose index sets and
+frequencies nhoa-gen chooses itself."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+import cli
+import generator
+from conftest import EXAMPLES, ROOT
+from generator import verify as V
+
+
+@pytest.mark.parametrize("name", ["kinematic_car", "chained_form", "nilpotent_235"])
+def test_automatic_designs_pass_every_check(name):
+    spec = generator.load_spec(EXAMPLES / f"{name}.toml")
+    assert spec.given == frozenset()                    # nothing given: all chosen
+    d = generator.design(spec)
+    result = V.verify(d)
+    assert result.ok, [(c.name, c.summary) for c in result.checks if not c.ok]
+    order = next(c for c in result.checks if c.name == "order")
+    assert order.details["slope"] >= V.ORDER_SLOPE
+
+
+def test_verify_json_has_every_check(capsys):
+    code = cli.main(["verify", str(EXAMPLES / "chained_form.toml"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["ok"] is True
+    assert set(out["checks"]) == {"rank", "frequencies", "order", "equivalence", "substeps",
+                                  "monotone"}
+    assert all("ok" in c for c in out["checks"].values())
+    assert "slope" in out["checks"]["order"]
+    assert out["checks"]["equivalence"]["max_rel_err"] <= V.EQUIVALENCE_TOL
+
+
+def test_the_paper_disc_resonates_and_K12_2_does_not(rolling_disc):
+    freq = V.check_frequencies(rolling_disc)
+    assert not freq.ok and "S2-S3-S3" in freq.summary and "7/6" in freq.summary
+    fixed = generator.design(dataclasses.replace(rolling_disc.spec, K2=(2,)))
+    assert V.check_frequencies(fixed).ok
+    points = V._states(fixed, 48, 1)
+    slope_fixed = V.check_order(fixed, points, 12).details["slope"]
+    slope_paper = V.check_order(rolling_disc, points, 12).details["slope"]
+    assert slope_fixed >= V.ORDER_SLOPE > slope_paper       # ERRATA: about 0.32 against 0.19
+
+
+def test_the_rigid_body_leaves_the_free_space_at_the_papers_eps(rigid_body):
+    check = V.check_monotone(rigid_body, generator.build(rigid_body))
+    assert not check.ok
+    assert check.details["status"] == 5                     # STEP_LEFT_FREE_SPACE
+    assert check.details["first_increase"] is None          # P fell until it left (Step 1 fails)
+    assert check.details["min_clearance"] <= 0
+
+
+def test_a_system_needing_a_fourth_order_bracket_is_refused(capsys):
+    assert cli.main(["check", str(ROOT / "tests" / "data" / "chained_r5.toml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "brackets:" in err and "rank 4" in err
