@@ -43,6 +43,7 @@ class RankReport:
     alpha: float
     worst_point: tuple[float, ...]
     box: tuple[tuple[float, float], ...]
+    det_changes_sign: bool = False   # F must then be singular between samples (if D is connected)
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,7 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
     sym = build_symbolic(sets, K2, K3)
     return Design(spec=spec, S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
                   epsilon=spec.epsilon, gamma=spec.gamma, substeps=spec.substeps,
-                  rank=rank, warnings=_warnings(spec.m, S1, S2, S3, K2, K3), symbolic=sym)
+                  rank=rank, warnings=_warnings(spec.m, S1, S2, S3, K2, K3, rank), symbolic=sym)
 
 
 def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray) -> tuple[Any, Any, Any]:
@@ -163,9 +164,14 @@ def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray) -> tuple[Any
     return choice.S1, choice.S2, choice.S3
 
 
-def _warnings(m: int, S1: Any, S2: Any, S3: Any, K2: Any, K3: Any) -> tuple[str, ...]:
-    """Assumption 1 broken literally (often harmless) and harmful resonances (never harmless)."""
-    out = [f"Assumption 1 does not hold literally: {p} (the exact check decides whether it "
+def _warnings(m: int, S1: Any, S2: Any, S3: Any, K2: Any, K3: Any, rank: RankReport
+              ) -> tuple[str, ...]:
+    """det F changing sign, Assumption 1 broken literally (often harmless), harmful resonances."""
+    out = []
+    if rank.det_changes_sign:
+        out.append("det F(x) changes sign over the free-space samples: F is singular somewhere "
+                   "between them unless the free space is disconnected")
+    out += [f"Assumption 1 does not hold literally: {p} (the exact check decides whether it "
            f"matters)" for p in frequencies.assumption1(S2, K2, S3, K3)]
     report = resonance.check(m, S1, S2, S3, K2, K3)
     out += [f"harmful resonance: {t.describe()}" for t in report.harmful]
@@ -271,11 +277,13 @@ def rank_check(F_fun: ca.Function, points: np.ndarray, box: np.ndarray) -> RankR
     relative = np.where(finite, smallest / np.maximum(sigma[:, 0], 1e-300), 0.0)
     worst = int(np.argmin(relative))
     ok = bool(relative[worst] > SINGULAR)
+    signs = np.sign(np.linalg.det(Fs[finite])) if finite.any() else np.zeros(0)
     return RankReport(
         ok=ok, samples=N, min_singular_value=float(smallest.min()),
         alpha=float(1.0 / smallest.min()) if ok else float("inf"),
         worst_point=tuple(float(v) for v in points[worst]),
-        box=tuple((float(lo), float(hi)) for lo, hi in box))
+        box=tuple((float(lo), float(hi)) for lo, hi in box),
+        det_changes_sign=bool((signs > 0).any() and (signs < 0).any()))
 
 
 def _fmt(point: tuple[float, ...]) -> str:

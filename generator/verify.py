@@ -88,11 +88,13 @@ def _variant(d: Design, **changes: Any) -> Design:
 
 def check_rank(d: Design) -> Check:
     r = d.rank
-    return Check("rank", r.ok,
-                 f"F(x) nonsingular at {r.samples} free-space samples: smallest singular value "
-                 f"{r.min_singular_value:.3g}, alpha = max ||F^-1|| = {r.alpha:.3g}",
+    summary = (f"F(x) nonsingular at {r.samples} free-space samples: smallest singular value "
+               f"{r.min_singular_value:.3g}, alpha = max ||F^-1|| = {r.alpha:.3g}")
+    if r.det_changes_sign:
+        summary += "; but det F changes sign between samples, so F is singular somewhere in D"
+    return Check("rank", r.ok and not r.det_changes_sign, summary,
                  {"samples": r.samples, "min_singular_value": r.min_singular_value,
-                  "alpha": r.alpha})
+                  "alpha": r.alpha, "det_changes_sign": r.det_changes_sign})
 
 
 def check_frequencies(d: Design) -> Check:

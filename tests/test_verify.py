@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 import cli
@@ -59,3 +60,17 @@ def test_a_system_needing_a_fourth_order_bracket_is_refused(capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "brackets:" in err and "rank 4" in err
+
+
+def test_a_sign_change_of_det_F_fails_the_rank_check(capsys):
+    path = ROOT / "tests" / "data" / "detsign.toml"
+    d = generator.design(generator.load_spec(path))
+    assert d.rank.ok and d.rank.det_changes_sign        # no sample is singular ...
+    assert any("det F(x) changes sign" in w for w in d.warnings)
+    check = V.check_rank(d)                             # ... but F is singular on x1 + x2 = 0
+    assert not check.ok and check.details["det_changes_sign"]
+    assert abs(np.linalg.det(d.fmatrix([0.3, -0.3, 0.0]))) < 1e-12
+
+
+def test_the_paper_examples_keep_the_sign_of_det_F(rigid_body, rolling_disc):
+    assert not rigid_body.rank.det_changes_sign and not rolling_disc.rank.det_changes_sign
