@@ -14,7 +14,7 @@ from typing import Any, Sequence
 import generator
 from generator import expressions
 from generator.codegen import OutputError
-from generator.spec import Spec, SpecError, outside_free_space
+from generator.spec import MAX_DURATION, MAX_INTERVALS, Spec, SpecError, outside_free_space
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -71,6 +71,14 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("--precision", choices=["double", "float"], default="double")
     gen.add_argument("--force", action="store_true",
                      help="write into an existing directory that nhoa-gen did not write (deletes nothing)")
+
+    tt = sub.add_parser("target-test", help="cross-compile for a Cortex-M, run under QEMU, "
+                                            "compare with the host and report code size")
+    tt.add_argument("spec", help="spec file (TOML)")
+    tt.add_argument("--target", choices=["cortex-m4f", "cortex-m3"], required=True)
+    tt.add_argument("--precision", choices=["double", "float"],
+                    help="default: float on cortex-m4f, double on cortex-m3")
+    tt.add_argument("--json", action="store_true", help="print the result as JSON")
     return p
 
 
@@ -87,9 +95,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_run(args)
         if args.command == "diagnose":
             return cmd_diagnose(args)
+        if args.command == "target-test":
+            return cmd_target_test(args)
         return cmd_simulate(args)
     except (SpecError, UsageError, OutputError) as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:              # an output path that cannot be written
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"nhoa-gen: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("nhoa-gen: interrupted", file=sys.stderr)
@@ -131,7 +145,7 @@ def cmd_check(args: argparse.Namespace) -> int:
               + (f" (smallest unintended order eps^({worst}))" if worst is not None else ""))
         for w in d.warnings:
             print(f"  warning: {w}")
-    return EXIT_OK if d.rank.ok else EXIT_FAILED
+    return EXIT_OK            # a failing rank condition is bad input: design() raised already
 
 
 # -- verify -------------------------------------------------------------------------------------
@@ -180,7 +194,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     for c in checks.checks:
         print(f"  {'pass' if c.ok else 'FAIL'}  {c.name:<12} {c.summary}")
     package = codegen.render(d)
-    intervals = max(1, round(spec.duration / d.epsilon))
+    intervals = spec.intervals()
     traj = simulate_compiled(d, generator.build(d), spec.x0, intervals, progress=_progress)
     diagnosis = diagnose.diagnose(d, traj.x)
     files: dict[str, str | bytes] = {f"c/{name}": text for name, text in package.items()}
@@ -230,8 +244,10 @@ def _progress(done: int, total: int) -> None:
 def cmd_generate(args: argparse.Namespace) -> int:
     from generator import codegen
 
-    d = _design(args.spec)
-    outdir = Path(args.output) if args.output else Path("generated") / d.name
+    spec = generator.load_spec(args.spec)
+    outdir = Path(args.output) if args.output else Path("generated") / spec.name
+    codegen.check_writable(outdir, args.force)
+    d = generator.design(spec)
     files = codegen.render(d, args.precision)
     written = codegen.write(files, outdir, force=args.force)
     ops = json.loads(files["manifest.json"])["ops"]
@@ -242,6 +258,28 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- target-test --------------------------------------------------------------------------------
+def cmd_target_test(args: argparse.Namespace) -> int:
+    from generator import targets
+
+    try:
+        targets.require_toolchain()
+    except targets.ToolchainError as exc:
+        raise UsageError(f"target-test: {exc}") from None
+    d = _design(args.spec)
+    try:
+        result = targets.target_test(d, args.target, args.precision)
+    except (targets.TargetError, targets.TargetBuildError) as exc:
+        print(f"nhoa-gen: target-test: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+    else:
+        for line in result.summary():
+            print(line)
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
 # -- simulate -----------------------------------------------------------------------------------
 def cmd_simulate(args: argparse.Namespace) -> int:
     from generator.simulate import CasadiStepper, simulate
@@ -249,12 +287,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     spec = generator.load_spec(args.spec)
     x0 = _x0(args.x0, spec) if args.x0 is not None else spec.x0
     duration = spec.duration if args.duration is None else args.duration
-    if not (math.isfinite(duration) and 0 < duration <= 1e7):
-        raise UsageError(f"--duration: must be a positive number up to 1e7, got {duration:g}")
-    if args.output and not Path(args.output).resolve().parent.is_dir():
-        raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
+    if not (math.isfinite(duration) and spec.epsilon <= duration <= MAX_DURATION
+            and duration / spec.epsilon <= MAX_INTERVALS):
+        raise UsageError(f"--duration: must be between eps = {spec.epsilon:g} and "
+                         f"{MAX_DURATION:g} (at most {MAX_INTERVALS} intervals), got {duration:g}")
+    if args.output:
+        out = Path(args.output).resolve()
+        if not out.parent.is_dir():
+            raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
+        if out.is_dir():
+            raise UsageError(f"-o: {args.output} is a directory, not a file name")
     d = generator.design(spec)
-    intervals = max(1, round(duration / d.epsilon))
+    intervals = spec.intervals(duration)
     if args.backend == "c":
         from generator.simulate import simulate_compiled
         traj = simulate_compiled(d, generator.build(d), x0, intervals)

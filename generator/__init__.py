@@ -19,7 +19,7 @@ __all__ = ["Spec", "SpecError", "load_spec", "design", "build", "__version__"]
 
 
 def design(spec: Spec, samples: int = 2000, seed: int = 0) -> "Design":
-    """Derive the design of a spec (see :func:`generator.design.design`)."""
+    """Derive the design of a spec (see :func:`generator.symbolic.design`)."""
     from .symbolic import design as _design
     return _design(spec, samples=samples, seed=seed)
 

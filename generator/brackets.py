@@ -37,12 +37,11 @@ from typing import Iterable, Iterator, NoReturn, Sequence
 import casadi as ca
 import numpy as np
 
-from .lie import bracket, columns
+from .lie import SINGULAR, bracket, columns
 
 Index = tuple[int, ...]
 Given = tuple[tuple | None, tuple | None, tuple | None]
 
-SINGULAR = 1e-10       # as generator.symbolic.SINGULAR (not imported: symbolic will import this)
 MAX_SETS = 10_000      # sets tested exhaustively before the search turns greedy
 FIRST = 8              # points of the first screening stage
 CONFIRM = 16           # best screened sets confirmed on all points at a time

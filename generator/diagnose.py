@@ -30,7 +30,7 @@ from typing import Any, Sequence
 import casadi as ca
 import numpy as np
 
-from .symbolic import Design, build_symbolic
+from .symbolic import Design, build_symbolic, with_runtime
 
 #: critical points: converged when |grad P| <= GRAD_TOL * (median |grad P| over the free space)
 GRAD_TOL = 1e-10
@@ -581,10 +581,10 @@ def control_effort(design: Design, trajectory_x: np.ndarray, tau_points: int | N
 # -- eps ------------------------------------------------------------------------------------------
 def _eps_run(design: Design, e: float, intervals: int) -> tuple[np.ndarray, int, str, float]:
     """Simulate ``intervals`` intervals from x0 with the generated C at sampling interval e."""
-    from . import build, design as make_design
+    from . import build
     from .bindings import OK, STATUS
 
-    d = design if e == design.epsilon else make_design(dataclasses.replace(design.spec, epsilon=e))
+    d = design if e == design.epsilon else with_runtime(design, epsilon=e)
     traj, min_clearance, completed, status = build(d).run(design.spec.x0, intervals)
     text = "ok" if status == OK else STATUS.get(status, f"status {status}")
     return traj, completed, text, min_clearance

@@ -101,9 +101,13 @@ def _check(node: ast.AST, names: set[str], depth: int) -> None:
     if isinstance(node, ast.Constant):
         value = node.value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ExpressionError(f"literal {value!r} is not a real number")
-        if not math.isfinite(value):
-            raise ExpressionError(f"literal {value!r} is not finite")
+            raise ExpressionError(f"literal {_short(repr(value))} is not a real number")
+        try:
+            finite = math.isfinite(float(value))
+        except OverflowError:
+            finite = False
+        if not finite:
+            raise ExpressionError(f"literal {_short(repr(value))} is not a finite double")
         return
     if isinstance(node, ast.Name):
         if node.id.startswith("__"):

@@ -8,6 +8,9 @@ from typing import Sequence
 
 import casadi as ca
 
+#: F counts as singular where sigma_min <= SINGULAR * sigma_max (the rank checks' one threshold).
+SINGULAR = 1e-10
+
 
 def bracket(f: ca.SX, g: ca.SX, x: ca.SX) -> ca.SX:
     """The Lie bracket ``[f, g] = L_f g - L_g f = (dg/dx) f - (df/dx) g``."""

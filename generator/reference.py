@@ -206,7 +206,7 @@ class Reference:
 
     def clearance(self, x: Any) -> float:
         """min_j beta_j(x): positive inside the free space."""
-        return float(min(self._betas(_vec(x))))
+        return float(np.min(self._betas(_vec(x))))      # NaN propagates: never "free"
 
     def coefficients(self, x: Any) -> np.ndarray:
         """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``); order S1, S2, S3."""
@@ -284,7 +284,8 @@ class Reference:
             k4 = np.array(f(x + h * k3, u1))
             x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
             if track:
-                least = min(least, self.clearance(x))
+                c = self.clearance(x)
+                least = c if not c >= least else least      # keeps a NaN once it appears
         return x, least
 
 

@@ -44,8 +44,7 @@ class CasadiStepper:
         k3 = xdot(x + h / 2 * k2, tau + h / 2)
         k4 = xdot(x + h * k3, tau + h)
         x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        substep = ca.Function("substep", [x, tau, a],
-                              [x_next, ca.mmin(sym.betas_fun(x_next))])
+        substep = ca.Function("substep", [x, tau, a], [x_next, sym.betas_fun(x_next)])
         self._interval = substep.mapaccum("interval", N)
         self._taus = ca.DM(np.arange(N) * h).T
 
@@ -54,10 +53,15 @@ class CasadiStepper:
         states, clearances = self._interval(x, self._taus, a)
         x_next = np.array(states[:, -1], dtype=float).ravel()
         start = self.design.clearance(x)
-        return x_next, min(start, float(np.min(np.array(clearances))))
+        return x_next, least(start, float(np.min(np.array(clearances))))  # NaN propagates
 
     def step(self, x: np.ndarray) -> np.ndarray:
         return self.step_with_clearance(np.asarray(x, float))[0]
+
+
+def least(a: float, b: float) -> float:
+    """min(a, b), but NaN if either is NaN (a NaN clearance must not be hidden)."""
+    return float(np.fmin(a, b)) if not (math.isnan(a) or math.isnan(b)) else math.nan
 
 
 @dataclass(frozen=True)
@@ -90,11 +94,14 @@ def simulate(design: Design, stepper: Stepper, x0: np.ndarray, intervals: int) -
         except np.linalg.LinAlgError:
             status = f"F(x) is singular at the start of interval {j}"
             break
-        min_clearance = min(min_clearance, clearance)
+        except ValueError as exc:       # the reference's math functions outside their domain
+            status = f"a computed value is undefined in interval {j} ({exc})"
+            break
+        min_clearance = least(min_clearance, clearance)
         if not np.all(np.isfinite(x_next)):
             status = f"the state became non-finite in interval {j}"
             break
-        if clearance <= 0:
+        if not clearance > 0:           # NaN too: a NaN beta is never free
             status = f"left the free space in interval {j} (clearance {clearance:.3g})"
             break
         xs.append(x_next)
@@ -120,7 +127,7 @@ def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
     while done < intervals and status == OK:
         x, clearance, completed, status = controller.run(pieces[-1][-1], min(size, intervals - done))
         pieces.append(x[1:])
-        min_clearance = min(min_clearance, clearance)
+        min_clearance = least(min_clearance, clearance)
         done += completed
         if progress:
             progress(done, intervals)

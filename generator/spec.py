@@ -21,6 +21,9 @@ MAX_INPUTS = 32
 MAX_OBSTACLES = 256
 MAX_SUBSTEPS = 100_000
 MAX_DURATION = 1e7
+MAX_INTERVALS = 10_000_000       # duration / epsilon: a trajectory must fit in memory
+EPSILON_RANGE = (1e-6, 1e3)
+MAX_GAMMA = 1e6
 
 
 class SpecError(Exception):
@@ -67,6 +70,11 @@ class Spec:
     @property
     def m(self) -> int:
         return len(self.fields)
+
+    def intervals(self, duration: float | None = None) -> int:
+        """Sampling intervals simulated for ``duration`` (default: the spec's): the nearest
+        whole number, at least one."""
+        return max(1, round((self.duration if duration is None else duration) / self.epsilon))
 
     @property
     def has_brackets(self) -> bool:
@@ -154,15 +162,21 @@ class _Reader:
         control = self.table(doc, "control")
         epsilon = self.positive(self.require(control, "epsilon", "control.epsilon"),
                                 "control.epsilon")
+        if not EPSILON_RANGE[0] <= epsilon <= EPSILON_RANGE[1]:
+            raise self.fail("control.epsilon", f"{epsilon:g} is outside [{EPSILON_RANGE[0]:g}, "
+                                               f"{EPSILON_RANGE[1]:g}]")
         gamma = self.positive(self.require(control, "gamma", "control.gamma"), "control.gamma")
+        if gamma > MAX_GAMMA:
+            raise self.fail("control.gamma", f"{gamma:g} exceeds the limit {MAX_GAMMA:g}")
         substeps = self.integer(control.get("substeps", 100), "control.substeps", 1, MAX_SUBSTEPS)
 
         sim = self.table(doc, "simulation")
         x0 = self.vector(self.require(sim, "x0", "simulation.x0"), "simulation.x0", n,
                          parameters)
         duration = self.positive(sim.get("duration", 100 * epsilon), "simulation.duration")
-        if duration > MAX_DURATION:
-            raise self.fail("simulation.duration", f"{duration:g} exceeds the limit {MAX_DURATION:g}")
+        if duration > MAX_DURATION or duration / epsilon > MAX_INTERVALS:
+            raise self.fail("simulation.duration", f"{duration:g} is too long: at most "
+                            f"{MAX_DURATION:g} and {MAX_INTERVALS} intervals of eps")
 
         betas = (workspace, *obstacles)
         self.inside(x0, "simulation.x0", states, parameters, betas)

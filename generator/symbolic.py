@@ -15,12 +15,10 @@ import numpy as np
 
 from . import brackets, expressions, freespace, frequencies, resonance
 from .controls import controls
-from .lie import fmatrix
+from .lie import SINGULAR, fmatrix
 from .potential import gradient, navigation
 from .spec import Spec, SpecError
 
-#: F counts as singular where sigma_min <= SINGULAR * sigma_max.
-SINGULAR = 1e-10
 
 CASADI = expressions.Backend(
     number=float,
@@ -132,6 +130,10 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
     F = ca.Function("F", [geometry.x], [fmatrix(geometry.fields, geometry.x, S1, S2, S3)])
     rank = rank_check(F, points, box)
     if not rank.ok:
+        worst = np.array(F(np.array(rank.worst_point)), dtype=float)
+        if not np.all(np.isfinite(worst)):
+            raise SpecError(spec.path, "system.fields",
+                            f"F(x) is not finite at x = {_fmt(rank.worst_point)}")
         raise SpecError(
             spec.path, "brackets",
             f"F(x) is singular at x = {_fmt(rank.worst_point)} (smallest singular value "
@@ -147,18 +149,38 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
         K2, K3 = K2_given, K3_given
     sets = dataclasses.replace(spec, S1=S1, S2=S2, S3=S3)
     sym = build_symbolic(sets, K2, K3)
+    _finite_at(spec, sym)
     return Design(spec=spec, S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
                   epsilon=spec.epsilon, gamma=spec.gamma, substeps=spec.substeps,
                   rank=rank, warnings=_warnings(spec.m, S1, S2, S3, K2, K3, rank), symbolic=sym)
+
+
+def with_runtime(d: Design, **changes: Any) -> Design:
+    """The same design with other runtime constants (epsilon, gamma, substeps): the index sets
+    and frequencies are kept, not chosen again."""
+    spec = dataclasses.replace(d.spec, S1=d.S1, S2=d.S2, S3=d.S3, K2=d.K2, K3=d.K3,
+                               given=frozenset({"S1", "S2", "S3"}), **changes)
+    return design(spec, samples=200)
+
+
+def _finite_at(spec: Spec, sym: Symbolic) -> None:
+    """F, P and grad P must be finite where the run starts and ends (x0 and the target)."""
+    for field_name, point in (("simulation.x0", spec.x0), ("navigation.target", spec.target)):
+        for what, fun, where in (("F(x)", sym.F_fun, "system.fields"),
+                                 ("P(x)", sym.P_fun, "navigation"),
+                                 ("grad P(x)", sym.grad_fun, "navigation")):
+            if not np.all(np.isfinite(np.array(fun(np.array(point)), dtype=float))):
+                raise SpecError(spec.path, where, f"{what} is not finite at {field_name} = "
+                                                  f"{list(point)}")
 
 
 def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray) -> tuple[Any, Any, Any]:
     """The spec's S1, S2, S3, with the missing ones chosen automatically."""
     if spec.has_brackets:
         return spec.S1, spec.S2, spec.S3
-    given = tuple(getattr(spec, k) if k in spec.given else None for k in ("S1", "S2", "S3"))
     try:
-        choice = brackets.choose(geometry.fields, geometry.x, points, spec.n, given)
+        choice = brackets.choose(geometry.fields, geometry.x, points, spec.n,
+                                 brackets.given_sets(spec))
     except brackets.BracketError as exc:
         raise SpecError(spec.path, "brackets", str(exc)) from None
     return choice.S1, choice.S2, choice.S3

@@ -7,7 +7,6 @@ interval from x0 at the spec's eps (Step 3 of the proof).
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,7 +15,7 @@ import numpy as np
 from .bindings import STATUS, Controller, ControllerError, build
 from .diagnose import ROUNDOFF, decrease_flags
 from .reference import Reference
-from .symbolic import Design, design, free_samples, sampling_box
+from .symbolic import Design, free_samples, sampling_box, with_runtime
 
 ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
 ORDER_SLOPE = 0.25       # median log-log slope required (the theorem's remainder gives 1/3)
@@ -79,13 +78,6 @@ def _states(d: Design, count: int, seed: int) -> np.ndarray:
     return np.array(keep[:count])
 
 
-def _variant(d: Design, **changes: Any) -> Design:
-    """The same design with other runtime constants (eps, substeps): frequencies are kept."""
-    spec = dataclasses.replace(d.spec, K2=d.K2, K3=d.K3, S1=d.S1, S2=d.S2, S3=d.S3,
-                               given=frozenset({"S1", "S2", "S3"}), **changes)
-    return design(spec, samples=200)
-
-
 def check_rank(d: Design) -> Check:
     r = d.rank
     summary = (f"F(x) nonsingular at {r.samples} free-space samples: smallest singular value "
@@ -115,7 +107,7 @@ def check_order(d: Design, points: np.ndarray, count: int) -> Check:
     """The one-step property on the C controller: ``x(eps) - x0 = -eps gamma grad P + O(eps^(4/3))``."""
     errors: list[list[float]] = [[] for _ in points]
     for eps in ORDER_EPS:
-        ctl = build(_variant(d, epsilon=eps, substeps=max(400, d.substeps)))
+        ctl = build(with_runtime(d, epsilon=eps, substeps=max(400, d.substeps)))
         for i, x in enumerate(points):
             target = -d.gamma * d.grad_P(x)
             try:
@@ -166,7 +158,7 @@ def check_equivalence(d: Design, controller: Controller, points: np.ndarray) -> 
 
 def check_substeps(d: Design, controller: Controller, points: np.ndarray) -> Check:
     """RK4 with SUBSTEPS against 2*SUBSTEPS: the integration error of one interval."""
-    fine = build(_variant(d, substeps=2 * d.substeps))
+    fine = build(with_runtime(d, substeps=2 * d.substeps))
     rels = []
     for x, y, z in zip(points, _steps(controller, points), _steps(fine, points)):
         if y is not None and z is not None:
@@ -182,7 +174,7 @@ def check_substeps(d: Design, controller: Controller, points: np.ndarray) -> Che
 
 def check_monotone(d: Design, controller: Controller) -> Check:
     """P decreases over every interval of the simulation from x0 (Step 3 of the proof)."""
-    intervals = max(1, round(d.spec.duration / d.epsilon))
+    intervals = d.spec.intervals()
     traj, clearance, completed, status = controller.run(d.spec.x0, intervals)
     P = np.array(d.symbolic.P_fun.map(len(traj))(traj.T), dtype=float).ravel()
     flags = decrease_flags(P)

@@ -75,10 +75,6 @@ def spans(fields, x, choice: Choice, points: np.ndarray) -> None:
     assert choice.alpha == pytest.approx(1.0 / s[:, -1].min(), rel=1e-9)
 
 
-def test_threshold_is_the_rank_checks():
-    assert SINGULAR == symbolic.SINGULAR
-
-
 # -- the paper's examples and the new specs -------------------------------------------------
 def test_rigid_body_choice(rigid_body):
     spec, fields, x, points = from_spec("rigid_body")
