@@ -20,6 +20,7 @@ from .symbolic import Design, free_samples, sampling_box, with_runtime
 ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
 ORDER_SLOPE = 0.25       # median log-log slope required (the theorem's remainder gives 1/3)
 EQUIVALENCE_TOL = 1e-10  # relative, per interval, double precision
+EQUIVALENCE_STATES = 20  # random states whose interval stays in the free space
 SUBSTEP_TOL = 1e-3       # SUBSTEPS vs 2 SUBSTEPS, relative to the interval's displacement
 
 
@@ -52,7 +53,7 @@ def verify(d: Design, states: int = 12, seed: int = 1) -> Verification:
     """Run every check on a design (compiling the C controller as needed)."""
     controller = build(d)
     points = _states(d, 4 * states, seed)
-    staying = _staying(controller, _states(d, 400, seed + 1), 20)
+    staying = _staying(controller, _states(d, 400, seed + 1), EQUIVALENCE_STATES)
     return Verification(checks=(
         check_rank(d),
         check_frequencies(d),
@@ -149,10 +150,11 @@ def check_equivalence(d: Design, controller: Controller, points: np.ndarray) -> 
     disagree = sum((c is None) != (r is None) for c, r in zip(ours, ref))
     errs = [float(np.linalg.norm(c - r) / np.linalg.norm(r)) for c, r in pairs]
     worst = max(errs, default=float("nan"))
-    ok = bool(pairs) and worst <= EQUIVALENCE_TOL and disagree == 0
+    ok = len(pairs) >= EQUIVALENCE_STATES and worst <= EQUIVALENCE_TOL and disagree == 0
     return Check("equivalence", ok,
-                 f"C vs reference over one interval at {len(pairs)} states: max relative error "
-                 f"{worst:.2g} (tolerance {EQUIVALENCE_TOL:g})",
+                 f"C vs reference over one interval at {len(pairs)} states (need "
+                 f"{EQUIVALENCE_STATES}): max relative error {worst:.2g} (tolerance "
+                 f"{EQUIVALENCE_TOL:g})",
                  {"max_rel_err": worst, "states": len(pairs), "disagree_on_leaving": disagree})
 
 
