@@ -72,6 +72,20 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("--force", action="store_true",
                      help="write into an existing directory that nhoa-gen did not write (deletes nothing)")
 
+    bench = sub.add_parser("bench", help="time the generated simulator against CasADi (its VM "
+                                         "and its code generator), the reference and scipy")
+    bench.add_argument("spec", help="spec file (TOML)")
+    bench.add_argument("--intervals", type=int, default=200,
+                       help="pi_eps intervals from x0 (default 200)")
+    bench.add_argument("--repeats", type=int, default=5,
+                       help="timed runs per backend, median reported (default 5)")
+    bench.add_argument("--casadi-cse", action="store_true",
+                       help="build the CasADi user's Function with common subexpression "
+                            "elimination (option cse), a stronger baseline")
+    bench.add_argument("--no-callgrind", action="store_true",
+                       help="skip the callgrind instruction counts")
+    bench.add_argument("--json", action="store_true", help="print the result as JSON")
+
     tt = sub.add_parser("target-test", help="cross-compile for a Cortex-M, run under QEMU, "
                                             "compare with the host and report code size")
     tt.add_argument("spec", help="spec file (TOML)")
@@ -95,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_run(args)
         if args.command == "diagnose":
             return cmd_diagnose(args)
+        if args.command == "bench":
+            return cmd_bench(args)
         if args.command == "target-test":
             return cmd_target_test(args)
         return cmd_simulate(args)
@@ -278,6 +294,25 @@ def cmd_target_test(args: argparse.Namespace) -> int:
         for line in result.summary():
             print(line)
     return EXIT_OK if result.ok else EXIT_FAILED
+
+
+# -- bench --------------------------------------------------------------------------------------
+def cmd_bench(args: argparse.Namespace) -> int:
+    from generator import bench
+
+    if not 1 <= args.intervals <= 1_000_000:
+        raise UsageError(f"--intervals: must be between 1 and 1000000, got {args.intervals}")
+    if not 1 <= args.repeats <= 1000:
+        raise UsageError(f"--repeats: must be between 1 and 1000, got {args.repeats}")
+    d = _design(args.spec)
+    say = None if args.json else (lambda text: print(f"  {text} ...", file=sys.stderr))
+    result = bench.bench(d, intervals=args.intervals, repeats=args.repeats,
+                         callgrind=not args.no_callgrind, cse=args.casadi_cse, progress=say)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print("\n".join(bench.table(result)))
+    return EXIT_OK if result["agree"] else EXIT_FAILED
 
 
 # -- simulate -----------------------------------------------------------------------------------

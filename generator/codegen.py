@@ -45,7 +45,8 @@ def template_dir() -> Path:
 
 
 def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
-    """The printed SX kernels: F (row-major), grad P, (P, betas) and the dynamics."""
+    """The printed SX kernels: F (row-major), grad P, (P, betas), the betas alone (the
+    integrator's clearance) and the dynamics."""
     sym = design.symbolic
     x, u = ca.SX.sym("x", design.n), ca.SX.sym("u", design.m)
     F, grad, P, betas = (ca.substitute(e, sym.x, x) for e in (sym.F, sym.grad_P, sym.P, sym.betas))
@@ -59,6 +60,7 @@ def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
         "grad_P": print_kernel("grad_P", fun("grad_P", [x], [grad]), ["x"], ["g"], prec),
         "potential": print_kernel("potential", fun("potential", [x], [P, betas]), ["x"],
                                   ["P", "beta"], prec),
+        "betas": print_kernel("betas", fun("betas", [x], [betas]), ["x"], ["beta"], prec),
         "dynamics": print_kernel("dynamics", fun("dynamics", [x, u], [xdot]), ["x", "u"],
                                  ["xdot"], prec),
     }
@@ -101,14 +103,97 @@ def control_terms(design: Design) -> dict[str, list[dict[str, Any]]]:
         col += 1
     for (j1, j2), K in zip(design.S2, design.K2):
         out["S2"].append({"j1": j1 - 1, "j2": j2 - 1, "col": col, "K": K, "freq": K * w,
-                          "amp": eps ** -0.5 * 2.0 * math.sqrt(math.pi * K)})
+                          "amp": s2_amplitude(eps, K)})
         col += 1
     for (l1, l2, l3), (K1, K2) in zip(design.S3, design.K3):
-        amp = eps ** (-2.0 / 3.0) * 2.0 * math.cbrt(2.0 * math.pi ** 2 * (K1 + K2) * (K2 - K1))
         out["S3"].append({"l1": l1 - 1, "l2": l2 - 1, "l3": l3 - 1, "col": col, "K1": K1,
-                          "K2": K2, "freq1": K1 * w, "freq2": K2 * w, "amp": amp})
+                          "K2": K2, "freq1": K1 * w, "freq2": K2 * w,
+                          "amp": s3_amplitude(eps, K1, K2)})
         col += 1
     return out
+
+
+def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
+    """What the integrator needs to evaluate the controls at its RK4 stage times.
+
+    The stage times of every interval are ``tau_s = s h / 2``, ``s = 0 .. 2 SUBSTEPS``, where
+    the phases of eq. phi are ``K w tau_s = 2 pi (K s) / (2 SUBSTEPS)``: one table of
+    ``cos(2 pi j / (2 SUBSTEPS))``, ``j = 0 .. 2 SUBSTEPS - 1``, holds every sin and cos the
+    integrator needs (``sin`` is the entry a quarter period earlier when ``2 SUBSTEPS`` is a
+    multiple of 4, else a second table). The entries are correctly rounded to the precision
+    (40 digits by mpmath, rounded to double and, for float, from double to float32).
+
+    Returns the table literals, the trigonometric factors (one per distinct ``(cos|sin, K)``),
+    the amplitudes held over the interval (``c[slot]``, computed once from ``a``) and, per input,
+    the C expression of ``u_k`` at a stage.
+    """
+    import mpmath
+    import numpy as np
+
+    phases = 2 * design.substeps
+    trigonometric = bool(design.S2 or design.S3)
+    with mpmath.workdps(40):
+        def table(fn: Any) -> list[str]:
+            out: list[str] = []
+            for j in range(phases if trigonometric else 0):
+                value = float(fn(mpmath.mpf(2 * j) / phases))
+                if prec.name == "float":
+                    value = float(np.float32(value))
+                out.append(prec.literal(value))
+            return out
+        cos_table = table(mpmath.cospi)
+        sin_table = None if phases % 4 == 0 else table(mpmath.sinpi)
+
+    terms: list[list[str]] = [[] for _ in range(design.m)]
+    factors: list[dict[str, Any]] = []
+    amplitudes: list[dict[str, Any]] = []
+
+    def factor(kind: str, K: int) -> str:
+        name = f"{kind}{K}"
+        if not any(f["name"] == name for f in factors):
+            ks = "s" if K == 1 else f"{K} * s"
+            if kind == "cos" or sin_table is not None:
+                index = f"{ks} % PHASES" if K == 1 else f"({ks}) % PHASES"
+            else:
+                index = f"({ks} + PHASES - {phases // 4}) % PHASES"
+            factors.append({"name": name, "kind": kind, "K": K, "index": index,
+                            "table": "phase_sin" if kind == "sin" and sin_table else "phase_cos"})
+        return name
+
+    col = slot = 0
+    for i in design.S1:
+        terms[i - 1].append(f"a[{col}]")
+        col += 1
+    for (j1, j2), K in zip(design.S2, design.K2):   # c[slot] = r sign(a), c[slot + 1] = r
+        amplitudes.append({"kind": "S2", "slot": slot, "col": col, "K": K, "j1": j1, "j2": j2,
+                           "amp": s2_amplitude(design.epsilon, K)})
+        terms[j1 - 1].append(f"c[{slot}] * {factor('cos', K)}")
+        terms[j2 - 1].append(f"c[{slot + 1}] * {factor('sin', K)}")
+        col, slot = col + 1, slot + 2
+    for (l1, l2, l3), (K1, K2) in zip(design.S3, design.K3):   # c[slot] = c
+        amplitudes.append({"kind": "S3", "slot": slot, "col": col, "K1": K1, "K2": K2,
+                           "l1": l1, "l2": l2, "l3": l3,
+                           "amp": s3_amplitude(design.epsilon, K1, K2)})
+        cos1, sin2 = factor("cos", K1), factor("sin", K2)
+        terms[l1 - 1].append(f"c[{slot}] * {cos1}")
+        terms[l2 - 1].append(f"c[{slot}] * {sin2}")
+        terms[l3 - 1].append(f"c[{slot}] * {cos1} * {sin2}")
+        col, slot = col + 1, slot + 1
+    return {"phases": phases, "cos_table": cos_table, "sin_table": sin_table,
+            "quarter": phases // 4 if sin_table is None else None,
+            "factors": factors, "amplitudes": amplitudes, "slots": slot,
+            "uses_a": bool(design.S1),
+            "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
+
+
+def s2_amplitude(eps: float, K: int) -> float:
+    """The S2 amplitude factor of eq. phi: ``eps^(-1/2) 2 sqrt(pi K)`` (times sqrt|a|)."""
+    return eps ** -0.5 * 2.0 * math.sqrt(math.pi * K)
+
+
+def s3_amplitude(eps: float, K1: int, K2: int) -> float:
+    """The S3 amplitude factor of eq. phi: ``eps^(-2/3) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1))``."""
+    return eps ** (-2.0 / 3.0) * 2.0 * math.cbrt(2.0 * math.pi ** 2 * (K1 + K2) * (K2 - K1))
 
 
 def render(design: Design, precision: str = "double") -> dict[str, str]:
@@ -122,7 +207,8 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
     printed = kernels(design, prec)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
-    context = {"m": meta, "kernels": printed, "controls": control_terms(design), "p": p,
+    context = {"m": meta, "kernels": printed, "controls": control_terms(design),
+               "stage": stage_controls(design, prec), "p": p,
                "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn}
     files = {out.format(p=p): env.get_template(tpl).render(context)
              for out, tpl in TEMPLATES.items()}

@@ -2,7 +2,8 @@
 
 CasADi's own code generator writes double literals and double math calls even with
 ``casadi_real=float``; this printer knows the target precision, so ``float`` kernels are single
-precision throughout (``2.5f``, ``sinf``, ``sqrtf``), and small constant powers become products.
+precision throughout (``2.5f``, ``sinf``, ``sqrtf``), small constant powers become products and
+divisions by a power of two multiplications by its reciprocal (the same correctly rounded result).
 """
 from __future__ import annotations
 
@@ -99,12 +100,15 @@ def _operand(slot: int, consts: dict[int, float], prec: Precision) -> str:
     """A work slot, or the literal it holds."""
     if slot not in consts:
         return f"w[{slot}]"
-    text = prec.literal(consts[slot])
-    return f"({text})" if text.startswith("-") else text
+    return _operand_literal(consts[slot], prec)
 
 
 def _expression(op: int, w: list[str], args: list[int], consts: dict[int, float],
                 prec: Precision, name: str) -> str:
+    if op == ca.OP_DIV:
+        inverse = _power_of_two_reciprocal(consts.get(args[1]), prec)
+        if inverse is not None:     # x / 2^k is x * 2^-k exactly, without a division
+            return f"{w[0]} * {_operand_literal(inverse, prec)}"
     if op in _INFIX:
         return f"{w[0]} {_INFIX[op]} {w[1]}"
     if op == ca.OP_NEG:
@@ -125,6 +129,24 @@ def _expression(op: int, w: list[str], args: list[int], consts: dict[int, float]
     if op in _BINARY_FN:
         return f"{prec.fn(_BINARY_FN[op])}({w[0]}, {w[1]})"
     raise NotImplementedError(f"kernel {name}: CasADi operation {op} has no C translation")
+
+
+def _power_of_two_reciprocal(value: float | None, prec: Precision) -> float | None:
+    """``1 / value`` if ``value`` is a power of two whose reciprocal is a normal number of the
+    precision (so that multiplying by it rounds exactly as dividing by ``value``), else None."""
+    if value is None or not math.isfinite(value) or value == 0.0:
+        return None
+    mantissa, exponent = math.frexp(abs(value))
+    limit = 1021 if prec.name == "double" else 125
+    if mantissa != 0.5 or not -limit <= exponent - 1 <= limit:
+        return None
+    return 1.0 / value
+
+
+def _operand_literal(value: float, prec: Precision) -> str:
+    """The literal of ``value`` as an operand: parenthesized when negative."""
+    text = prec.literal(value)
+    return f"({text})" if text.startswith("-") else text
 
 
 def _constpow(base: str, exponent: float | None, exponent_slot: str, prec: Precision) -> str:
