@@ -90,3 +90,23 @@ def test_generate_writes_the_package_and_refuses_a_foreign_directory(tmp_path, c
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--force" in err
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+
+
+def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
+    """beta_4 = 1 + 1e-9 sqrt(x1 + 1) is NaN for x1 < -1: the run must stop there, in every
+    backend, and never report a positive clearance for it."""
+    text = (EXAMPLES / "rigid_body.toml").read_text().replace(
+        '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",',
+        '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",\n  "1 + 1e-9*sqrt(x1 + 1)",')
+    spec = tmp_path / "nanbeta.toml"
+    spec.write_text(text)
+    stopped = {}
+    for backend in ["c", "casadi", "reference"]:
+        assert cli.main(["simulate", str(spec), "--duration", "800", "--json",
+                         "--backend", backend]) == 1
+        result = json.loads(capsys.readouterr().out)
+        assert result["status"] != "ok"
+        stopped[backend] = result["intervals"]
+        if backend != "reference":                    # the reference raises a domain error
+            assert math.isnan(result["min_clearance"]), result
+    assert len(set(stopped.values())) == 1, stopped   # the same interval everywhere

@@ -21,7 +21,7 @@ int main(int argc, char **argv)
     long intervals = argc > 1 ? strtol(argv[1], NULL, 10) : 4000L, completed;
     int i;
     const int status = rigid_body_simulate(x, intervals, NULL, &min_clearance, &completed);
-    rigid_body_potential(x, &P, &clearance);
+    const int known = rigid_body_potential(x, &P, &clearance) == RIGID_BODY_OK;
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         const double d = (double)x[i] - (double)target[i];
         distance2 += d * d;
@@ -32,6 +32,6 @@ int main(int argc, char **argv)
         printf(" %.17g", (double)x[i]);
     }
     printf("\ndistance to target = %.6g, P = %.6g, min clearance = %.6g\n",
-           sqrt(distance2), (double)P, (double)min_clearance);
+           sqrt(distance2), known ? (double)P : (double)NAN, (double)min_clearance);
     return status == RIGID_BODY_OK ? 0 : 1;
 }

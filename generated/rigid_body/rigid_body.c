@@ -307,11 +307,11 @@ int rigid_body_coefficients(const real x[RIGID_BODY_NX], real a[RIGID_BODY_NX])
     if (status != RIGID_BODY_OK) {
         return status;
     }
-    if (!all_finite(g, RIGID_BODY_NX)) {
-        return RIGID_BODY_NONFINITE_RESULT;
-    }
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         a[i] = -RIGID_BODY_GAMMA * g[i];   /* eq. a: a = -gamma F^-1 grad P */
+    }
+    if (!all_finite(a, RIGID_BODY_NX)) {     /* the solve or the gain overflowed */
+        return RIGID_BODY_NONFINITE_RESULT;
     }
     return RIGID_BODY_OK;
 }

@@ -244,8 +244,9 @@ int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory,
     }
     for (j = 0; j < intervals; ++j) {
         status = rigid_body_step(x, &clearance);
-        if (status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE) {
-            smallest = clearance < smallest ? clearance : smallest;
+        if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
+            && (isnan(clearance) || clearance < smallest)) {
+            smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
         }
         if (status != RIGID_BODY_OK) {
             break;

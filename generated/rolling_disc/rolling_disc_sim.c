@@ -272,8 +272,9 @@ int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *traject
     }
     for (j = 0; j < intervals; ++j) {
         status = rolling_disc_step(x, &clearance);
-        if (status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE) {
-            smallest = clearance < smallest ? clearance : smallest;
+        if ((status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE)
+            && (isnan(clearance) || clearance < smallest)) {
+            smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
         }
         if (status != ROLLING_DISC_OK) {
             break;
