@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import sympy
@@ -51,23 +51,10 @@ SYMPY = expressions.Backend(
 assert set(SYMPY.functions) == set(expressions.FUNCTIONS)
 
 
-class DesignLike(Protocol):
-    """What the reference reads from a design (``generator.symbolic.Design`` or :class:`Settings`)."""
-
-    spec: Spec
-    S1: tuple[int, ...]
-    S2: tuple[Index2, ...]
-    S3: tuple[Index3, ...]
-    K2: tuple[int, ...]
-    K3: tuple[Index2, ...]
-    epsilon: float
-    gamma: float
-    substeps: int
-
-
 @dataclass(frozen=True)
 class Settings:
-    """The plain values a reference is built from; index sets are 1-based."""
+    """The plain values a reference is built from (all it reads from a design, which may be a
+    ``generator.symbolic.Design`` or a Settings); index sets are 1-based."""
 
     spec: Spec
     S1: tuple[int, ...]
@@ -80,7 +67,7 @@ class Settings:
     substeps: int
 
     @classmethod
-    def of(cls, design: DesignLike) -> "Settings":
+    def of(cls, design: Any) -> "Settings":
         """Copy the plain values out of a design (nothing else of it is kept)."""
         return cls(spec=design.spec, S1=tuple(design.S1), S2=tuple(map(tuple, design.S2)),
                    S3=tuple(map(tuple, design.S3)), K2=tuple(int(k) for k in design.K2),
@@ -153,7 +140,7 @@ def _lambdify(args: list[Any], expr: Any) -> Callable[..., Any]:
 class Reference:
     """Numeric F, grad P, a(x), the controls and the pi_eps integration, from sympy."""
 
-    def __init__(self, design: DesignLike, substeps: int | None = None) -> None:
+    def __init__(self, design: Any, substeps: int | None = None) -> None:
         s = Settings.of(design)
         spec = s.spec
         n, m = spec.n, spec.m
