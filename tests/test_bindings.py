@@ -400,3 +400,16 @@ def test_second_build_reuses_the_cached_one(case, build_cache):
     assert sorted(p.name for p in build_cache.iterdir()) == entries
     assert np.array_equal(second.step(case.points[0]), case.c.step(case.points[0]))
     assert generator.build(case.design, "float").package != first.package
+
+
+def test_the_status_tables_agree(case):
+    """bindings.STATUS, the header's enum and <name>_status_string name the same codes."""
+    import re
+
+    header = (case.c.package / f"{case.name}.h").read_text()
+    enum = {int(v): k for k, v in re.findall(rf"{case.name.upper()}_([A-Z_]+) = (\d+)", header)}
+    assert set(enum) == set(bindings.STATUS)
+    for code, text in bindings.STATUS.items():
+        c_text = case.c.ffi.string(getattr(case.c.lib, f"{case.name}_status_string")(code))
+        assert c_text.decode() == text, (code, enum[code])
+        assert getattr(bindings, enum[code]) == code
