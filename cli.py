@@ -228,6 +228,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     summary = {"nhoa_gen": generator.__version__, "name": d.name,
                "verify": checks.to_json(), "diagnosis": diagnosis.to_json(),
                "result": _result(d, traj)}
+    summary["files"] = sorted([*files, "run.json"])
     files["run.json"] = json.dumps(summary, indent=2, default=str) + "\n"
     written = codegen.write(files, outdir, force=args.force, marker="run.json")
     res = summary["result"]

@@ -214,6 +214,8 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
              for out, tpl in TEMPLATES.items()}
     meta["package_sha256"] = hashlib.sha256(
         "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
+    meta["files"] = sorted([*files, "manifest.json"])
+    meta["build_products"] = [f"{p}.o", f"{p}_sim.o", f"lib{p}.a", f"main_{p}"]   # the Makefile's
     files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
     return files
 
@@ -253,16 +255,31 @@ def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
 
 
 def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> bool:
-    """Raise :class:`OutputError` unless ``write`` may write there; True for a foreign directory
-    that ``force`` lets it write into."""
+    """Raise :class:`OutputError` unless ``write`` may replace ``outdir``; True when ``force``
+    lets it write into a directory it may not replace (file by file, deleting nothing).
+
+    It may replace a directory that is new, empty, or holds its ``marker`` (a JSON object with
+    ``nhoa_gen``) and no file beyond the marker's ``files`` and ``build_products`` lists.
+    """
     outdir = outdir.resolve()
     if outdir.exists() and not outdir.is_dir():
         raise OutputError(f"{outdir} exists and is not a directory")
-    foreign = outdir.is_dir() and any(outdir.iterdir()) and not _ours(outdir / marker)
-    if foreign and not force:
-        raise OutputError(f"{outdir} exists and was not written by nhoa-gen "
-                          f"(no {marker} of ours); use --force to write into it")
-    return foreign
+    if not outdir.is_dir() or not any(outdir.iterdir()):
+        return False
+    content = _marker(outdir / marker)
+    if content is None:
+        problem = f"exists and was not written by nhoa-gen (no {marker} of ours)"
+    else:
+        present = {p.relative_to(outdir).as_posix() for p in outdir.rglob("*") if p.is_file()}
+        known = set(content.get("files", present)) | set(content.get("build_products", ()))
+        extra = sorted(present - known)
+        if not extra:
+            return False
+        problem = (f"holds files nhoa-gen did not write ({', '.join(extra[:3])}"
+                   f"{', ...' if len(extra) > 3 else ''})")
+    if not force:
+        raise OutputError(f"{outdir} {problem}; use --force to write into it (deletes nothing)")
+    return True
 
 
 def write_file(path: Path, data: str | bytes) -> None:
@@ -277,9 +294,10 @@ def write_file(path: Path, data: str | bytes) -> None:
         raise
 
 
-def _ours(marker: Path) -> bool:
+def _marker(marker: Path) -> dict[str, Any] | None:
+    """The marker file's content if it is one of ours, else None."""
     try:
         content = json.loads(marker.read_text())
     except (OSError, ValueError):
-        return False
-    return isinstance(content, dict) and "nhoa_gen" in content
+        return None
+    return content if isinstance(content, dict) and "nhoa_gen" in content else None

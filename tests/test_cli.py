@@ -110,3 +110,16 @@ def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
         if backend != "reference":                    # the reference raises a domain error
             assert math.isnan(result["min_clearance"]), result
     assert len(set(stopped.values())) == 1, stopped   # the same interval everywhere
+
+
+def test_regenerating_refuses_to_drop_a_file_the_user_added(tmp_path, capsys):
+    out = tmp_path / "fw"
+    assert cli.main(["generate", RIGID, "-o", str(out)]) == 0
+    assert cli.main(["generate", RIGID, "-o", str(out)]) == 0       # our own output: replaced
+    (out / "app.c").write_text("int main(void) { return 0; }\n")
+    capsys.readouterr()
+    assert cli.main(["generate", RIGID, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "app.c" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert cli.main(["generate", RIGID, "-o", str(out), "--force"]) == 0
+    assert (out / "app.c").read_text().startswith("int main")       # nothing deleted

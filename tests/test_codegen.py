@@ -314,11 +314,17 @@ def test_write_refuses_a_foreign_directory_and_leaves_it_alone(rendered, tmp_pat
 def test_write_replaces_its_own_output_without_force(rendered, tmp_path):
     target = tmp_path / "pkg"
     codegen.write(rendered[("rolling_disc", "double")], target)
-    (target / "stale.o").write_text("build product")
+    (target / "rolling_disc.o").write_text("build product of the Makefile")
     new = rendered[("rolling_disc", "float")]
     codegen.write(new, target)
     assert read_tree(target) == {f: t.encode() for f, t in new.items()}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pkg"], "temporary directory left"
+    # a file the user added is not ours to delete
+    (target / "app.c").write_text("user code")
+    with pytest.raises(codegen.OutputError, match="app.c"):
+        codegen.write(new, target)
+    assert (target / "app.c").read_text() == "user code"
+    (target / "app.c").unlink()
     # an empty existing directory is fine too
     empty = tmp_path / "empty"
     empty.mkdir()
