@@ -30,6 +30,7 @@ antisymmetry, ``[[fj, fi], fk] = -[[fi, fj], fk]``, and Jacobi, ``[[fj, fk], fi]
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import cached_property, lru_cache
@@ -43,6 +44,7 @@ ALPHA = {"S1": Fraction(0), "S2": Fraction(1, 2), "S3": Fraction(2, 3)}
 # Words of k >= 4 letters cannot matter: every alpha is <= 2/3, so k - sum alpha >= k/3 >= 4/3.
 MAX_DEGREE = 3
 CHOOSE_BOUND = 60
+CHOOSE_BUDGET_S = 5.0    # seconds of exhaustive search before the greedy choice takes over
 PREFILTER = True    # skip words that are provably zero (see _may_be_nonzero); a speed switch
 
 Word = tuple[int, ...]
@@ -620,13 +622,16 @@ def _literal_ok(K2: Sequence[int], K3: Sequence[tuple[int, int]]) -> bool:
 def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
            S3: Sequence[tuple[int, int, int]], K2_given: Optional[Sequence[Optional[int]]] = None,
            K3_given: Optional[Sequence[Optional[tuple[int, int]]]] = None,
-           bound: int = CHOOSE_BOUND) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
+           bound: int = CHOOSE_BOUND, budget: float = CHOOSE_BUDGET_S
+           ) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
     """The smallest free frequencies passing Assumption 1 literally and :func:`check`.
 
     Given frequencies are kept (if they break Assumption 1 literally, the free ones add no
     further violation); free ones (``None``) are searched by increasing largest free
-    value, then lexicographically (S2 values, then S3 pairs ``(K1, K2)`` with ``K1 < K2``). A depth-first search prunes a prefix as soon as
-    its entries alone resonate (a resonance of a subsystem stays one of the whole system)."""
+    value, then lexicographically (S2 values, then S3 pairs ``(K1, K2)`` with ``K1 < K2``). A
+    depth-first search prunes a prefix as soon as its entries alone resonate (a resonance of a
+    subsystem stays one of the whole system). After ``budget`` seconds (many free entries) it
+    falls back to a greedy choice, entry by entry: just as safe, not always the smallest."""
     S2 = [tuple(p) for p in S2]
     S3 = [tuple(t) for t in S3]
     K2g = list(K2_given) if K2_given is not None else [None] * len(S2)
@@ -675,19 +680,44 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
             memo[values] = ok
         return memo[values]
 
+    def domain(kind: str, top: int) -> list:
+        return [K for K in range(1, top + 1)] if kind == "S2" else \
+            [(a, b) for a in range(1, top + 1) for b in range(a + 1, top + 1)]
+
+    deadline = time.perf_counter() + budget
+
     def search(values: tuple, top: int) -> Optional[tuple]:
+        if time.perf_counter() > deadline:
+            raise TimeoutError
         if len(values) == len(free):
             return values
-        kind = free[len(values)][0]
-        domain = [K for K in range(1, top + 1)] if kind == "S2" else \
-            [(a, b) for a in range(1, top + 1) for b in range(a + 1, top + 1)]
-        for v in domain:
+        for v in domain(free[len(values)][0], top):
             if valid(values + (v,)) and (found := search(values + (v,), top)) is not None:
                 return found
         return None
 
-    for top in range(1, bound + 1):
-        if (found := search((), top)) is None:
+    def greedy() -> Optional[tuple]:
+        """Entry by entry, the smallest value (by its largest frequency, then lexicographic)
+        that keeps the prefix free of resonances: fast, not always the smallest maximum."""
+        values: tuple = ()
+        for kind, _ in free:
+            options = sorted(domain(kind, 4 * bound),
+                             key=lambda v: (v if kind == "S2" else (max(v), v)))
+            value = next((v for v in options if valid(values + (v,))), None)
+            if value is None:
+                return None
+            values += (value,)
+        return values
+
+    def searched() -> Iterator[Optional[tuple]]:
+        try:
+            for top in range(1, bound + 1):
+                yield search((), top)
+        except TimeoutError:            # too many free entries for the exhaustive search
+            yield greedy()
+
+    for found in searched():
+        if found is None:
             continue
         K2 = list(K2g)
         K3 = list(K3g)
