@@ -26,6 +26,7 @@ RESERVED: frozenset[str] = frozenset(FUNCTIONS) | frozenset(CONSTANTS)
 MAX_LENGTH = 20_000      # characters in one expression
 MAX_DEPTH = 200          # nesting of the syntax tree
 MAX_EXPONENT = 64        # largest |literal exponent| in a power
+MAX_DEGREE = 256         # bound on the polynomial degree: nested powers and products of powers
 
 
 class ExpressionError(ValueError):
@@ -85,8 +86,14 @@ def parse(text: str) -> Expression:
         raise ExpressionError(f"syntax error in {_short(text)}: {exc.msg}") from None
     except (RecursionError, MemoryError):
         raise ExpressionError(f"expression nests deeper than {MAX_DEPTH} levels") from None
+    except ValueError as exc:         # e.g. null bytes (Python < 3.12)
+        raise ExpressionError(f"syntax error in {_short(text)}: {exc}") from None
     names: set[str] = set()
     _check(tree, names, 0)
+    degree = _degree(tree)
+    if degree > MAX_DEGREE:
+        raise ExpressionError(f"{_short(text)} has degree up to {degree:g} (limit {MAX_DEGREE}): "
+                              f"nested powers or products of powers are too large")
     return Expression(text=text, tree=tree, names=frozenset(names))
 
 
@@ -150,6 +157,39 @@ def _check_call(node: ast.Call, names: set[str], depth: int) -> None:
             f"{func.id}() takes {FUNCTIONS[func.id]} argument(s), got {len(node.args)}")
     for arg in node.args:
         _check(arg, names, depth + 1)
+
+
+def _degree(node: ast.AST) -> float:
+    """An upper bound on the polynomial degree of a checked tree (a function of a non-constant
+    argument counts as its argument's degree), what an expansion of it would have to handle.
+    Constant exponents count by their value, so ``x**(10**8)`` and ``(x**64)**64`` count."""
+    if isinstance(node, ast.Constant):
+        return 0.0
+    if isinstance(node, ast.Name):
+        return 0.0 if node.id in CONSTANTS else 1.0
+    if isinstance(node, ast.UnaryOp):
+        return _degree(node.operand)
+    if isinstance(node, ast.Call):
+        return max(_degree(arg) for arg in node.args)
+    assert isinstance(node, ast.BinOp)
+    left, right = _degree(node.left), _degree(node.right)
+    if isinstance(node.op, (ast.Add, ast.Sub)):
+        return max(left, right)
+    if isinstance(node.op, (ast.Mult, ast.Div)):
+        return left + right
+    if right:                         # x^y: not a polynomial in y, count it as a product
+        return left + right
+    exponent = _constant(node.right)
+    return left * max(1.0, abs(exponent)) if left else 0.0
+
+
+def _constant(node: ast.AST) -> float:
+    """The value of a constant subtree, ``inf`` where it is not a finite number."""
+    try:
+        value = float(_eval(node, {}, FLOAT))
+    except (ArithmeticError, ExpressionError):
+        return math.inf
+    return value if math.isfinite(value) else math.inf
 
 
 def _literal(node: ast.AST) -> float | None:

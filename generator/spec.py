@@ -24,6 +24,13 @@ MAX_DURATION = 1e7
 MAX_INTERVALS = 10_000_000       # duration / epsilon: a trajectory must fit in memory
 EPSILON_RANGE = (1e-6, 1e3)
 MAX_GAMMA = 1e6
+MAX_SPEC_BYTES = 1_000_000       # a spec file is text written by hand
+MAX_PARAMETERS = 256
+MAX_NAME = 40                    # <name>_ prefixes every C symbol: keep them short and portable
+C_KEYWORDS = frozenset("""auto break case char const continue default do double else enum extern
+    float for goto if inline int long register restrict return short signed sizeof static struct
+    switch typedef union unsigned void volatile while _Alignas _Alignof _Atomic _Bool _Complex
+    _Generic _Imaginary _Noreturn _Static_assert _Thread_local""".split())
 
 
 class SpecError(Exception):
@@ -102,15 +109,22 @@ def load_spec(path: str | Path) -> Spec:
     """Read and validate a spec file; raises :class:`SpecError` on any problem."""
     path_str = str(path)
     try:
-        raw = Path(path).read_bytes()
+        with open(path, "rb") as file:
+            raw = file.read(MAX_SPEC_BYTES + 1)
     except OSError as exc:
         raise SpecError(path_str, "", f"cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_SPEC_BYTES:
+        raise SpecError(path_str, "", f"larger than {MAX_SPEC_BYTES} bytes")
     try:
         doc = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise SpecError(path_str, "", "not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(path_str, "", f"invalid TOML: {exc}") from None
+    except ValueError as exc:        # an integer of more than 4300 digits
+        raise SpecError(path_str, "", f"invalid TOML: {exc}") from None
+    except RecursionError:           # arrays or tables nested thousands deep
+        raise SpecError(path_str, "", "invalid TOML: nested too deeply") from None
     return _Reader(path_str).spec(doc, hashlib.sha256(raw).hexdigest())
 
 
@@ -129,7 +143,7 @@ class _Reader:
         for table, keys in _KEYS.items():
             if table in doc:
                 self.known_keys(self.table(doc, table, required=False), keys, table + ".")
-        name = self.identifier(self.require(doc, "name", "name"), "name")
+        name = self.c_name(self.require(doc, "name", "name"), "name")
         description = doc.get("description", "")
         if not isinstance(description, str):
             raise self.fail("description", "must be a string")
@@ -229,9 +243,25 @@ class _Reader:
             raise self.fail(field, f"{value!r} may not start with '__'")
         return value
 
+    def c_name(self, value: Any, field: str) -> str:
+        """The model name: a C identifier that prefixes every symbol and names the files."""
+        self.identifier(value, field)
+        if value.startswith("_"):
+            raise self.fail(field, f"{value!r} may not start with '_' (reserved in C)")
+        if value in C_KEYWORDS:
+            raise self.fail(field, f"{value!r} is a C keyword")
+        if len(value) > MAX_NAME:
+            raise self.fail(field, f"is {len(value)} characters long (limit {MAX_NAME})")
+        return value
+
     def number(self, value: Any, field: str) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(field, f"must be a number, got {_kind(value)}")
+        try:
+            value = float(value)
+        except OverflowError:
+            raise self.fail(field, f"must be a finite double, got an integer of "
+                                   f"{value.bit_length()} bits") from None
         if not math.isfinite(value):
             raise self.fail(field, f"must be finite, got {value}")
         return float(value)
@@ -276,6 +306,8 @@ class _Reader:
     # -- sections ---------------------------------------------------------------------------
     def parameters(self, table: dict[str, Any] | None) -> dict[str, float]:
         values: dict[str, float] = {}
+        if len(table or {}) > MAX_PARAMETERS:
+            raise self.fail("parameters", f"more than {MAX_PARAMETERS} parameters")
         for key, value in (table or {}).items():
             field = f"parameters.{key}"
             self.name_ok(key, field)
