@@ -46,6 +46,8 @@ MAX_SETS = 10_000      # sets tested exhaustively before the search turns greedy
 FIRST = 8              # points of the first screening stage
 CONFIRM = 16           # best screened sets confirmed on all points at a time
 CHUNK = 40_000         # matrices per batched SVD
+MAX_NODES = 10_000_000  # symbolic work of the brackets, in node operations (see Budget)
+COMPARE_COST = 50       # node operations charged per comparison of two columns, on top of sizes
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,8 @@ class BracketError(ValueError):
         self.point = point        # a point where that rank is reached
 
 
-def candidates(fields: Sequence[ca.SX], x: ca.SX) -> list[tuple[str, tuple[int, ...], ca.SX]]:
+def candidates(fields: Sequence[ca.SX], x: ca.SX, max_nodes: int = MAX_NODES
+               ) -> list[tuple[str, tuple[int, ...], ca.SX]]:
     """The distinct candidate columns, lowest order first, with 1-based indices.
 
     ``("S1", (i,), f_i)``; ``("S2", (i, j), [f_i, f_j])`` for i < j (``[f_j, f_i]`` is its
@@ -83,34 +86,86 @@ def candidates(fields: Sequence[ca.SX], x: ca.SX) -> list[tuple[str, tuple[int, 
     zero, or to plus or minus an earlier column, are skipped.
     """
     m = len(fields)
+    budget = Budget(x, max_nodes)
     raw: list[tuple[str, Index, ca.SX]] = [("S1", (i,), ca.SX(fields[i - 1]))
                                            for i in range(1, m + 1)]
-    pairs = {(i, j): ca.simplify(bracket(fields[i - 1], fields[j - 1], x))
+    pairs = {(i, j): budget.bracket(fields[i - 1], fields[j - 1])
              for i in range(1, m + 1) for j in range(i + 1, m + 1)}
     raw += [("S2", ij, b) for ij, b in pairs.items()]
-    raw += [("S3", (i, j, k), ca.simplify(bracket(b, fields[k - 1], x)))
+    raw += [("S3", (i, j, k), budget.bracket(b, fields[k - 1]))
             for (i, j), b in pairs.items() for k in range(i, m + 1)]
     kept: list[tuple[str, Index, ca.SX]] = []
     for kind, index, col in raw:
-        if _zero(col) or any(_zero(col - c) or _zero(col + c) for _, _, c in kept):
+        if _zero(col):
+            continue
+        if any(budget.compare(col, c) and (_zero(col - c) or _zero(col + c)) for _, _, c in kept):
             continue
         kept.append((kind, index, col))
     return kept
 
 
+class GraphError(ValueError):
+    """The symbolic graph of the brackets would grow past the budget of :class:`Budget`."""
+
+
+class Budget:
+    """A bound on the symbolic work of bracket computation, so that a hostile spec fails in
+    seconds instead of exhausting memory or time: every bracket is charged, before it is
+    built, an upper estimate of its nodes (n times those of its two arguments), and every
+    comparison of two columns their nodes plus :data:`COMPARE_COST`."""
+
+    def __init__(self, x: ca.SX, limit: int = MAX_NODES) -> None:
+        self.x, self.limit, self.used = x, limit, 0
+        self._sizes: dict[int, tuple[ca.SX, int]] = {}     # by id, holding the expression
+
+    def size(self, e: ca.SX) -> int:
+        """Nodes of the algorithm that evaluates ``e`` (shared subexpressions once)."""
+        if id(e) not in self._sizes:
+            self._sizes[id(e)] = (e, ca.Function("size", [self.x], [e]).n_nodes())
+        return self._sizes[id(e)][1]
+
+    def charge(self, nodes: int) -> None:
+        self.used += nodes
+        if self.used > self.limit:
+            raise GraphError(f"the Lie brackets of the fields would take more than "
+                             f"{self.limit:.3g} symbolic node operations: simplify the fields"
+                             f" or list fewer inputs or brackets")
+
+    def columns(self, fields: Sequence[ca.SX], S2: Sequence[tuple[int, int]],
+                S3: Sequence[tuple[int, int, int]]) -> None:
+        """Charge the estimate of the columns of :func:`generator.lie.columns`, unbuilt."""
+        n, size = self.x.numel(), [0, *(self.size(f) for f in fields)]
+        for j1, j2 in S2:
+            self.charge(n * (size[j1] + size[j2]))
+        for l1, l2, l3 in S3:
+            inner = n * (size[l1] + size[l2])
+            self.charge(inner + n * (inner + size[l3]))
+
+    def bracket(self, f: ca.SX, g: ca.SX) -> ca.SX:
+        self.charge(self.x.numel() * (self.size(f) + self.size(g)))
+        return ca.simplify(bracket(f, g, self.x))
+
+    def compare(self, a: ca.SX, b: ca.SX) -> bool:
+        """Charge a comparison of ``a`` and ``b``; True, to chain it with the comparison."""
+        self.charge(self.size(a) + self.size(b) + COMPARE_COST)
+        return True
+
+
 def choose(fields: Sequence[ca.SX], x: ca.SX, points: np.ndarray, n: int,
            given: Given = (None, None, None), *, screen: int = 200,
-           max_sets: int = MAX_SETS) -> Choice:
+           max_sets: int = MAX_SETS, max_nodes: int = MAX_NODES) -> Choice:
     """Choose S1, S2, S3 (keeping the ``given`` ones) so that F spans R^n at every point.
 
     ``points`` is ``(N, n)``, samples of the free space; ``given`` holds the spec's S1, S2, S3
     where it lists them, None where they are to be chosen. Raises :class:`BracketError` when no
-    set qualifies, ``ValueError`` when the given sets do not fit the system.
+    set qualifies, :class:`GraphError` when the brackets would exceed ``max_nodes`` (see
+    :class:`Budget`), ``ValueError`` when the given sets do not fit the system.
     """
     given = _check_given(given, len(fields), n)
     pts = np.atleast_2d(np.asarray(points, dtype=float))
+    Budget(x, max_nodes).columns(fields, given[1] or (), given[2] or ())
     fixed = columns(fields, x, *(g or () for g in given))
-    pool = [c for c in candidates(fields, x) if given[_KIND[c[0]]] is None]
+    pool = [c for c in candidates(fields, x, max_nodes) if given[_KIND[c[0]]] is None]
     cols = [*fixed, *(c[2] for c in pool)]
     fun = ca.Function("columns", [x], [ca.horzcat(*cols)]) if cols else None
     search = _Search(fun, pts, n, len(fixed), [(_KIND[k], i) for k, i, _ in pool], given,

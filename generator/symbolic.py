@@ -19,6 +19,8 @@ from .lie import SINGULAR, fmatrix
 from .potential import gradient, navigation
 from .spec import Spec, SpecError
 
+MAX_INPUT_NODES = 200_000        # SX nodes of the fields, and of the betas, as the spec writes them
+SAMPLING_BUDGET = 1_000_000_000  # beta nodes evaluated while sampling the free space: draws
 
 CASADI = expressions.Backend(
     number=float,
@@ -127,6 +129,10 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
     box = sampling_box(spec, geometry)
     points = free_samples(spec, geometry, box, samples, seed)
     S1, S2, S3 = _index_sets(spec, geometry, points)
+    try:
+        brackets.Budget(geometry.x).columns(geometry.fields, S2, S3)
+    except brackets.GraphError as exc:
+        raise SpecError(spec.path, "brackets", str(exc)) from None
     F = ca.Function("F", [geometry.x], [fmatrix(geometry.fields, geometry.x, S1, S2, S3)])
     rank = rank_check(F, points, box)
     if not rank.ok:
@@ -181,7 +187,7 @@ def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray) -> tuple[Any
     try:
         choice = brackets.choose(geometry.fields, geometry.x, points, spec.n,
                                  brackets.given_sets(spec))
-    except brackets.BracketError as exc:
+    except (brackets.BracketError, brackets.GraphError) as exc:
         raise SpecError(spec.path, "brackets", str(exc)) from None
     return choice.S1, choice.S2, choice.S3
 
@@ -210,11 +216,18 @@ class Geometry:
 
 
 def build_geometry(spec: Spec) -> Geometry:
+    """The fields and betas in SX; a :class:`SpecError` if their graph exceeds MAX_INPUT_NODES."""
     x = ca.SX.sym("x", spec.n)
     sx = _reader(spec, x)
     fields = tuple(ca.vertcat(*[sx(e) for e in f]) for f in spec.fields)
     betas = ca.vertcat(*[sx(b) for b in spec.betas])
-    return Geometry(x=x, fields=fields, betas_fun=ca.Function("betas", [x], [betas]))
+    betas_fun = ca.Function("betas", [x], [betas])
+    for where, size in (("system.fields", ca.Function("fields", [x], list(fields)).n_nodes()),
+                        ("navigation", betas_fun.n_nodes())):
+        if size > MAX_INPUT_NODES:
+            raise SpecError(spec.path, where, f"the expressions make a symbolic graph of {size} "
+                                              f"nodes (limit {MAX_INPUT_NODES})")
+    return Geometry(x=x, fields=fields, betas_fun=betas_fun)
 
 
 def _reader(spec: Spec, x: ca.SX) -> Callable[[str], ca.SX]:
@@ -280,8 +293,9 @@ def batch(fun: ca.Function, row: int | None = None):
 def free_samples(spec: Spec, sym: HasBetas, box: np.ndarray, count: int, seed: int = 0
                  ) -> np.ndarray:
     """``count`` uniform samples of the free space in ``box``, plus x0 and the target."""
+    draws = int(min(10_000_000, max(100_000, SAMPLING_BUDGET // sym.betas_fun.n_nodes())))
     try:
-        points = freespace.sample(box, count, batch(sym.betas_fun), seed)
+        points = freespace.sample(box, count, batch(sym.betas_fun), seed, max_draws=draws)
     except freespace.FreeSpaceError as exc:
         raise SpecError(spec.path, "navigation", str(exc)) from None
     return np.vstack([np.array([spec.x0, spec.target]), points])
