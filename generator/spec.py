@@ -38,7 +38,13 @@ class SpecError(Exception):
 
     def __init__(self, path: str, field: str, message: str) -> None:
         self.path, self.field, self.message = path, field, message
-        super().__init__(f"{path}: {field}: {message}" if field else f"{path}: {message}")
+        text = f"{path}: {field}: {message}" if field else f"{path}: {message}"
+        super().__init__(one_line(text))
+
+
+def one_line(text: str) -> str:
+    """``text`` with every non-printable character (newlines, U+2028, ...) escaped."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in text)
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,12 @@ from .spec import Spec, SpecError
 MAX_INPUT_NODES = 200_000        # SX nodes of the fields, and of the betas, as the spec writes them
 SAMPLING_BUDGET = 1_000_000_000  # beta nodes evaluated while sampling the free space: draws
 
+#: Numbers are CasADi DM, so that constant arithmetic follows IEEE (1/0 = inf, (-8)**(1/3) =
+#: nan) instead of raising or turning complex as Python floats do; F(x) then fails the
+#: finiteness checks of :func:`design` with a SpecError.
 CASADI = expressions.Backend(
-    number=float,
-    constants={"pi": np.pi, "e": np.e},
+    number=ca.DM,
+    constants={"pi": ca.DM(np.pi), "e": ca.DM(np.e)},
     functions={
         "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos,
         "atan": ca.atan, "atan2": ca.atan2, "sinh": ca.sinh, "cosh": ca.cosh, "tanh": ca.tanh,
@@ -232,7 +235,7 @@ def build_geometry(spec: Spec) -> Geometry:
 
 def _reader(spec: Spec, x: ca.SX) -> Callable[[str], ca.SX]:
     """Spec text to SX, with the states bound to ``x`` and the parameters to their values."""
-    env: dict[str, Any] = dict(spec.parameters)
+    env: dict[str, Any] = {name: ca.DM(value) for name, value in spec.parameters.items()}
     env.update({name: x[i] for i, name in enumerate(spec.states)})
 
     def sx(text: str) -> ca.SX:
