@@ -15,7 +15,8 @@ from typing import Any, Sequence
 import generator
 from generator import expressions
 from generator.codegen import OutputError
-from generator.spec import MAX_DURATION, MAX_INTERVALS, Spec, SpecError, outside_free_space
+from generator.spec import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
+                            outside_free_space)
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -115,8 +116,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "target-test":
             return cmd_target_test(args)
         return cmd_simulate(args)
-    except (SpecError, UsageError, OutputError) as exc:
+    except SpecError as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (UsageError, OutputError) as exc:     # an argument: named after the spec file
+        print(f"nhoa-gen: error: {args.spec}: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:             # stdout closed early (| head): not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -73,7 +73,7 @@ class BracketError(ValueError):
         self.point = point        # a point where that rank is reached
 
 
-def candidates(fields: Sequence[ca.SX], x: ca.SX, max_nodes: int = MAX_NODES
+def candidates(fields: Sequence[ca.SX], x: ca.SX, max_nodes: int | None = None
                ) -> list[tuple[str, tuple[int, ...], ca.SX]]:
     """The distinct candidate columns, lowest order first, with 1-based indices.
 
@@ -114,8 +114,9 @@ class Budget:
     built, an upper estimate of its nodes (n times those of its two arguments), and every
     comparison of two columns their nodes plus :data:`COMPARE_COST`."""
 
-    def __init__(self, x: ca.SX, limit: int = MAX_NODES) -> None:
-        self.x, self.limit, self.used = x, limit, 0
+    def __init__(self, x: ca.SX, limit: int | None = None) -> None:
+        self.x, self.used = x, 0
+        self.limit = MAX_NODES if limit is None else limit
         self._sizes: dict[int, tuple[ca.SX, int]] = {}     # by id, holding the expression
 
     def size(self, e: ca.SX) -> int:
@@ -153,7 +154,7 @@ class Budget:
 
 def choose(fields: Sequence[ca.SX], x: ca.SX, points: np.ndarray, n: int,
            given: Given = (None, None, None), *, screen: int = 200,
-           max_sets: int = MAX_SETS, max_nodes: int = MAX_NODES) -> Choice:
+           max_sets: int = MAX_SETS, max_nodes: int | None = None) -> Choice:
     """Choose S1, S2, S3 (keeping the ``given`` ones) so that F spans R^n at every point.
 
     ``points`` is ``(N, n)``, samples of the free space; ``given`` holds the spec's S1, S2, S3

@@ -96,6 +96,45 @@ BAD = [
     ("potential-not-finite", "kappa = 2 ", 'potential = "1/x1"\nkappa = 2 ', "navigation: P(x) is not finite at simulation.x0"),
     ("bounds-miss-x0", "# bounds = [[-3.5, 3.5], [-3.5, 3.5], [-3.5, 3.5]]",
      "bounds = [[-3.5, 3.5], [-3.5, 3.5], [0, 3.5]]", "navigation.bounds: do not contain simulation.x0"),
+    # the name prefixes every C symbol and names the files: a C identifier, nothing else
+    ("name-escape", 'name = "rigid_body"', 'name = "../x"', "name: '../x' is not a C identifier"),
+    ("name-absolute", 'name = "rigid_body"', 'name = "/tmp/x"', "name: '/tmp/x' is not a C identifier"),
+    ("name-c-keyword", 'name = "rigid_body"', 'name = "switch"', "name: 'switch' is a C keyword"),
+    ("name-underscore", 'name = "rigid_body"', 'name = "_Rigid"', "name: '_Rigid' may not start with '_'"),
+    ("name-long", 'name = "rigid_body"', 'name = "' + "r" * 41 + '"', "name: is 41 characters long"),
+    ("name-unicode", 'name = "rigid_body"', 'name = "r\u00e9gion"', "name: 'région' is not a C identifier"),
+    # expressions: nothing outside the whitelist, nothing executed
+    ("subscript", '"x1**2"]', '"x1[0]"]', "system.fields[1][2]: subscripts not allowed"),
+    ("lambda", '"x1**2"]', '"(lambda: 1)()"]', "system.fields[1][2]: calls are not allowed"),
+    ("comprehension", '"x1**2"]', '"[x1 for x1 in x2]"]', "system.fields[1][2]: comprehensions"),
+    ("f-string", '"x1**2"]', "\"f'{x1}'\"]", "system.fields[1][2]: f-strings"),
+    ("open-call", '"x1**2"]', "\"open('/etc/passwd')\"]", "system.fields[1][2]: call of 'open'"),
+    ("null-byte", '"x1**2"]', '"x1\\u0000"]', "system.fields[1][2]: syntax error"),
+    # resource limits
+    ("exponent", '"x1**2"]', '"x1**100000000"]', "system.fields[1][2]: exponent 1e+08 is too large"),
+    ("nested-powers", '"x1**2"]', '"(x1**64)**64"]', "system.fields[1][2]: '(x1**64)**64' has degree up to 4096"),
+    ("product-of-powers", '"x1**2"]', '"' + "*".join(["x1**60"] * 5) + '"]', "has degree up to 300"),
+    ("computed-exponent", '"x1**2"]', '"x1**(10**8)"]', "has degree up to 1e+08"),
+    ("expression-length", '"x1**2"]', '"' + "+".join(["x1"] * 7000) + '"]',
+     "system.fields[1][2]: expression is 20999 characters long"),
+    ("nesting-depth", '"x1**2"]', '"' + "-" * 300 + 'x1"]', "system.fields[1][2]: expression nests deeper"),
+    ("too-many-states", 'states = ["x1", "x2", "x3"]', "states = [" + ", ".join(f'"s{i}"' for i in range(33)) + "]",
+     "system.states: must list 2 to 32 states, has 33"),
+    ("too-many-inputs", '  ["0", "1", "x1**2"],\n', '  ["0", "1", "x1**2"],\n  ["0", "0", "1"],\n  ["1", "1", "1"],\n',
+     "system.fields: must list 1 to 3 vector fields"),
+    ("too-many-obstacles", '  "(x1 + 2)**2 + x2**2 + x3**2 - 0.36",\n',
+     '  "(x1 + 2)**2 + x2**2 + x3**2 - 0.36",\n' + '  "x1**2 + x2**2 + x3**2 + 1",\n' * 254,
+     "navigation.obstacles: more than 256 obstacles"),
+    ("substeps-huge", "substeps = 100", "substeps = 100001", "control.substeps: must be between 1 and 100000"),
+    ("substeps-zero", "substeps = 100", "substeps = 0", "control.substeps: must be between 1 and 100000"),
+    ("duration-inf", "duration = 2000", "duration = inf", "simulation.duration: must be finite"),
+    ("duration-long", "duration = 2000", "duration = 1e8", "simulation.duration: 1e+08 is too long"),
+    ("kappa-huge-int", "kappa = 2 ", "kappa = 1" + "0" * 400 + " ", "navigation.kappa: must be a finite double"),
+    ("toml-int-digits", "kappa = 2 ", "kappa = 1" + "0" * 5000 + " ", "invalid TOML: Exceeds the limit"),
+    ("toml-nesting", "kappa = 2 ", "kappa = " + "[" * 3000 + "]" * 3000 + " ", "invalid TOML: nested too deeply"),
+    ("key-with-newline", "kappa = 2 ", '"kap\\npa" = 2 ', "navigation.kap\\npa: unknown key"),
+    ("too-many-parameters", "[system]", "[parameters]\n" + "".join(f"p{i} = {i}\n" for i in range(257)) + "[system]",
+     "parameters: more than 256 parameters"),
 ]
 
 
@@ -105,36 +144,130 @@ def test_bad_spec_exits_2_with_one_line_naming_the_field(tmp_path, capsys, case,
     path = tmp_path / f"{case}.toml"
     path.write_text(BASE.replace(old, new, 1))
     before = sorted(tmp_path.iterdir())
-    code = cli.main(["check", str(path)])
+    code = cli.main(["generate", str(path), "-o", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
     assert str(path) in lines[0]
     assert message in lines[0], lines[0]
-    assert sorted(tmp_path.iterdir()) == before       # nothing written
+    assert "Traceback" not in err
+    assert sorted(tmp_path.iterdir()) == before       # nothing written: no out/, no temp files
 
 
-def test_missing_file_and_bad_arguments(tmp_path, capsys):
-    assert cli.main(["check", str(tmp_path / "nope.toml")]) == 2
-    assert "nope.toml: cannot read" in capsys.readouterr().err
+def hostile_brackets(n: int = 8, m: int = 4, depth: int = 90) -> str:
+    """A spec whose fields are deeply nested products: each field is under 800 characters,
+    but their order-3 brackets would make a symbolic graph of tens of millions of nodes."""
+    e = "x1"
+    for k in range(depth):
+        e = f"sin(x{k % n + 1}*{e})"
+    states = [f"x{i}" for i in range(1, n + 1)]
+    fields = []
+    for j in range(m):
+        f = ["0"] * n
+        f[j] = "1"
+        for k in range(m, n):
+            f[k] = f"x{(j + k) % n + 1}*{e}"
+        fields.append(f)
+    q = lambda items: "[" + ", ".join(f'"{i}"' for i in items) + "]"   # noqa: E731
+    return (f'name = "hostile"\n[system]\nstates = {q(states)}\n'
+            f"fields = [{', '.join(q(f) for f in fields)}]\n"
+            f'[navigation]\ntarget = {[0.1] * n}\nworkspace = "1"\nbounds = {[[-1, 1]] * n}\n'
+            f"[control]\nepsilon = 0.5\ngamma = 0.5\n[simulation]\nx0 = {[0.2] * n}\n")
+
+
+def test_brackets_that_blow_up_are_refused_before_they_are_built(tmp_path, capsys):
+    """The symbolic-work budget of the bracket computation (generator.brackets.Budget): the
+    spec fails with a one-line error on brackets, in seconds, instead of building the graph."""
+    path = tmp_path / "hostile.toml"
+    path.write_text(hostile_brackets())
+    code = cli.main(["generate", str(path), "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert f"{path}: brackets: the Lie brackets of the fields would take more than" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hostile.toml"]
+
+
+def test_given_brackets_are_charged_too(monkeypatch):
+    """Listing the brackets skips the search, not the budget: their columns are estimated
+    before they are built (the rigid body lists S1, S2 and S3)."""
+    import generator.brackets as brackets
+    spec = generator.load_spec(EXAMPLES / "rigid_body.toml")
+    monkeypatch.setattr(brackets, "MAX_NODES", 100)
+    with pytest.raises(generator.SpecError, match="brackets: the Lie brackets of the fields "
+                                                  "would take more than 100 symbolic"):
+        generator.design(spec, samples=50)
+
+
+def test_the_input_graph_cap_names_the_field(tmp_path, monkeypatch):
+    import generator.symbolic as symbolic
+    monkeypatch.setattr(symbolic, "MAX_INPUT_NODES", 30)
+    path = tmp_path / "big.toml"
+    path.write_text(BASE.replace('"x1**2"]', '"' + "+".join(f"sin({k}*x1)" for k in range(20)) + '"]'))
+    with pytest.raises(generator.SpecError, match=r"system\.fields: the expressions make a "
+                                                   r"symbolic graph of \d+ nodes \(limit 30\)"):
+        generator.design(generator.load_spec(path))
+
+
+def test_an_oversized_file_is_refused_unread(tmp_path):
+    path = tmp_path / "huge.toml"
+    path.write_text(BASE + "#" * 1_000_001 + "\n")
+    with pytest.raises(generator.SpecError, match="huge.toml: larger than 1000000 bytes"):
+        generator.load_spec(path)
+
+
+def bad_arguments(tmp_path):
+    """(argv, the spec file the line must name or None, words): bad CLI arguments."""
     spec = str(EXAMPLES / "rigid_body.toml")
-    for argv, words in [
-        (["simulate", spec, "--x0", "1,2"], "--x0: expected 3"),
-        (["simulate", spec, "--x0", "0,0,1.75"], "--x0: [0.0, 0.0, 1.75] is inside obstacle 1"),
-        (["simulate", spec, "--x0", "0,0,import"], "--x0:"),
-        (["simulate", spec, "--duration", "-1"], "--duration: must be between eps"),
-        (["simulate", spec, "--duration", "1e-9"], "--duration: must be between eps"),
-        (["simulate", spec, "-o", str(tmp_path)], "is a directory, not a file name"),
-        (["simulate", spec, "--x0", "1" + "0" * 400 + ",0,0"], "not a finite double"),
-        (["simulate", spec, "--duration", "abc"], "invalid float value"),
-        (["simulate", spec, "-o", str(tmp_path / "no" / "dir.csv")], "-o: directory"),
-        (["frobnicate"], "invalid choice"),
-    ]:
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    return [
+        (["check", str(tmp_path / "nope.toml")], "nope.toml", "nope.toml: cannot read"),
+        (["check", str(tmp_path)], str(tmp_path), "cannot read"),
+        (["simulate", spec, "--x0", "1,2"], spec, "--x0: expected 3"),
+        (["simulate", spec, "--x0", "0,0,1.75"], spec, "--x0: [0.0, 0.0, 1.75] is inside obstacle 1"),
+        (["simulate", spec, "--x0", "0,0,import"], spec, "--x0:"),
+        (["simulate", spec, "--x0", "0,0,__import__('os')"], spec, "--x0: call of '__import__' is not allowed"),
+        (["simulate", spec, "--x0", "nan,0,0"], spec, "--x0: unknown name 'nan'"),
+        (["simulate", spec, "--duration", "-1"], spec, "--duration: must be between eps"),
+        (["simulate", spec, "--duration", "1e-9"], spec, "--duration: must be between eps"),
+        (["simulate", spec, "--duration", "inf"], spec, "--duration: must be between eps"),
+        (["simulate", spec, "--duration", "nan"], spec, "--duration: must be between eps"),
+        (["simulate", spec, "--duration", "1e9"], spec, "--duration: must be between eps"),
+        (["simulate", spec, "-o", str(tmp_path)], spec, "is a directory, not a file name"),
+        (["simulate", spec, "--x0", "1" + "0" * 400 + ",0,0"], spec, "not a finite double"),
+        (["simulate", spec, "--duration", "abc"], None, "--duration: invalid float value"),
+        (["simulate", spec, "--backend", "gpu"], None, "--backend: invalid choice"),
+        (["simulate", spec, "-o", str(tmp_path / "no" / "dir.csv")], spec, "-o: directory"),
+        (["generate", spec, "-o", str(afile)], spec, "exists and is not a directory"),
+        (["generate", spec, "-o", str(foreign)], spec, "use --force"),
+        (["generate", spec, "--precision", "half"], None, "--precision: invalid choice"),
+        (["run", str(EXAMPLES / "chained_form.toml"), "-o", str(foreign)], "chained_form.toml",
+         "use --force"),
+        (["bench", spec, "--intervals", "0"], spec, "--intervals: must be between 1 and"),
+        (["bench", spec, "--repeats", "100000"], spec, "--repeats: must be between 1 and"),
+        (["target-test", spec], None, "--target"),
+        (["frobnicate"], None, "invalid choice"),
+        (["check"], None, "spec"),
+    ]
+
+
+def test_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, capsys):
+    cases = bad_arguments(tmp_path)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    for argv, names, words in cases:
         assert _run(argv) == 2, argv
         err = capsys.readouterr().err
-        assert len(err.strip().splitlines()) == 1, err
-        assert words in err, (argv, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in err, (argv, err)
+        assert words in lines[0], (argv, err)
+        if names is not None:
+            assert names in lines[0], (argv, err)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    assert len(cases) + len(BAD) >= 30
 
 
 def _run(argv: list[str]) -> int:
