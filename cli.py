@@ -1,6 +1,7 @@
 """The ``nhoa-gen`` command line: argument parsing and exit codes; the work is in ``generator``.
 
-Exit codes: 0 success, 1 a check ran and failed, 2 bad input (spec or arguments).
+Exit codes: 0 success, 1 a check ran and failed, 2 bad input (spec or arguments), 130
+interrupted (Ctrl-C).
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from generator.codegen import OutputError
 from generator.spec import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
                             outside_free_space)
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 class UsageError(Exception):
@@ -129,9 +130,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f": {exc.filename}" if exc.filename else ""
         print(f"nhoa-gen: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("nhoa-gen: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:           # every file is renamed into place whole: none is half-written
+        newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
+        print(f"{newline}nhoa-gen: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def _design(path: str) -> Any:
@@ -345,7 +347,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     intervals = spec.intervals(duration)
     if args.backend == "c":
         from generator.simulate import simulate_compiled
-        traj = simulate_compiled(d, generator.build(d), x0, intervals)
+        traj = simulate_compiled(d, generator.build(d), x0, intervals, progress=_progress)
     else:
         if args.backend == "reference":
             from generator.reference import Reference
