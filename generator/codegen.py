@@ -230,6 +230,8 @@ def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
     deleting nothing.
     """
     outdir = outdir.resolve()
+    for name in files:
+        _check_name(name)
     foreign = check_writable(outdir, force, marker)
     if foreign:
         for name, data in files.items():
@@ -242,16 +244,36 @@ def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
             (tmp / name).parent.mkdir(parents=True, exist_ok=True)
             (tmp / name).write_bytes(data if isinstance(data, bytes) else data.encode())
         if outdir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old.", dir=outdir.parent))
-            os.replace(outdir, old / "previous")
-            os.replace(tmp, outdir)
-            shutil.rmtree(old)
+            _swap(tmp, outdir)
         else:
             os.replace(tmp, outdir)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
     return outdir
+
+
+def _swap(new: Path, outdir: Path) -> None:
+    """Replace ``outdir`` by ``new``; the previous one is deleted only once ``new`` is in
+    place, and put back if that fails."""
+    old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old.", dir=outdir.parent))
+    previous = old / "previous"
+    os.replace(outdir, previous)
+    try:
+        os.replace(new, outdir)
+    except BaseException:
+        os.replace(previous, outdir)
+        old.rmdir()
+        raise
+    shutil.rmtree(old)
+
+
+def _check_name(name: str) -> None:
+    """A package file name is a relative path that stays inside the output directory."""
+    parts = Path(name).parts
+    if not parts or Path(name).is_absolute() or any(p in ("..", ".") for p in parts) \
+            or "\\" in name or "\0" in name:
+        raise OutputError(f"refusing to write {name!r}: not a plain relative file name")
 
 
 def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> bool:
@@ -270,8 +292,9 @@ def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> 
     if content is None:
         problem = f"exists and was not written by nhoa-gen (no {marker} of ours)"
     else:
-        present = {p.relative_to(outdir).as_posix() for p in outdir.rglob("*") if p.is_file()}
+        present = _entries(outdir)
         known = set(content.get("files", present)) | set(content.get("build_products", ()))
+        known |= {parent.as_posix() for name in known for parent in Path(name).parents}
         extra = sorted(present - known)
         if not extra:
             return False
@@ -282,7 +305,18 @@ def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> 
     return True
 
 
+def _entries(outdir: Path) -> set[str]:
+    """Everything under ``outdir`` as relative names: files, directories and symbolic links
+    (not followed), i.e. everything replacing the directory would delete."""
+    out = set()
+    for root, dirs, names in os.walk(outdir):        # does not descend into linked directories
+        for name in (*dirs, *names):
+            out.add((Path(root) / name).relative_to(outdir).as_posix())
+    return out
+
+
 def write_file(path: Path, data: str | bytes) -> None:
+    """Write ``path`` whole: to a temporary name in its directory, renamed into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:

@@ -3,6 +3,7 @@ simulating (its progress bar has moved), stops with exit code 130, one message, 
 and leaves no file behind, half-written or temporary."""
 from __future__ import annotations
 
+import json
 import os
 import pty
 import re
@@ -83,19 +84,20 @@ def test_ctrl_c_during_run_leaves_no_output_directory(tmp_path):
 
 
 def test_ctrl_c_during_run_keeps_the_previous_output_whole(tmp_path):
-    """A run interrupted over an earlier run's directory leaves that directory as it was."""
+    """A run interrupted over an earlier run's directory (one with our run.json marker) leaves
+    that directory byte for byte as it was."""
     spec = tmp_path / "long.toml"
-    text = (EXAMPLES / "rolling_disc.toml").read_text()
-    spec.write_text(text.replace("duration = 2000", "duration = 30"))
+    spec.write_text((EXAMPLES / "rolling_disc.toml").read_text().replace(
+        "duration = 2000", "duration = 1000000"))
     out = tmp_path / "out"
-    first = subprocess.run([sys.executable, "cli.py", "run", str(spec), "-o", str(out)], cwd=ROOT,
-                           capture_output=True, text=True, timeout=WAIT_S)
-    assert first.returncode in (0, 1), first.stderr
-    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    assert Path("run.json") in before and Path("trajectory.csv") in before
-    spec.write_text(text.replace("duration = 2000", "duration = 1000000"))
+    (out / "c").mkdir(parents=True)
+    before = {"run.json": json.dumps({"nhoa_gen": "0.1.0", "files": [
+                  "run.json", "report.md", "c/rolling_disc.c"]}).encode(),
+              "report.md": b"# the previous report\n", "c/rolling_disc.c": b"/* previous */\n"}
+    for name, data in before.items():
+        (out / name).write_bytes(data)
     code, err = _interrupt_when_simulating(["run", str(spec), "-o", str(out)])
     assert code == 130 and _last_line(err) == "nhoa-gen: interrupted", err
-    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    after = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert after == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml", "out"]
