@@ -47,7 +47,8 @@ FIRST = 8              # points of the first screening stage
 CONFIRM = 16           # best screened sets confirmed on all points at a time
 CHUNK = 40_000         # matrices per batched SVD
 MAX_NODES = 10_000_000  # symbolic work of the brackets, in node operations (see Budget)
-COMPARE_COST = 50       # node operations charged per comparison of two columns, on top of sizes
+COMPARE_COST = 500      # node operations charged per comparison of two columns, on top of sizes
+SEARCH_COST = 1 / 30    # node operations charged per number the search compares (see choose)
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ def candidates(fields: Sequence[ca.SX], x: ca.SX, max_nodes: int | None = None
             for (i, j), b in pairs.items() for k in range(i, m + 1)]
     kept: list[tuple[str, Index, ca.SX]] = []
     for kind, index, col in raw:
-        if _zero(col):
+        if budget.compare(col, col) and _zero(col):
             continue
         if any(budget.compare(col, c) and (_zero(col - c) or _zero(col + c)) for _, _, c in kept):
             continue
@@ -164,10 +165,13 @@ def choose(fields: Sequence[ca.SX], x: ca.SX, points: np.ndarray, n: int,
     """
     given = _check_given(given, len(fields), n)
     pts = np.atleast_2d(np.asarray(points, dtype=float))
-    Budget(x, max_nodes).columns(fields, given[1] or (), given[2] or ())
+    budget = Budget(x, max_nodes)
+    budget.columns(fields, given[1] or (), given[2] or ())
     fixed = columns(fields, x, *(g or () for g in given))
     pool = [c for c in candidates(fields, x, max_nodes) if given[_KIND[c[0]]] is None]
     cols = [*fixed, *(c[2] for c in pool)]
+    # the search compares every pair of columns at every point (_redundant), then screens sets
+    budget.charge(int(len(cols) ** 2 / 2 * len(pts) * n * SEARCH_COST))
     fun = ca.Function("columns", [x], [ca.horzcat(*cols)]) if cols else None
     search = _Search(fun, pts, n, len(fixed), [(_KIND[k], i) for k, i, _ in pool], given,
                      screen, max_sets)

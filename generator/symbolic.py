@@ -296,7 +296,7 @@ def batch(fun: ca.Function, row: int | None = None):
 def free_samples(spec: Spec, sym: HasBetas, box: np.ndarray, count: int, seed: int = 0
                  ) -> np.ndarray:
     """``count`` uniform samples of the free space in ``box``, plus x0 and the target."""
-    draws = int(min(10_000_000, max(100_000, SAMPLING_BUDGET // sym.betas_fun.n_nodes())))
+    draws = int(min(10_000_000, max(20_000, SAMPLING_BUDGET // sym.betas_fun.n_nodes())))
     try:
         points = freespace.sample(box, count, batch(sym.betas_fun), seed, max_draws=draws)
     except freespace.FreeSpaceError as exc:
