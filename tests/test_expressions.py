@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -74,3 +75,28 @@ def test_backends_see_the_same_tree():
     expr = parse("sin(x)^2")
     seen.append(expressions.evaluate(expr, {"x": "X"}, backend))
     assert seen == [("pow", ("sin", "X"), ("num", 2))]
+
+
+@pytest.mark.parametrize("text, degree", [
+    ("(x**64)**64", "4096"), ("x**(10**8)", "1e+08"), ("x**8*x**64*x**64*x**64*x**64", "264"),
+    ("(x*y)**60*x**60*y**60*x**20", "260"), ("sin(x**16)**17", "272"), ("(x**2 + 1)**(2**7)", "256"),
+])
+def test_degree_cap_catches_powers_the_literal_check_misses(text, degree):
+    if degree == "256":                                       # exactly at the limit: allowed
+        assert parse(text).names == {"x"}
+        return
+    with pytest.raises(ExpressionError, match=rf"has degree up to {re.escape(degree)} "
+                                              rf"\(limit {expressions.MAX_DEGREE}\)"):
+        parse(text)
+
+
+@pytest.mark.parametrize("text", ["sqrt(x**2 + y**2)", "(x**2 + y**2)**(1/2)", "x**y",
+                                  "exp(x)**64", "2**60 * x"])
+def test_degree_cap_accepts_ordinary_expressions(text):
+    assert parse(text).names <= {"x", "y"}
+
+
+@pytest.mark.parametrize("text", ["x\x00", "\x00"])
+def test_null_bytes_are_expression_errors(text):
+    with pytest.raises(ExpressionError, match="syntax error"):
+        parse(text)

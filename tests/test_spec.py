@@ -287,3 +287,35 @@ def test_no_traceback_from_the_console_entry_point(tmp_path):
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not (ROOT / "pwned").exists() and not (tmp_path / "pwned").exists()
+
+
+def test_loading_a_spec_opens_only_that_file_and_imports_nothing(tmp_path, monkeypatch):
+    """TOML has no include or import, and the loader adds none: a spec naming other files and
+    modules everywhere opens exactly one file and loads no module."""
+    import builtins
+    import io
+
+    other = tmp_path / "secret.toml"
+    other.write_text('name = "secret"\n')
+    text = (BASE.replace('description = "', f'description = "{other} ')
+            .replace('"x1**2"]', "\"__import__('antigravity')\"]"))
+    path = tmp_path / "spec.toml"
+    path.write_text('include = "' + str(other) + '"\n' + text)
+    opened = []
+    real_open, real_io_open = builtins.open, io.open
+
+    def spy(file, *args, **kwargs):
+        opened.append(str(file))
+        return real_open(file, *args, **kwargs)
+    monkeypatch.setattr(builtins, "open", spy)
+    monkeypatch.setattr(io, "open", spy)
+    modules = set(sys.modules)
+    with pytest.raises(generator.SpecError, match="include: unknown key"):
+        generator.load_spec(path)
+    path.write_text(text)
+    del opened[1:]                                    # the test's own write
+    with pytest.raises(generator.SpecError, match=r"system\.fields\[1\]\[2\]: call of "
+                                                  r"'__import__' is not allowed"):
+        generator.load_spec(path)
+    assert opened == [str(path), str(path)]
+    assert set(sys.modules) == modules
