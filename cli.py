@@ -5,19 +5,26 @@ interrupted (Ctrl-C).
 """
 from __future__ import annotations
 
-import argparse
-import json
-import math
-import os
 import sys
-from pathlib import Path
-from typing import Any, Sequence
 
-import generator
-from generator import expressions
-from generator.codegen import OutputError
-from generator.spec import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
-                            outside_free_space)
+try:                                    # importing CasADi takes a moment: Ctrl-C may come here
+    import argparse
+    import json
+    import math
+    import os
+    import signal
+    import threading
+    from pathlib import Path
+    from typing import Any, Sequence
+
+    import generator
+    from generator import expressions
+    from generator.codegen import OutputError
+    from generator.spec import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
+                                outside_free_space)
+except KeyboardInterrupt:
+    print("nhoa-gen: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -100,23 +107,24 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
     try:
-        if args.command == "check":
-            return cmd_check(args)
-        if args.command == "generate":
-            return cmd_generate(args)
-        if args.command == "verify":
-            return cmd_verify(args)
-        if args.command == "run":
-            return cmd_run(args)
-        if args.command == "diagnose":
-            return cmd_diagnose(args)
-        if args.command == "bench":
-            return cmd_bench(args)
-        if args.command == "target-test":
-            return cmd_target_test(args)
-        return cmd_simulate(args)
+        return _main(argv)
+    except KeyboardInterrupt:           # before our handler is installed, or after it is gone
+        return _interrupted()
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    args = parser().parse_args(argv)
+    interrupted = threading.Event()
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        interrupted.set()
+        raise KeyboardInterrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
+    try:
+        return _command(args)
     except SpecError as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -127,13 +135,45 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
     except OSError as exc:              # an output path that cannot be written
+        if interrupted.is_set():
+            return _interrupted()
         where = f": {exc.filename}" if exc.filename else ""
         print(f"nhoa-gen: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:           # every file is renamed into place whole: none is half-written
-        newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
-        print(f"{newline}nhoa-gen: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        return _interrupted()
+    except Exception:
+        if interrupted.is_set():        # CasADi's wrappers turn a KeyboardInterrupt raised in
+            return _interrupted()       # a callback into NotImplementedError or SystemError
+        raise
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _interrupted() -> int:
+    """Ctrl-C: every file is renamed into place whole, so none is left half-written."""
+    newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
+    print(f"{newline}nhoa-gen: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _command(args: argparse.Namespace) -> int:
+    if args.command == "check":
+        return cmd_check(args)
+    if args.command == "generate":
+        return cmd_generate(args)
+    if args.command == "verify":
+        return cmd_verify(args)
+    if args.command == "run":
+        return cmd_run(args)
+    if args.command == "diagnose":
+        return cmd_diagnose(args)
+    if args.command == "bench":
+        return cmd_bench(args)
+    if args.command == "target-test":
+        return cmd_target_test(args)
+    return cmd_simulate(args)
 
 
 def _design(path: str) -> Any:
@@ -391,4 +431,6 @@ def _x0(text: str, spec: Spec) -> tuple[float, ...]:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)     # done: a late Ctrl-C changes nothing
+    sys.exit(code)

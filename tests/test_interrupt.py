@@ -101,3 +101,50 @@ def test_ctrl_c_during_run_keeps_the_previous_output_whole(tmp_path):
     after = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert after == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml", "out"]
+
+
+# Runs cli.py as __main__ after saying "ready": the interpreter's own start-up (site, reading
+# and compiling cli.py) comes before any line of nhoa-gen and is not what this tests.
+_AS_MAIN = ("import sys, __future__; code = compile(open('cli.py').read(), 'cli.py', 'exec'); "
+            "sys.argv = ['cli.py', *sys.argv[1:]]; sys.stderr.write('ready\\n'); "
+            "sys.stderr.flush(); exec(code, {'__name__': '__main__', '__file__': 'cli.py'})")
+
+
+def test_ctrl_c_at_any_moment_of_check_is_exit_130_or_done():
+    """SIGINT at spread-out moments of a `check` (imports, CasADi, numpy, printing): whatever
+    it hits, the outcome is a finished check (0) or one message (130), never a traceback.
+    Both outcomes are allowed, so this does not depend on the machine's speed."""
+    outcomes = set()
+    for delay in (0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6):
+        proc = subprocess.Popen([sys.executable, "-c", _AS_MAIN, "check",
+                                 str(EXAMPLES / "chained_form.toml")], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert proc.stderr.readline() == "ready\n"
+        time.sleep(delay)                 # when to interrupt, not an assertion on speed
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=WAIT_S)
+        assert "Traceback" not in err, (delay, err)
+        assert proc.returncode in (0, 130), (delay, proc.returncode, err)
+        if proc.returncode == 130:
+            assert err == "nhoa-gen: interrupted\n", (delay, err)
+        outcomes.add(proc.returncode)
+    assert 130 in outcomes
+
+
+def test_an_interrupt_that_casadi_turns_into_another_error_is_still_an_interrupt(monkeypatch,
+                                                                                  capsys):
+    """CasADi's SWIG wrappers turn a KeyboardInterrupt raised inside a Python callback into
+    NotImplementedError or SystemError (seen for real); after a SIGINT those mean Ctrl-C."""
+    import cli
+    import generator
+
+    def design(spec):
+        try:
+            signal.raise_signal(signal.SIGINT)      # runs cli's handler: KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise SystemError("<function DM.__array__> returned a result with an exception set")
+        raise AssertionError("the SIGINT handler did not run")
+    monkeypatch.setattr(generator, "design", design)
+    assert cli.main(["check", str(EXAMPLES / "chained_form.toml")]) == 130
+    assert capsys.readouterr().err == "nhoa-gen: interrupted\n"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
