@@ -26,6 +26,10 @@ then the best-conditioned on all points. When the next profile has more sets tha
 of the budget (``max_sets``), one greedy pass completes the set instead (lowest order first,
 each step the column that keeps the partial F best conditioned) and :attr:`Choice.note` says
 so; m = 3, n = 6 (14 candidates, 3003 sets of 6 in all) is always searched exhaustively.
+
+All of it runs on a :class:`Budget` of symbolic work (brackets estimated before they are built,
+comparisons, the numeric search), so that fields whose brackets would blow up, or too many
+inputs, fail in seconds with :class:`GraphError` instead of exhausting memory or time.
 """
 from __future__ import annotations
 
@@ -84,7 +88,8 @@ def candidates(fields: Sequence[ca.SX], x: ca.SX, max_nodes: int | None = None
     ``[[f_j, f_k], f_i] = [[f_i, f_k], f_j] - [[f_i, f_j], f_k]``, so of each Jacobi triple
     the two members whose first index is the smallest, (i, j, k) and (i, k, j), are kept. The
     kept brackets span, at each x, everything the dropped ones do. Columns that simplify to
-    zero, or to plus or minus an earlier column, are skipped.
+    zero, or to plus or minus an earlier column, are skipped. The work is charged to a
+    :class:`Budget` of ``max_nodes`` (default :data:`MAX_NODES`): :class:`GraphError` beyond.
     """
     m = len(fields)
     budget = Budget(x, max_nodes)

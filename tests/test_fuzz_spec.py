@@ -167,7 +167,9 @@ DESIGN_PATHS = [p for p in _paths(RIGID) if p[0] in ("system", "brackets", "navi
                                                     "control") and p[-1] != "substeps"]
 cheap_value = st.one_of(expression_text, st.integers(-3, 5),
                         st.floats(-10, 10, allow_nan=False), st.lists(st.integers(0, 3),
-                                                                      max_size=3))
+                                                                      max_size=3),
+                        st.sampled_from([1e300, -1e300, 1e-300, -0.0, 2 ** 60, "1e300*x1",
+                                         "exp(exp(exp(x2)))", "sqrt(-1 - x1**2)", "x1/0"]))
 
 
 @fuzz(100)
