@@ -135,8 +135,8 @@ class Budget:
         self.used += nodes
         if self.used > self.limit:
             raise GraphError(f"the Lie brackets of the fields would take more than "
-                             f"{self.limit:.3g} symbolic node operations: simplify the fields"
-                             f" or list fewer inputs or brackets")
+                             f"{self.limit:.3g} symbolic node operations: simplify the fields,"
+                             f" or list the index sets in [brackets]")
 
     def columns(self, fields: Sequence[ca.SX], S2: Sequence[tuple[int, int]],
                 S3: Sequence[tuple[int, int, int]]) -> None:
