@@ -1,8 +1,8 @@
-"""The compiled controller (cffi bindings) against the sympy/numpy reference, its error statuses,
-thread safety and the build cache."""
+"""The compiled controller (cffi bindings) against the sympy/numpy reference, how the bindings
+report errors (the C status contract itself is tests/test_status.py), the GIL and thread safety,
+and the build cache."""
 from __future__ import annotations
 
-import math
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -10,8 +10,7 @@ import pytest
 
 import generator
 from generator import bindings
-from generator.bindings import (BAD_ARGUMENT, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR,
-                                STEP_LEFT_FREE_SPACE, TAU_OUT_OF_RANGE, ControllerError)
+from generator.bindings import STEP_LEFT_FREE_SPACE, ControllerError
 from generator.reference import Reference
 from generator.symbolic import free_samples, sampling_box
 
@@ -146,86 +145,9 @@ def test_trajectory_from_x0_matches_the_reference(case):
     assert (completed, status) == (100, 0) and np.array_equal(traj, got) and least > 0
 
 
-# -- 4. bad input ------------------------------------------------------------------------------------
-INSIDE_OBSTACLE = {"rigid_body": [0.0, 0.0, 1.75],          # centre of obstacle 1
-                   "rolling_disc": [-0.5, -2.0, 0.0, 0.0]}  # beta_1 = -1
-OUTSIDE_WORKSPACE = {"rigid_body": [0.0, 0.0, 4.0], "rolling_disc": [10.0, 10.0, 0.0, 0.0]}
-
-
-def status_of(fn, *args) -> int:
-    with pytest.raises(ControllerError) as info:
-        fn(*args)
-    assert info.value.status in bindings.STATUS
-    return info.value.status
-
-
-@pytest.mark.parametrize("precision", ["double", "float"])
-def test_bad_states_raise_the_documented_status(case, precision):
-    ctl = case.c if precision == "double" else case.f
-    n = case.design.n
-    good = case.points[0]
-    for bad in (np.nan, np.inf, -np.inf):
-        x = good.copy()
-        x[n - 1] = bad
-        for fn in (ctl.coefficients, ctl.step, ctl.potential):
-            assert status_of(fn, x) == NONFINITE_INPUT, (fn.__name__, x)
-        traj, _, completed, status = ctl.run(x, 3)
-        assert (status, completed, len(traj)) == (NONFINITE_INPUT, 0, 1)
-    for x in (INSIDE_OBSTACLE[case.name], OUTSIDE_WORKSPACE[case.name]):
-        for fn in (ctl.coefficients, ctl.step, ctl.potential):
-            assert status_of(fn, x) == OUTSIDE_FREE_SPACE, (fn.__name__, x)
-        traj, least, completed, status = ctl.run(x, 3)
-        assert (status, completed, len(traj)) == (OUTSIDE_FREE_SPACE, 0, 1) and least < 0
-    with pytest.raises(ControllerError) as info:
-        ctl.step(INSIDE_OBSTACLE[case.name])
-    assert info.value.function == f"{case.name}_step"
-
-
-@pytest.mark.parametrize("precision", ["double", "float"])
-def test_potential_outside_the_free_space_reports_the_clearance(case, precision):
-    """Outside D, potential returns OUTSIDE_FREE_SPACE but still writes the (negative) clearance;
-    P is NaN there for these examples (prod beta < -d^4), which is why it is not success."""
-    ctl = case.c if precision == "double" else case.f
-    p = case.name
-    for x in (INSIDE_OBSTACLE[case.name], OUTSIDE_WORKSPACE[case.name]):
-        xs = np.array(x, dtype=ctl.dtype)
-        P, clearance = ctl.ffi.new(f"{p}_real *"), ctl.ffi.new(f"{p}_real *")
-        status = getattr(ctl.lib, f"{p}_potential")(ctl.ffi.from_buffer(f"{p}_real[]", xs),
-                                                     P, clearance)
-        assert status == OUTSIDE_FREE_SPACE
-        assert clearance[0] < 0
-        assert clearance[0] == pytest.approx(case.ref.clearance(x), rel=1e-6)
-
-
-@pytest.mark.parametrize("precision", ["double", "float"])
-def test_bad_control_arguments(case, precision):
-    ctl = case.c if precision == "double" else case.f
-    eps = case.design.epsilon
-    a = case.ref.coefficients(case.points[0])
-    ctl.control(0.0, a)
-    ctl.control(float(np.nextafter(np.float32(eps), np.float32(0))), a)
-    assert status_of(ctl.control, eps, a) == TAU_OUT_OF_RANGE
-    assert status_of(ctl.control, -0.1, a) == TAU_OUT_OF_RANGE
-    assert status_of(ctl.control, 2 * eps, a) == TAU_OUT_OF_RANGE
-    assert status_of(ctl.control, math.nan, a) == NONFINITE_INPUT
-    assert status_of(ctl.control, math.inf, a) == NONFINITE_INPUT
-    for bad in (np.nan, np.inf):
-        b = a.copy()
-        b[0] = bad
-        assert status_of(ctl.control, 0.1 * eps, b) == NONFINITE_INPUT
-
-
-def test_null_pointers_and_negative_counts(case):
-    lib, ffi, p = case.c.lib, case.c.ffi, case.name
+# -- 4. bad input (the status contract of every entry point is tests/test_status.py) -------------
+def test_bindings_refuse_bad_shapes_and_counts_before_calling_c(case):
     x = np.array(case.points[0])
-    buf = ffi.from_buffer(f"{p}_real[]", x)
-    out = ffi.new(f"{p}_real *")
-    assert getattr(lib, f"{p}_step")(ffi.NULL, out) == BAD_ARGUMENT
-    assert getattr(lib, f"{p}_step")(buf, ffi.NULL) == BAD_ARGUMENT
-    assert getattr(lib, f"{p}_coefficients")(buf, ffi.NULL) == BAD_ARGUMENT
-    assert getattr(lib, f"{p}_potential")(buf, out, ffi.NULL) == BAD_ARGUMENT
-    assert getattr(lib, f"{p}_simulate")(buf, -1, ffi.NULL, out, ffi.NULL) == BAD_ARGUMENT
-    assert np.array_equal(x, case.points[0])
     with pytest.raises(ValueError):
         case.c.run(x, -1)
     with pytest.raises(ValueError):
@@ -233,145 +155,20 @@ def test_null_pointers_and_negative_counts(case):
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
-def test_a_step_that_leaves_the_free_space_leaves_x_unchanged(case, precision):
+def test_a_failing_step_leaves_the_callers_array_alone(case, precision):
     ctl = case.c if precision == "double" else case.f
-    p = case.name
     x0 = case.leaving[0]
-    x = np.array(x0, dtype=ctl.dtype)
-    before = x.copy()
-    least = ctl.ffi.new(f"{p}_real *")
-    status = getattr(ctl.lib, f"{p}_step")(ctl.ffi.from_buffer(f"{p}_real[]", x), least)
-    assert status == STEP_LEFT_FREE_SPACE
-    assert np.array_equal(x, before), "the C step changed x on failure"
-    assert least[0] <= 0
-    # through the bindings: the caller's array is not touched either
     arr = np.array(x0)
     with pytest.raises(ControllerError) as info:
         ctl.step_with_clearance(arr)
     assert info.value.status == STEP_LEFT_FREE_SPACE and np.array_equal(arr, x0)
-    # run(): nothing completed, the one row is the start
+    assert info.value.function == f"{case.name}_step"
     traj, least, completed, status = ctl.run(x0, 10)
     assert (completed, status) == (0, STEP_LEFT_FREE_SPACE) and least <= 0
-    assert traj.shape == (1, case.design.n) and np.array_equal(traj[0], before.astype(float))
-
-
-def test_run_reports_where_a_long_trajectory_fails(cases):
-    """The rigid body from its x0 leaves the free space within the spec's duration (README)."""
-    case = cases["rigid_body"]
-    intervals = 4000
-    traj, least, completed, status = case.c.run(case.spec.x0, intervals)
-    assert status == STEP_LEFT_FREE_SPACE and 0 < completed < intervals
-    assert traj.shape == (completed + 1, case.design.n) and least <= 0
-    assert np.array_equal(traj[0], case.spec.x0)
-    # the last row is the start of the failing interval: it is free, its interval is not
-    assert case.c.potential(traj[-1])[1] > 0
-    assert status_of(case.c.step, traj[-1]) == STEP_LEFT_FREE_SPACE
-    assert np.array_equal(case.c.step(traj[-2]), traj[-1])
+    assert traj.shape == (1, case.design.n) and np.array_equal(traj[0], np.array(x0, ctl.dtype))
     with pytest.raises(ControllerError) as info:
-        case.c.simulate(case.spec.x0, intervals)
+        ctl.simulate(x0, 10)
     assert info.value.status == STEP_LEFT_FREE_SPACE
-    # the C simulate leaves x at the start of the failing interval
-    x = np.array(case.spec.x0, dtype=float)
-    done = case.c.ffi.new("long *")
-    out = case.c.ffi.new("rigid_body_real *")
-    assert case.c.lib.rigid_body_simulate(case.c.ffi.from_buffer("rigid_body_real[]", x),
-                                          intervals, case.c.ffi.NULL, out, done) == status
-    assert done[0] == completed and np.array_equal(x, traj[-1])
-
-
-FOLD = """\
-name = "fold"
-description = "F(x) = (f1, f2, [f1, f2]) is singular on the plane x1 = 0"
-
-[system]
-states = ["x1", "x2", "x3"]
-fields = [["1", "0", "0"], ["0", "1", "x1**2/2"]]   # [f1, f2] = (0, 0, x1)
-
-[brackets]
-S1 = [1, 2]
-S2 = [[1, 2]]
-S3 = []
-
-[navigation]
-target = [1, 0, 0.5]
-workspace = "9 - x1**2 - x2**2 - x3**2"
-obstacles = ["(x1 - 1)**2 + (x2 - 1.5)**2 + x3**2 - 0.25"]
-
-[control]
-epsilon = 0.5
-gamma = 0.5
-
-[simulation]
-x0 = [2, -1, 0]
-"""
-
-
-def test_singular_F_is_reported(tmp_path):
-    """det F = x1: singular on a plane of the free space that random sampling never hits, so
-    the design's rank check passes and the C LU solve must catch it."""
-    path = tmp_path / "fold.toml"
-    path.write_text(FOLD)
-    d = generator.design(generator.load_spec(path))
-    ctl = generator.build(d, "double")
-    assert rel(ctl.coefficients([0.5, 0.2, 0.1]), Reference(d).coefficients([0.5, 0.2, 0.1])) \
-        <= TOL_EXACT
-    for x1 in (0.0, 1e-14, -1e-13):
-        x = [x1, 0.2, 0.1]
-        assert ctl.potential(x)[1] > 0                        # a free-space state
-        assert status_of(ctl.coefficients, x) == SINGULAR
-        assert status_of(ctl.step, x) == SINGULAR
-        assert ctl.run(x, 2)[2:] == (0, SINGULAR)
-
-
-HALFSPACE = """\
-name = "halfspace"
-description = "obstacle 2 is the half-space x1 <= -2, its beta sqrt(x1 + 2) is NaN inside it"
-
-[system]
-states = ["x1", "x2", "x3"]
-fields = [["1", "0", "0"], ["0", "1", "x1"]]   # [f1, f2] = (0, 0, 1): det F = 1
-
-[brackets]
-S1 = [1, 2]
-S2 = [[1, 2]]
-S3 = []
-
-[navigation]
-target = [1, 0, 0.5]
-workspace = "9 - x1**2 - x2**2 - x3**2"
-obstacles = ["(x1 - 1)**2 + (x2 - 1.5)**2 + x3**2 - 0.25", "sqrt(x1 + 2)"]
-
-[control]
-epsilon = 0.5
-gamma = 0.5
-
-[simulation]
-x0 = [0, -1, 0]
-"""
-
-
-def test_a_nan_beta_counts_as_outside_the_free_space(tmp_path):
-    """An obstacle may be written with a function that is NaN inside it (sqrt, log, acos are in
-    the whitelist): here beta_2 = sqrt(x1 + 2) > 0 exactly outside the half-space x1 <= -2.
-    The design treats a NaN beta as not free (np.min propagates NaN, NaN > 0 is false), and so
-    must the C: a min over the betas that skipped a NaN would call a point inside the obstacle
-    free and let an RK4 substep enter it unnoticed.
-    """
-    path = tmp_path / "halfspace.toml"
-    path.write_text(HALFSPACE)
-    d = generator.design(generator.load_spec(path))
-    x = [-2.5, 0.0, 0.0]
-    assert math.isnan(d.clearance(x))                       # the design: not free
-    ctl = generator.build(d, "double")
-    try:
-        P, clearance = ctl.potential(x)
-    except ControllerError:
-        pass
-    else:
-        assert not clearance > 0, \
-            f"halfspace_potential({x}) = OK, P = {P}, clearance = {clearance} > 0 (beta_2 is NaN)"
-    assert status_of(ctl.coefficients, x) == OUTSIDE_FREE_SPACE
-    assert status_of(ctl.step, x) == OUTSIDE_FREE_SPACE
 
 
 # -- 5. threads ----------------------------------------------------------------------------------

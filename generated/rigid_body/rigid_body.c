@@ -308,10 +308,13 @@ int rigid_body_coefficients(const real x[RIGID_BODY_NX], real a[RIGID_BODY_NX])
         return status;
     }
     for (i = 0; i < RIGID_BODY_NX; ++i) {
-        a[i] = -RIGID_BODY_GAMMA * g[i];   /* eq. a: a = -gamma F^-1 grad P */
+        g[i] *= -RIGID_BODY_GAMMA;   /* eq. a: a = -gamma F^-1 grad P */
     }
-    if (!all_finite(a, RIGID_BODY_NX)) {     /* the solve or the gain overflowed */
+    if (!all_finite(g, RIGID_BODY_NX)) {     /* the solve or the gain overflowed */
         return RIGID_BODY_NONFINITE_RESULT;
+    }
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        a[i] = g[i];   /* written only on success */
     }
     return RIGID_BODY_OK;
 }

@@ -23,7 +23,9 @@
 
 typedef double rigid_body_real;
 
-/* Status codes returned by every function (0 is success). */
+/* Status codes returned by every function (0 is success). Each function below lists the codes
+ * it can return; the others cannot occur for it by construction. No function returns OK with a
+ * NaN or Inf in its outputs. */
 enum {
     RIGID_BODY_OK = 0,
     RIGID_BODY_NONFINITE_INPUT = 1,      /* NaN or Inf in x, a or tau */
@@ -38,27 +40,41 @@ enum {
 /* A short English description of a status code. */
 const char *rigid_body_status_string(int status);
 
-/* a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial pivoting. */
+/* a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial pivoting.
+ * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR or
+ * NONFINITE_RESULT (F, grad P or a not finite). On failure a is left unchanged. */
 int rigid_body_coefficients(const rigid_body_real x[RIGID_BODY_NX], rigid_body_real a[RIGID_BODY_NX]);
 
-/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps). */
+/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps).
+ * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (tau or a) or TAU_OUT_OF_RANGE; on failure u is
+ * left unchanged. NONFINITE_RESULT is not returned: for finite a, u_k sums a_k and a few
+ * amplitudes of eq. phi times sqrt|a| or cbrt(a), all far below overflow. */
 int rigid_body_control(rigid_body_real tau, const rigid_body_real a[RIGID_BODY_NX], rigid_body_real u[RIGID_BODY_NU]);
 
 /* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space).
- * Outside the free space it returns OUTSIDE_FREE_SPACE with *clearance set (<= 0, or NaN
- * where some beta_j is NaN) and *P undefined. */
+ * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (x; nothing written), OUTSIDE_FREE_SPACE (with
+ * *clearance set, <= 0 or NaN where some beta_j is NaN, and *P undefined) or NONFINITE_RESULT
+ * (both set, *clearance > 0, one of them Inf or NaN). */
 int rigid_body_potential(const rigid_body_real x[RIGID_BODY_NX], rigid_body_real *P, rigid_body_real *clearance);
 
 /* One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). On success x holds
  * x(t_j + eps); *min_clearance is min_j beta_j over the start and every substep state.
- * On failure x is left unchanged. */
+ * Returns OK, BAD_ARGUMENT, the codes of rigid_body_coefficients at x (NONFINITE_INPUT,
+ * OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT), STEP_LEFT_FREE_SPACE (*min_clearance set to
+ * that substep's clearance, <= 0 or NaN) or NONFINITE_RESULT (an RK4 substep came out NaN or
+ * Inf). On failure x is left unchanged, and so is *min_clearance except for
+ * STEP_LEFT_FREE_SPACE. */
 int rigid_body_step(rigid_body_real x[RIGID_BODY_NX], rigid_body_real *min_clearance);
 
 /* `intervals` steps from x. trajectory (may be NULL) receives (intervals + 1) * NX values,
  * row j = x(t_j). Stops at the first failing interval: returns its status, leaves x at the
  * start of that interval and sets *completed (may be NULL) to the intervals completed (0 when
  * x itself is rejected). *min_clearance covers the completed intervals and, when a substep left
- * the free space, that substep's clearance. */
+ * the free space, that substep's clearance.
+ * Returns OK, BAD_ARGUMENT (NULL x or min_clearance, intervals < 0), the codes of
+ * rigid_body_potential at x (NONFINITE_INPUT, OUTSIDE_FREE_SPACE with *min_clearance = the
+ * clearance of x, NONFINITE_RESULT; *min_clearance is not written for the other two) or those of
+ * rigid_body_step. Rows are written only for x and the completed intervals. */
 int rigid_body_simulate(rigid_body_real x[RIGID_BODY_NX], long intervals, rigid_body_real *trajectory,
                     rigid_body_real *min_clearance, long *completed);
 

@@ -388,10 +388,13 @@ int rolling_disc_coefficients(const real x[ROLLING_DISC_NX], real a[ROLLING_DISC
         return status;
     }
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
-        a[i] = -ROLLING_DISC_GAMMA * g[i];   /* eq. a: a = -gamma F^-1 grad P */
+        g[i] *= -ROLLING_DISC_GAMMA;   /* eq. a: a = -gamma F^-1 grad P */
     }
-    if (!all_finite(a, ROLLING_DISC_NX)) {     /* the solve or the gain overflowed */
+    if (!all_finite(g, ROLLING_DISC_NX)) {     /* the solve or the gain overflowed */
         return ROLLING_DISC_NONFINITE_RESULT;
+    }
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        a[i] = g[i];   /* written only on success */
     }
     return ROLLING_DISC_OK;
 }

@@ -23,7 +23,9 @@
 
 typedef double rolling_disc_real;
 
-/* Status codes returned by every function (0 is success). */
+/* Status codes returned by every function (0 is success). Each function below lists the codes
+ * it can return; the others cannot occur for it by construction. No function returns OK with a
+ * NaN or Inf in its outputs. */
 enum {
     ROLLING_DISC_OK = 0,
     ROLLING_DISC_NONFINITE_INPUT = 1,      /* NaN or Inf in x, a or tau */
@@ -38,27 +40,41 @@ enum {
 /* A short English description of a status code. */
 const char *rolling_disc_status_string(int status);
 
-/* a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial pivoting. */
+/* a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial pivoting.
+ * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR or
+ * NONFINITE_RESULT (F, grad P or a not finite). On failure a is left unchanged. */
 int rolling_disc_coefficients(const rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real a[ROLLING_DISC_NX]);
 
-/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps). */
+/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps).
+ * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (tau or a) or TAU_OUT_OF_RANGE; on failure u is
+ * left unchanged. NONFINITE_RESULT is not returned: for finite a, u_k sums a_k and a few
+ * amplitudes of eq. phi times sqrt|a| or cbrt(a), all far below overflow. */
 int rolling_disc_control(rolling_disc_real tau, const rolling_disc_real a[ROLLING_DISC_NX], rolling_disc_real u[ROLLING_DISC_NU]);
 
 /* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space).
- * Outside the free space it returns OUTSIDE_FREE_SPACE with *clearance set (<= 0, or NaN
- * where some beta_j is NaN) and *P undefined. */
+ * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (x; nothing written), OUTSIDE_FREE_SPACE (with
+ * *clearance set, <= 0 or NaN where some beta_j is NaN, and *P undefined) or NONFINITE_RESULT
+ * (both set, *clearance > 0, one of them Inf or NaN). */
 int rolling_disc_potential(const rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real *P, rolling_disc_real *clearance);
 
 /* One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). On success x holds
  * x(t_j + eps); *min_clearance is min_j beta_j over the start and every substep state.
- * On failure x is left unchanged. */
+ * Returns OK, BAD_ARGUMENT, the codes of rolling_disc_coefficients at x (NONFINITE_INPUT,
+ * OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT), STEP_LEFT_FREE_SPACE (*min_clearance set to
+ * that substep's clearance, <= 0 or NaN) or NONFINITE_RESULT (an RK4 substep came out NaN or
+ * Inf). On failure x is left unchanged, and so is *min_clearance except for
+ * STEP_LEFT_FREE_SPACE. */
 int rolling_disc_step(rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real *min_clearance);
 
 /* `intervals` steps from x. trajectory (may be NULL) receives (intervals + 1) * NX values,
  * row j = x(t_j). Stops at the first failing interval: returns its status, leaves x at the
  * start of that interval and sets *completed (may be NULL) to the intervals completed (0 when
  * x itself is rejected). *min_clearance covers the completed intervals and, when a substep left
- * the free space, that substep's clearance. */
+ * the free space, that substep's clearance.
+ * Returns OK, BAD_ARGUMENT (NULL x or min_clearance, intervals < 0), the codes of
+ * rolling_disc_potential at x (NONFINITE_INPUT, OUTSIDE_FREE_SPACE with *min_clearance = the
+ * clearance of x, NONFINITE_RESULT; *min_clearance is not written for the other two) or those of
+ * rolling_disc_step. Rows are written only for x and the completed intervals. */
 int rolling_disc_simulate(rolling_disc_real x[ROLLING_DISC_NX], long intervals, rolling_disc_real *trajectory,
                     rolling_disc_real *min_clearance, long *completed);
 

@@ -1,0 +1,462 @@
+"""The status contract of every generated entry point (header.h.j2), through the bindings.
+
+For each entry point and each code it can return, an input that really provokes the code, and the
+documented side effects: outputs left unchanged on failure (checked with sentinel values), the
+clearance that potential, step and simulate report, simulate's `completed` and rows. Codes that an
+entry point cannot return by construction (TAU_OUT_OF_RANGE outside control, STEP_LEFT_FREE_SPACE
+outside step/simulate, NONFINITE_RESULT from control) have no test; see the header comments.
+
+SINGULAR cannot occur on the paper examples (det F is -2 and 1 everywhere, asserted below), so it
+is provoked on tests/data/detsign.toml (det F = 2 (x1 + x2)); NONFINITE_RESULT on
+tests/data/overflow.toml (a potential at the edge of double range); a NaN beta on
+tests/data/halfspace.toml.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import generator
+from generator.bindings import (BAD_ARGUMENT, NONFINITE_INPUT, NONFINITE_RESULT, OK,
+                                OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE,
+                                TAU_OUT_OF_RANGE, Controller)
+from generator.reference import Reference
+from generator.symbolic import free_samples, sampling_box
+
+DATA = Path(__file__).resolve().parent / "data"
+NAMES = ("rigid_body", "rolling_disc")
+PRECISIONS = ("double", "float")
+SENTINEL = 12345.0      # written into every output before a call: a failure must leave it there
+NONFINITE = (math.nan, math.inf, -math.inf)
+INSIDE_OBSTACLE = {"rigid_body": [0.0, 0.0, 1.75],            # centre of obstacle 1
+                   "rolling_disc": [-0.5, -2.0, 0.0, 0.0]}    # beta_1 = -1
+OUTSIDE_WORKSPACE = {"rigid_body": [0.0, 0.0, 4.0], "rolling_disc": [10.0, 10.0, 0.0, 0.0]}
+ON_BOUNDARY = {"rigid_body": [0.0, 0.0, 1.0],                 # beta_1 = 0.5625 - 0.5625 = 0
+               "rolling_disc": [1.5, 1.75, 0.0, 0.0]}         # beta_3 = 4 * 0.25 + 0 - 1 = 0
+FREE = {"rigid_body": [0.3, -0.4, 0.2], "rolling_disc": [-1.0, -1.5, 0.1, 0.2]}
+
+
+@dataclass
+class C:
+    """Raw calls into one compiled package, with sentinel-filled outputs."""
+    ctl: Controller
+
+    def arr(self, values: Any) -> np.ndarray:
+        return np.array(values, dtype=self.ctl.dtype)
+
+    def buf(self, arr: np.ndarray) -> Any:
+        return self.ctl.ffi.from_buffer(f"{self.ctl.name}_real[]", arr)
+
+    def scalar(self) -> Any:
+        cell = self.ctl.ffi.new(f"{self.ctl.name}_real *")
+        cell[0] = SENTINEL
+        return cell
+
+    def fn(self, entry: str) -> Any:
+        return getattr(self.ctl.lib, f"{self.ctl.name}_{entry}")
+
+    def coefficients(self, x: Any) -> tuple[int, np.ndarray]:
+        a = np.full(self.ctl.n, SENTINEL, self.ctl.dtype)
+        return self.fn("coefficients")(self.buf(self.arr(x)), self.buf(a)), a.astype(float)
+
+    def control(self, tau: float, a: Any) -> tuple[int, np.ndarray]:
+        u = np.full(self.ctl.m, SENTINEL, self.ctl.dtype)
+        return self.fn("control")(tau, self.buf(self.arr(a)), self.buf(u)), u.astype(float)
+
+    def potential(self, x: Any) -> tuple[int, float, float]:
+        P, c = self.scalar(), self.scalar()
+        return self.fn("potential")(self.buf(self.arr(x)), P, c), float(P[0]), float(c[0])
+
+    def step(self, x: Any) -> tuple[int, np.ndarray, float]:
+        xs, c = self.arr(x), self.scalar()
+        return self.fn("step")(self.buf(xs), c), xs.astype(float), float(c[0])
+
+    def simulate(self, x: Any, intervals: int) -> tuple[int, np.ndarray, np.ndarray, float, int]:
+        """(status, x after, trajectory rows (sentinel where unwritten), min clearance, completed)"""
+        xs, c = self.arr(x), self.scalar()
+        traj = np.full((intervals + 1, self.ctl.n), SENTINEL, self.ctl.dtype)
+        done = self.ctl.ffi.new("long *", -99)
+        status = self.fn("simulate")(self.buf(xs), intervals, self.buf(traj.ravel()), c, done)
+        return status, xs.astype(float), traj.astype(float), float(c[0]), int(done[0])
+
+
+def build(path: Path, precision: str = "double") -> tuple[generator.Design, C]:
+    d = generator.design(generator.load_spec(path))
+    return d, C(generator.build(d, precision))
+
+
+@pytest.fixture(scope="module")
+def paper(rigid_body, rolling_disc) -> dict[tuple[str, str], C]:
+    return {(d.name, p): C(generator.build(d, p)) for d in (rigid_body, rolling_disc)
+            for p in PRECISIONS}
+
+
+@pytest.fixture(scope="module")
+def refs(rigid_body, rolling_disc) -> dict[str, Reference]:
+    return {d.name: Reference(d) for d in (rigid_body, rolling_disc)}
+
+
+@pytest.fixture(scope="module", params=[(n, p) for n in NAMES for p in PRECISIONS],
+                ids=lambda key: f"{key[0]}-{key[1]}")
+def pkg(request, paper) -> tuple[str, C]:
+    return request.param[0], paper[request.param]
+
+
+@pytest.fixture(scope="module")
+def detsign() -> C:
+    return build(DATA / "detsign.toml")[1]
+
+
+@pytest.fixture(scope="module")
+def overflow() -> C:
+    return build(DATA / "overflow.toml")[1]
+
+
+# States of tests/data/overflow.toml (P = 4e307 |x|^2, grad P = 8e307 x; F = (e1, (0,1,x1), e3)):
+GRAD_INF = [2.3, 0.0, 0.0]        # grad P_1 = 1.8e308: Inf
+A_INF = [1.6, 1.6, 0.0]           # grad P finite, a_3 ~ -gamma (g3 - x1 g2) = 1.6 * 6.4e307: Inf;
+#                                   also P = 4e307 * 5.12: Inf, clearance 9 - 5.12 = 3.88
+RK4_INF = [0.1, 0.1, 0.1]         # a ~ 1e307 finite, the RK4 stages overflow
+DETSIGN_PLANE = [0.3, -0.3, 0.1]  # x1 + x2 = 0: det F = 0
+
+
+def nonfinite_variants(x: list[float]):
+    for i in range(len(x)):
+        for bad in NONFINITE:
+            y = list(x)
+            y[i] = bad
+            yield y
+
+
+def test_boundary_states_are_on_the_boundary(refs):
+    """The boundary states below have clearance 0 in exact arithmetic (the reference's sympy
+    expansion of beta_3 rounds to -4.4e-16; the C's factored form gives 0.0 exactly)."""
+    for name in NAMES:
+        assert abs(refs[name].clearance(ON_BOUNDARY[name])) <= 1e-15
+
+
+def test_paper_examples_cannot_be_singular(refs):
+    """det F is constant on both paper examples, so SINGULAR needs another spec (detsign)."""
+    rng = np.random.default_rng(3)
+    for name, det in (("rigid_body", -2.0), ("rolling_disc", 1.0)):
+        for _ in range(50):
+            x = rng.uniform(-5, 5, size=refs[name].n)
+            assert np.linalg.det(refs[name].fmatrix(x)) == pytest.approx(det, rel=1e-12)
+
+
+def test_status_string_of_an_unknown_code(pkg):
+    """The known codes are compared with bindings.STATUS in test_bindings.py."""
+    _, c = pkg
+    for unknown in (-1, 8, 1 << 30):
+        assert c.ctl.ffi.string(c.fn("status_string")(unknown)).decode() == "unknown status"
+
+
+# -- coefficients: OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT, BAD_ARGUMENT
+def test_coefficients_ok(pkg, refs):
+    name, c = pkg
+    status, a = c.coefficients(FREE[name])
+    assert status == OK and np.all(np.isfinite(a))
+    tol = 1e-12 if c.ctl.dtype == np.float64 else 1e-4
+    assert np.allclose(a, refs[name].coefficients(FREE[name]), rtol=tol, atol=tol)
+
+
+def test_coefficients_nonfinite_input(pkg):
+    name, c = pkg
+    for x in nonfinite_variants(FREE[name]):
+        status, a = c.coefficients(x)
+        assert status == NONFINITE_INPUT and np.all(a == SENTINEL), x
+
+
+def test_coefficients_outside_free_space(pkg, refs):
+    name, c = pkg
+    for x in (INSIDE_OBSTACLE[name], OUTSIDE_WORKSPACE[name], ON_BOUNDARY[name]):
+        status, a = c.coefficients(x)
+        assert status == OUTSIDE_FREE_SPACE and np.all(a == SENTINEL), x
+
+
+def test_coefficients_singular(detsign):
+    for x in (DETSIGN_PLANE, [1e-14, -1e-14, 0.5]):
+        assert detsign.potential(x)[0] == OK                # a free-space state
+        status, a = detsign.coefficients(x)
+        assert status == SINGULAR and np.all(a == SENTINEL), x
+    assert detsign.coefficients([0.3, -0.2, 0.1])[0] == OK  # off the plane
+
+
+def test_coefficients_nonfinite_result(overflow):
+    for x in (GRAD_INF, A_INF):
+        assert overflow.potential(x)[2] > 0                 # in the free space
+        status, a = overflow.coefficients(x)
+        assert status == NONFINITE_RESULT and np.all(a == SENTINEL), x
+    status, a = overflow.coefficients(RK4_INF)
+    assert status == OK and np.all(np.isfinite(a)) and np.max(np.abs(a)) > 1e306
+
+
+def test_coefficients_bad_argument(pkg):
+    name, c = pkg
+    x = c.arr(FREE[name])
+    a = np.full(c.ctl.n, SENTINEL, c.ctl.dtype)
+    assert c.fn("coefficients")(c.ctl.ffi.NULL, c.buf(a)) == BAD_ARGUMENT
+    assert c.fn("coefficients")(c.buf(x), c.ctl.ffi.NULL) == BAD_ARGUMENT
+    assert np.all(a == SENTINEL)
+
+
+# -- control: OK, NONFINITE_INPUT, TAU_OUT_OF_RANGE, BAD_ARGUMENT ---------------------------------
+def test_control_ok_on_the_whole_interval(pkg):
+    name, c = pkg
+    eps = c.ctl.dtype(c.ctl.epsilon)
+    a = [0.3, -0.2, 0.1, 0.05][: c.ctl.n]
+    last = float(np.nextafter(eps, c.ctl.dtype(0)))
+    for tau in (0.0, -0.0, 5e-324 if c.ctl.dtype == np.float64 else 1e-45, 0.5 * float(eps), last):
+        status, u = c.control(tau, a)
+        assert status == OK and np.all(np.isfinite(u)) and not np.any(u == SENTINEL), tau
+
+
+def test_control_nonfinite_input(pkg):
+    name, c = pkg
+    a = [0.3, -0.2, 0.1, 0.05][: c.ctl.n]
+    for tau in NONFINITE:
+        status, u = c.control(tau, a)
+        assert status == NONFINITE_INPUT and np.all(u == SENTINEL), tau
+    for bad in nonfinite_variants(a):
+        status, u = c.control(0.1 * c.ctl.epsilon, bad)
+        assert status == NONFINITE_INPUT and np.all(u == SENTINEL), bad
+
+
+def test_control_tau_out_of_range(pkg):
+    name, c = pkg
+    eps = c.ctl.dtype(c.ctl.epsilon)
+    a = [0.3, -0.2, 0.1, 0.05][: c.ctl.n]
+    tiny = 5e-324 if c.ctl.dtype == np.float64 else 1e-45
+    for tau in (-tiny, -0.1, float(eps), float(np.nextafter(eps, c.ctl.dtype(1e9))), 2 * float(eps),
+                1e300 if c.ctl.dtype == np.float64 else 1e38):
+        status, u = c.control(tau, a)
+        assert status == TAU_OUT_OF_RANGE and np.all(u == SENTINEL), tau
+
+
+def test_control_bad_argument(pkg):
+    name, c = pkg
+    a = c.arr([0.3, -0.2, 0.1, 0.05][: c.ctl.n])
+    u = np.full(c.ctl.m, SENTINEL, c.ctl.dtype)
+    assert c.fn("control")(0.0, c.ctl.ffi.NULL, c.buf(u)) == BAD_ARGUMENT
+    assert c.fn("control")(0.0, c.buf(a), c.ctl.ffi.NULL) == BAD_ARGUMENT
+    assert np.all(u == SENTINEL)
+
+
+# -- potential: OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, NONFINITE_RESULT, BAD_ARGUMENT -------------
+def test_potential_ok(pkg, refs):
+    name, c = pkg
+    status, P, clearance = c.potential(FREE[name])
+    tol = 1e-12 if c.ctl.dtype == np.float64 else 1e-5
+    assert status == OK
+    assert P == pytest.approx(refs[name].potential(FREE[name]), rel=tol)
+    assert clearance == pytest.approx(refs[name].clearance(FREE[name]), rel=tol) and clearance > 0
+
+
+def test_potential_nonfinite_input_writes_nothing(pkg):
+    name, c = pkg
+    for x in nonfinite_variants(FREE[name]):
+        assert c.potential(x) == (NONFINITE_INPUT, SENTINEL, SENTINEL), x
+
+
+def test_potential_outside_free_space_reports_the_clearance(pkg, refs):
+    name, c = pkg
+    for x in (INSIDE_OBSTACLE[name], OUTSIDE_WORKSPACE[name]):
+        status, _, clearance = c.potential(x)
+        assert status == OUTSIDE_FREE_SPACE and clearance < 0
+        assert clearance == pytest.approx(refs[name].clearance(x), rel=1e-6), x
+    status, _, clearance = c.potential(ON_BOUNDARY[name])
+    assert status == OUTSIDE_FREE_SPACE and clearance == 0.0
+
+
+def test_potential_nan_beta_is_outside_free_space():
+    """beta_2 = sqrt(x1 + 2) is NaN inside the half-space: not free, clearance NaN (a min that
+    skipped the NaN would call the point free)."""
+    d, c = build(DATA / "halfspace.toml")
+    x = [-2.5, 0.0, 0.0]
+    assert math.isnan(d.clearance(x))                   # the design: not free
+    status, _, clearance = c.potential(x)
+    assert status == OUTSIDE_FREE_SPACE and math.isnan(clearance)
+    assert c.coefficients(x)[0] == OUTSIDE_FREE_SPACE
+    assert c.step(x)[0] == OUTSIDE_FREE_SPACE
+    status, _, _, least, done = c.simulate(x, 2)
+    assert (status, done) == (OUTSIDE_FREE_SPACE, 0) and math.isnan(least)
+
+
+def test_potential_nonfinite_result(overflow):
+    status, P, clearance = overflow.potential(A_INF)
+    assert status == NONFINITE_RESULT and P == math.inf
+    assert clearance == pytest.approx(9 - 1.6 ** 2 * 2, rel=1e-14)
+    assert overflow.potential(RK4_INF)[0] == OK
+
+
+def test_potential_bad_argument(pkg):
+    name, c = pkg
+    x = c.buf(c.arr(FREE[name]))
+    P, clearance = c.scalar(), c.scalar()
+    null = c.ctl.ffi.NULL
+    for args in ((null, P, clearance), (x, null, clearance), (x, P, null)):
+        assert c.fn("potential")(*args) == BAD_ARGUMENT
+    assert P[0] == SENTINEL and clearance[0] == SENTINEL
+
+
+# -- step: OK, the codes of coefficients, STEP_LEFT_FREE_SPACE, NONFINITE_RESULT (RK4), BAD_ARGUMENT
+def test_step_ok(pkg, refs):
+    name, c = pkg
+    x = FREE[name]
+    status, y, least = c.step(x)
+    assert status == OK and np.all(np.isfinite(y)) and not np.array_equal(y, x)
+    assert 0 < least <= c.potential(x)[2] and least <= c.potential(y)[2]
+    tol = 1e-10 if c.ctl.dtype == np.float64 else 1e-4
+    assert np.allclose(y, refs[name].step(x), rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("kind", ["nonfinite", "outside"])
+def test_step_rejects_x_and_leaves_everything_unchanged(pkg, refs, kind):
+    name, c = pkg
+    if kind == "nonfinite":
+        cases = [(x, NONFINITE_INPUT) for x in nonfinite_variants(FREE[name])]
+    else:
+        cases = [(x, OUTSIDE_FREE_SPACE) for x in
+                 (INSIDE_OBSTACLE[name], OUTSIDE_WORKSPACE[name], ON_BOUNDARY[name])]
+    for x, code in cases:
+        status, after, least = c.step(x)
+        assert status == code and least == SENTINEL, x
+        assert np.array_equal(after, c.arr(x).astype(float), equal_nan=True), x
+
+
+def test_step_singular(detsign):
+    status, after, least = detsign.step(DETSIGN_PLANE)
+    assert status == SINGULAR and np.array_equal(after, DETSIGN_PLANE) and least == SENTINEL
+
+
+def test_step_nonfinite_result_from_coefficients_and_from_rk4(overflow):
+    for x in (GRAD_INF, A_INF, RK4_INF):   # RK4_INF: the coefficients are OK, a substep is not
+        status, after, least = overflow.step(x)
+        assert status == NONFINITE_RESULT and np.array_equal(after, x) and least == SENTINEL, x
+
+
+def leaving_state(ref: Reference, design: generator.Design) -> list[float]:
+    """The first seeded free-space sample whose interval leaves the free space per the reference."""
+    box = sampling_box(design.spec, design.symbolic)
+    for x in free_samples(design.spec, design.symbolic, box, 400, seed=7)[2:]:
+        if ref.step_with_clearance(x)[1] < -1e-6:
+            return list(x)
+    raise AssertionError("no leaving state among 400 samples")
+
+
+@pytest.fixture(scope="module")
+def leaving(rigid_body, rolling_disc, refs) -> dict[str, list[list[float]]]:
+    """Per example: a state just outside obstacle 1's surface (rigid body) and a seeded sample,
+    both leaving within one interval per the reference."""
+    near = (np.array([0.0, 0.0, 1.75]) + 0.75 * (1 + 1e-6) *
+            np.array([-0.7124141204476029, -0.23433354760498926, 0.0074185210312432]) /
+            np.linalg.norm([-0.7124141204476029, -0.23433354760498926, 0.0074185210312432]))
+    out = {"rigid_body": [list(near), leaving_state(refs["rigid_body"], rigid_body)],
+           "rolling_disc": [leaving_state(refs["rolling_disc"], rolling_disc)]}
+    for name, states in out.items():
+        for x in states:
+            assert refs[name].clearance(x) > 0 and refs[name].step_with_clearance(x)[1] < 0
+    return out
+
+
+def test_step_left_free_space(pkg, leaving):
+    name, c = pkg
+    for x in leaving[name]:
+        status, after, least = c.step(x)
+        assert status == STEP_LEFT_FREE_SPACE, x
+        assert np.array_equal(after, c.arr(x).astype(float)) and not least > 0
+
+
+def test_step_bad_argument(pkg):
+    name, c = pkg
+    x = c.arr(FREE[name])
+    least = c.scalar()
+    assert c.fn("step")(c.ctl.ffi.NULL, least) == BAD_ARGUMENT and least[0] == SENTINEL
+    assert c.fn("step")(c.buf(x), c.ctl.ffi.NULL) == BAD_ARGUMENT
+    assert np.array_equal(x, c.arr(FREE[name]))
+
+
+# -- simulate: OK, BAD_ARGUMENT, the codes of potential at x, those of step -----------------------
+def test_simulate_ok_and_zero_intervals(pkg):
+    name, c = pkg
+    x = FREE[name]
+    status, after, traj, least, done = c.simulate(x, 3)
+    assert (status, done) == (OK, 3) and np.array_equal(traj[0], c.arr(x).astype(float))
+    for j in range(3):
+        s, y, _ = c.step(traj[j])
+        assert s == OK and np.array_equal(traj[j + 1], y)
+    assert np.array_equal(after, traj[3]) and 0 < least <= c.potential(x)[2]
+    status, after, traj, least, done = c.simulate(x, 0)
+    assert (status, done) == (OK, 0) and np.array_equal(traj[0], after)
+    assert least == c.potential(x)[2]
+
+
+def test_simulate_bad_argument(pkg):
+    name, c = pkg
+    x = c.arr(FREE[name])
+    least, done = c.scalar(), c.ctl.ffi.new("long *", -99)
+    null = c.ctl.ffi.NULL
+    assert c.fn("simulate")(null, 3, null, least, done) == BAD_ARGUMENT and done[0] == 0
+    done[0] = -99
+    assert c.fn("simulate")(c.buf(x), 3, null, null, done) == BAD_ARGUMENT and done[0] == 0
+    status, after, traj, least, done = c.simulate(x, 0)
+    assert status == OK
+    xs, cell, d = c.arr(FREE[name]), c.scalar(), c.ctl.ffi.new("long *", -99)
+    assert c.fn("simulate")(c.buf(xs), -1, null, cell, d) == BAD_ARGUMENT
+    assert d[0] == 0 and cell[0] == SENTINEL and np.array_equal(xs, c.arr(FREE[name]))
+    assert c.fn("simulate")(c.buf(xs), 2, null, cell, null) == OK   # completed may be NULL
+
+
+def test_simulate_rejects_x(pkg, refs):
+    name, c = pkg
+    for x in nonfinite_variants(FREE[name]):
+        status, after, traj, least, done = c.simulate(x, 2)
+        assert (status, done, least) == (NONFINITE_INPUT, 0, SENTINEL)
+        assert np.all(traj == SENTINEL)
+    for x in (INSIDE_OBSTACLE[name], OUTSIDE_WORKSPACE[name], ON_BOUNDARY[name]):
+        status, after, traj, least, done = c.simulate(x, 2)
+        assert (status, done) == (OUTSIDE_FREE_SPACE, 0) and np.all(traj == SENTINEL)
+        assert least == c.potential(x)[2] and not least > 0
+        assert np.array_equal(after, c.arr(x).astype(float))
+
+
+def test_simulate_singular_and_nonfinite_result(detsign, overflow):
+    status, after, traj, least, done = detsign.simulate(DETSIGN_PLANE, 2)
+    assert (status, done) == (SINGULAR, 0) and np.array_equal(after, DETSIGN_PLANE)
+    assert np.array_equal(traj[0], DETSIGN_PLANE) and np.all(traj[1:] == SENTINEL)
+    assert least == detsign.potential(DETSIGN_PLANE)[2]
+    # P(x) itself is Inf: rejected before any step, nothing written but completed
+    status, after, traj, least, done = overflow.simulate(A_INF, 2)
+    assert (status, done, least) == (NONFINITE_RESULT, 0, SENTINEL) and np.all(traj == SENTINEL)
+    # P(x) is finite, the first interval's RK4 overflows
+    status, after, traj, least, done = overflow.simulate(RK4_INF, 2)
+    assert (status, done) == (NONFINITE_RESULT, 0) and np.array_equal(after, RK4_INF)
+    assert least == overflow.potential(RK4_INF)[2]
+
+
+def test_simulate_stops_where_an_interval_leaves(pkg, leaving):
+    """From a leaving state: nothing completed, x and row 0 the start, no other row written."""
+    name, c = pkg
+    start = leaving[name][0]
+    status, after, traj, least, done = c.simulate(start, 5)
+    assert (status, done) == (STEP_LEFT_FREE_SPACE, 0) and np.array_equal(traj[0], after)
+    assert np.all(traj[1:] == SENTINEL) and not least > 0
+
+
+def test_simulate_failure_after_completed_intervals(paper, rigid_body):
+    """The rigid body from its x0 leaves the free space after some hundreds of intervals
+    (README): completed > 0, the rows up to it written, x left at the failing interval's start,
+    whose own step fails with the same code."""
+    c = paper[("rigid_body", "double")]
+    status, after, traj, least, done = c.simulate(rigid_body.spec.x0, 4000)
+    assert status == STEP_LEFT_FREE_SPACE and 0 < done < 4000 and not least > 0
+    assert np.array_equal(traj[done], after) and np.all(traj[done + 1:] == SENTINEL)
+    assert c.potential(after)[2] > 0 and c.step(after)[0] == STEP_LEFT_FREE_SPACE
+    assert c.step(traj[done - 1])[1].tolist() == after.tolist()
+    rows, least2, done2, status2 = c.ctl.run(rigid_body.spec.x0, 4000)   # the bindings agree
+    assert (status2, done2, least2) == (status, done, least) and np.array_equal(rows, traj[:done + 1])
