@@ -20,13 +20,14 @@ import jinja2
 
 from . import __version__
 from .kernels import PRECISIONS, Kernel, Precision, print_kernel
-from .symbolic import Design
+from .symbolic import Design, sampling_box
 
 TEMPLATES = {
     "{p}.h": "header.h.j2",
     "{p}.c": "controller.c.j2",
     "{p}_sim.c": "sim.c.j2",
     "main_{p}.c": "main.c.j2",
+    "fuzz_{p}.c": "fuzz.c.j2",
     "Makefile": "Makefile.j2",
     "CMakeLists.txt": "CMakeLists.txt.j2",
     "README.md": "README.md.j2",
@@ -207,15 +208,19 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
     printed = kernels(design, prec)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
+    box = sampling_box(design.spec, design.symbolic)
     context = {"m": meta, "kernels": printed, "controls": control_terms(design),
                "stage": stage_controls(design, prec), "p": p,
-               "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn}
+               "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn,
+               "box_lo": [prec.literal(float(lo)) for lo, _ in box],
+               "box_width": [prec.literal(float(hi - lo)) for lo, hi in box]}
     files = {out.format(p=p): env.get_template(tpl).render(context)
              for out, tpl in TEMPLATES.items()}
     meta["package_sha256"] = hashlib.sha256(
         "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
     meta["files"] = sorted([*files, "manifest.json"])
-    meta["build_products"] = [f"{p}.o", f"{p}_sim.o", f"lib{p}.a", f"main_{p}"]   # the Makefile's
+    meta["build_products"] = [f"{p}.o", f"{p}_sim.o", f"lib{p}.a", f"main_{p}",   # the Makefile's
+                              f"fuzz_{p}_coefficients", f"fuzz_{p}_step"]
     files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
     return files
 

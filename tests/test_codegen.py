@@ -68,11 +68,13 @@ def strip_code(text: str) -> str:
 @pytest.mark.parametrize("cc", COMPILERS)
 def test_compiles_without_a_single_warning(packages, name, precision, cc, tmp_path):
     pkg = packages[(name, precision)]
-    for src in sources(name):
-        proc = subprocess.run([cc, *STRICT, "-c", src, "-o", str(tmp_path / (src + ".o"))],
+    fuzz = f"fuzz_{name}.c"   # both harnesses of the fuzz target (its own test: test_fuzz.py)
+    for src, extra in [*((s, []) for s in sources(name)), (fuzz, []),
+                       (fuzz, [f"-D{name.upper()}_FUZZ_STEP"])]:
+        proc = subprocess.run([cc, *STRICT, *extra, "-c", src, "-o", str(tmp_path / (src + ".o"))],
                               cwd=pkg, capture_output=True, text=True)
         assert proc.returncode == 0 and proc.stderr == "", \
-            f"{cc} {' '.join(STRICT)} -c {src} ({precision}):\n{proc.stderr}"
+            f"{cc} {' '.join(STRICT + extra)} -c {src} ({precision}):\n{proc.stderr}"
 
 
 # -- 2. the Makefile and the example binary ---------------------------------------------------------
@@ -108,8 +110,8 @@ def test_makefile_build_and_main_match_the_reference(rendered, reference_finals,
 def test_render_is_deterministic_in_process(designs, rendered):
     for (n, p), files in rendered.items():
         assert codegen.render(designs[n], p) == files, (n, p)
-        assert set(files) == {f"{n}.h", f"{n}.c", f"{n}_sim.c", f"main_{n}.c", "Makefile",
-                              "CMakeLists.txt", "README.md", "manifest.json"}
+        assert set(files) == {f"{n}.h", f"{n}.c", f"{n}_sim.c", f"main_{n}.c", f"fuzz_{n}.c",
+                              "Makefile", "CMakeLists.txt", "README.md", "manifest.json"}
 
 
 WRITE_ALL = """
@@ -142,7 +144,7 @@ def test_render_is_deterministic_across_hash_seeds(rendered, tmp_path):
         out, err = proc.communicate(timeout=120)
         assert proc.returncode == 0, f"PYTHONHASHSEED={seed}:\n{out}{err}"
     one, two = read_tree(tmp_path / "1"), read_tree(tmp_path / "2")
-    assert len(one) == 4 * 8
+    assert len(one) == 4 * 9         # 4 packages of 9 files
     assert sorted(one) == sorted(two)
     differ = [f for f in one if one[f] != two[f]]
     assert not differ, f"files differ between PYTHONHASHSEED=1 and 2: {differ}"

@@ -5,9 +5,17 @@
 #
 #   make          the static library librigid_body.a and the example main_rigid_body
 #   make run      run the example (simulates the spec's x0)
+#   make fuzz     build the libFuzzer harnesses of rigid_body_coefficients and rigid_body_step (clang,
+#                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
+#                 FUZZ_DIR (make clean removes it; nhoa-gen does not regenerate over it)
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Wpedantic
 AR ?= ar
+FUZZ_CC ?= clang
+FUZZ_CFLAGS ?= -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
+FUZZ_SECONDS ?= 600
+FUZZ_DIR ?= fuzz-out
+FUZZ_ARGS ?=
 
 LIB = librigid_body.a
 OBJ = rigid_body.o rigid_body_sim.o
@@ -29,7 +37,21 @@ main_rigid_body: main_rigid_body.c $(LIB) rigid_body.h
 run: main_rigid_body
 	./main_rigid_body
 
-clean:
-	rm -f $(OBJ) $(LIB) main_rigid_body
+FUZZ_SRC = fuzz_rigid_body.c rigid_body.c rigid_body_sim.c
 
-.PHONY: all run clean
+fuzz_rigid_body_coefficients: $(FUZZ_SRC) rigid_body.h
+	$(FUZZ_CC) $(FUZZ_CFLAGS) $(FUZZ_SRC) -lm -o $@
+
+fuzz_rigid_body_step: $(FUZZ_SRC) rigid_body.h
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -DRIGID_BODY_FUZZ_STEP $(FUZZ_SRC) -lm -o $@
+
+fuzz: fuzz_rigid_body_coefficients fuzz_rigid_body_step
+	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step
+	./fuzz_rigid_body_coefficients -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/coefficients- $(FUZZ_ARGS) $(FUZZ_DIR)/coefficients
+	./fuzz_rigid_body_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/step- $(FUZZ_ARGS) $(FUZZ_DIR)/step
+
+clean:
+	rm -f $(OBJ) $(LIB) main_rigid_body fuzz_rigid_body_coefficients fuzz_rigid_body_step
+	rm -rf $(FUZZ_DIR)
+
+.PHONY: all run fuzz clean

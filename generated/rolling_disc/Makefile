@@ -5,9 +5,17 @@
 #
 #   make          the static library librolling_disc.a and the example main_rolling_disc
 #   make run      run the example (simulates the spec's x0)
+#   make fuzz     build the libFuzzer harnesses of rolling_disc_coefficients and rolling_disc_step (clang,
+#                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
+#                 FUZZ_DIR (make clean removes it; nhoa-gen does not regenerate over it)
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Wpedantic
 AR ?= ar
+FUZZ_CC ?= clang
+FUZZ_CFLAGS ?= -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
+FUZZ_SECONDS ?= 600
+FUZZ_DIR ?= fuzz-out
+FUZZ_ARGS ?=
 
 LIB = librolling_disc.a
 OBJ = rolling_disc.o rolling_disc_sim.o
@@ -29,7 +37,21 @@ main_rolling_disc: main_rolling_disc.c $(LIB) rolling_disc.h
 run: main_rolling_disc
 	./main_rolling_disc
 
-clean:
-	rm -f $(OBJ) $(LIB) main_rolling_disc
+FUZZ_SRC = fuzz_rolling_disc.c rolling_disc.c rolling_disc_sim.c
 
-.PHONY: all run clean
+fuzz_rolling_disc_coefficients: $(FUZZ_SRC) rolling_disc.h
+	$(FUZZ_CC) $(FUZZ_CFLAGS) $(FUZZ_SRC) -lm -o $@
+
+fuzz_rolling_disc_step: $(FUZZ_SRC) rolling_disc.h
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -DROLLING_DISC_FUZZ_STEP $(FUZZ_SRC) -lm -o $@
+
+fuzz: fuzz_rolling_disc_coefficients fuzz_rolling_disc_step
+	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step
+	./fuzz_rolling_disc_coefficients -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/coefficients- $(FUZZ_ARGS) $(FUZZ_DIR)/coefficients
+	./fuzz_rolling_disc_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/step- $(FUZZ_ARGS) $(FUZZ_DIR)/step
+
+clean:
+	rm -f $(OBJ) $(LIB) main_rolling_disc fuzz_rolling_disc_coefficients fuzz_rolling_disc_step
+	rm -rf $(FUZZ_DIR)
+
+.PHONY: all run fuzz clean

@@ -1,0 +1,171 @@
+"""libFuzzer on the generated C: fuzz_<name>.c against <name>_coefficients and <name>_step.
+
+For both paper examples and both entries, through the package's own `make fuzz` (clang,
+-fsanitize=fuzzer,address,undefined): the committed regression corpus tests/data/fuzz/<example>/
+<entry>/ (NaN, Inf, denormals, boundary states, a leaving and a staying state, ...) replays clean,
+a bounded fuzzing run (FUZZ_SECONDS, at most FUZZ_RUNS executions) ends with exit 0 and no
+sanitizer report, and the corpus it leaves reaches the OK path of the entry (decoded here and
+replayed through the bindings). A last test breaks the contract on purpose and checks that the
+harness aborts, so a harness that checked nothing would fail it.
+
+Without clang or its fuzzer runtime the tests skip and say so; with NHOA_GEN_REQUIRE_TARGETS=1
+(CI) that is a failure. Executions per second and runs are printed (-s).
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import generator
+from generator import codegen
+from generator.bindings import OK
+from generator.symbolic import sampling_box
+
+DATA = Path(__file__).resolve().parent / "data" / "fuzz"
+NAMES = ("rigid_body", "rolling_disc")
+ENTRIES = ("coefficients", "step")
+REQUIRE = os.environ.get("NHOA_GEN_REQUIRE_TARGETS") == "1"
+FUZZ_SECONDS = 10
+FUZZ_RUNS = 3_000_000
+REPORTS = re.compile(r"ERROR: (AddressSanitizer|LeakSanitizer|libFuzzer)|runtime error:|"
+                     r"deadly signal|SUMMARY: ")
+
+
+def need_fuzzer(tmp: Path) -> None:
+    """Skip (locally) or fail (CI) without clang and a working libFuzzer/ASan/UBSan runtime."""
+    problem = None
+    if shutil.which("clang") is None or shutil.which("make") is None:
+        problem = "missing clang or make (see .ci/run for the packages)"
+    else:
+        src = tmp / "probe.c"
+        src.write_text("#include <stddef.h>\n#include <stdint.h>\n"
+                       "int LLVMFuzzerTestOneInput(const uint8_t *d, size_t n);\n"
+                       "int LLVMFuzzerTestOneInput(const uint8_t *d, size_t n)"
+                       " { (void)d; (void)n; return 0; }\n")
+        proc = subprocess.run(["clang", "-fsanitize=fuzzer,address,undefined", str(src), "-o",
+                               str(tmp / "probe")], capture_output=True, text=True)
+        if proc.returncode != 0:
+            problem = f"clang cannot link a libFuzzer/ASan/UBSan binary: {proc.stderr[-300:]}"
+    if problem:
+        if REQUIRE:
+            pytest.fail(f"NHOA_GEN_REQUIRE_TARGETS=1 but {problem}")
+        pytest.skip(problem)
+
+
+@pytest.fixture(scope="module")
+def designs(rigid_body, rolling_disc):
+    return {"rigid_body": rigid_body, "rolling_disc": rolling_disc}
+
+
+def package(design, where: Path) -> Path:
+    return codegen.write(codegen.render(design, "double"), where)
+
+
+def decode(data: bytes, n: int, box: np.ndarray) -> np.ndarray | None:
+    """The harness's state_from() in numpy (double packages)."""
+    if len(data) >= 1 + 8 * n and data[0] % 2 == 0:
+        return np.frombuffer(data[1:1 + 8 * n], dtype=np.float64).copy()
+    if len(data) >= 1 + 4 * n and data[0] % 2 == 1:
+        words = np.frombuffer(data[1:1 + 4 * n], dtype="<u4")
+        lo, width = box[:, 0], box[:, 1] - box[:, 0]
+        return lo + width * ((words >> 8).astype(np.float64) * 2.0 ** -24)
+    return None
+
+
+def statuses(ctl, entry: str, inputs: list[bytes], box: np.ndarray) -> list[int]:
+    out = []
+    for data in inputs:
+        x = decode(data, ctl.n, box)
+        if x is None:
+            continue
+        xs = np.array(x)
+        c = ctl.ffi.new(f"{ctl.name}_real *")
+        a = np.zeros(ctl.n)
+        buf = ctl.ffi.from_buffer(f"{ctl.name}_real[]", xs)
+        fn = getattr(ctl.lib, f"{ctl.name}_{entry}")
+        out.append(fn(buf, ctl.ffi.from_buffer(f"{ctl.name}_real[]", a)) if entry == "coefficients"
+                   else fn(buf, c))
+    return out
+
+
+def final_stats(output: str) -> list[tuple[int, int]]:
+    runs = [int(v) for v in re.findall(r"stat::number_of_executed_units:\s*(\d+)", output)]
+    rates = [int(v) for v in re.findall(r"stat::average_exec_per_sec:\s*(\d+)", output)]
+    return list(zip(runs, rates))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, tmp_path):
+    need_fuzzer(tmp_path)
+    d = designs[name]
+    pkg = package(d, tmp_path / name)
+    fuzz_dir = tmp_path / "fuzz-out"
+    for entry in ENTRIES:
+        shutil.copytree(DATA / name / entry, fuzz_dir / entry)
+    # the committed regression corpus: every input once, through the harness binaries make builds
+    build = subprocess.run(["make", f"fuzz_{name}_coefficients", f"fuzz_{name}_step"], cwd=pkg,
+                           capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr[-2000:]
+    for entry in ENTRIES:
+        files = sorted(str(p) for p in (DATA / name / entry).iterdir())
+        assert len(files) >= 10
+        replay = subprocess.run([f"./fuzz_{name}_{entry}", *files], cwd=pkg, capture_output=True,
+                                text=True, timeout=120)
+        assert replay.returncode == 0 and not REPORTS.search(replay.stderr), \
+            f"{name} {entry} regression corpus:\n{replay.stderr[-3000:]}"
+    # a bounded run of both harnesses
+    run = subprocess.run(["make", "fuzz", f"FUZZ_SECONDS={FUZZ_SECONDS}", f"FUZZ_DIR={fuzz_dir}",
+                          f"FUZZ_ARGS=-runs={FUZZ_RUNS} -print_final_stats=1 -seed=1"],
+                         cwd=pkg, capture_output=True, text=True, timeout=20 * FUZZ_SECONDS)
+    assert run.returncode == 0 and not REPORTS.search(run.stderr), run.stderr[-3000:]
+    stats = final_stats(run.stderr)
+    assert len(stats) == 2 and all(runs > 1000 for runs, _ in stats), stats
+    for entry, (runs, rate) in zip(ENTRIES, stats):
+        print(f"\n{name} {entry}: {runs} runs, {rate} exec/s")
+    assert not list(fuzz_dir.glob("*-crash-*")) and not list(fuzz_dir.glob("*-leak-*"))
+    # the corpus left behind reaches OK (and, for step, the failure that is only step's)
+    ctl = generator.build(d, "double")
+    box = sampling_box(d.spec, d.symbolic)
+    for entry in ENTRIES:
+        inputs = [p.read_bytes() for p in (fuzz_dir / entry).iterdir()]
+        seen = set(statuses(ctl, entry, inputs, box))
+        assert OK in seen and len(seen) >= 3, (entry, seen)
+        if entry == "step":
+            assert 5 in seen, seen   # STEP_LEFT_FREE_SPACE
+
+
+BREAKS = {   # entry: (file, code, broken code, the seed that must now abort); NAME = the prefix
+    # the coefficients forget to refuse a non-finite x: NaN reaches the kernels
+    "coefficients": ("NAME.c",
+                     "    if (!all_finite(x, NAME_NX)) {\n        return NAME_NONFINITE_INPUT;\n"
+                     "    }\n    potential(x, P, beta);\n    if (!(min_of(",
+                     "    potential(x, P, beta);\n    if (!(min_of(", "nan"),
+    # the step writes x before it reports a substep outside the free space
+    "step": ("NAME_sim.c", "            *min_clearance = clearance;\n",
+             "            *min_clearance = clearance;\n            x[0] = y[0];\n", "leaving"),
+}
+
+
+@pytest.mark.parametrize("entry", ENTRIES)
+def test_the_harness_aborts_when_the_contract_is_broken(designs, entry, tmp_path):
+    need_fuzzer(tmp_path)
+    name = "rigid_body"
+    pkg = package(designs[name], tmp_path / name)
+    fname, old, new, seed = (s.replace("NAME_N", name.upper() + "_N").replace("NAME", name)
+                             for s in BREAKS[entry])
+    path = pkg / fname
+    text = path.read_text()
+    assert text.count(old) == 1, f"{fname}: the code to break is not there once"
+    path.write_text(text.replace(old, new))
+    build = subprocess.run(["make", f"fuzz_{name}_{entry}"], cwd=pkg, capture_output=True,
+                           text=True)
+    assert build.returncode == 0, build.stderr[-2000:]
+    replay = subprocess.run([f"./fuzz_{name}_{entry}", str(DATA / name / entry / seed)], cwd=pkg,
+                            capture_output=True, text=True, timeout=120)
+    assert replay.returncode != 0 and "deadly signal" in replay.stderr, replay.stderr[-2000:]
