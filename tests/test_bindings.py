@@ -3,7 +3,8 @@ report errors (the C status contract itself is tests/test_status.py), the GIL an
 and the build cache."""
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+import ctypes
+import threading
 
 import numpy as np
 import pytest
@@ -172,13 +173,87 @@ def test_a_failing_step_leaves_the_callers_array_alone(case, precision):
 
 
 # -- 5. threads ----------------------------------------------------------------------------------
+THREADS = 16
+GIL_INTERVALS = 100_000   # about a second of <name>_simulate: the window the watcher looks into
+
+
+def watch_simulate(simulate, n: int, target) -> tuple[int, int, np.ndarray]:
+    """Run simulate(x, intervals, trajectory, least, done) (raw addresses) on a thread for
+    GIL_INTERVALS intervals from the target, while this thread watches the trajectory buffer:
+    (status, watcher iterations that saw it partly written while the call ran, trajectory)."""
+    x = np.array(target, dtype=float)            # a = 0 at the target: every interval is OK
+    traj = np.full((GIL_INTERVALS + 1, n), np.nan)
+    cells = np.zeros(2)                          # least (a double) and done (a long)
+    started, returned = threading.Event(), threading.Event()
+    result: list[int] = []
+
+    def call() -> None:
+        started.set()
+        result.append(simulate(x.ctypes.data, GIL_INTERVALS, traj.ctypes.data,
+                               cells.ctypes.data, cells.ctypes.data + 8))
+        returned.set()
+
+    worker = threading.Thread(target=call)
+    partial = 0
+    worker.start()
+    started.wait()
+    while not returned.is_set():
+        if not np.isnan(traj[1, 0]) and np.isnan(traj[-1, 0]) and not returned.is_set():
+            partial += 1          # Python ran while the C call was half-way
+    worker.join()
+    return result[0], partial, traj
+
+
+def test_c_calls_release_the_gil(cases):
+    """cffi's API mode wraps every C call in Py_BEGIN/END_ALLOW_THREADS (cffi docs: "C function
+    calls are done with the GIL released"; the generated wrapper has the macros). Proof without a
+    clock: a Python thread watches the trajectory buffer that one long <name>_simulate call
+    fills. Were the GIL held, no Python would run until the call returned and the watcher could
+    only see the buffer untouched or complete; it must see it partly written while the call runs.
+    The control: the same call through ctypes.PyDLL, which holds the GIL, is never seen half-way."""
+    case = cases["rolling_disc"]
+    ctl = case.c
+    so = next((ctl.package.parent / "build").glob("*.so"))
+
+    def via_cffi(x, intervals, traj, least, done):
+        cast = ctl.ffi.cast
+        return ctl.lib.rolling_disc_simulate(cast("rolling_disc_real *", x), intervals,
+                                             cast("rolling_disc_real *", traj),
+                                             cast("rolling_disc_real *", least),
+                                             cast("long *", done))
+
+    status, partial, traj = watch_simulate(via_cffi, ctl.n, case.spec.target)
+    assert status == 0 and not np.isnan(traj).any()
+    print(f"\nwatcher iterations while simulate was half-way: {partial} (cffi)", end="")
+    assert partial > 0, "no Python bytecode ran during the C call: the GIL was held"
+    held = ctypes.PyDLL(str(so)).rolling_disc_simulate
+    held.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p,
+                     ctypes.c_void_p]
+    status, partial, traj = watch_simulate(held, ctl.n, case.spec.target)
+    print(f", {partial} (ctypes.PyDLL, GIL held)")
+    assert status == 0 and not np.isnan(traj).any() and partial == 0
+
+
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_concurrent_steps_equal_serial_steps(case, precision):
+    """THREADS threads, held at a barrier so that they really overlap, each stepping its own
+    states; every result equals the serial one bit for bit (re-entrant C, no shared state)."""
     ctl = case.c if precision == "double" else case.f
-    states = list(case.points) * 3
+    states = list(case.points) * 2
     serial = [ctl.step_with_clearance(x) for x in states]
-    with ThreadPoolExecutor(max_workers=8) as pool:
-        parallel = list(pool.map(ctl.step_with_clearance, states))
+    barrier = threading.Barrier(THREADS)
+    parallel: list = [None] * len(states)
+
+    def work(k: int) -> None:
+        barrier.wait()
+        for i in range(k, len(states), THREADS):
+            parallel[i] = ctl.step_with_clearance(states[i])
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(THREADS)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
     for (xs, cs), (xp, cp) in zip(serial, parallel):
         assert np.array_equal(xs, xp) and (cs == cp)
 
