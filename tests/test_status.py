@@ -216,6 +216,20 @@ def test_control_ok_on_the_whole_interval(pkg):
         assert status == OK and np.all(np.isfinite(u)) and not np.any(u == SENTINEL), tau
 
 
+def test_control_stays_finite_for_the_largest_finite_a(pkg):
+    """Why control has no NONFINITE_RESULT: with every a_k at +-max or the smallest denormal,
+    at 1000 tau across the interval, u is finite."""
+    name, c = pkg
+    big = float(np.finfo(c.ctl.dtype).max)
+    tiny = float(np.finfo(c.ctl.dtype).smallest_subnormal)
+    n, eps = c.ctl.n, c.ctl.epsilon
+    taus = [float(c.ctl.dtype(v)) for v in np.linspace(0, eps, 1000, endpoint=False)]
+    for a in ([big] * n, [-big] * n, [big, -big] * (n // 2) + [big] * (n % 2), [tiny] * n):
+        for tau in taus:
+            status, u = c.control(tau, a)
+            assert status == OK and np.all(np.isfinite(u)), (a, tau, u)
+
+
 def test_control_nonfinite_input(pkg):
     name, c = pkg
     a = [0.3, -0.2, 0.1, 0.05][: c.ctl.n]
