@@ -66,11 +66,27 @@ static void require(int holds)
     }
 }
 
-/* The clearance min_j beta_j(x) by rolling_disc_potential, NaN when x is not finite. */
+/* The clearance min_j beta_j(x) by rolling_disc_potential (NaN when x is not finite), checking the
+ * potential's own contract on the way: OK with P and the clearance finite and the clearance
+ * positive, OUTSIDE_FREE_SPACE exactly when it is not positive, NONFINITE_INPUT writing nothing. */
 static real clearance_of(const real x[ROLLING_DISC_NX])
 {
-    real P, clearance = (real)NAN;
-    (void)rolling_disc_potential(x, &P, &clearance);
+    real P, clearance, untouched;
+    int status;
+    memset(&clearance, 0xA5, sizeof clearance);
+    memcpy(&untouched, &clearance, sizeof clearance);
+    status = rolling_disc_potential(x, &P, &clearance);
+    require(status == ROLLING_DISC_OK || status == ROLLING_DISC_NONFINITE_INPUT
+            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE || status == ROLLING_DISC_NONFINITE_RESULT);
+    require((status == ROLLING_DISC_NONFINITE_INPUT) == !all_finite(x, ROLLING_DISC_NX));
+    if (status == ROLLING_DISC_NONFINITE_INPUT) {
+        require(memcmp(&clearance, &untouched, sizeof clearance) == 0);
+        return (real)NAN;
+    }
+    require((status == ROLLING_DISC_OUTSIDE_FREE_SPACE) == !(clearance > 0.0));
+    if (status == ROLLING_DISC_OK) {
+        require(isfinite(P) && isfinite(clearance));
+    }
     return clearance;
 }
 
