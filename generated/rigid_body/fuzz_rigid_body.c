@@ -31,12 +31,12 @@ static const real box_width[RIGID_BODY_NX] = { 7.700000000004001, 7.700000000004
  * fuzzer also reaches the OK paths. 0 if there are too few bytes. */
 static int state_from(const uint8_t *data, size_t size, real x[RIGID_BODY_NX])
 {
-    int i;
     if (size >= 1 + sizeof(real) * RIGID_BODY_NX && data[0] % 2 == 0) {
         memcpy(x, data + 1, sizeof(real) * RIGID_BODY_NX);
         return 1;
     }
     if (size >= 1 + 4 * RIGID_BODY_NX && data[0] % 2 == 1) {
+        int i;
         for (i = 0; i < RIGID_BODY_NX; ++i) {
             uint32_t word;
             memcpy(&word, data + 1 + 4 * i, sizeof word);

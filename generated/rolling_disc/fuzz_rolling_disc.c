@@ -31,12 +31,12 @@ static const real box_width[ROLLING_DISC_NX] = { 6.741983689241072, 6.7577523527
  * fuzzer also reaches the OK paths. 0 if there are too few bytes. */
 static int state_from(const uint8_t *data, size_t size, real x[ROLLING_DISC_NX])
 {
-    int i;
     if (size >= 1 + sizeof(real) * ROLLING_DISC_NX && data[0] % 2 == 0) {
         memcpy(x, data + 1, sizeof(real) * ROLLING_DISC_NX);
         return 1;
     }
     if (size >= 1 + 4 * ROLLING_DISC_NX && data[0] % 2 == 1) {
+        int i;
         for (i = 0; i < ROLLING_DISC_NX; ++i) {
             uint32_t word;
             memcpy(&word, data + 1 + 4 * i, sizeof word);
