@@ -287,10 +287,15 @@ def test_potential_outside_free_space_reports_the_clearance(pkg, refs):
     assert status == OUTSIDE_FREE_SPACE and clearance == 0.0
 
 
-def test_potential_nan_beta_is_outside_free_space():
+@pytest.fixture(scope="module")
+def halfspace() -> tuple[generator.Design, C]:
+    return build(DATA / "halfspace.toml")
+
+
+def test_potential_nan_beta_is_outside_free_space(halfspace):
     """beta_2 = sqrt(x1 + 2) is NaN inside the half-space: not free, clearance NaN (a min that
     skipped the NaN would call the point free)."""
-    d, c = build(DATA / "halfspace.toml")
+    d, c = halfspace
     x = [-2.5, 0.0, 0.0]
     assert math.isnan(d.clearance(x))                   # the design: not free
     status, _, clearance = c.potential(x)
@@ -384,6 +389,19 @@ def test_step_left_free_space(pkg, leaving):
         status, after, least = c.step(x)
         assert status == STEP_LEFT_FREE_SPACE, x
         assert np.array_equal(after, c.arr(x).astype(float)) and not least > 0
+
+
+def test_a_substep_into_a_nan_beta_leaves_the_free_space(halfspace):
+    """From a free state near the half-space x1 <= -2 a substep lands where beta_2 is NaN: step
+    reports STEP_LEFT_FREE_SPACE with a NaN clearance (not a min that skipped it), simulate
+    keeps the NaN."""
+    d, c = halfspace
+    x = [-1.9835507766537424, 1.8697438099747066, 0.7322592892385011]
+    assert d.clearance(x) > 0
+    status, after, least = c.step(x)
+    assert status == STEP_LEFT_FREE_SPACE and math.isnan(least) and np.array_equal(after, x)
+    status, after, traj, least, done = c.simulate(x, 3)
+    assert (status, done) == (STEP_LEFT_FREE_SPACE, 0) and math.isnan(least)
 
 
 def test_step_bad_argument(pkg):
