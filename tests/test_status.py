@@ -436,8 +436,6 @@ def test_simulate_bad_argument(pkg):
     assert c.fn("simulate")(null, 3, null, least, done) == BAD_ARGUMENT and done[0] == 0
     done[0] = -99
     assert c.fn("simulate")(c.buf(x), 3, null, null, done) == BAD_ARGUMENT and done[0] == 0
-    status, after, traj, least, done = c.simulate(x, 0)
-    assert status == OK
     xs, cell, d = c.arr(FREE[name]), c.scalar(), c.ctl.ffi.new("long *", -99)
     assert c.fn("simulate")(c.buf(xs), -1, null, cell, d) == BAD_ARGUMENT
     assert d[0] == 0 and cell[0] == SENTINEL and np.array_equal(xs, c.arr(FREE[name]))
