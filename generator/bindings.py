@@ -43,7 +43,7 @@ def cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "nhoa-gen"
 
 
-def cdef(name: str, real: str) -> str:
+def cdef(name: str, real: str, n: int) -> str:
     """The C declarations cffi needs (the header's API, without its macros)."""
     p = name
     return f"""
@@ -55,17 +55,31 @@ int {p}_potential(const {p}_real *x, {p}_real *P, {p}_real *clearance);
 int {p}_step({p}_real *x, {p}_real *min_clearance);
 int {p}_simulate({p}_real *x, long intervals, {p}_real *trajectory, {p}_real *min_clearance,
                  long *completed);
+typedef struct {{
+    {p}_real epsilon; {p}_real gamma; int substeps; {p}_real target[{n}]; {p}_real tolerance;
+}} {p}_batch_params;
+typedef struct {{
+    int status; long completed; long first_within; {p}_real x[{n}]; {p}_real distance;
+    {p}_real min_clearance; {p}_real max_control;
+}} {p}_outcome;
+int {p}_simulate_batch(const {p}_real *starts, long count, long intervals,
+                       const {p}_batch_params *params, {p}_outcome *outcomes);
 """
 
 
 def build(design: Design, precision: str = "double") -> "Controller":
     """Generate, compile (or reuse the cached build) and load the C controller of a design."""
-    files = codegen.render(design, precision)
+    return build_package(codegen.render(design, precision))
+
+
+def build_package(files: dict[str, str]) -> "Controller":
+    """Compile (or reuse the cached build of) a rendered package, ``{file name: text}``."""
     meta = json.loads(files["manifest.json"])
-    key = f"{design.name}-{precision}-{meta['package_sha256'][:16]}"
+    name, precision = meta["name"], meta["precision"]
+    key = f"{name}-{precision}-{meta['package_sha256'][:16]}"
     target = cache_dir() / key
     if not (target / "built").is_file():
-        _compile(files, design.name, precision, key, target)
+        _compile(files, name, precision, key, target, meta["n"])
     module = _load(target, _module_name(key))
     return Controller(module.ffi, module.lib, meta, target / "package")
 
@@ -74,7 +88,8 @@ def _module_name(key: str) -> str:
     return "_nhoa_" + key.replace("-", "_")
 
 
-def _compile(files: dict[str, str], name: str, precision: str, key: str, target: Path) -> None:
+def _compile(files: dict[str, str], name: str, precision: str, key: str, target: Path,
+             n: int) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=target.parent))
     try:
@@ -83,7 +98,7 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
         for fname, text in files.items():
             (package / fname).write_text(text)
         ffi = cffi.FFI()
-        ffi.cdef(cdef(name, "double" if precision == "double" else "float"))
+        ffi.cdef(cdef(name, "double" if precision == "double" else "float", n))
         ffi.set_source(_module_name(key), f'#include "{name}.h"',
                        sources=[str(package / f"{name}.c"), str(package / f"{name}_sim.c")],
                        include_dirs=[str(package)], extra_compile_args=CFLAGS,
@@ -182,3 +197,31 @@ class Controller:
         traj, _, _, status = self.run(x0, intervals)
         self._check("simulate", status)
         return traj
+
+    def simulate_batch(self, starts: Any, intervals: int, epsilon: float | None = None,
+                       gamma: float | None = None, substeps: int | None = None,
+                       target: Any = None, tolerance: float = 0.0) -> dict[str, np.ndarray]:
+        """``<name>_simulate_batch`` over the rows of ``starts`` (defaults: the package's eps,
+        gamma, substeps and target). Returns arrays keyed by the fields of ``<name>_outcome``."""
+        xs = np.ascontiguousarray(np.asarray(starts, dtype=self.dtype).reshape(-1, self.n))
+        count = len(xs)
+        params = self.ffi.new(f"{self.name}_batch_params *")
+        params.epsilon = self.epsilon if epsilon is None else epsilon
+        params.gamma = self.manifest["gamma"] if gamma is None else gamma
+        params.substeps = self.manifest["substeps"] if substeps is None else substeps
+        params.target = list(self.manifest["target"] if target is None else target)
+        params.tolerance = tolerance
+        out = self.ffi.new(f"{self.name}_outcome[]", max(count, 1))
+        self._check("simulate_batch", getattr(self.lib, f"{self.name}_simulate_batch")(
+            self._buf(xs.ravel()), count, intervals, params, out))
+        size = self.ffi.sizeof(f"{self.name}_outcome")
+        long_t = np.int64 if self.ffi.sizeof("long") == 8 else np.int32
+        fields = {"status": (np.intc, 1), "completed": (long_t, 1), "first_within": (long_t, 1),
+                  "x": (self.dtype, self.n), "distance": (self.dtype, 1),
+                  "min_clearance": (self.dtype, 1), "max_control": (self.dtype, 1)}
+        dtype = np.dtype({"names": list(fields),
+                          "formats": [(t, k) if k > 1 else t for t, k in fields.values()],
+                          "offsets": [self.ffi.offsetof(f"{self.name}_outcome", f) for f in fields],
+                          "itemsize": size})
+        rows = np.frombuffer(self.ffi.buffer(out, size * count), dtype=dtype, count=count)
+        return {f: np.array(rows[f]) for f in fields}

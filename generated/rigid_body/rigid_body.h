@@ -62,4 +62,38 @@ int rigid_body_step(rigid_body_real x[RIGID_BODY_NX], rigid_body_real *min_clear
 int rigid_body_simulate(rigid_body_real x[RIGID_BODY_NX], long intervals, rigid_body_real *trajectory,
                     rigid_body_real *min_clearance, long *completed);
 
+/* The runtime constants of rigid_body_simulate_batch. One compiled package serves a sweep over
+ * them: the stage phases s h / 2 of eq. phi are fractions of the period whatever eps is, and a
+ * substeps that divides SUBSTEPS reads every (SUBSTEPS / substeps)-th entry of the same table. */
+typedef struct {
+    rigid_body_real epsilon;            /* sampling interval eps > 0 */
+    rigid_body_real gamma;              /* gain gamma > 0 of eq. (a) */
+    int substeps;                /* RK4 steps per interval, a divisor of RIGID_BODY_SUBSTEPS */
+    rigid_body_real target[RIGID_BODY_NX];      /* x* */
+    rigid_body_real tolerance;          /* reached: |x(t_j) - x*| < tolerance */
+} rigid_body_batch_params;
+
+/* The outcome of one trajectory of rigid_body_simulate_batch. */
+typedef struct {
+    int status;                  /* as rigid_body_simulate returns it */
+    long completed;              /* intervals completed */
+    long first_within;           /* the first j with |x(t_j) - x*| < tolerance, -1 if none */
+    rigid_body_real x[RIGID_BODY_NX];           /* the final state (the start of a failing interval) */
+    rigid_body_real distance;           /* |x - x*| at the final state */
+    rigid_body_real min_clearance;      /* as rigid_body_simulate's (NaN for a non-finite start) */
+    rigid_body_real max_control;        /* max |u_i| over the inputs and the RK4 stage times
+                                    tau = s h / 2, s = 0 .. 2 substeps, of every interval
+                                    started (up to the failing substep) */
+} rigid_body_outcome;
+
+/* `count` trajectories of `intervals` intervals from the rows of starts (count * NX values),
+ * each as rigid_body_simulate with the constants of params. With eps, gamma and substeps equal to
+ * RIGID_BODY_EPSILON, RIGID_BODY_GAMMA and RIGID_BODY_SUBSTEPS, outcomes[t] holds bit for bit what
+ * rigid_body_simulate gives from row t. Returns BAD_ARGUMENT (and writes nothing) for a NULL pointer,
+ * a negative count, eps or gamma not positive and finite, a negative or non-finite tolerance, or
+ * a substeps that does not divide RIGID_BODY_SUBSTEPS, NONFINITE_INPUT for a non-finite target,
+ * else OK; the outcome of each trajectory is in its status. */
+int rigid_body_simulate_batch(const rigid_body_real *starts, long count, long intervals,
+                          const rigid_body_batch_params *params, rigid_body_outcome *outcomes);
+
 #endif /* RIGID_BODY_H */

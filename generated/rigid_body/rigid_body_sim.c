@@ -150,13 +150,13 @@ static inline void stage_controls(const real a[RIGID_BODY_NX], const real c[1], 
     u[1] = a[1] + c[0] * sin3;
 }
 
-/* One classic RK4 step of length H in place, with the controls u0, um, u1 at the start, middle
+/* One classic RK4 step of length h in place, with the controls u0, um, u1 at the start, middle
  * and end of the step; OK if x stays finite. The loops over the states are written out. */
-static int rk4(real x[RIGID_BODY_NX], const real u0[RIGID_BODY_NU], const real um[RIGID_BODY_NU],
+static int rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_BODY_NU], const real um[RIGID_BODY_NU],
                const real u1[RIGID_BODY_NU])
 {
     real k1[RIGID_BODY_NX], k2[RIGID_BODY_NX], k3[RIGID_BODY_NX], k4[RIGID_BODY_NX], y[RIGID_BODY_NX];
-    const real half = 0.5 * H;
+    const real half = 0.5 * h;
     dynamics(x, u0, k1);
     y[0] = x[0] + half * k1[0];
     y[1] = x[1] + half * k1[1];
@@ -166,13 +166,13 @@ static int rk4(real x[RIGID_BODY_NX], const real u0[RIGID_BODY_NU], const real u
     y[1] = x[1] + half * k2[1];
     y[2] = x[2] + half * k2[2];
     dynamics(y, um, k3);
-    y[0] = x[0] + H * k3[0];
-    y[1] = x[1] + H * k3[1];
-    y[2] = x[2] + H * k3[2];
+    y[0] = x[0] + h * k3[0];
+    y[1] = x[1] + h * k3[1];
+    y[2] = x[2] + h * k3[2];
     dynamics(y, u1, k4);
-    x[0] += H / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]);
-    x[1] += H / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]);
-    x[2] += H / 6.0 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]);
+    x[0] += h / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]);
+    x[1] += h / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]);
+    x[2] += h / 6.0 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]);
     if (!isfinite(x[0]) || !isfinite(x[1]) || !isfinite(x[2])) {
         return RIGID_BODY_NONFINITE_RESULT;
     }
@@ -199,7 +199,7 @@ int rigid_body_step(real x[RIGID_BODY_NX], real *min_clearance)
         real clearance;
         stage_controls(a, c, 2 * k + 1, um);
         stage_controls(a, c, 2 * k + 2, u1);
-        status = rk4(y, u0, um, u1);
+        status = rk4(y, H, u0, um, u1);
         if (status != RIGID_BODY_OK) {
             return status;
         }
@@ -260,4 +260,157 @@ int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory,
     }
     *min_clearance = smallest;
     return status;
+}
+
+/* The constants of one batch: the step h = eps / substeps, the gain gamma / GAMMA on a, the
+ * factors (EPSILON / eps)^(2/3) on the S3 amplitudes of
+ * amplitudes() (all exactly 1 at the defaults), and the phase stride SUBSTEPS / substeps. */
+typedef struct {
+    real h, gain;
+    real s3_scale;
+    int substeps, stride;
+} batch_constants;
+
+/* *largest = max(*largest, max_i |u_i|). */
+static void track_control(const real u[RIGID_BODY_NU], real *largest)
+{
+    int i;
+    for (i = 0; i < RIGID_BODY_NU; ++i) {
+        const real v = fabs(u[i]);
+        *largest = v > *largest ? v : *largest;
+    }
+}
+
+/* rigid_body_step with the batch constants k: the same operations in the same order, so at the
+ * defaults the same bits. *max_control grows to the largest |u_i| at the stage times used. */
+static int batch_step(real x[RIGID_BODY_NX], const batch_constants *k, real *min_clearance,
+                      real *max_control)
+{
+    real a[RIGID_BODY_NX], c[1], y[RIGID_BODY_NX], u0[RIGID_BODY_NU], um[RIGID_BODY_NU], u1[RIGID_BODY_NU];
+    real beta[RIGID_BODY_NBETA], P, smallest;
+    int i, s, status;
+    status = rigid_body_coefficients(x, a);
+    if (status != RIGID_BODY_OK) {
+        return status;
+    }
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        a[i] *= k->gain;   /* eq. a is linear in gamma */
+        if (!isfinite(a[i])) {
+            return RIGID_BODY_NONFINITE_RESULT;
+        }
+    }
+    amplitudes(a, c);
+    c[0] *= k->s3_scale;   /* eps^(-2/3) */
+    (void)rigid_body_potential(x, &P, &smallest);   /* > 0: x is in the free space, checked above */
+    for (i = 0; i < RIGID_BODY_NX; ++i) y[i] = x[i];
+    stage_controls(a, c, 0, u0);
+    track_control(u0, max_control);
+    for (s = 0; s < k->substeps; ++s) {
+        real clearance;
+        stage_controls(a, c, (2 * s + 1) * k->stride, um);
+        stage_controls(a, c, (2 * s + 2) * k->stride, u1);
+        track_control(um, max_control);
+        track_control(u1, max_control);
+        status = rk4(y, k->h, u0, um, u1);
+        if (status != RIGID_BODY_OK) {
+            return status;
+        }
+        betas(y, beta);
+        clearance = beta[0];   /* min_j beta_j, written out */
+        clearance = nan_min(clearance, beta[1]);
+        clearance = nan_min(clearance, beta[2]);
+        clearance = nan_min(clearance, beta[3]);
+        if (!(clearance > 0.0)) {
+            *min_clearance = clearance;
+            return RIGID_BODY_STEP_LEFT_FREE_SPACE;
+        }
+        smallest = clearance < smallest ? clearance : smallest;
+        for (i = 0; i < RIGID_BODY_NU; ++i) u0[i] = u1[i];
+    }
+    for (i = 0; i < RIGID_BODY_NX; ++i) x[i] = y[i];
+    *min_clearance = smallest;
+    return RIGID_BODY_OK;
+}
+
+/* |x - x*|^2 */
+static real squared_distance(const real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX])
+{
+    real sum = 0.0;
+    int i;
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        sum += (x[i] - target[i]) * (x[i] - target[i]);
+    }
+    return sum;
+}
+
+/* One trajectory of the batch: rigid_body_simulate from start, without the trajectory, plus the
+ * first sample within the tolerance and the largest control. */
+static void batch_trajectory(const real start[RIGID_BODY_NX], long intervals, const batch_constants *k,
+                             const rigid_body_batch_params *params, rigid_body_outcome *out)
+{
+    const real tol2 = params->tolerance * params->tolerance;
+    real P, clearance = 0.0, smallest;   /* clearance: set by batch_step when read */
+    long j;
+    int i, status;
+    out->first_within = -1;
+    out->max_control = 0.0;
+    for (i = 0; i < RIGID_BODY_NX; ++i) out->x[i] = start[i];
+    status = rigid_body_potential(out->x, &P, &smallest);
+    if (status == RIGID_BODY_NONFINITE_INPUT) {
+        smallest = (real)NAN;   /* no clearance at a non-finite start */
+    }
+    j = 0;
+    if (status == RIGID_BODY_OK) {
+        if (squared_distance(out->x, params->target) < tol2) {
+            out->first_within = 0;
+        }
+        for (; j < intervals; ++j) {
+            status = batch_step(out->x, k, &clearance, &out->max_control);
+            if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
+                && (isnan(clearance) || clearance < smallest)) {
+                smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
+            }
+            if (status != RIGID_BODY_OK) {
+                break;
+            }
+            if (out->first_within < 0 && squared_distance(out->x, params->target) < tol2) {
+                out->first_within = j + 1;
+            }
+        }
+    }
+    out->status = status;
+    out->completed = j;
+    out->distance = sqrt(squared_distance(out->x, params->target));
+    out->min_clearance = smallest;
+}
+
+int rigid_body_simulate_batch(const real *starts, long count, long intervals,
+                          const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
+{
+    batch_constants k;
+    real ratio;
+    long t;
+    int i;
+    if (!starts || !params || !outcomes || count < 0 || intervals < 0
+        || !(isfinite(params->epsilon) && params->epsilon > 0.0)
+        || !(isfinite(params->gamma) && params->gamma > 0.0)
+        || !(isfinite(params->tolerance) && params->tolerance >= 0.0)
+        || params->substeps < 1 || RIGID_BODY_SUBSTEPS % params->substeps != 0) {
+        return RIGID_BODY_BAD_ARGUMENT;
+    }
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        if (!isfinite(params->target[i])) {
+            return RIGID_BODY_NONFINITE_INPUT;
+        }
+    }
+    ratio = RIGID_BODY_EPSILON / params->epsilon;
+    k.h = params->epsilon / (real)params->substeps;
+    k.gain = params->gamma / RIGID_BODY_GAMMA;
+    k.s3_scale = cbrt(ratio * ratio);
+    k.substeps = params->substeps;
+    k.stride = RIGID_BODY_SUBSTEPS / params->substeps;
+    for (t = 0; t < count; ++t) {
+        batch_trajectory(starts + t * RIGID_BODY_NX, intervals, &k, params, outcomes + t);
+    }
+    return RIGID_BODY_OK;
 }

@@ -62,4 +62,38 @@ int rolling_disc_step(rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real *m
 int rolling_disc_simulate(rolling_disc_real x[ROLLING_DISC_NX], long intervals, rolling_disc_real *trajectory,
                     rolling_disc_real *min_clearance, long *completed);
 
+/* The runtime constants of rolling_disc_simulate_batch. One compiled package serves a sweep over
+ * them: the stage phases s h / 2 of eq. phi are fractions of the period whatever eps is, and a
+ * substeps that divides SUBSTEPS reads every (SUBSTEPS / substeps)-th entry of the same table. */
+typedef struct {
+    rolling_disc_real epsilon;            /* sampling interval eps > 0 */
+    rolling_disc_real gamma;              /* gain gamma > 0 of eq. (a) */
+    int substeps;                /* RK4 steps per interval, a divisor of ROLLING_DISC_SUBSTEPS */
+    rolling_disc_real target[ROLLING_DISC_NX];      /* x* */
+    rolling_disc_real tolerance;          /* reached: |x(t_j) - x*| < tolerance */
+} rolling_disc_batch_params;
+
+/* The outcome of one trajectory of rolling_disc_simulate_batch. */
+typedef struct {
+    int status;                  /* as rolling_disc_simulate returns it */
+    long completed;              /* intervals completed */
+    long first_within;           /* the first j with |x(t_j) - x*| < tolerance, -1 if none */
+    rolling_disc_real x[ROLLING_DISC_NX];           /* the final state (the start of a failing interval) */
+    rolling_disc_real distance;           /* |x - x*| at the final state */
+    rolling_disc_real min_clearance;      /* as rolling_disc_simulate's (NaN for a non-finite start) */
+    rolling_disc_real max_control;        /* max |u_i| over the inputs and the RK4 stage times
+                                    tau = s h / 2, s = 0 .. 2 substeps, of every interval
+                                    started (up to the failing substep) */
+} rolling_disc_outcome;
+
+/* `count` trajectories of `intervals` intervals from the rows of starts (count * NX values),
+ * each as rolling_disc_simulate with the constants of params. With eps, gamma and substeps equal to
+ * ROLLING_DISC_EPSILON, ROLLING_DISC_GAMMA and ROLLING_DISC_SUBSTEPS, outcomes[t] holds bit for bit what
+ * rolling_disc_simulate gives from row t. Returns BAD_ARGUMENT (and writes nothing) for a NULL pointer,
+ * a negative count, eps or gamma not positive and finite, a negative or non-finite tolerance, or
+ * a substeps that does not divide ROLLING_DISC_SUBSTEPS, NONFINITE_INPUT for a non-finite target,
+ * else OK; the outcome of each trajectory is in its status. */
+int rolling_disc_simulate_batch(const rolling_disc_real *starts, long count, long intervals,
+                          const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes);
+
 #endif /* ROLLING_DISC_H */

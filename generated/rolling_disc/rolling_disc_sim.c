@@ -174,13 +174,13 @@ static inline void stage_controls(const real a[ROLLING_DISC_NX], const real c[3]
     u[1] = a[1] + c[1] * sin1 + c[2] * sin7 + c[2] * cos3 * sin7;
 }
 
-/* One classic RK4 step of length H in place, with the controls u0, um, u1 at the start, middle
+/* One classic RK4 step of length h in place, with the controls u0, um, u1 at the start, middle
  * and end of the step; OK if x stays finite. The loops over the states are written out. */
-static int rk4(real x[ROLLING_DISC_NX], const real u0[ROLLING_DISC_NU], const real um[ROLLING_DISC_NU],
+static int rk4(real x[ROLLING_DISC_NX], real h, const real u0[ROLLING_DISC_NU], const real um[ROLLING_DISC_NU],
                const real u1[ROLLING_DISC_NU])
 {
     real k1[ROLLING_DISC_NX], k2[ROLLING_DISC_NX], k3[ROLLING_DISC_NX], k4[ROLLING_DISC_NX], y[ROLLING_DISC_NX];
-    const real half = 0.5 * H;
+    const real half = 0.5 * h;
     dynamics(x, u0, k1);
     y[0] = x[0] + half * k1[0];
     y[1] = x[1] + half * k1[1];
@@ -192,15 +192,15 @@ static int rk4(real x[ROLLING_DISC_NX], const real u0[ROLLING_DISC_NU], const re
     y[2] = x[2] + half * k2[2];
     y[3] = x[3] + half * k2[3];
     dynamics(y, um, k3);
-    y[0] = x[0] + H * k3[0];
-    y[1] = x[1] + H * k3[1];
-    y[2] = x[2] + H * k3[2];
-    y[3] = x[3] + H * k3[3];
+    y[0] = x[0] + h * k3[0];
+    y[1] = x[1] + h * k3[1];
+    y[2] = x[2] + h * k3[2];
+    y[3] = x[3] + h * k3[3];
     dynamics(y, u1, k4);
-    x[0] += H / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]);
-    x[1] += H / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]);
-    x[2] += H / 6.0 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]);
-    x[3] += H / 6.0 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]);
+    x[0] += h / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]);
+    x[1] += h / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]);
+    x[2] += h / 6.0 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]);
+    x[3] += h / 6.0 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]);
     if (!isfinite(x[0]) || !isfinite(x[1]) || !isfinite(x[2]) || !isfinite(x[3])) {
         return ROLLING_DISC_NONFINITE_RESULT;
     }
@@ -227,7 +227,7 @@ int rolling_disc_step(real x[ROLLING_DISC_NX], real *min_clearance)
         real clearance;
         stage_controls(a, c, 2 * k + 1, um);
         stage_controls(a, c, 2 * k + 2, u1);
-        status = rk4(y, u0, um, u1);
+        status = rk4(y, H, u0, um, u1);
         if (status != ROLLING_DISC_OK) {
             return status;
         }
@@ -288,4 +288,161 @@ int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *traject
     }
     *min_clearance = smallest;
     return status;
+}
+
+/* The constants of one batch: the step h = eps / substeps, the gain gamma / GAMMA on a, the
+ * factors (EPSILON / eps)^(1/2) and (EPSILON / eps)^(2/3) on the S2 and S3 amplitudes of
+ * amplitudes() (all exactly 1 at the defaults), and the phase stride SUBSTEPS / substeps. */
+typedef struct {
+    real h, gain;
+    real s2_scale;
+    real s3_scale;
+    int substeps, stride;
+} batch_constants;
+
+/* *largest = max(*largest, max_i |u_i|). */
+static void track_control(const real u[ROLLING_DISC_NU], real *largest)
+{
+    int i;
+    for (i = 0; i < ROLLING_DISC_NU; ++i) {
+        const real v = fabs(u[i]);
+        *largest = v > *largest ? v : *largest;
+    }
+}
+
+/* rolling_disc_step with the batch constants k: the same operations in the same order, so at the
+ * defaults the same bits. *max_control grows to the largest |u_i| at the stage times used. */
+static int batch_step(real x[ROLLING_DISC_NX], const batch_constants *k, real *min_clearance,
+                      real *max_control)
+{
+    real a[ROLLING_DISC_NX], c[3], y[ROLLING_DISC_NX], u0[ROLLING_DISC_NU], um[ROLLING_DISC_NU], u1[ROLLING_DISC_NU];
+    real beta[ROLLING_DISC_NBETA], P, smallest;
+    int i, s, status;
+    status = rolling_disc_coefficients(x, a);
+    if (status != ROLLING_DISC_OK) {
+        return status;
+    }
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        a[i] *= k->gain;   /* eq. a is linear in gamma */
+        if (!isfinite(a[i])) {
+            return ROLLING_DISC_NONFINITE_RESULT;
+        }
+    }
+    amplitudes(a, c);
+    c[0] *= k->s2_scale;   /* eps^(-1/2) */
+    c[1] *= k->s2_scale;
+    c[2] *= k->s3_scale;   /* eps^(-2/3) */
+    (void)rolling_disc_potential(x, &P, &smallest);   /* > 0: x is in the free space, checked above */
+    for (i = 0; i < ROLLING_DISC_NX; ++i) y[i] = x[i];
+    stage_controls(a, c, 0, u0);
+    track_control(u0, max_control);
+    for (s = 0; s < k->substeps; ++s) {
+        real clearance;
+        stage_controls(a, c, (2 * s + 1) * k->stride, um);
+        stage_controls(a, c, (2 * s + 2) * k->stride, u1);
+        track_control(um, max_control);
+        track_control(u1, max_control);
+        status = rk4(y, k->h, u0, um, u1);
+        if (status != ROLLING_DISC_OK) {
+            return status;
+        }
+        betas(y, beta);
+        clearance = beta[0];   /* min_j beta_j, written out */
+        clearance = nan_min(clearance, beta[1]);
+        clearance = nan_min(clearance, beta[2]);
+        clearance = nan_min(clearance, beta[3]);
+        if (!(clearance > 0.0)) {
+            *min_clearance = clearance;
+            return ROLLING_DISC_STEP_LEFT_FREE_SPACE;
+        }
+        smallest = clearance < smallest ? clearance : smallest;
+        for (i = 0; i < ROLLING_DISC_NU; ++i) u0[i] = u1[i];
+    }
+    for (i = 0; i < ROLLING_DISC_NX; ++i) x[i] = y[i];
+    *min_clearance = smallest;
+    return ROLLING_DISC_OK;
+}
+
+/* |x - x*|^2 */
+static real squared_distance(const real x[ROLLING_DISC_NX], const real target[ROLLING_DISC_NX])
+{
+    real sum = 0.0;
+    int i;
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        sum += (x[i] - target[i]) * (x[i] - target[i]);
+    }
+    return sum;
+}
+
+/* One trajectory of the batch: rolling_disc_simulate from start, without the trajectory, plus the
+ * first sample within the tolerance and the largest control. */
+static void batch_trajectory(const real start[ROLLING_DISC_NX], long intervals, const batch_constants *k,
+                             const rolling_disc_batch_params *params, rolling_disc_outcome *out)
+{
+    const real tol2 = params->tolerance * params->tolerance;
+    real P, clearance = 0.0, smallest;   /* clearance: set by batch_step when read */
+    long j;
+    int i, status;
+    out->first_within = -1;
+    out->max_control = 0.0;
+    for (i = 0; i < ROLLING_DISC_NX; ++i) out->x[i] = start[i];
+    status = rolling_disc_potential(out->x, &P, &smallest);
+    if (status == ROLLING_DISC_NONFINITE_INPUT) {
+        smallest = (real)NAN;   /* no clearance at a non-finite start */
+    }
+    j = 0;
+    if (status == ROLLING_DISC_OK) {
+        if (squared_distance(out->x, params->target) < tol2) {
+            out->first_within = 0;
+        }
+        for (; j < intervals; ++j) {
+            status = batch_step(out->x, k, &clearance, &out->max_control);
+            if ((status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE)
+                && (isnan(clearance) || clearance < smallest)) {
+                smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
+            }
+            if (status != ROLLING_DISC_OK) {
+                break;
+            }
+            if (out->first_within < 0 && squared_distance(out->x, params->target) < tol2) {
+                out->first_within = j + 1;
+            }
+        }
+    }
+    out->status = status;
+    out->completed = j;
+    out->distance = sqrt(squared_distance(out->x, params->target));
+    out->min_clearance = smallest;
+}
+
+int rolling_disc_simulate_batch(const real *starts, long count, long intervals,
+                          const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes)
+{
+    batch_constants k;
+    real ratio;
+    long t;
+    int i;
+    if (!starts || !params || !outcomes || count < 0 || intervals < 0
+        || !(isfinite(params->epsilon) && params->epsilon > 0.0)
+        || !(isfinite(params->gamma) && params->gamma > 0.0)
+        || !(isfinite(params->tolerance) && params->tolerance >= 0.0)
+        || params->substeps < 1 || ROLLING_DISC_SUBSTEPS % params->substeps != 0) {
+        return ROLLING_DISC_BAD_ARGUMENT;
+    }
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        if (!isfinite(params->target[i])) {
+            return ROLLING_DISC_NONFINITE_INPUT;
+        }
+    }
+    ratio = ROLLING_DISC_EPSILON / params->epsilon;
+    k.h = params->epsilon / (real)params->substeps;
+    k.gain = params->gamma / ROLLING_DISC_GAMMA;
+    k.s2_scale = sqrt(ratio);
+    k.s3_scale = cbrt(ratio * ratio);
+    k.substeps = params->substeps;
+    k.stride = ROLLING_DISC_SUBSTEPS / params->substeps;
+    for (t = 0; t < count; ++t) {
+        batch_trajectory(starts + t * ROLLING_DISC_NX, intervals, &k, params, outcomes + t);
+    }
+    return ROLLING_DISC_OK;
 }
