@@ -1,0 +1,501 @@
+"""Monte Carlo sweeps: many starts, crossed with a grid of runtime constants, on the compiled C.
+
+The starts are drawn uniformly in the sampling box and kept where every beta_j > 0 (rejection,
+reproducible from the seed); every start runs under every grid point (eps, gamma, substeps:
+runtime arguments of ``<name>_simulate_batch``, so one compiled package serves the sweep). The
+work is cut into batches of :data:`BATCH` trajectories whatever the number of workers, and each
+trajectory is computed by the same C from the same inputs, so the records, ordered by grid point
+and start, are identical on any backend: in this process (one worker), a local process pool, or
+a dask.distributed cluster. The workers receive the package's source files and build them
+through the cached build of :func:`generator.bindings.build_package` (once per machine and
+package); nothing compiled is shipped.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+from . import bindings, freespace, symbolic
+from .bindings import STATUS, STEP_LEFT_FREE_SPACE
+from .symbolic import Design
+
+BATCH = 64                              # trajectories per task, fixed: results do not depend on it
+QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
+RUNTIME = {"eps": "epsilon", "epsilon": "epsilon", "gamma": "gamma", "substeps": "substeps"}
+NEEDS_PACKAGE = ("kappa", "obstacles", "workspace", "potential", "target", "fields", "bounds")
+Progress = Callable[[int, int], None]
+
+
+class SweepError(ValueError):
+    """A bad sweep argument: ``field`` names the option (``--vary``, ``--samples``, ...)."""
+
+    def __init__(self, field_name: str, message: str) -> None:
+        self.field = field_name
+        super().__init__(f"{field_name}: {message}")
+
+
+# -- the parameter grid ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Point:
+    """One grid point: the runtime constants of a batch."""
+
+    epsilon: float
+    gamma: float
+    substeps: int
+
+    def intervals(self, duration: float) -> int:
+        return max(1, round(duration / self.epsilon))
+
+
+def parse_vary(text: str | None, design: Design) -> list[Point]:
+    """``eps=0.25:1.0:4,gamma=0.5`` (``start:stop:count``, or one value) crossed in the order
+    given; the design's own value for what is not varied. Only runtime constants may vary:
+    kappa, the obstacles and the rest change the compiled package."""
+    values: dict[str, list[float]] = {}
+    for item in (text.split(",") if text else []):
+        name, sep, rng = item.strip().partition("=")
+        name = name.strip()
+        if name in NEEDS_PACKAGE:
+            raise SweepError("--vary", f"{name} changes the compiled package (P, its gradient "
+                             f"and the betas are printed into it); regenerate with a spec per "
+                             f"{name} value instead")
+        if not sep or name not in RUNTIME:
+            raise SweepError("--vary", f"expected NAME=start:stop:count with NAME one of eps, "
+                             f"gamma, substeps, got {item.strip()!r}")
+        key = RUNTIME[name]
+        if key in values:
+            raise SweepError("--vary", f"{name} is given twice")
+        values[key] = _range(name, rng)
+    eps = values.get("epsilon", [design.epsilon])
+    gamma = values.get("gamma", [design.gamma])
+    subs = values.get("substeps", [float(design.substeps)])
+    for v in eps + gamma:
+        if not (math.isfinite(v) and v > 0):
+            raise SweepError("--vary", f"eps and gamma must be positive, got {v:g}")
+    for v in subs:
+        if v != round(v) or v < 1 or design.substeps % round(v):
+            raise SweepError("--vary", f"substeps = {v:g} must divide the package's SUBSTEPS = "
+                             f"{design.substeps} (the phase table is compiled for it); "
+                             f"regenerate with a multiple of every substeps you need")
+    return [Point(float(e), float(g), int(round(s))) for e in eps for g in gamma for s in subs]
+
+
+def _range(name: str, text: str) -> list[float]:
+    parts = text.split(":")
+    try:
+        if len(parts) == 1:
+            return [float(parts[0])]
+        if len(parts) == 3:
+            start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+            if 1 <= count <= 1000 and math.isfinite(start) and math.isfinite(stop):
+                return [float(v) for v in np.linspace(start, stop, count)]
+    except ValueError:
+        pass
+    raise SweepError("--vary", f"{name}={text}: expected start:stop:count (count 1 .. 1000) or "
+                     f"one number")
+
+
+# -- the starts -----------------------------------------------------------------------------------
+def sample_starts(design: Design, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` states uniform in the free space inside the sampling box, from ``seed``."""
+    box = np.array(design.rank.box, dtype=float)
+    return freespace.sample(box, count, symbolic.batch(design.symbolic.betas_fun), seed)
+
+
+# -- the work -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Job:
+    """One task: starts[lo:hi] under one grid point."""
+
+    index: int
+    point: int
+    lo: int
+    hi: int
+
+
+def jobs(samples: int, points: int) -> list[Job]:
+    out: list[Job] = []
+    for p in range(points):
+        for lo in range(0, samples, BATCH):
+            out.append(Job(len(out), p, lo, min(lo + BATCH, samples)))
+    return out
+
+
+_LOADED: dict[str, bindings.Controller] = {}
+
+
+def _controller(files: dict[str, str]) -> bindings.Controller:
+    """The package's controller in this process (built or taken from the cache once)."""
+    key = json.loads(files["manifest.json"])["package_sha256"]
+    if key not in _LOADED:
+        _LOADED[key] = bindings.build_package(files)
+    return _LOADED[key]
+
+
+def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: int,
+            target: Sequence[float], tolerance: float) -> dict[str, np.ndarray]:
+    """One batch on the compiled C (runs in a worker)."""
+    ctl = _controller(files)
+    return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
+                              substeps=point.substeps, target=target, tolerance=tolerance)
+
+
+def _ignore_sigint(files: dict[str, str]) -> None:
+    """Pool initializer: Ctrl-C is the parent's to handle; build the package once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _controller(files)
+
+
+@dataclass
+class Sweep:
+    """What a sweep ran and what came back (``done[j]`` is job j's result, or None)."""
+
+    design: Design
+    starts: np.ndarray
+    points: list[Point]
+    duration: float
+    tolerance: float
+    seed: int
+    jobs: list[Job]
+    done: list[dict[str, np.ndarray] | None] = field(default_factory=list)
+    wall_s: float = 0.0
+    workers: int = 1
+    backend: str = "serial"
+    interrupted: bool = False
+
+    @property
+    def finished(self) -> int:
+        return sum(r is not None for r in self.done)
+
+
+def run(design: Design, samples: int, seed: int = 0, duration: float | None = None,
+        points: list[Point] | None = None, tolerance: float | None = None, workers: int = 1,
+        client: Any = None, progress: Progress | None = None) -> Sweep:
+    """Run a sweep: in this process (``workers == 1``), on a local process pool of ``workers``,
+    or on the dask.distributed ``client``. Ctrl-C (KeyboardInterrupt) stops it: the finished
+    batches are kept and ``interrupted`` is set."""
+    from . import codegen
+
+    files = codegen.render(design)
+    points = points or [Point(design.epsilon, design.gamma, design.substeps)]
+    sweep = Sweep(design=design, starts=sample_starts(design, samples, seed), points=points,
+                  duration=float(design.spec.duration if duration is None else duration),
+                  tolerance=default_tolerance(design) if tolerance is None else tolerance,
+                  seed=seed, jobs=jobs(samples, len(points)))
+    sweep.done = [None] * len(sweep.jobs)
+    clock = time.perf_counter()
+    try:
+        if client is not None:
+            sweep.backend, sweep.workers = "dask", max(1, len(client.scheduler_info()["workers"]))
+            _collect(sweep, _dask(sweep, files, client), progress)
+        elif workers > 1:
+            sweep.backend, sweep.workers = "local", workers
+            with ProcessPoolExecutor(workers, mp_context=_spawn(), initializer=_ignore_sigint,
+                                     initargs=(files,)) as pool:
+                try:
+                    _collect(sweep, _pool(sweep, files, pool), progress)
+                except KeyboardInterrupt:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
+        else:
+            _collect(sweep, _serial(sweep, files), progress)
+    except KeyboardInterrupt:
+        sweep.interrupted = True
+    sweep.wall_s = time.perf_counter() - clock
+    return sweep
+
+
+def default_tolerance(design: Design) -> float:
+    """1 % of the sampling box's diagonal."""
+    box = np.array(design.rank.box, dtype=float)
+    return 0.01 * float(np.linalg.norm(box[:, 1] - box[:, 0]))
+
+
+def _args(sweep: Sweep, job: Job) -> tuple[Any, ...]:
+    point = sweep.points[job.point]
+    return (sweep.starts[job.lo:job.hi], point, point.intervals(sweep.duration),
+            tuple(sweep.design.spec.target), sweep.tolerance)
+
+
+def _serial(sweep: Sweep, files: dict[str, str]) -> Iterator[tuple[int, dict]]:
+    for job in sweep.jobs:
+        yield job.index, run_job(files, *_args(sweep, job))
+
+
+def _pool(sweep: Sweep, files: dict[str, str], pool: ProcessPoolExecutor
+          ) -> Iterator[tuple[int, dict]]:
+    pending: dict[Future, int] = {pool.submit(run_job, files, *_args(sweep, job)): job.index
+                                  for job in sweep.jobs}
+    while pending:
+        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for fut in finished:
+            yield pending.pop(fut), fut.result()
+
+
+def _dask(sweep: Sweep, files: dict[str, str], client: Any) -> Iterator[tuple[int, dict]]:
+    from dask.distributed import as_completed
+
+    [shipped] = client.scatter([files], broadcast=True, hash=False)   # one dict, every worker
+    futures = {client.submit(run_job, shipped, *_args(sweep, job), pure=False,
+                             key=f"nhoa-sweep-{id(sweep)}-{job.index}"): job.index
+               for job in sweep.jobs}
+    try:
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+    finally:
+        client.cancel(list(futures))
+
+
+def _collect(sweep: Sweep, results: Iterator[tuple[int, dict]], progress: Progress | None
+             ) -> None:
+    total = len(sweep.starts) * len(sweep.points)
+    done = 0
+    if progress:
+        progress(0, total)
+    for index, result in results:
+        sweep.done[index] = result
+        job = sweep.jobs[index]
+        done += job.hi - job.lo
+        if progress:
+            progress(done, total)
+
+
+def _spawn() -> Any:
+    import multiprocessing
+    return multiprocessing.get_context("spawn")
+
+
+# -- records and summary --------------------------------------------------------------------------
+def records(sweep: Sweep, groups: "Groups | None" = None) -> dict[str, np.ndarray]:
+    """One row per finished trajectory, ordered by grid point and start (column -> array)."""
+    states = sweep.design.spec.states
+    groups = groups or Groups.of(sweep)
+    cols: dict[str, list[Any]] = {k: [] for k in ("sample", "epsilon", "gamma", "substeps")}
+    parts: list[dict[str, np.ndarray]] = []
+    for job, res in zip(sweep.jobs, sweep.done):
+        if res is None:
+            continue
+        p = sweep.points[job.point]
+        k = job.hi - job.lo
+        cols["sample"].append(np.arange(job.lo, job.hi))
+        cols["epsilon"].append(np.full(k, p.epsilon))
+        cols["gamma"].append(np.full(k, p.gamma))
+        cols["substeps"].append(np.full(k, p.substeps))
+        parts.append(res | {"start": sweep.starts[job.lo:job.hi],
+                            "intervals": np.full(k, p.intervals(sweep.duration))})
+    out: dict[str, np.ndarray] = {k: np.concatenate(v) if v else np.zeros(0) for k, v in
+                                  cols.items()}
+    out["sample"] = out["sample"].astype(np.int64)
+    out["substeps"] = out["substeps"].astype(np.int64)
+
+    def cat(key: str, dtype: Any) -> np.ndarray:
+        return (np.concatenate([p[key] for p in parts]).astype(dtype) if parts
+                else np.zeros((0, len(states)) if key in ("start", "x") else 0, dtype))
+
+    start, final = cat("start", float), cat("x", float)
+    for i, s in enumerate(states):
+        out[f"start_{s}"] = start[:, i] if len(start) else np.zeros(0)
+    status = cat("status", np.int64)
+    out["status"] = status
+    out["completed"] = cat("completed", np.int64)
+    out["intervals"] = cat("intervals", np.int64)
+    distance = cat("distance", float)
+    reached = (status == 0) & (distance < sweep.tolerance)
+    out["reached"] = reached
+    first = cat("first_within", np.int64)
+    out["time_to_target"] = np.where(reached & (first >= 0), first * out["epsilon"],
+                                     np.nan)
+    for i, s in enumerate(states):
+        out[f"final_{s}"] = final[:, i] if len(final) else np.zeros(0)
+    out["final_distance"] = distance
+    out["min_clearance"] = cat("min_clearance", float)
+    out["max_control"] = cat("max_control", float)
+    out["outcome"] = np.array([groups.label(int(st), bool(r), x) for st, r, x in
+                               zip(status, reached, final)], dtype=object)
+    return out
+
+
+@dataclass(frozen=True)
+class Groups:
+    """Labels the failing ends: near a critical point of P other than the target (from
+    :func:`generator.diagnose.critical_points`, within the tolerance), or a timeout."""
+
+    points: tuple[Any, ...]
+    tolerance: float
+
+    @classmethod
+    def of(cls, sweep: Sweep) -> "Groups":
+        stalled = False
+        for job, res in zip(sweep.jobs, sweep.done):
+            if res is not None:
+                stalled |= bool(np.any((res["status"] == 0) & (res["distance"] >= sweep.tolerance)))
+        if not stalled:
+            return cls((), sweep.tolerance)
+        from .diagnose import critical_points
+        cps = tuple(c for c in critical_points(sweep.design) if not c.is_target)
+        return cls(cps, sweep.tolerance)
+
+    def label(self, status: int, reached: bool, x: np.ndarray) -> str:
+        if reached:
+            return "reached"
+        if status == STEP_LEFT_FREE_SPACE:
+            return "left the free space"
+        if status != 0:
+            return f"status {status}: {STATUS.get(status, 'unknown')}"
+        for c in self.points:
+            if np.linalg.norm(x - np.array(c.x)) < self.tolerance:
+                kind = "spurious minimum" if c.kind == "minimum" else c.kind
+                return f"{kind} at ({', '.join(f'{v:.4g}' for v in c.x)})"
+        return "timeout"
+
+
+def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """The Wilson score interval (95 % by default) for a binomial proportion."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _quantiles(values: np.ndarray) -> dict[str, float] | None:
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return None
+    return {f"{q:g}": float(np.quantile(values, q)) for q in QUANTILES}
+
+
+def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
+    """The per-outcome figures of the rows selected by the mask ``rows``."""
+    n = int(np.count_nonzero(rows))
+    reached = int(np.count_nonzero(rec["reached"][rows]))
+    clearance = rec["min_clearance"][rows]
+    groups: dict[str, int] = {}
+    for label in rec["outcome"][rows]:
+        if label != "reached":
+            groups[label] = groups.get(label, 0) + 1
+    lo, hi = wilson(reached, n)
+    return {
+        "samples": n,
+        "reached": reached,
+        "collisions": int(np.count_nonzero(rec["status"][rows] == STEP_LEFT_FREE_SPACE)),
+        "min_clearance": float(np.min(clearance)) if n else None,
+        "final_distance_quantiles": _quantiles(rec["final_distance"][rows]),
+        "time_to_target_quantiles": _quantiles(rec["time_to_target"][rows]),
+        "failure_groups": [{"outcome": k, "count": v} for k, v in
+                           sorted(groups.items(), key=lambda kv: (-kv[1], kv[0]))],
+        "success_rate": reached / n if n else None,
+        "success_ci95": [lo, hi],
+        "max_control": float(np.max(rec["max_control"][rows])) if n else None,
+    }
+
+
+def summary(sweep: Sweep, rec: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The sweep's figures: the first ten keys in the order of issue 8, then the details."""
+    every = np.ones(len(rec["status"]), bool)
+    head = _figures(rec, every)
+    done = len(rec["status"])
+    out: dict[str, Any] = {k: head[k] for k in (
+        "samples", "reached", "collisions", "min_clearance", "final_distance_quantiles",
+        "time_to_target_quantiles", "failure_groups")}
+    out["trajectories_per_s"] = done / sweep.wall_s if sweep.wall_s > 0 else None
+    out["wall_s"] = sweep.wall_s
+    out["workers"] = sweep.workers
+    out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control")}
+    out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
+            "duration": sweep.duration, "tolerance": sweep.tolerance, "backend": sweep.backend,
+            "batch": BATCH, "interrupted": sweep.interrupted,
+            "batches": {"finished": sweep.finished, "total": len(sweep.jobs)}}
+    out["grid"] = [{"epsilon": p.epsilon, "gamma": p.gamma, "substeps": p.substeps,
+                    "intervals": p.intervals(sweep.duration)}
+                   | _figures(rec, (rec["epsilon"] == p.epsilon) & (rec["gamma"] == p.gamma)
+                              & (rec["substeps"] == p.substeps))
+                   for p in sweep.points]
+    return out
+
+
+# -- output ---------------------------------------------------------------------------------------
+def table(rec: dict[str, np.ndarray]) -> Any:
+    """The records as a pyarrow Table (needs pyarrow)."""
+    import pyarrow as pa
+    return pa.table({k: (pa.array(list(v), pa.string()) if v.dtype == object else pa.array(v))
+                     for k, v in rec.items()})
+
+
+def parquet_bytes(rec: dict[str, np.ndarray]) -> bytes:
+    import io
+
+    import pyarrow.parquet as pq
+    buf = io.BytesIO()
+    pq.write_table(table(rec), buf)
+    return buf.getvalue()
+
+
+def csv_text(rec: dict[str, np.ndarray]) -> str:
+    """The records as CSV (floats in repr, so they read back exactly)."""
+    import csv
+    import io
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(list(rec))
+    for row in zip(*rec.values()):
+        writer.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else
+                         (str(bool(v)).lower() if isinstance(v, (bool, np.bool_)) else v)
+                         for v in row])
+    return buf.getvalue()
+
+
+OUTCOME_COLORS = {"reached": "C2", "left the free space": "C3", "timeout": "C7"}
+
+
+def figure_png(sweep: Sweep, rec: dict[str, np.ndarray], states: tuple[int, int] = (0, 1),
+               max_panels: int = 12) -> bytes:
+    """The starts projected on two states, coloured by outcome, one panel per grid point."""
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sweep.design.spec.states
+    pts = sweep.points[:max_panels]
+    cols = min(3, len(pts))
+    rows = math.ceil(len(pts) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 4.2 * rows), squeeze=False)
+    labels = sorted(set(rec["outcome"]), key=lambda s: (s != "reached", s))
+    colors = {lab: OUTCOME_COLORS.get(lab, f"C{4 + k % 6}") for k, lab in enumerate(labels)}
+    i, j = states
+    target = sweep.design.spec.target
+    for ax, p in zip(axes.flat, pts):
+        mask = (rec["epsilon"] == p.epsilon) & (rec["gamma"] == p.gamma) & \
+            (rec["substeps"] == p.substeps)
+        for lab in labels:
+            sel = mask & (rec["outcome"] == lab)
+            if np.any(sel):
+                ax.scatter(rec[f"start_{names[i]}"][sel], rec[f"start_{names[j]}"][sel], s=4,
+                           color=colors[lab], label=f"{lab} ({np.count_nonzero(sel)})")
+        ax.plot(target[i], target[j], "k*", ms=12, label="target")
+        ax.set_xlabel(names[i])
+        ax.set_ylabel(names[j])
+        ax.set_title(f"eps = {p.epsilon:g}, gamma = {p.gamma:g}, substeps = {p.substeps}",
+                     fontsize=9)
+        ax.legend(fontsize=7, loc="best")
+    for ax in list(axes.flat)[len(pts):]:
+        ax.axis("off")
+    fig.suptitle(f"{sweep.design.name}: {len(rec['status'])} trajectories of "
+                 f"duration {sweep.duration:g}, starts by outcome"
+                 + (f" (first {max_panels} grid points)" if len(sweep.points) > max_panels
+                    else ""), fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return buf.getvalue()
