@@ -94,6 +94,7 @@ def parser() -> argparse.ArgumentParser:
     tt.add_argument("--precision", choices=["double", "float"],
                     help="default: float on cortex-m4f, double on cortex-m3")
     tt.add_argument("--json", action="store_true", help="print the result as JSON")
+    _sweep_parser(sub)
     return p
 
 
@@ -114,6 +115,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_bench(args)
         if args.command == "target-test":
             return cmd_target_test(args)
+        if args.command == "sweep":
+            return cmd_sweep(args)
         return cmd_simulate(args)
     except (SpecError, UsageError, OutputError) as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
@@ -382,6 +385,155 @@ def _x0(text: str, spec: Spec) -> tuple[float, ...]:
     if problem:
         raise UsageError(f"--x0: {problem}")
     return x0
+
+
+# -- sweep --------------------------------------------------------------------------------------
+def _sweep_parser(sub: Any) -> None:
+    sw = sub.add_parser("sweep", help="Monte Carlo sweep: many free-space starts (and a grid of "
+                                      "eps, gamma, substeps) on the generated C")
+    sw.add_argument("spec", help="spec file (TOML)")
+    sw.add_argument("--samples", type=int, required=True, help="starts drawn in the free space")
+    sw.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
+    sw.add_argument("--duration", type=float, help="simulated time (default: the spec's)")
+    sw.add_argument("--vary", help="runtime grid, crossed: eps=0.25:1.0:4,gamma=0.5,substeps=50 "
+                                   "(start:stop:count or one value)")
+    sw.add_argument("--tolerance", type=float,
+                    help="reached: |x - x*| below this (default 1%% of the box diagonal)")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local processes (default: the cores)")
+    where.add_argument("--scheduler", help="dask.distributed scheduler address (host:port)")
+    sw.add_argument("-o", "--output", help="per-trajectory records, .parquet or .csv")
+    sw.add_argument("--plot", help="PNG of the starts by outcome (default: next to -o)")
+    sw.add_argument("--plot-states", help="the two states of the PNG, e.g. x1,x3 "
+                                          "(default: the first two)")
+    sw.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from generator import sweep
+    from generator.codegen import write_file
+
+    if not 1 <= args.samples <= 10_000_000:
+        raise UsageError(f"--samples: must be between 1 and 10000000, got {args.samples}")
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise UsageError(f"--workers: must be between 1 and 1024, got {args.workers}")
+    if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        raise UsageError(f"--tolerance: must be positive, got {args.tolerance:g}")
+    output = _sweep_path(args.output, "-o", (".parquet", ".csv"))
+    plot = _sweep_path(args.plot, "--plot", (".png",))
+    if plot is None and output is not None:
+        plot = output.with_suffix(".png")
+    if output is not None and output.suffix == ".parquet":
+        _need("pyarrow", "-o: a .parquet output needs pyarrow")
+    client = None
+    if args.scheduler:
+        _need("distributed", "--scheduler: needs dask.distributed")
+    spec = generator.load_spec(args.spec)
+    pair = _plot_states(args.plot_states, spec)
+    d = generator.design(spec)
+    try:
+        points = sweep.parse_vary(args.vary, d)
+    except sweep.SweepError as exc:
+        raise UsageError(str(exc)) from None
+    duration = spec.duration if args.duration is None else args.duration
+    shortest = min(p.epsilon for p in points)
+    if not (math.isfinite(duration) and max(p.epsilon for p in points) <= duration <= MAX_DURATION
+            and duration / shortest <= MAX_INTERVALS):
+        raise UsageError(f"--duration: must be between the largest eps and {MAX_DURATION:g} (at "
+                         f"most {MAX_INTERVALS} intervals at eps = {shortest:g}), got {duration:g}")
+    if args.scheduler:
+        from dask.distributed import Client
+        try:
+            client = Client(args.scheduler, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            raise UsageError(f"--scheduler: cannot connect to {args.scheduler}: {exc}") from None
+    workers = args.workers or os.cpu_count() or 1
+    try:
+        result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
+                           workers=workers, client=client, progress=_sweep_progress)
+    finally:
+        if client is not None:
+            client.close()
+    rec = sweep.records(result)
+    summary = sweep.summary(result, rec)
+    if output is not None:
+        write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
+                   else sweep.csv_text(rec))
+    if plot is not None and len(rec["status"]):
+        write_file(plot, sweep.figure_png(result, rec, pair))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        _sweep_lines(summary)
+    if result.interrupted:
+        kept = f" in {output}" if output is not None else ""
+        print(f"nhoa-gen: interrupted: kept {result.finished} of {len(result.jobs)} batches "
+              f"({summary['samples']} trajectories){kept}", file=sys.stderr)
+        return 130
+    return EXIT_FAILED if bool((rec["status"] != 0).any()) else EXIT_OK   # left D, or an error
+
+
+def _sweep_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Path | None:
+    if text is None:
+        return None
+    path = Path(text)
+    if path.suffix.lower() not in suffixes:
+        raise UsageError(f"{option}: expected a {' or '.join(suffixes)} file, got {text}")
+    if not path.resolve().parent.is_dir():
+        raise UsageError(f"{option}: directory {path.parent} does not exist")
+    if path.is_dir():
+        raise UsageError(f"{option}: {text} is a directory, not a file name")
+    return path.resolve()
+
+
+def _need(module: str, what: str) -> None:
+    import importlib.util
+    if importlib.util.find_spec(module) is None:
+        raise UsageError(f"{what}: {module} is not installed (pip install 'nhoa-gen[sweep]')")
+
+
+def _plot_states(text: str | None, spec: Spec) -> tuple[int, int]:
+    if text is None:
+        return (0, 1) if spec.n > 1 else (0, 0)
+    names = [s.strip() for s in text.split(",")]
+    if len(names) != 2 or any(s not in spec.states for s in names):
+        raise UsageError(f"--plot-states: expected two of {', '.join(spec.states)}, got {text}")
+    return spec.states.index(names[0]), spec.states.index(names[1])
+
+
+def _sweep_progress(done: int, total: int) -> None:
+    """A progress bar on stderr, when it is a terminal."""
+    if not sys.stderr.isatty():
+        return
+    width = 40
+    filled = width * done // max(total, 1)
+    end = "\n" if done >= total else ""
+    print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} trajectories",
+          end=end, file=sys.stderr, flush=True)
+
+
+def _sweep_lines(s: dict[str, Any]) -> None:
+    lo, hi = s["success_ci95"]
+    print(f"{s['name']}: {s['samples']} trajectories ({s['starts']} starts x {len(s['grid'])} "
+          f"grid points, duration {s['duration']:g}) on {s['workers']} worker(s) ({s['backend']}) "
+          f"in {s['wall_s']:.2f} s, {s['trajectories_per_s'] or 0:.0f} trajectories/s")
+    print(f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
+          f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %)")
+    print(f"  left the free space: {s['collisions']}; smallest clearance "
+          f"{s['min_clearance'] if s['min_clearance'] is not None else float('nan'):.4g}; "
+          f"largest |u_i| {s['max_control'] if s['max_control'] is not None else float('nan'):.4g}")
+    for key, what in (("final_distance_quantiles", "final distance"),
+                      ("time_to_target_quantiles", "time to target")):
+        q = s[key]
+        if q:
+            print(f"  {what}: median {q['0.5']:.4g}, 5 % {q['0.05']:.4g}, 95 % {q['0.95']:.4g}, "
+                  f"max {q['1']:.4g}")
+    for g in s["failure_groups"]:
+        print(f"  failed: {g['count']:>7}  {g['outcome']}")
+    if len(s["grid"]) > 1:
+        for p in s["grid"]:
+            print(f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps {p['substeps']:<4}: "
+                  f"reached {p['reached']}/{p['samples']}, left the free space {p['collisions']}")
 
 
 if __name__ == "__main__":

@@ -352,7 +352,8 @@ class Groups:
         for c in self.points:
             if np.linalg.norm(x - np.array(c.x)) < self.tolerance:
                 kind = "spurious minimum" if c.kind == "minimum" else c.kind
-                return f"{kind} at ({', '.join(f'{v:.4g}' for v in c.x)})"
+                where = ", ".join(f"{v if abs(v) > 1e-9 else 0.0:.4g}" for v in c.x)
+                return f"{kind} at ({where})"
         return "timeout"
 
 
@@ -454,6 +455,7 @@ def csv_text(rec: dict[str, np.ndarray]) -> str:
 
 
 OUTCOME_COLORS = {"reached": "C2", "left the free space": "C3", "timeout": "C7"}
+OTHER_COLORS = ("C1", "C0", "C4", "C5", "C6", "C8", "C9")
 
 
 def figure_png(sweep: Sweep, rec: dict[str, np.ndarray], states: tuple[int, int] = (0, 1),
@@ -469,9 +471,10 @@ def figure_png(sweep: Sweep, rec: dict[str, np.ndarray], states: tuple[int, int]
     pts = sweep.points[:max_panels]
     cols = min(3, len(pts))
     rows = math.ceil(len(pts) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 4.2 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 5.4 * rows), squeeze=False)
     labels = sorted(set(rec["outcome"]), key=lambda s: (s != "reached", s))
-    colors = {lab: OUTCOME_COLORS.get(lab, f"C{4 + k % 6}") for k, lab in enumerate(labels)}
+    others = iter(OTHER_COLORS * len(labels))
+    colors = {lab: OUTCOME_COLORS.get(lab) or next(others) for lab in labels}
     i, j = states
     target = sweep.design.spec.target
     for ax, p in zip(axes.flat, pts):
@@ -487,7 +490,7 @@ def figure_png(sweep: Sweep, rec: dict[str, np.ndarray], states: tuple[int, int]
         ax.set_ylabel(names[j])
         ax.set_title(f"eps = {p.epsilon:g}, gamma = {p.gamma:g}, substeps = {p.substeps}",
                      fontsize=9)
-        ax.legend(fontsize=7, loc="best")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     for ax in list(axes.flat)[len(pts):]:
         ax.axis("off")
     fig.suptitle(f"{sweep.design.name}: {len(rec['status'])} trajectories of "
