@@ -1,0 +1,242 @@
+"""Monte Carlo sweeps: the batch entry point of the generated C, the sampler, the backends, the CLI."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import cli
+import generator
+from generator import bindings, sweep
+from generator.reference import Reference, Settings
+
+from conftest import ROOT
+
+PLANTED = ROOT / "tests" / "data" / "planted.toml"
+SPURIOUS = np.array([1.0, 0.25, 0.0])          # planted.toml's closed-form spurious minimum
+
+
+@pytest.fixture(scope="module")
+def planted():
+    return generator.design(generator.load_spec(PLANTED))
+
+
+@pytest.fixture(scope="module")
+def planted_c(planted):
+    return generator.build(planted)
+
+
+@pytest.fixture(scope="module")
+def planted_serial(planted):
+    """The reference run of the backend tests: 200 starts, seed 7, in this process."""
+    return sweep.run(planted, 200, seed=7, workers=1)
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+# -- the batch entry point ------------------------------------------------------------------------
+@pytest.mark.parametrize("example", ["rigid_body", "rolling_disc"])
+def test_batch_equals_simulate_bitwise(example, request):
+    d = request.getfixturevalue(example)
+    ctl = generator.build(d)
+    starts = sweep.sample_starts(d, 24, seed=3)
+    out = ctl.simulate_batch(starts, 150, tolerance=0.1)
+    for i, x0 in enumerate(starts):
+        traj, clearance, completed, status = ctl.run(x0, 150)
+        assert out["status"][i] == status
+        assert out["completed"][i] == completed
+        assert _same_bits(out["x"][i], traj[-1])
+        assert _same_bits(out["min_clearance"][i:i + 1], np.array([clearance]))
+
+
+def test_batch_first_within_and_max_control_from_control_calls(planted, planted_c):
+    """At the default constants: the first sample within the tolerance from the trajectory, and
+    max |u_i| from a Python loop over <name>_control at the stage times s h / 2."""
+    d, ctl = planted, planted_c
+    starts = sweep.sample_starts(d, 40, seed=11)
+    intervals, tol = 120, 0.3
+    out = ctl.simulate_batch(starts, intervals, tolerance=tol)
+    ok = np.flatnonzero(out["status"] == 0)
+    assert len(ok) >= 5 and np.any(out["first_within"][ok] > 0)
+    taus = np.arange(2 * d.substeps) * d.epsilon / (2 * d.substeps)   # tau = eps is tau = 0
+    for i in ok[:8]:
+        traj = ctl.simulate(starts[i], intervals)
+        dist = np.linalg.norm(traj - np.array(d.spec.target), axis=1)
+        within = np.flatnonzero(dist < tol)
+        assert out["first_within"][i] == (within[0] if len(within) else -1)
+        assert out["distance"][i] == pytest.approx(dist[-1], rel=1e-14, abs=1e-300)
+        largest = max(np.max(np.abs(ctl.control(t, ctl.coefficients(x)))) for x in traj[:-1]
+                      for t in taus)
+        assert out["max_control"][i] == pytest.approx(largest, rel=1e-12)
+
+
+def test_batch_runtime_constants_against_reference(planted, planted_c):
+    """eps, gamma and substeps at run time: the final state and max |u_i| agree with the
+    sympy/numpy reference built for those constants."""
+    d, ctl = planted, planted_c
+    eps, gamma, substeps = 0.13, 0.35, 25          # 25 divides the package's 50
+    ref = Reference(dataclasses.replace(Settings.of(d), epsilon=eps, gamma=gamma,
+                                        substeps=substeps))
+    starts = sweep.sample_starts(d, 12, seed=5)
+    intervals = 15
+    out = ctl.simulate_batch(starts, intervals, epsilon=eps, gamma=gamma, substeps=substeps,
+                             tolerance=0.1)
+    taus = np.arange(2 * substeps) * eps / (2 * substeps)
+    checked = 0
+    for i in np.flatnonzero(out["status"] == 0)[:4]:
+        traj = ref.simulate(starts[i], intervals)
+        assert np.allclose(out["x"][i], traj[-1], rtol=1e-9, atol=1e-11)
+        largest = max(np.max(np.abs(ref.controls(taus, ref.coefficients(x)))) for x in traj[:-1])
+        assert out["max_control"][i] == pytest.approx(largest, rel=1e-9)
+        checked += 1
+    assert checked >= 2
+    default = ctl.simulate_batch(starts, intervals, tolerance=0.1)
+    assert not np.allclose(default["x"], out["x"])      # the constants did change the run
+
+
+@pytest.mark.parametrize("change", [{"substeps": 7}, {"substeps": 0}, {"epsilon": 0.0},
+                                    {"gamma": -1.0}, {"tolerance": float("nan")}])
+def test_batch_rejects_bad_constants(planted_c, change):
+    with pytest.raises(bindings.ControllerError) as err:
+        planted_c.simulate_batch(np.zeros((1, 3)), 5, **change)
+    assert err.value.status == bindings.BAD_ARGUMENT
+
+
+# -- the sampler ----------------------------------------------------------------------------------
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), count=st.integers(1, 40))
+def test_sampler_stays_in_the_free_space(rigid_body, seed, count):
+    starts = sweep.sample_starts(rigid_body, count, seed)
+    ref = Reference(rigid_body)
+    box = np.array(rigid_body.rank.box)
+    assert starts.shape == (count, 3)
+    assert np.all((starts >= box[:, 0]) & (starts <= box[:, 1]))
+    assert all(ref.clearance(x) > 0 for x in starts)
+    assert np.array_equal(starts, sweep.sample_starts(rigid_body, count, seed))
+
+
+# -- the backends ---------------------------------------------------------------------------------
+def _assert_same_records(a: sweep.Sweep, b: sweep.Sweep) -> None:
+    ra, rb = sweep.records(a), sweep.records(b)
+    assert list(ra) == list(rb)
+    for key in ra:
+        if ra[key].dtype == object:
+            assert list(ra[key]) == list(rb[key]), key
+        else:
+            assert _same_bits(ra[key], rb[key]), key
+    sa, sb = sweep.summary(a, ra), sweep.summary(b, rb)
+    for key in list(sa)[:7]:
+        assert sa[key] == sb[key], key
+
+
+def test_local_pool_matches_one_worker(planted, planted_serial):
+    pooled = sweep.run(planted, 200, seed=7, workers=2)
+    assert pooled.backend == "local" and pooled.workers == 2
+    assert planted_serial.finished == len(planted_serial.jobs) == 4
+    _assert_same_records(planted_serial, pooled)
+
+
+def test_dask_local_cluster_matches_one_worker(planted, planted_serial):
+    import dask.distributed as distributed   # a test dependency (pyproject.toml)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        remote = sweep.run(planted, 200, seed=7, client=client)
+    assert remote.backend == "dask" and remote.workers == 2
+    _assert_same_records(planted_serial, remote)
+
+
+def test_planted_spurious_minimum_is_a_failure_group(planted, planted_serial):
+    rec = sweep.records(planted_serial)
+    groups = {g["outcome"]: g["count"] for g in sweep.summary(planted_serial, rec)["failure_groups"]}
+    label = "spurious minimum at (1, 0.25, 0)"
+    assert groups.get(label, 0) >= 5
+    ends = np.stack([rec[f"final_{s}"] for s in planted.spec.states], axis=1)
+    mine = rec["outcome"] == label
+    assert np.all(np.linalg.norm(ends[mine] - SPURIOUS, axis=1) < planted_serial.tolerance)
+    others = ~mine & (rec["status"] == 0)
+    assert not np.any(np.linalg.norm(ends[others] - SPURIOUS, axis=1) < planted_serial.tolerance)
+
+
+def test_interrupt_keeps_the_finished_batches(planted, planted_serial):
+    def stop_after_two(done, total):
+        if done >= 2 * sweep.BATCH:
+            raise KeyboardInterrupt
+
+    cut = sweep.run(planted, 200, seed=7, workers=1, progress=stop_after_two)
+    assert cut.interrupted and cut.finished == 2
+    part, full = sweep.records(cut), sweep.records(planted_serial)
+    assert len(part["status"]) == 2 * sweep.BATCH
+    for key in ("sample", "status", "final_x1", "min_clearance", "max_control"):
+        assert _same_bits(part[key], full[key][: 2 * sweep.BATCH]), key
+
+
+def test_vary_grid_is_crossed(planted):
+    points = sweep.parse_vary("eps=0.1:0.2:3,substeps=25", planted)
+    assert [(p.epsilon, p.substeps) for p in points] == [(0.1, 25), (0.15000000000000002, 25),
+                                                         (0.2, 25)]
+    assert all(p.gamma == planted.gamma for p in points)
+
+
+# -- the command line -----------------------------------------------------------------------------
+JSON_KEYS = ["samples", "reached", "collisions", "min_clearance", "final_distance_quantiles",
+             "time_to_target_quantiles", "failure_groups", "trajectories_per_s", "wall_s",
+             "workers"]
+
+
+def test_cli_json_keys(capsys):
+    code = cli.main(["sweep", str(PLANTED), "--samples", "70", "--seed", "2", "--workers", "1",
+                     "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == (1 if out["collisions"] else 0)
+    assert list(out)[:10] == JSON_KEYS
+    assert out["samples"] == 70 and out["workers"] == 1
+
+
+@pytest.mark.parametrize("vary, word", [("kappa=1:3:3", "kappa"), ("obstacles=1", "obstacles"),
+                                        ("substeps=7", "substeps"), ("eps=1:2", "eps"),
+                                        ("speed=3", "speed")])
+def test_cli_bad_vary_exits_2(tmp_path, capsys, vary, word):
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "10", "--vary", vary, "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "--vary" in err[0] and word in err[0] and "Traceback" not in err[0]
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_cli_csv_and_parquet_round_trip(planted, tmp_path, capsys):
+    import pyarrow.parquet as pq             # a test dependency (pyproject.toml)
+    args = ["sweep", str(PLANTED), "--samples", "70", "--seed", "4", "--workers", "1",
+            "--vary", "gamma=0.1:0.2:2"]
+    cli.main(args + ["-o", str(tmp_path / "r.csv")])
+    cli.main(args + ["-o", str(tmp_path / "r.parquet")])
+    capsys.readouterr()
+    assert (tmp_path / "r.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    expected = sweep.records(sweep.run(planted, 70, seed=4, workers=1,
+                                       points=sweep.parse_vary("gamma=0.1:0.2:2", planted)))
+    table = pq.read_table(tmp_path / "r.parquet").to_pydict()
+    with open(tmp_path / "r.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(table) == list(expected) == list(rows[0])
+    assert len(rows) == len(table["status"]) == 140
+    for key, want in expected.items():
+        got_pq = np.array(table[key], dtype=want.dtype)
+        text = [r[key] for r in rows]
+        if want.dtype == object:
+            got_csv = np.array(text, dtype=object)
+        elif want.dtype == bool:
+            got_csv = np.array([t == "true" for t in text])
+        else:
+            got_csv = np.array([float(t) for t in text]).astype(want.dtype)
+        if want.dtype == object:
+            assert list(got_pq) == list(got_csv) == list(want), key
+        else:
+            np.testing.assert_array_equal(got_pq, want, err_msg=key)
+            np.testing.assert_array_equal(got_csv, want, err_msg=key)
