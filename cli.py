@@ -466,6 +466,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     else:
         _sweep_lines(summary)
     if result.interrupted:
+        if sys.stderr.isatty():
+            print(file=sys.stderr)          # end the progress bar's line
         kept = f" in {output}" if output is not None else ""
         print(f"nhoa-gen: interrupted: kept {result.finished} of {len(result.jobs)} batches "
               f"({summary['samples']} trajectories){kept}", file=sys.stderr)

@@ -16,6 +16,7 @@ import json
 import math
 import signal
 import time
+import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Sequence
@@ -197,13 +198,12 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
             _collect(sweep, _dask(sweep, files, client), progress)
         elif workers > 1:
             sweep.backend, sweep.workers = "local", workers
-            with ProcessPoolExecutor(workers, mp_context=_spawn(), initializer=_ignore_sigint,
-                                     initargs=(files,)) as pool:
-                try:
-                    _collect(sweep, _pool(sweep, files, pool), progress)
-                except KeyboardInterrupt:
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    raise
+            pool = ProcessPoolExecutor(workers, mp_context=_spawn(), initializer=_ignore_sigint,
+                                       initargs=(files,))
+            try:
+                _collect(sweep, _pool(sweep, files, pool), progress)
+            finally:            # after Ctrl-C: drop the queued batches, let the running finish
+                pool.shutdown(wait=True, cancel_futures=True)
         else:
             _collect(sweep, _serial(sweep, files), progress)
     except KeyboardInterrupt:
@@ -243,8 +243,9 @@ def _dask(sweep: Sweep, files: dict[str, str], client: Any) -> Iterator[tuple[in
     from dask.distributed import as_completed
 
     [shipped] = client.scatter([files], broadcast=True, hash=False)   # one dict, every worker
+    run_id = uuid.uuid4().hex
     futures = {client.submit(run_job, shipped, *_args(sweep, job), pure=False,
-                             key=f"nhoa-sweep-{id(sweep)}-{job.index}"): job.index
+                             key=f"nhoa-sweep-{run_id}-{job.index}"): job.index
                for job in sweep.jobs}
     try:
         for fut in as_completed(futures):
