@@ -240,3 +240,21 @@ def test_cli_csv_and_parquet_round_trip(planted, tmp_path, capsys):
         else:
             np.testing.assert_array_equal(got_pq, want, err_msg=key)
             np.testing.assert_array_equal(got_csv, want, err_msg=key)
+
+
+def test_cli_ctrl_c_writes_the_finished_batches(tmp_path, capsys, monkeypatch):
+    """Ctrl-C (a KeyboardInterrupt where the progress bar is drawn) after two batches: exit 130,
+    the two batches written, one line saying so."""
+    def interrupt(done, total):
+        if done >= 2 * sweep.BATCH:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_sweep_progress", interrupt)
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130
+    assert err == [f"nhoa-gen: interrupted: kept 2 of 5 batches ({2 * sweep.BATCH} trajectories) "
+                   f"in {out}"]
+    with open(out, newline="") as fh:
+        assert [int(r["sample"]) for r in csv.DictReader(fh)] == list(range(2 * sweep.BATCH))
