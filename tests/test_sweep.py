@@ -41,18 +41,19 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 # -- the batch entry point ------------------------------------------------------------------------
-@pytest.mark.parametrize("example", ["rigid_body", "rolling_disc"])
-def test_batch_equals_simulate_bitwise(example, request):
+@pytest.mark.parametrize("example, precision", [("rigid_body", "double"),
+                                               ("rolling_disc", "double"), ("rigid_body", "float")])
+def test_batch_equals_simulate_bitwise(example, precision, request):
     d = request.getfixturevalue(example)
-    ctl = generator.build(d)
+    ctl = generator.build(d, precision)
     starts = sweep.sample_starts(d, 24, seed=3)
     out = ctl.simulate_batch(starts, 150, tolerance=0.1)
     for i, x0 in enumerate(starts):
         traj, clearance, completed, status = ctl.run(x0, 150)
         assert out["status"][i] == status
         assert out["completed"][i] == completed
-        assert _same_bits(out["x"][i], traj[-1])
-        assert _same_bits(out["min_clearance"][i:i + 1], np.array([clearance]))
+        assert _same_bits(out["x"][i], traj[-1].astype(ctl.dtype))
+        assert _same_bits(out["min_clearance"][i:i + 1], np.array([clearance], ctl.dtype))
 
 
 def test_batch_first_within_and_max_control_from_control_calls(planted, planted_c):
