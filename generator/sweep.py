@@ -276,50 +276,38 @@ def _spawn() -> Any:
 # -- records and summary --------------------------------------------------------------------------
 def records(sweep: Sweep, groups: "Groups | None" = None) -> dict[str, np.ndarray]:
     """One row per finished trajectory, ordered by grid point and start (column -> array)."""
-    states = sweep.design.spec.states
+    states, n = sweep.design.spec.states, sweep.design.n
     groups = groups or Groups.of(sweep)
-    cols: dict[str, list[Any]] = {k: [] for k in ("sample", "epsilon", "gamma", "substeps")}
-    parts: list[dict[str, np.ndarray]] = []
+    parts: list[dict[str, np.ndarray]] = [{
+        "sample": np.zeros(0, np.int64), "epsilon": np.zeros(0), "gamma": np.zeros(0),
+        "substeps": np.zeros(0, np.int64), "start": np.zeros((0, n)),
+        "intervals": np.zeros(0, np.int64), "status": np.zeros(0, np.int64),
+        "completed": np.zeros(0, np.int64), "first_within": np.zeros(0, np.int64),
+        "x": np.zeros((0, n)), "distance": np.zeros(0), "min_clearance": np.zeros(0),
+        "max_control": np.zeros(0)}]
     for job, res in zip(sweep.jobs, sweep.done):
-        if res is None:
-            continue
-        p = sweep.points[job.point]
-        k = job.hi - job.lo
-        cols["sample"].append(np.arange(job.lo, job.hi))
-        cols["epsilon"].append(np.full(k, p.epsilon))
-        cols["gamma"].append(np.full(k, p.gamma))
-        cols["substeps"].append(np.full(k, p.substeps))
-        parts.append(res | {"start": sweep.starts[job.lo:job.hi],
-                            "intervals": np.full(k, p.intervals(sweep.duration))})
-    out: dict[str, np.ndarray] = {k: np.concatenate(v) if v else np.zeros(0) for k, v in
-                                  cols.items()}
-    out["sample"] = out["sample"].astype(np.int64)
-    out["substeps"] = out["substeps"].astype(np.int64)
-
-    def cat(key: str, dtype: Any) -> np.ndarray:
-        return (np.concatenate([p[key] for p in parts]).astype(dtype) if parts
-                else np.zeros((0, len(states)) if key in ("start", "x") else 0, dtype))
-
-    start, final = cat("start", float), cat("x", float)
-    for i, s in enumerate(states):
-        out[f"start_{s}"] = start[:, i] if len(start) else np.zeros(0)
-    status = cat("status", np.int64)
-    out["status"] = status
-    out["completed"] = cat("completed", np.int64)
-    out["intervals"] = cat("intervals", np.int64)
-    distance = cat("distance", float)
-    reached = (status == 0) & (distance < sweep.tolerance)
+        if res is not None:
+            p, k = sweep.points[job.point], job.hi - job.lo
+            parts.append(res | {
+                "sample": np.arange(job.lo, job.hi), "epsilon": np.full(k, p.epsilon),
+                "gamma": np.full(k, p.gamma), "substeps": np.full(k, p.substeps),
+                "start": sweep.starts[job.lo:job.hi],
+                "intervals": np.full(k, p.intervals(sweep.duration))})
+    col = {key: np.concatenate([part[key] for part in parts]).astype(
+        np.int64 if parts[0][key].dtype == np.int64 else float) for key in parts[0]}
+    reached = (col["status"] == 0) & (col["distance"] < sweep.tolerance)
+    out = {key: col[key] for key in ("sample", "epsilon", "gamma", "substeps")}
+    out |= {f"start_{s}": col["start"][:, i] for i, s in enumerate(states)}
+    out |= {key: col[key] for key in ("status", "completed", "intervals")}
     out["reached"] = reached
-    first = cat("first_within", np.int64)
-    out["time_to_target"] = np.where(reached & (first >= 0), first * out["epsilon"],
-                                     np.nan)
-    for i, s in enumerate(states):
-        out[f"final_{s}"] = final[:, i] if len(final) else np.zeros(0)
-    out["final_distance"] = distance
-    out["min_clearance"] = cat("min_clearance", float)
-    out["max_control"] = cat("max_control", float)
+    out["time_to_target"] = np.where(reached & (col["first_within"] >= 0),
+                                     col["first_within"] * col["epsilon"], np.nan)
+    out |= {f"final_{s}": col["x"][:, i] for i, s in enumerate(states)}
+    out["final_distance"] = col["distance"]
+    out["min_clearance"] = col["min_clearance"]
+    out["max_control"] = col["max_control"]
     out["outcome"] = np.array([groups.label(int(st), bool(r), x) for st, r, x in
-                               zip(status, reached, final)], dtype=object)
+                               zip(col["status"], reached, col["x"])], dtype=object)
     return out
 
 
