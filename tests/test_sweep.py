@@ -1,4 +1,4 @@
-"""Monte Carlo sweeps: the batch entry point of the generated C, the sampler, the backends, the CLI."""
+"""Monte Carlo sweeps: the generated C's batch entry point, the sampler, the backends, the CLI."""
 from __future__ import annotations
 
 import csv
@@ -155,7 +155,8 @@ def test_dask_local_cluster_matches_one_worker(planted, planted_serial):
 
 def test_planted_spurious_minimum_is_a_failure_group(planted, planted_serial):
     rec = sweep.records(planted_serial)
-    groups = {g["outcome"]: g["count"] for g in sweep.summary(planted_serial, rec)["failure_groups"]}
+    summary = sweep.summary(planted_serial, rec)
+    groups = {g["outcome"]: g["count"] for g in summary["failure_groups"]}
     label = "spurious minimum at (1, 0.25, 0)"
     assert groups.get(label, 0) >= 5
     ends = np.stack([rec[f"final_{s}"] for s in planted.spec.states], axis=1)
