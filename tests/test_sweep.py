@@ -260,3 +260,18 @@ def test_cli_ctrl_c_writes_the_finished_batches(tmp_path, capsys, monkeypatch):
                    f"in {out}"]
     with open(out, newline="") as fh:
         assert [int(r["sample"]) for r in csv.DictReader(fh)] == list(range(2 * sweep.BATCH))
+
+
+@pytest.mark.parametrize("option, module", [(["-o", "r.parquet"], "pyarrow"),
+                                            (["--scheduler", "tcp://127.0.0.1:8786"],
+                                             "distributed")])
+def test_cli_missing_optional_dependency_exits_2(tmp_path, capsys, monkeypatch, option, module):
+    import importlib.util
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == module else real(name, *a))
+    monkeypatch.chdir(tmp_path)
+    code = cli.main(["sweep", str(PLANTED), "--samples", "10", *option])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and module in err[0] and "nhoa-gen[sweep]" in err[0]
+    assert list(tmp_path.iterdir()) == []
