@@ -262,9 +262,10 @@ int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory,
     return status;
 }
 
-/* The constants of one batch: the step h = eps / substeps, the gain gamma / GAMMA on a, the
- * factors (EPSILON / eps)^(2/3) on the S3 amplitudes of
- * amplitudes() (all exactly 1 at the defaults), and the phase stride SUBSTEPS / substeps. */
+/* The constants of one batch: the step h = eps / substeps, the phase stride SUBSTEPS / substeps,
+ * the gain gamma / GAMMA on a,
+ * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(); the gain and
+ * the scales are exactly 1 at the package's own eps and gamma. */
 typedef struct {
     real h, gain;
     real s3_scale;

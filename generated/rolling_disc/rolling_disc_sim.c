@@ -290,9 +290,11 @@ int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *traject
     return status;
 }
 
-/* The constants of one batch: the step h = eps / substeps, the gain gamma / GAMMA on a, the
- * factors (EPSILON / eps)^(1/2) and (EPSILON / eps)^(2/3) on the S2 and S3 amplitudes of
- * amplitudes() (all exactly 1 at the defaults), and the phase stride SUBSTEPS / substeps. */
+/* The constants of one batch: the step h = eps / substeps, the phase stride SUBSTEPS / substeps,
+ * the gain gamma / GAMMA on a,
+ * s2_scale = (EPSILON / eps)^(1/2) on the S2 amplitudes of amplitudes(),
+ * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(); the gain and
+ * the scales are exactly 1 at the package's own eps and gamma. */
 typedef struct {
     real h, gain;
     real s2_scale;
