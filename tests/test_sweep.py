@@ -101,6 +101,29 @@ def test_batch_runtime_constants_against_reference(planted, planted_c):
     assert not np.allclose(default["x"], out["x"])      # the constants did change the run
 
 
+def test_batch_runtime_constants_match_a_regenerated_package(planted, planted_c):
+    """A runtime substeps (a divisor) is bit for bit the package generated with it (the table
+    entries are the same correctly rounded numbers); runtime eps and gamma agree with the package
+    generated with them to round-off (their constants are rounded differently)."""
+    from generator.symbolic import with_runtime
+
+    starts = sweep.sample_starts(planted, 16, seed=9)
+    halved = generator.build(with_runtime(planted, substeps=25))
+    out = planted_c.simulate_batch(starts, 40, substeps=25, tolerance=0.1)
+    other = with_runtime(planted, epsilon=0.13, gamma=0.35, substeps=25)
+    moved = planted_c.simulate_batch(starts, 40, epsilon=0.13, gamma=0.35, substeps=25,
+                                     tolerance=0.1)
+    regenerated = generator.build(other)
+    for i, x0 in enumerate(starts):
+        traj, clearance, completed, status = halved.run(x0, 40)
+        assert (out["status"][i], out["completed"][i]) == (status, completed)
+        assert _same_bits(out["x"][i], traj[-1])
+        traj, clearance, completed, status = regenerated.run(x0, 40)
+        assert (moved["status"][i], moved["completed"][i]) == (status, completed)
+        assert np.allclose(moved["x"][i], traj[-1], rtol=1e-11, atol=1e-13)
+    assert np.any(out["status"] == 0) and np.any(moved["status"] == 0)
+
+
 @pytest.mark.parametrize("change", [{"substeps": 7}, {"substeps": 0}, {"epsilon": 0.0},
                                     {"gamma": -1.0}, {"tolerance": float("nan")}])
 def test_batch_rejects_bad_constants(planted_c, change):
