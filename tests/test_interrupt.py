@@ -17,10 +17,12 @@ from pathlib import Path
 from conftest import EXAMPLES, ROOT
 
 PROGRESS = re.compile(rb"\] (\d+)/(\d+) intervals")
+SWEEP_PROGRESS = re.compile(rb"\] (\d+)/(\d+) trajectories")
 WAIT_S = 300          # a generous bound on waiting for the child, not an assertion on speed
 
 
-def _interrupt_when_simulating(argv: list[str]) -> tuple[int, str]:
+def _interrupt_when_simulating(argv: list[str], progress: re.Pattern[bytes] = PROGRESS
+                               ) -> tuple[int, str]:
     """Run ``cli.py argv`` with stderr on a terminal (so it draws its progress bar), send
     SIGINT once the bar shows completed intervals, return the exit code and stderr."""
     master, slave = pty.openpty()
@@ -41,7 +43,7 @@ def _interrupt_when_simulating(argv: list[str]) -> tuple[int, str]:
                     break
                 seen += chunk
             if not sent:
-                done = [int(m.group(1)) for m in PROGRESS.finditer(seen)]
+                done = [int(m.group(1)) for m in progress.finditer(seen)]
                 if done and max(done) > 0:
                     proc.send_signal(signal.SIGINT)
                     sent = True
@@ -101,6 +103,26 @@ def test_ctrl_c_during_run_keeps_the_previous_output_whole(tmp_path):
     after = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert after == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml", "out"]
+
+
+def test_ctrl_c_during_sweep_keeps_the_finished_batches_whole(tmp_path):
+    """A real SIGINT to a sweep on the local pool, once some batches are done: exit 130, the
+    message, and a complete CSV of exactly the trajectories it says it kept (no temp files)."""
+    import csv
+    out = tmp_path / "r.csv"
+    code, err = _interrupt_when_simulating(
+        ["sweep", str(EXAMPLES / "rigid_body.toml"), "--samples", "200000", "--duration", "500",
+         "--workers", "2", "-o", str(out)], SWEEP_PROGRESS)
+    assert code == 130, err
+    assert "Traceback" not in err
+    kept = re.search(r"nhoa-gen: interrupted: kept (\d+) of (\d+) batches \((\d+) trajectories\)",
+                     _last_line(err))
+    assert kept, err
+    assert 0 < int(kept.group(1)) < int(kept.group(2))
+    with out.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == int(kept.group(3))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.png"]
 
 
 # Runs cli.py as __main__ after saying "ready": the interpreter's own start-up (site, reading

@@ -224,7 +224,7 @@ def test_a_fault_on_the_target_ends_the_run_with_the_fault_code(designs, helpers
 def test_cppcheck_finds_nothing_in_the_generated_c(designs, name, precision, tmp_path):
     need("cppcheck")
     pkg = codegen.write(codegen.render(designs[name], precision), tmp_path / "pkg")
-    sources = [f"{name}.c", f"{name}_sim.c", f"main_{name}.c"]
+    sources = [f"{name}.c", f"{name}_sim.c", f"main_{name}.c", f"fuzz_{name}.c"]
     findings = []
     for platform in ("unix64", "unix32"):
         proc = subprocess.run([*CPPCHECK, f"--platform={platform}", "-I", ".", *sources],

@@ -8,6 +8,7 @@
 // same in every interval, so the controls' sines and cosines come from a table computed by
 // nhoa-gen, and their amplitudes are computed once per interval.
 #include <math.h>
+#include <stddef.h>
 
 #include "rigid_body.h"
 
@@ -179,113 +180,40 @@ static int rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_BODY_NU], cons
     return RIGID_BODY_OK;
 }
 
-int rigid_body_step(real x[RIGID_BODY_NX], real *min_clearance)
-{
-    real a[RIGID_BODY_NX], c[1], y[RIGID_BODY_NX], u0[RIGID_BODY_NU], um[RIGID_BODY_NU], u1[RIGID_BODY_NU];
-    real beta[RIGID_BODY_NBETA], P, smallest;
-    int i, k, status;
-    if (!x || !min_clearance) {
-        return RIGID_BODY_BAD_ARGUMENT;
-    }
-    status = rigid_body_coefficients(x, a);
-    if (status != RIGID_BODY_OK) {
-        return status;
-    }
-    amplitudes(a, c);
-    (void)rigid_body_potential(x, &P, &smallest);   /* > 0: x is in the free space, checked above */
-    for (i = 0; i < RIGID_BODY_NX; ++i) y[i] = x[i];
-    stage_controls(a, c, 0, u0);
-    for (k = 0; k < RIGID_BODY_SUBSTEPS; ++k) {
-        real clearance;
-        stage_controls(a, c, 2 * k + 1, um);
-        stage_controls(a, c, 2 * k + 2, u1);
-        status = rk4(y, H, u0, um, u1);
-        if (status != RIGID_BODY_OK) {
-            return status;
-        }
-        betas(y, beta);
-        clearance = beta[0];   /* min_j beta_j, written out */
-        clearance = nan_min(clearance, beta[1]);
-        clearance = nan_min(clearance, beta[2]);
-        clearance = nan_min(clearance, beta[3]);
-        if (!(clearance > 0.0)) {
-            *min_clearance = clearance;
-            return RIGID_BODY_STEP_LEFT_FREE_SPACE;
-        }
-        smallest = clearance < smallest ? clearance : smallest;
-        for (i = 0; i < RIGID_BODY_NU; ++i) u0[i] = u1[i];
-    }
-    for (i = 0; i < RIGID_BODY_NX; ++i) x[i] = y[i];
-    *min_clearance = smallest;
-    return RIGID_BODY_OK;
-}
-
-int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory, real *min_clearance,
-                    long *completed)
-{
-    real P, clearance, smallest;
-    long j;
-    int i, status;
-    if (completed) {
-        *completed = 0;
-    }
-    if (!x || !min_clearance || intervals < 0) {
-        return RIGID_BODY_BAD_ARGUMENT;
-    }
-    status = rigid_body_potential(x, &P, &smallest);
-    if (status == RIGID_BODY_OUTSIDE_FREE_SPACE) {
-        *min_clearance = smallest;   /* where x itself lies: clearance <= 0 */
-    }
-    if (status != RIGID_BODY_OK) {
-        return status;
-    }
-    if (trajectory) {
-        for (i = 0; i < RIGID_BODY_NX; ++i) trajectory[i] = x[i];
-    }
-    for (j = 0; j < intervals; ++j) {
-        status = rigid_body_step(x, &clearance);
-        if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
-            && (isnan(clearance) || clearance < smallest)) {
-            smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
-        }
-        if (status != RIGID_BODY_OK) {
-            break;
-        }
-        if (trajectory) {
-            for (i = 0; i < RIGID_BODY_NX; ++i) trajectory[(j + 1) * RIGID_BODY_NX + i] = x[i];
-        }
-    }
-    if (completed) {
-        *completed = j;
-    }
-    *min_clearance = smallest;
-    return status;
-}
-
-/* The constants of one batch: the step h = eps / substeps, the phase stride SUBSTEPS / substeps,
- * the gain gamma / GAMMA on a,
- * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(); the gain and
- * the scales are exactly 1 at the package's own eps and gamma. */
+/* The runtime constants of an interval: the step h = eps / substeps, the phase stride
+ * SUBSTEPS / substeps, the gain gamma / GAMMA on a,
+ * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). rigid_body_step and
+ * rigid_body_simulate use the package's own constants, where the gain and the scales are exactly 1;
+ * rigid_body_simulate_batch takes them from its caller. */
 typedef struct {
     real h, gain;
     real s3_scale;
     int substeps, stride;
-} batch_constants;
+} constants;
 
-/* *largest = max(*largest, max_i |u_i|). */
+static const constants package_constants = {
+    .h = H, .gain = 1.0, .s3_scale = 1.0,
+    .substeps = RIGID_BODY_SUBSTEPS, .stride = 1
+};
+
+/* *largest = max(*largest, max_i |u_i|); nothing when largest is NULL. */
 static void track_control(const real u[RIGID_BODY_NU], real *largest)
 {
     int i;
+    if (!largest) {
+        return;
+    }
     for (i = 0; i < RIGID_BODY_NU; ++i) {
         const real v = fabs(u[i]);
         *largest = v > *largest ? v : *largest;
     }
 }
 
-/* rigid_body_step with the batch constants k: the same operations in the same order, so at the
- * defaults the same bits. *max_control grows to the largest |u_i| at the stage times used. */
-static int batch_step(real x[RIGID_BODY_NX], const batch_constants *k, real *min_clearance,
-                      real *max_control)
+/* One pi_eps interval with the constants k: a = a(x) held, then k->substeps RK4 steps over
+ * [0, eps). As rigid_body_step; *max_control (may be NULL) grows to the largest |u_i| at the stage
+ * times used. */
+static int interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearance,
+                    real *max_control)
 {
     real a[RIGID_BODY_NX], c[1], y[RIGID_BODY_NX], u0[RIGID_BODY_NU], um[RIGID_BODY_NU], u1[RIGID_BODY_NU];
     real beta[RIGID_BODY_NBETA], P, smallest;
@@ -333,6 +261,14 @@ static int batch_step(real x[RIGID_BODY_NX], const batch_constants *k, real *min
     return RIGID_BODY_OK;
 }
 
+int rigid_body_step(real x[RIGID_BODY_NX], real *min_clearance)
+{
+    if (!x || !min_clearance) {
+        return RIGID_BODY_BAD_ARGUMENT;
+    }
+    return interval(x, &package_constants, min_clearance, NULL);
+}
+
 /* |x - x*|^2 */
 static real squared_distance(const real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX])
 {
@@ -344,43 +280,103 @@ static real squared_distance(const real x[RIGID_BODY_NX], const real target[RIGI
     return sum;
 }
 
+/* What a batch trajectory watches besides the clearance: the first interval end within the
+ * tolerance of the target and the largest control. */
+typedef struct {
+    const real *target;
+    real tol2;
+    long first_within;
+    real max_control;
+} watch;
+
+/* Up to `intervals` intervals from x, which the caller has checked lies in the free space.
+ * Writes rows 1.. of trajectory (may be NULL), lowers *smallest to each interval's clearance
+ * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
+ * the first failing status (x at the start of that interval) or OK. w may be NULL. */
+static int run(real x[RIGID_BODY_NX], long intervals, const constants *k, real *trajectory,
+               real *smallest, long *done, watch *w)
+{
+    real clearance;
+    long j;
+    int i, status = RIGID_BODY_OK;
+    for (j = 0; j < intervals; ++j) {
+        status = interval(x, k, &clearance, w ? &w->max_control : NULL);
+        if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
+            && (isnan(clearance) || clearance < *smallest)) {
+            *smallest = clearance;
+        }
+        if (status != RIGID_BODY_OK) {
+            break;
+        }
+        if (trajectory) {
+            for (i = 0; i < RIGID_BODY_NX; ++i) trajectory[(j + 1) * RIGID_BODY_NX + i] = x[i];
+        }
+        if (w && w->first_within < 0 && squared_distance(x, w->target) < w->tol2) {
+            w->first_within = j + 1;
+        }
+    }
+    *done = j;
+    return status;
+}
+
+int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory, real *min_clearance,
+                    long *completed)
+{
+    real P, smallest;
+    long done = 0;
+    int status;
+    if (completed) {
+        *completed = 0;
+    }
+    if (!x || !min_clearance || intervals < 0) {
+        return RIGID_BODY_BAD_ARGUMENT;
+    }
+    status = rigid_body_potential(x, &P, &smallest);
+    if (status == RIGID_BODY_OUTSIDE_FREE_SPACE) {
+        *min_clearance = smallest;   /* where x itself lies: clearance <= 0 */
+    }
+    if (status != RIGID_BODY_OK) {
+        return status;
+    }
+    if (trajectory) {
+        int i;
+        for (i = 0; i < RIGID_BODY_NX; ++i) trajectory[i] = x[i];
+    }
+    status = run(x, intervals, &package_constants, trajectory, &smallest, &done, NULL);
+    if (completed) {
+        *completed = done;
+    }
+    *min_clearance = smallest;
+    return status;
+}
+
 /* One trajectory of the batch: rigid_body_simulate from start, without the trajectory, plus the
- * first sample within the tolerance and the largest control. */
-static void batch_trajectory(const real start[RIGID_BODY_NX], long intervals, const batch_constants *k,
+ * first interval end within the tolerance and the largest control. */
+static void batch_trajectory(const real start[RIGID_BODY_NX], long intervals, const constants *k,
                              const rigid_body_batch_params *params, rigid_body_outcome *out)
 {
-    const real tol2 = params->tolerance * params->tolerance;
-    real P, clearance = 0.0, smallest;   /* clearance: set by batch_step when read */
-    long j;
+    watch w;
+    real P, smallest;
     int i, status;
-    out->first_within = -1;
-    out->max_control = 0.0;
+    w.target = params->target;
+    w.tol2 = params->tolerance * params->tolerance;
+    w.first_within = -1;
+    w.max_control = 0.0;
+    out->completed = 0;
     for (i = 0; i < RIGID_BODY_NX; ++i) out->x[i] = start[i];
     status = rigid_body_potential(out->x, &P, &smallest);
     if (status == RIGID_BODY_NONFINITE_INPUT) {
         smallest = (real)NAN;   /* no clearance at a non-finite start */
     }
-    j = 0;
     if (status == RIGID_BODY_OK) {
-        if (squared_distance(out->x, params->target) < tol2) {
-            out->first_within = 0;
+        if (squared_distance(out->x, w.target) < w.tol2) {
+            w.first_within = 0;
         }
-        for (; j < intervals; ++j) {
-            status = batch_step(out->x, k, &clearance, &out->max_control);
-            if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
-                && (isnan(clearance) || clearance < smallest)) {
-                smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
-            }
-            if (status != RIGID_BODY_OK) {
-                break;
-            }
-            if (out->first_within < 0 && squared_distance(out->x, params->target) < tol2) {
-                out->first_within = j + 1;
-            }
-        }
+        status = run(out->x, intervals, k, NULL, &smallest, &out->completed, &w);
     }
     out->status = status;
-    out->completed = j;
+    out->first_within = w.first_within;
+    out->max_control = w.max_control;
     out->distance = sqrt(squared_distance(out->x, params->target));
     out->min_clearance = smallest;
 }
@@ -388,7 +384,7 @@ static void batch_trajectory(const real start[RIGID_BODY_NX], long intervals, co
 int rigid_body_simulate_batch(const real *starts, long count, long intervals,
                           const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
 {
-    batch_constants k;
+    constants k;
     real ratio;
     long t;
     int i;

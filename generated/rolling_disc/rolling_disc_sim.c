@@ -8,6 +8,7 @@
 // same in every interval, so the controls' sines and cosines come from a table computed by
 // nhoa-gen, and their amplitudes are computed once per interval.
 #include <math.h>
+#include <stddef.h>
 
 #include "rolling_disc.h"
 
@@ -207,115 +208,42 @@ static int rk4(real x[ROLLING_DISC_NX], real h, const real u0[ROLLING_DISC_NU], 
     return ROLLING_DISC_OK;
 }
 
-int rolling_disc_step(real x[ROLLING_DISC_NX], real *min_clearance)
-{
-    real a[ROLLING_DISC_NX], c[3], y[ROLLING_DISC_NX], u0[ROLLING_DISC_NU], um[ROLLING_DISC_NU], u1[ROLLING_DISC_NU];
-    real beta[ROLLING_DISC_NBETA], P, smallest;
-    int i, k, status;
-    if (!x || !min_clearance) {
-        return ROLLING_DISC_BAD_ARGUMENT;
-    }
-    status = rolling_disc_coefficients(x, a);
-    if (status != ROLLING_DISC_OK) {
-        return status;
-    }
-    amplitudes(a, c);
-    (void)rolling_disc_potential(x, &P, &smallest);   /* > 0: x is in the free space, checked above */
-    for (i = 0; i < ROLLING_DISC_NX; ++i) y[i] = x[i];
-    stage_controls(a, c, 0, u0);
-    for (k = 0; k < ROLLING_DISC_SUBSTEPS; ++k) {
-        real clearance;
-        stage_controls(a, c, 2 * k + 1, um);
-        stage_controls(a, c, 2 * k + 2, u1);
-        status = rk4(y, H, u0, um, u1);
-        if (status != ROLLING_DISC_OK) {
-            return status;
-        }
-        betas(y, beta);
-        clearance = beta[0];   /* min_j beta_j, written out */
-        clearance = nan_min(clearance, beta[1]);
-        clearance = nan_min(clearance, beta[2]);
-        clearance = nan_min(clearance, beta[3]);
-        if (!(clearance > 0.0)) {
-            *min_clearance = clearance;
-            return ROLLING_DISC_STEP_LEFT_FREE_SPACE;
-        }
-        smallest = clearance < smallest ? clearance : smallest;
-        for (i = 0; i < ROLLING_DISC_NU; ++i) u0[i] = u1[i];
-    }
-    for (i = 0; i < ROLLING_DISC_NX; ++i) x[i] = y[i];
-    *min_clearance = smallest;
-    return ROLLING_DISC_OK;
-}
-
-int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *trajectory, real *min_clearance,
-                    long *completed)
-{
-    real P, clearance, smallest;
-    long j;
-    int i, status;
-    if (completed) {
-        *completed = 0;
-    }
-    if (!x || !min_clearance || intervals < 0) {
-        return ROLLING_DISC_BAD_ARGUMENT;
-    }
-    status = rolling_disc_potential(x, &P, &smallest);
-    if (status == ROLLING_DISC_OUTSIDE_FREE_SPACE) {
-        *min_clearance = smallest;   /* where x itself lies: clearance <= 0 */
-    }
-    if (status != ROLLING_DISC_OK) {
-        return status;
-    }
-    if (trajectory) {
-        for (i = 0; i < ROLLING_DISC_NX; ++i) trajectory[i] = x[i];
-    }
-    for (j = 0; j < intervals; ++j) {
-        status = rolling_disc_step(x, &clearance);
-        if ((status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE)
-            && (isnan(clearance) || clearance < smallest)) {
-            smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
-        }
-        if (status != ROLLING_DISC_OK) {
-            break;
-        }
-        if (trajectory) {
-            for (i = 0; i < ROLLING_DISC_NX; ++i) trajectory[(j + 1) * ROLLING_DISC_NX + i] = x[i];
-        }
-    }
-    if (completed) {
-        *completed = j;
-    }
-    *min_clearance = smallest;
-    return status;
-}
-
-/* The constants of one batch: the step h = eps / substeps, the phase stride SUBSTEPS / substeps,
- * the gain gamma / GAMMA on a,
+/* The runtime constants of an interval: the step h = eps / substeps, the phase stride
+ * SUBSTEPS / substeps, the gain gamma / GAMMA on a,
  * s2_scale = (EPSILON / eps)^(1/2) on the S2 amplitudes of amplitudes(),
- * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(); the gain and
- * the scales are exactly 1 at the package's own eps and gamma. */
+ * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). rolling_disc_step and
+ * rolling_disc_simulate use the package's own constants, where the gain and the scales are exactly 1;
+ * rolling_disc_simulate_batch takes them from its caller. */
 typedef struct {
     real h, gain;
     real s2_scale;
     real s3_scale;
     int substeps, stride;
-} batch_constants;
+} constants;
 
-/* *largest = max(*largest, max_i |u_i|). */
+static const constants package_constants = {
+    .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0,
+    .substeps = ROLLING_DISC_SUBSTEPS, .stride = 1
+};
+
+/* *largest = max(*largest, max_i |u_i|); nothing when largest is NULL. */
 static void track_control(const real u[ROLLING_DISC_NU], real *largest)
 {
     int i;
+    if (!largest) {
+        return;
+    }
     for (i = 0; i < ROLLING_DISC_NU; ++i) {
         const real v = fabs(u[i]);
         *largest = v > *largest ? v : *largest;
     }
 }
 
-/* rolling_disc_step with the batch constants k: the same operations in the same order, so at the
- * defaults the same bits. *max_control grows to the largest |u_i| at the stage times used. */
-static int batch_step(real x[ROLLING_DISC_NX], const batch_constants *k, real *min_clearance,
-                      real *max_control)
+/* One pi_eps interval with the constants k: a = a(x) held, then k->substeps RK4 steps over
+ * [0, eps). As rolling_disc_step; *max_control (may be NULL) grows to the largest |u_i| at the stage
+ * times used. */
+static int interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clearance,
+                    real *max_control)
 {
     real a[ROLLING_DISC_NX], c[3], y[ROLLING_DISC_NX], u0[ROLLING_DISC_NU], um[ROLLING_DISC_NU], u1[ROLLING_DISC_NU];
     real beta[ROLLING_DISC_NBETA], P, smallest;
@@ -365,6 +293,14 @@ static int batch_step(real x[ROLLING_DISC_NX], const batch_constants *k, real *m
     return ROLLING_DISC_OK;
 }
 
+int rolling_disc_step(real x[ROLLING_DISC_NX], real *min_clearance)
+{
+    if (!x || !min_clearance) {
+        return ROLLING_DISC_BAD_ARGUMENT;
+    }
+    return interval(x, &package_constants, min_clearance, NULL);
+}
+
 /* |x - x*|^2 */
 static real squared_distance(const real x[ROLLING_DISC_NX], const real target[ROLLING_DISC_NX])
 {
@@ -376,43 +312,103 @@ static real squared_distance(const real x[ROLLING_DISC_NX], const real target[RO
     return sum;
 }
 
+/* What a batch trajectory watches besides the clearance: the first interval end within the
+ * tolerance of the target and the largest control. */
+typedef struct {
+    const real *target;
+    real tol2;
+    long first_within;
+    real max_control;
+} watch;
+
+/* Up to `intervals` intervals from x, which the caller has checked lies in the free space.
+ * Writes rows 1.. of trajectory (may be NULL), lowers *smallest to each interval's clearance
+ * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
+ * the first failing status (x at the start of that interval) or OK. w may be NULL. */
+static int run(real x[ROLLING_DISC_NX], long intervals, const constants *k, real *trajectory,
+               real *smallest, long *done, watch *w)
+{
+    real clearance;
+    long j;
+    int i, status = ROLLING_DISC_OK;
+    for (j = 0; j < intervals; ++j) {
+        status = interval(x, k, &clearance, w ? &w->max_control : NULL);
+        if ((status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE)
+            && (isnan(clearance) || clearance < *smallest)) {
+            *smallest = clearance;
+        }
+        if (status != ROLLING_DISC_OK) {
+            break;
+        }
+        if (trajectory) {
+            for (i = 0; i < ROLLING_DISC_NX; ++i) trajectory[(j + 1) * ROLLING_DISC_NX + i] = x[i];
+        }
+        if (w && w->first_within < 0 && squared_distance(x, w->target) < w->tol2) {
+            w->first_within = j + 1;
+        }
+    }
+    *done = j;
+    return status;
+}
+
+int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *trajectory, real *min_clearance,
+                    long *completed)
+{
+    real P, smallest;
+    long done = 0;
+    int status;
+    if (completed) {
+        *completed = 0;
+    }
+    if (!x || !min_clearance || intervals < 0) {
+        return ROLLING_DISC_BAD_ARGUMENT;
+    }
+    status = rolling_disc_potential(x, &P, &smallest);
+    if (status == ROLLING_DISC_OUTSIDE_FREE_SPACE) {
+        *min_clearance = smallest;   /* where x itself lies: clearance <= 0 */
+    }
+    if (status != ROLLING_DISC_OK) {
+        return status;
+    }
+    if (trajectory) {
+        int i;
+        for (i = 0; i < ROLLING_DISC_NX; ++i) trajectory[i] = x[i];
+    }
+    status = run(x, intervals, &package_constants, trajectory, &smallest, &done, NULL);
+    if (completed) {
+        *completed = done;
+    }
+    *min_clearance = smallest;
+    return status;
+}
+
 /* One trajectory of the batch: rolling_disc_simulate from start, without the trajectory, plus the
- * first sample within the tolerance and the largest control. */
-static void batch_trajectory(const real start[ROLLING_DISC_NX], long intervals, const batch_constants *k,
+ * first interval end within the tolerance and the largest control. */
+static void batch_trajectory(const real start[ROLLING_DISC_NX], long intervals, const constants *k,
                              const rolling_disc_batch_params *params, rolling_disc_outcome *out)
 {
-    const real tol2 = params->tolerance * params->tolerance;
-    real P, clearance = 0.0, smallest;   /* clearance: set by batch_step when read */
-    long j;
+    watch w;
+    real P, smallest;
     int i, status;
-    out->first_within = -1;
-    out->max_control = 0.0;
+    w.target = params->target;
+    w.tol2 = params->tolerance * params->tolerance;
+    w.first_within = -1;
+    w.max_control = 0.0;
+    out->completed = 0;
     for (i = 0; i < ROLLING_DISC_NX; ++i) out->x[i] = start[i];
     status = rolling_disc_potential(out->x, &P, &smallest);
     if (status == ROLLING_DISC_NONFINITE_INPUT) {
         smallest = (real)NAN;   /* no clearance at a non-finite start */
     }
-    j = 0;
     if (status == ROLLING_DISC_OK) {
-        if (squared_distance(out->x, params->target) < tol2) {
-            out->first_within = 0;
+        if (squared_distance(out->x, w.target) < w.tol2) {
+            w.first_within = 0;
         }
-        for (; j < intervals; ++j) {
-            status = batch_step(out->x, k, &clearance, &out->max_control);
-            if ((status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE)
-                && (isnan(clearance) || clearance < smallest)) {
-                smallest = clearance;   /* a NaN clearance (a NaN beta) is kept, never hidden */
-            }
-            if (status != ROLLING_DISC_OK) {
-                break;
-            }
-            if (out->first_within < 0 && squared_distance(out->x, params->target) < tol2) {
-                out->first_within = j + 1;
-            }
-        }
+        status = run(out->x, intervals, k, NULL, &smallest, &out->completed, &w);
     }
     out->status = status;
-    out->completed = j;
+    out->first_within = w.first_within;
+    out->max_control = w.max_control;
     out->distance = sqrt(squared_distance(out->x, params->target));
     out->min_clearance = smallest;
 }
@@ -420,7 +416,7 @@ static void batch_trajectory(const real start[ROLLING_DISC_NX], long intervals, 
 int rolling_disc_simulate_batch(const real *starts, long count, long intervals,
                           const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes)
 {
-    batch_constants k;
+    constants k;
     real ratio;
     long t;
     int i;
