@@ -19,6 +19,7 @@ import casadi as ca
 import jinja2
 
 from . import __version__
+from .controls import s2_amplitude, s3_amplitude
 from .kernels import PRECISIONS, Kernel, Precision, print_kernel
 from .symbolic import Design, sampling_box
 
@@ -185,16 +186,6 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
             "factors": factors, "amplitudes": amplitudes, "slots": slot,
             "uses_a": bool(design.S1),
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
-
-
-def s2_amplitude(eps: float, K: int) -> float:
-    """The S2 amplitude factor of eq. phi: ``eps^(-1/2) 2 sqrt(pi K)`` (times sqrt|a|)."""
-    return eps ** -0.5 * 2.0 * math.sqrt(math.pi * K)
-
-
-def s3_amplitude(eps: float, K1: int, K2: int) -> float:
-    """The S3 amplitude factor of eq. phi: ``eps^(-2/3) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1))``."""
-    return eps ** (-2.0 / 3.0) * 2.0 * math.cbrt(2.0 * math.pi ** 2 * (K1 + K2) * (K2 - K1))
 
 
 def render(design: Design, precision: str = "double") -> dict[str, str]:

@@ -18,6 +18,16 @@ from typing import Sequence
 import casadi as ca
 
 
+def s2_amplitude(eps: float, K: int) -> float:
+    """The S2 amplitude factor of eq. phi: ``eps^(-1/2) 2 sqrt(pi K)`` (times sqrt|a|)."""
+    return eps ** -0.5 * 2.0 * math.sqrt(math.pi * K)
+
+
+def s3_amplitude(eps: float, K1: int, K2: int) -> float:
+    """The S3 amplitude factor of eq. phi: ``eps^(-2/3) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1))``."""
+    return eps ** (-2.0 / 3.0) * 2.0 * math.cbrt(2.0 * math.pi ** 2 * (K1 + K2) * (K2 - K1))
+
+
 def signed_cbrt(v: ca.SX) -> ca.SX:
     """The real cube root, negative for negative v."""
     return ca.sign(v) * ca.fabs(v) ** (1.0 / 3.0)
@@ -34,13 +44,12 @@ def controls(tau: ca.SX, a: ca.SX, m: int, S1: Sequence[int], S2: Sequence[tuple
         u[i - 1] += a[col]
         col += 1
     for (j1, j2), K in zip(S2, K2):
-        amp = eps ** -0.5 * 2.0 * math.sqrt(math.pi * K) * ca.sqrt(ca.fabs(a[col]))
+        amp = s2_amplitude(eps, K) * ca.sqrt(ca.fabs(a[col]))
         u[j1 - 1] += amp * ca.sign(a[col]) * ca.cos(K * w * tau)
         u[j2 - 1] += amp * ca.sin(K * w * tau)
         col += 1
     for (l1, l2, l3), (K1, K2_) in zip(S3, K3):
-        amp = eps ** (-2.0 / 3.0) * 2.0 * math.cbrt(2.0 * math.pi ** 2 * (K1 + K2_) * (K2_ - K1))
-        c = amp * signed_cbrt(a[col])
+        c = s3_amplitude(eps, K1, K2_) * signed_cbrt(a[col])
         cos1, sin2 = ca.cos(K1 * w * tau), ca.sin(K2_ * w * tau)
         u[l1 - 1] += c * cos1
         u[l2 - 1] += c * sin2
