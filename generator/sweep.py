@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import threading
 import time
 import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -28,6 +29,7 @@ from .bindings import STATUS, STEP_LEFT_FREE_SPACE
 from .symbolic import Design
 
 BATCH = 64                              # trajectories per task, fixed: results do not depend on it
+POLL_S = 0.1                            # how often a pool or cluster wait looks for Ctrl-C
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 RUNTIME = {"eps": "epsilon", "epsilon": "epsilon", "gamma": "gamma", "substeps": "substeps"}
 NEEDS_PACKAGE = ("kappa", "obstacles", "workspace", "potential", "target", "fields", "bounds")
@@ -195,21 +197,48 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
     try:
         if client is not None:
             sweep.backend, sweep.workers = "dask", max(1, len(client.scheduler_info()["workers"]))
-            _collect(sweep, _dask(sweep, files, client), progress)
+            with StopFlag() as stop:
+                _collect(sweep, _dask(sweep, files, client, stop), progress)
         elif workers > 1:
             sweep.backend, sweep.workers = "local", workers
-            pool = ProcessPoolExecutor(workers, mp_context=_spawn(), initializer=_ignore_sigint,
-                                       initargs=(files,))
-            try:
-                _collect(sweep, _pool(sweep, files, pool), progress)
-            finally:            # after Ctrl-C: drop the queued batches, let the running finish
-                pool.shutdown(wait=True, cancel_futures=True)
+            with StopFlag() as stop:
+                pool = ProcessPoolExecutor(workers, mp_context=_spawn(),
+                                           initializer=_ignore_sigint, initargs=(files,))
+                try:
+                    _collect(sweep, _pool(sweep, files, pool, stop), progress)
+                finally:        # after Ctrl-C: drop the queued batches, let the running finish
+                    pool.shutdown(wait=True, cancel_futures=True)
         else:
             _collect(sweep, _serial(sweep, files), progress)
     except KeyboardInterrupt:
         sweep.interrupted = True
     sweep.wall_s = time.perf_counter() - clock
     return sweep
+
+
+class StopFlag:
+    """Ctrl-C as a flag while a pool or a cluster runs. A KeyboardInterrupt raised by the signal
+    handler inside ``concurrent.futures.wait`` (or dask's waits) can leave a future's lock held
+    and hang the shutdown that follows; with this, SIGINT only sets ``requested``, the waits
+    poll it every :data:`POLL_S` and raise KeyboardInterrupt themselves, holding no lock."""
+
+    def __init__(self) -> None:
+        self.requested = threading.Event()
+        self._previous: Any = None
+
+    def __enter__(self) -> "StopFlag":
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, lambda signum, frame:
+                                           self.requested.set())
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+    def check(self) -> None:
+        if self.requested.is_set():
+            raise KeyboardInterrupt
 
 
 def default_tolerance(design: Design) -> float:
@@ -229,17 +258,19 @@ def _serial(sweep: Sweep, files: dict[str, str]) -> Iterator[tuple[int, dict]]:
         yield job.index, run_job(files, *_args(sweep, job))
 
 
-def _pool(sweep: Sweep, files: dict[str, str], pool: ProcessPoolExecutor
+def _pool(sweep: Sweep, files: dict[str, str], pool: ProcessPoolExecutor, stop: StopFlag
           ) -> Iterator[tuple[int, dict]]:
     pending: dict[Future, int] = {pool.submit(run_job, files, *_args(sweep, job)): job.index
                                   for job in sweep.jobs}
     while pending:
-        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+        finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
         for fut in finished:
             yield pending.pop(fut), fut.result()
+        stop.check()
 
 
-def _dask(sweep: Sweep, files: dict[str, str], client: Any) -> Iterator[tuple[int, dict]]:
+def _dask(sweep: Sweep, files: dict[str, str], client: Any, stop: StopFlag
+          ) -> Iterator[tuple[int, dict]]:
     from dask.distributed import as_completed
 
     [shipped] = client.scatter([files], broadcast=True, hash=False)   # one dict, every worker
@@ -247,9 +278,15 @@ def _dask(sweep: Sweep, files: dict[str, str], client: Any) -> Iterator[tuple[in
     futures = {client.submit(run_job, shipped, *_args(sweep, job), pure=False,
                              key=f"nhoa-sweep-{run_id}-{job.index}"): job.index
                for job in sweep.jobs}
+    waiting = as_completed(futures)
     try:
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+        while not waiting.is_empty():
+            ready = waiting.next_batch(block=False)
+            for fut in ready:
+                yield futures[fut], fut.result()
+            stop.check()
+            if not ready:
+                time.sleep(POLL_S / 10)
     finally:
         client.cancel(list(futures))
 

@@ -202,6 +202,33 @@ def test_interrupt_keeps_the_finished_batches(planted, planted_serial):
         assert _same_bits(part[key], full[key][: 2 * sweep.BATCH]), key
 
 
+@pytest.mark.parametrize("backend", ["local", "dask"])
+def test_a_real_sigint_on_a_pool_or_cluster_keeps_the_finished_batches(planted, backend):
+    """SIGINT (delivered to this process, as Ctrl-C is) once a batch is in: the sweep stops
+    with what it has, the kept batches equal a one-process run, nothing hangs."""
+    import signal
+
+    def interrupt_once(done, total):
+        if done > 0:
+            signal.raise_signal(signal.SIGINT)
+
+    serial = sweep.run(planted, 2000, seed=3, workers=1)
+    if backend == "local":
+        cut = sweep.run(planted, 2000, seed=3, workers=2, progress=interrupt_once)
+    else:
+        import dask.distributed as distributed
+        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                      dashboard_address=None) as cluster, \
+                distributed.Client(cluster) as client:
+            cut = sweep.run(planted, 2000, seed=3, client=client, progress=interrupt_once)
+    assert cut.interrupted and 0 < cut.finished < len(cut.jobs), (cut.finished, len(cut.jobs))
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+    for mine, full in zip(cut.done, serial.done):
+        if mine is not None:
+            for key in ("status", "x", "min_clearance", "max_control"):
+                assert _same_bits(mine[key], full[key]), key
+
+
 def test_vary_grid_is_crossed(planted):
     points = sweep.parse_vary("eps=0.1:0.2:3,substeps=25", planted)
     assert [(p.epsilon, p.substeps) for p in points] == [(0.1, 25), (0.15000000000000002, 25),
