@@ -10,6 +10,14 @@ import generator
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
+REQUIRE_TOOLS = os.environ.get("NHOA_GEN_REQUIRE_TARGETS") == "1"   # set by .ci/run
+
+
+def missing_tool(message: str) -> None:
+    """A tool a test needs is missing: skip with the reason locally, fail on CI."""
+    if REQUIRE_TOOLS:
+        pytest.fail(f"NHOA_GEN_REQUIRE_TARGETS=1 but {message}")
+    pytest.skip(message)
 
 
 @pytest.fixture(scope="session")
@@ -20,6 +28,11 @@ def rigid_body():
 @pytest.fixture(scope="session")
 def rolling_disc():
     return generator.design(generator.load_spec(EXAMPLES / "rolling_disc.toml"))
+
+
+@pytest.fixture(scope="session")
+def designs(rigid_body, rolling_disc):
+    return {"rigid_body": rigid_body, "rolling_disc": rolling_disc}
 
 
 @pytest.fixture(scope="session", autouse=True)

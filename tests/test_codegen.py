@@ -36,11 +36,6 @@ def sources(name: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def designs(rigid_body, rolling_disc):
-    return {"rigid_body": rigid_body, "rolling_disc": rolling_disc}
-
-
-@pytest.fixture(scope="module")
 def rendered(designs):
     """{(name, precision): files}, rendered once."""
     return {(n, p): codegen.render(designs[n], p) for n in NAMES for p in PRECISIONS}

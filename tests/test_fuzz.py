@@ -13,7 +13,6 @@ Without clang or its fuzzer runtime the tests skip and say so; with NHOA_GEN_REQ
 """
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
@@ -27,10 +26,11 @@ from generator import codegen
 from generator.bindings import OK
 from generator.symbolic import sampling_box
 
+from conftest import missing_tool
+
 DATA = Path(__file__).resolve().parent / "data" / "fuzz"
 NAMES = ("rigid_body", "rolling_disc")
 ENTRIES = ("coefficients", "step")
-REQUIRE = os.environ.get("NHOA_GEN_REQUIRE_TARGETS") == "1"
 FUZZ_SECONDS = 10
 FUZZ_RUNS = 3_000_000
 REPORTS = re.compile(r"ERROR: (AddressSanitizer|LeakSanitizer|libFuzzer)|runtime error:|"
@@ -53,14 +53,7 @@ def need_fuzzer(tmp: Path) -> None:
         if proc.returncode != 0:
             problem = f"clang cannot link a libFuzzer/ASan/UBSan binary: {proc.stderr[-300:]}"
     if problem:
-        if REQUIRE:
-            pytest.fail(f"NHOA_GEN_REQUIRE_TARGETS=1 but {problem}")
-        pytest.skip(problem)
-
-
-@pytest.fixture(scope="module")
-def designs(rigid_body, rolling_disc):
-    return {"rigid_body": rigid_body, "rolling_disc": rolling_disc}
+        missing_tool(problem)
 
 
 def package(design, where: Path) -> Path:

@@ -21,14 +21,13 @@ import pytest
 
 import cli
 import generator
-from conftest import EXAMPLES
+from conftest import EXAMPLES, REQUIRE_TOOLS, missing_tool
 from generator import codegen, targets
 from generator.reference import Reference
 
 NAMES = ("rigid_body", "rolling_disc")
 TARGET_NAMES = ("cortex-m4f", "cortex-m3")
 PRECISIONS = ("double", "float")
-REQUIRE = os.environ.get("NHOA_GEN_REQUIRE_TARGETS") == "1"
 JSON_KEYS = ["target", "precision", "ok", "cases", "max_rel_err", "text_bytes", "data_bytes",
              "bss_bytes", "stack_bytes", "image_text_bytes"]
 CPPCHECK = ["cppcheck", "--enable=warning,style,performance,portability", "--std=c99",
@@ -45,14 +44,7 @@ def need(*tools: str, toolchain: bool = False) -> None:
         missing += [t for t in targets.missing_tools() if t not in missing]
     if missing:
         message = f"missing {', '.join(missing)} (see .ci/run for the packages)"
-        if REQUIRE:
-            pytest.fail(f"NHOA_GEN_REQUIRE_TARGETS=1 but {message}")
-        pytest.skip(message)
-
-
-@pytest.fixture(scope="module")
-def designs(rigid_body, rolling_disc):
-    return {"rigid_body": rigid_body, "rolling_disc": rolling_disc}
+        missing_tool(message)
 
 
 @pytest.fixture(scope="module")
@@ -273,7 +265,7 @@ def test_main_is_clean_under_address_and_undefined_behaviour_sanitizers(packages
     exe = pkg / f"main_{name}_san"
     build = subprocess.run(["clang", *SANITIZE, *sources(name), "-lm", "-o", exe.name], cwd=pkg,
                            capture_output=True, text=True)
-    if build.returncode != 0 and "libclang_rt" in build.stderr and not REQUIRE:
+    if build.returncode != 0 and "libclang_rt" in build.stderr and not REQUIRE_TOOLS:
         pytest.skip("clang's sanitizer runtimes are missing (libclang-rt-14-dev)")
     assert build.returncode == 0, build.stderr
     env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=0:exitcode=98",
