@@ -217,7 +217,9 @@ static int interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearan
 {
     real a[RIGID_BODY_NX], c[1], y[RIGID_BODY_NX], u0[RIGID_BODY_NU], um[RIGID_BODY_NU], u1[RIGID_BODY_NU];
     real beta[RIGID_BODY_NBETA], P, smallest;
-    int i, s, status;
+    const real h = k->h;
+    const int stride = k->stride;
+    int i, s, status, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
     status = rigid_body_coefficients(x, a);
     if (status != RIGID_BODY_OK) {
         return status;
@@ -236,11 +238,12 @@ static int interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearan
     track_control(u0, max_control);
     for (s = 0; s < k->substeps; ++s) {
         real clearance;
-        stage_controls(a, c, (2 * s + 1) * k->stride, um);
-        stage_controls(a, c, (2 * s + 2) * k->stride, u1);
+        stage_controls(a, c, stage + stride, um);
+        stage += 2 * stride;
+        stage_controls(a, c, stage, u1);
         track_control(um, max_control);
         track_control(u1, max_control);
-        status = rk4(y, k->h, u0, um, u1);
+        status = rk4(y, h, u0, um, u1);
         if (status != RIGID_BODY_OK) {
             return status;
         }

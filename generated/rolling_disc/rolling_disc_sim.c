@@ -247,7 +247,9 @@ static int interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clear
 {
     real a[ROLLING_DISC_NX], c[3], y[ROLLING_DISC_NX], u0[ROLLING_DISC_NU], um[ROLLING_DISC_NU], u1[ROLLING_DISC_NU];
     real beta[ROLLING_DISC_NBETA], P, smallest;
-    int i, s, status;
+    const real h = k->h;
+    const int stride = k->stride;
+    int i, s, status, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
     status = rolling_disc_coefficients(x, a);
     if (status != ROLLING_DISC_OK) {
         return status;
@@ -268,11 +270,12 @@ static int interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clear
     track_control(u0, max_control);
     for (s = 0; s < k->substeps; ++s) {
         real clearance;
-        stage_controls(a, c, (2 * s + 1) * k->stride, um);
-        stage_controls(a, c, (2 * s + 2) * k->stride, u1);
+        stage_controls(a, c, stage + stride, um);
+        stage += 2 * stride;
+        stage_controls(a, c, stage, u1);
         track_control(um, max_control);
         track_control(u1, max_control);
-        status = rk4(y, k->h, u0, um, u1);
+        status = rk4(y, h, u0, um, u1);
         if (status != ROLLING_DISC_OK) {
             return status;
         }
