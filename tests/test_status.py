@@ -2,7 +2,8 @@
 
 For each entry point and each code it can return, an input that really provokes the code, and the
 documented side effects: outputs left unchanged on failure (checked with sentinel values), the
-clearance that potential, step and simulate report, simulate's `completed` and rows. Codes that an
+clearance that potential, step and simulate report, simulate's `completed` and rows, and
+simulate_batch's per-outcome statuses (each as simulate's from that start). Codes that an
 entry point cannot return by construction (TAU_OUT_OF_RANGE outside control, STEP_LEFT_FREE_SPACE
 outside step/simulate, NONFINITE_RESULT from control) have no test; see the header comments.
 
@@ -490,3 +491,86 @@ def test_simulate_failure_after_completed_intervals(paper, rigid_body):
     assert c.step(traj[done - 1])[1].tolist() == after.tolist()
     rows, least2, done2, status2 = c.ctl.run(rigid_body.spec.x0, 4000)   # the bindings agree
     assert (status2, done2, least2) == (status, done, least) and np.array_equal(rows, traj[:done + 1])
+
+
+# -- simulate_batch: OK with a status per outcome, NONFINITE_INPUT (target), BAD_ARGUMENT --------
+def _batch_call(c: C, starts: list[list[float]], intervals: int = 3, **change: Any
+                ) -> tuple[int, Any]:
+    """Raw `<name>_simulate_batch` with the package's constants changed by `change` and the
+    outcomes pre-filled with sentinels."""
+    ffi, m = c.ctl.ffi, c.ctl.manifest
+    params = ffi.new(f"{c.ctl.name}_batch_params *")
+    params.epsilon = change.get("epsilon", m["epsilon"])
+    params.gamma = change.get("gamma", m["gamma"])
+    params.substeps = change.get("substeps", m["substeps"])
+    params.target = list(change.get("target", m["target"]))
+    params.tolerance = change.get("tolerance", 0.1)
+    outcomes = ffi.new(f"{c.ctl.name}_outcome[]", max(len(starts), 1))
+    for o in outcomes:
+        o.status, o.completed, o.min_clearance = -99, -99, SENTINEL
+    flat = c.arr([v for x in starts for v in x]) if starts else c.arr([0.0])
+    status = c.fn("simulate_batch")(change.get("starts_ptr", c.buf(flat)),
+                                    change.get("count", len(starts)), intervals,
+                                    change.get("params", params), change.get("outcomes", outcomes))
+    return status, outcomes
+
+
+def _untouched(outcomes: Any) -> bool:
+    return all((o.status, o.completed, o.min_clearance) == (-99, -99, SENTINEL) for o in outcomes)
+
+
+def test_simulate_batch_each_outcome_has_simulate_s_status(pkg, leaving):
+    """One call over free, non-finite, outside and leaving starts: OK, and each outcome's status,
+    completed and clearance are simulate's from that start (NaN clearance for a non-finite one)."""
+    name, c = pkg
+    starts = [FREE[name], *nonfinite_variants(FREE[name]), INSIDE_OBSTACLE[name],
+              OUTSIDE_WORKSPACE[name], ON_BOUNDARY[name], leaving[name][0]]
+    status, outcomes = _batch_call(c, starts)
+    assert status == OK
+    for x, o in zip(starts, outcomes):
+        want, _, _, least, done = c.simulate(x, 3)
+        assert (o.status, o.completed) == (want, done), x
+        if want == NONFINITE_INPUT:
+            assert math.isnan(o.min_clearance)
+        else:
+            assert o.min_clearance == least
+    assert [o.status for o in outcomes].count(OK) == 1
+
+
+def test_simulate_batch_singular_and_nonfinite_result_outcomes(detsign, overflow):
+    status, [o] = _batch_call(detsign, [DETSIGN_PLANE])
+    assert status == OK and (o.status, o.completed) == (SINGULAR, 0)
+    status, [o] = _batch_call(overflow, [RK4_INF])
+    assert status == OK and (o.status, o.completed) == (NONFINITE_RESULT, 0)
+
+
+def test_simulate_batch_nonfinite_target_writes_no_outcome(pkg):
+    name, c = pkg
+    for target in nonfinite_variants(FREE[name]):
+        status, outcomes = _batch_call(c, [FREE[name]], target=target)
+        assert status == NONFINITE_INPUT and _untouched(outcomes)
+
+
+@pytest.mark.parametrize("change", [
+    {"count": -1}, {"epsilon": 0.0}, {"epsilon": -0.5}, {"epsilon": math.nan},
+    {"epsilon": math.inf}, {"gamma": 0.0}, {"gamma": math.nan}, {"tolerance": -1e-3},
+    {"tolerance": math.nan}, {"substeps": 0}, {"substeps": 3}, {"substeps": -100}],
+    ids=lambda change: "-".join(f"{k}={v}" for k, v in change.items()))
+def test_simulate_batch_bad_argument_writes_no_outcome(pkg, change):
+    name, c = pkg
+    status, outcomes = _batch_call(c, [FREE[name]], **change)
+    assert status == BAD_ARGUMENT and _untouched(outcomes)
+
+
+@pytest.mark.parametrize("null", ["starts", "params", "outcomes"])
+def test_simulate_batch_null_pointers(pkg, null):
+    name, c = pkg
+    key = "starts_ptr" if null == "starts" else null
+    status, outcomes = _batch_call(c, [FREE[name]], **{key: c.ctl.ffi.NULL})
+    assert status == BAD_ARGUMENT and _untouched(outcomes)
+
+
+def test_simulate_batch_negative_intervals(pkg):
+    name, c = pkg
+    status, outcomes = _batch_call(c, [FREE[name]], intervals=-1)
+    assert status == BAD_ARGUMENT and _untouched(outcomes)

@@ -25,7 +25,8 @@ typedef double rigid_body_real;
 
 /* Status codes returned by every function (0 is success). Each function below lists the codes
  * it can return; the others cannot occur for it by construction. No function returns OK with a
- * NaN or Inf in its outputs. */
+ * NaN or Inf in its outputs, except rigid_body_simulate_batch: its OK says that its arguments were
+ * valid, and each trajectory's outcome carries its own status (a failed one may hold NaN). */
 enum {
     RIGID_BODY_OK = 0,
     RIGID_BODY_NONFINITE_INPUT = 1,      /* NaN or Inf in x, a or tau */
