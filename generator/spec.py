@@ -31,6 +31,10 @@ C_KEYWORDS = frozenset("""auto break case char const continue default do double 
     float for goto if inline int long register restrict return short signed sizeof static struct
     switch typedef union unsigned void volatile while _Alignas _Alignof _Atomic _Bool _Complex
     _Generic _Imaginary _Noreturn _Static_assert _Thread_local""".split())
+C_HEADERS = frozenset("""assert complex ctype errno fenv float inttypes iso646 limits locale math
+    setjmp signal stdalign stdarg stdatomic stdbool stddef stdint stdio stdlib stdnoreturn string
+    tgmath threads time uchar wchar wctype""".split())   # C99/C11 <name.h>: the package's <name>.h
+                                                         # would shadow it (the build has -I .)
 
 
 class SpecError(Exception):
@@ -256,6 +260,9 @@ class _Reader:
             raise self.fail(field, f"{value!r} may not start with '_' (reserved in C)")
         if value in C_KEYWORDS:
             raise self.fail(field, f"{value!r} is a C keyword")
+        if value in C_HEADERS:
+            raise self.fail(field, f"{value!r} names a C standard header ({value}.h would "
+                                   f"shadow <{value}.h>)")
         if len(value) > MAX_NAME:
             raise self.fail(field, f"is {len(value)} characters long (limit {MAX_NAME})")
         return value
