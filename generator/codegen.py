@@ -230,6 +230,8 @@ def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
         _check_name(name)
     foreign = check_writable(outdir, force, marker)
     if foreign:
+        for name in files:
+            _check_inside(outdir, name)
         for name, data in files.items():
             write_file(outdir / name, data)
         return outdir
@@ -270,6 +272,15 @@ def _check_name(name: str) -> None:
     if not parts or Path(name).is_absolute() or any(p in ("..", ".") for p in parts) \
             or "\\" in name or "\0" in name:
         raise OutputError(f"refusing to write {name!r}: not a plain relative file name")
+
+
+def _check_inside(outdir: Path, name: str) -> None:
+    """Writing into an existing ``outdir`` follows its links: refuse a ``name`` whose directory
+    resolves outside (``c/x.c`` where ``outdir/c`` links elsewhere)."""
+    parent = (outdir / name).parent.resolve()
+    if not parent.is_relative_to(outdir):
+        raise OutputError(f"refusing to write {name!r}: {(outdir / name).parent} leads to "
+                          f"{parent}, outside {outdir}")
 
 
 def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> bool:

@@ -158,6 +158,24 @@ def test_a_link_to_outside_survives_force_and_its_target_too(previous, tmp_path)
     assert _tree(outside) == {"precious.txt": b"outside"}
 
 
+@pytest.mark.parametrize("link", ["c", "c/d"])
+def test_force_does_not_write_through_a_linked_directory(tmp_path, link):
+    """With --force the files are written one by one into the existing directory: a name
+    whose directory is a link to elsewhere (or under one) is refused before anything is written."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "x.c").write_text("theirs")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "c").symlink_to(outside, target_is_directory=True)
+    before = _tree(tmp_path)
+    name = f"{link}/x.c"
+    with pytest.raises(OutputError, match=f"refusing to write '{name}': .* outside "):
+        codegen.write({"ok.c": "x", name: "y"}, out, force=True)
+    assert _tree(tmp_path) == before
+
+
 @pytest.mark.parametrize("name", ["../escape.c", "/tmp/abs.c", "a/../../b.c", "", "."])
 def test_file_names_cannot_leave_the_output_directory(tmp_path, name):
     with pytest.raises(OutputError, match="not a plain relative file name"):
