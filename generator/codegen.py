@@ -238,6 +238,7 @@ def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
     outdir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
     try:
+        os.chmod(tmp, 0o777 & ~_umask())           # mkdtemp makes it 0700
         for name, data in files.items():
             (tmp / name).parent.mkdir(parents=True, exist_ok=True)
             (tmp / name).write_bytes(data if isinstance(data, bytes) else data.encode())
@@ -328,11 +329,27 @@ def write_file(path: Path, data: str | bytes) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as out:
+            os.fchmod(fd, 0o666 & ~_umask())       # mkstemp makes it 0600
             out.write(data if isinstance(data, bytes) else data.encode())
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where Linux shows it (/proc/self/status);
+    elsewhere set to 077 for an instant (a file created meanwhile is at worst too private)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o077)
+    os.umask(mask)
+    return mask
 
 
 def _marker(marker: Path) -> dict[str, Any] | None:

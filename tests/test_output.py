@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 from pathlib import Path
 
 import pytest
@@ -174,6 +175,49 @@ def test_force_does_not_write_through_a_linked_directory(tmp_path, link):
     with pytest.raises(OutputError, match=f"refusing to write '{name}': .* outside "):
         codegen.write({"ok.c": "x", name: "y"}, out, force=True)
     assert _tree(tmp_path) == before
+
+
+@pytest.fixture(params=[0o022, 0o077], ids=["umask022", "umask077"])
+def mask(request):
+    """The process umask for the test (restored after): outputs get the modes it implies."""
+    old = os.umask(request.param)
+    yield request.param
+    os.umask(old)
+
+
+def _modes(root: Path) -> dict[str, int]:
+    return {p.relative_to(root).as_posix(): stat.S_IMODE(p.stat().st_mode)
+            for p in [root, *root.rglob("*")]}
+
+
+def test_outputs_get_the_modes_of_the_umask(tmp_path, mask, capsys):
+    """Not mkdtemp's 0700 and mkstemp's 0600: directories 0777 & ~umask, files 0666 & ~umask,
+    for a new package, a --force write into a foreign directory and a single file."""
+    d, f = 0o777 & ~mask, 0o666 & ~mask
+    out = tmp_path / "pkg"
+    assert cli.main(["generate", RIGID, "-o", str(out)]) == 0
+    modes = _modes(out)
+    assert modes.pop(".") == d and modes and set(modes.values()) == {f}, modes
+    codegen.write({"a.c": "x", "c/b.c": "y"}, tmp_path / "new")
+    assert _modes(tmp_path / "new") == {".": d, "a.c": f, "c": d, "c/b.c": f}
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    codegen.write({"a.c": "x", "c/b.c": "y"}, foreign, force=True)
+    assert _modes(foreign) == {".": d, "notes.txt": f, "a.c": f, "c": d, "c/b.c": f}
+    assert cli.main(["simulate", RIGID, "--duration", "5", "-o", str(tmp_path / "t.csv")]) == 0
+    assert stat.S_IMODE((tmp_path / "t.csv").stat().st_mode) == f
+
+
+def test_the_umask_is_read_without_proc_too(mask, monkeypatch):
+    """Where /proc/self/status is missing the umask is set and restored: same value, kept."""
+    assert codegen._umask() == mask
+
+    def no_proc(*args, **kwargs):
+        raise FileNotFoundError("/proc/self/status")
+    monkeypatch.setattr(codegen, "open", no_proc, raising=False)
+    assert codegen._umask() == mask
+    assert os.umask(mask) == mask                     # left as it was
 
 
 @pytest.mark.parametrize("name", ["../escape.c", "/tmp/abs.c", "a/../../b.c", "", "."])
