@@ -78,7 +78,7 @@ class BracketError(ValueError):
         self.point = point        # a point where that rank is reached
 
 
-def candidates(fields: Sequence[ca.SX], x: ca.SX, max_nodes: int | None = None
+def candidates(fields: Sequence[ca.SX], x: ca.SX, budget: Budget | None = None
                ) -> list[tuple[str, tuple[int, ...], ca.SX]]:
     """The distinct candidate columns, lowest order first, with 1-based indices.
 
@@ -88,11 +88,11 @@ def candidates(fields: Sequence[ca.SX], x: ca.SX, max_nodes: int | None = None
     ``[[f_j, f_k], f_i] = [[f_i, f_k], f_j] - [[f_i, f_j], f_k]``, so of each Jacobi triple
     the two members whose first index is the smallest, (i, j, k) and (i, k, j), are kept. The
     kept brackets span, at each x, everything the dropped ones do. Columns that simplify to
-    zero, or to plus or minus an earlier column, are skipped. The work is charged to a
-    :class:`Budget` of ``max_nodes`` (default :data:`MAX_NODES`): :class:`GraphError` beyond.
+    zero, or to plus or minus an earlier column, are skipped. The work is charged to
+    ``budget`` (a new :class:`Budget` of :data:`MAX_NODES` if None): :class:`GraphError` beyond.
     """
     m = len(fields)
-    budget = Budget(x, max_nodes)
+    budget = Budget(x) if budget is None else budget
     raw: list[tuple[str, Index, ca.SX]] = [("S1", (i,), ca.SX(fields[i - 1]))
                                            for i in range(1, m + 1)]
     pairs = {(i, j): budget.bracket(fields[i - 1], fields[j - 1])
@@ -160,20 +160,21 @@ class Budget:
 
 def choose(fields: Sequence[ca.SX], x: ca.SX, points: np.ndarray, n: int,
            given: Given = (None, None, None), *, screen: int = 200,
-           max_sets: int = MAX_SETS, max_nodes: int | None = None) -> Choice:
+           max_sets: int = MAX_SETS, budget: Budget | None = None) -> Choice:
     """Choose S1, S2, S3 (keeping the ``given`` ones) so that F spans R^n at every point.
 
     ``points`` is ``(N, n)``, samples of the free space; ``given`` holds the spec's S1, S2, S3
     where it lists them, None where they are to be chosen. Raises :class:`BracketError` when no
-    set qualifies, :class:`GraphError` when the brackets would exceed ``max_nodes`` (see
-    :class:`Budget`), ``ValueError`` when the given sets do not fit the system.
+    set qualifies, :class:`GraphError` when the brackets would exceed ``budget`` (one
+    :class:`Budget` for the columns, the candidates and the search; a new one of
+    :data:`MAX_NODES` if None), ``ValueError`` when the given sets do not fit the system.
     """
     given = _check_given(given, len(fields), n)
     pts = np.atleast_2d(np.asarray(points, dtype=float))
-    budget = Budget(x, max_nodes)
+    budget = Budget(x) if budget is None else budget
     budget.columns(fields, given[1] or (), given[2] or ())
     fixed = columns(fields, x, *(g or () for g in given))
-    pool = [c for c in candidates(fields, x, max_nodes) if given[_KIND[c[0]]] is None]
+    pool = [c for c in candidates(fields, x, budget) if given[_KIND[c[0]]] is None]
     cols = [*fixed, *(c[2] for c in pool)]
     # the search compares every pair of columns at every point (_redundant), then screens sets
     budget.charge(int(len(cols) ** 2 / 2 * len(pts) * n * SEARCH_COST))

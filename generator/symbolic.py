@@ -131,9 +131,10 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
     geometry = build_geometry(spec)
     box = sampling_box(spec, geometry)
     points = free_samples(spec, geometry, box, samples, seed)
-    S1, S2, S3 = _index_sets(spec, geometry, points)
+    budget = brackets.Budget(geometry.x)        # one budget for choosing and building the columns
+    S1, S2, S3 = _index_sets(spec, geometry, points, budget)
     try:
-        brackets.Budget(geometry.x).columns(geometry.fields, S2, S3)
+        budget.columns(geometry.fields, S2, S3)
     except brackets.GraphError as exc:
         raise SpecError(spec.path, "brackets", str(exc)) from None
     F = ca.Function("F", [geometry.x], [fmatrix(geometry.fields, geometry.x, S1, S2, S3)])
@@ -183,13 +184,14 @@ def _finite_at(spec: Spec, sym: Symbolic) -> None:
                                                   f"{list(point)}")
 
 
-def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray) -> tuple[Any, Any, Any]:
+def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray, budget: brackets.Budget
+                ) -> tuple[Any, Any, Any]:
     """The spec's S1, S2, S3, with the missing ones chosen automatically."""
     if spec.has_brackets:
         return spec.S1, spec.S2, spec.S3
     try:
         choice = brackets.choose(geometry.fields, geometry.x, points, spec.n,
-                                 brackets.given_sets(spec))
+                                 brackets.given_sets(spec), budget=budget)
     except (brackets.BracketError, brackets.GraphError) as exc:
         raise SpecError(spec.path, "brackets", str(exc)) from None
     return choice.S1, choice.S2, choice.S3

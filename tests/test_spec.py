@@ -3,6 +3,7 @@ one line naming the file and the field."""
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 
@@ -199,6 +200,34 @@ def test_given_brackets_are_charged_too(monkeypatch):
     with pytest.raises(generator.SpecError, match="brackets: the Lie brackets of the fields "
                                                   "would take more than 100 symbolic"):
         generator.design(spec, samples=50)
+
+
+def test_one_budget_caps_the_sum_of_the_bracket_stages(monkeypatch):
+    """The search (brackets.choose), its candidates and the columns design() builds draw on one
+    budget: with MAX_NODES below their sum but above each stage alone, the spec is refused."""
+    import generator.brackets as brackets
+    spec = generator.load_spec(EXAMPLES / "kinematic_car.toml")     # brackets chosen
+    stages: dict[str, int] = {}
+    charge = brackets.Budget.charge
+
+    def spy(self, nodes):
+        frame = sys._getframe(1)
+        while frame.f_code.co_name not in ("candidates", "choose", "design"):
+            frame = frame.f_back
+        stages[frame.f_code.co_name] = stages.get(frame.f_code.co_name, 0) + nodes
+        charge(self, nodes)
+    monkeypatch.setattr(brackets.Budget, "charge", spy)
+    generator.design(spec, samples=200)
+    total = sum(stages.values())
+    assert set(stages) == {"candidates", "choose", "design"} and min(stages.values()) > 0
+    limit = max(max(stages.values()), total - min(stages.values()) // 2)
+    assert max(stages.values()) <= limit < total, stages
+    monkeypatch.setattr(brackets, "MAX_NODES", limit)
+    with pytest.raises(generator.SpecError, match=re.escape(
+            f"brackets: the Lie brackets of the fields would take more than {limit:.3g} symbolic")):
+        generator.design(spec, samples=200)
+    monkeypatch.setattr(brackets, "MAX_NODES", total)                # the sum itself fits
+    generator.design(spec, samples=200)
 
 
 def test_the_input_graph_cap_names_the_field(tmp_path, monkeypatch):
