@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import stat
+import subprocess
 from pathlib import Path
 
 import pytest
 
 import cli
-from conftest import EXAMPLES
+from conftest import EXAMPLES, missing_tool
 from generator import codegen
 from generator.codegen import OutputError
 
@@ -175,6 +177,30 @@ def test_force_does_not_write_through_a_linked_directory(tmp_path, link):
     with pytest.raises(OutputError, match=f"refusing to write '{name}': .* outside "):
         codegen.write({"ok.c": "x", name: "y"}, out, force=True)
     assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("fuzz_dir", ["corpus", "."])
+def test_make_clean_deletes_no_fuzz_dir_but_the_default(previous, tmp_path, fuzz_dir):
+    """The generated Makefile's clean removes the build products and fuzz-out, never the
+    FUZZ_DIR a user points at their corpus (elsewhere, or the package itself)."""
+    if not shutil.which("make"):
+        missing_tool("make is not installed")
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    (corpus / "seed").write_bytes(b"my corpus")
+    products = json.loads((previous / "manifest.json").read_text())["build_products"]
+    for name in products:
+        (previous / name).write_bytes(b"built")
+    (previous / "fuzz-out" / "step").mkdir(parents=True)
+    (previous / "fuzz-out" / "step" / "crash-1").write_bytes(b"found")
+    sources = {k: v for k, v in _tree(previous).items()
+               if k not in products and not k.startswith("fuzz-out")}
+    where = str(corpus) if fuzz_dir == "corpus" else fuzz_dir
+    run = subprocess.run(["make", "clean", f"FUZZ_DIR={where}"], cwd=previous,
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert _tree(corpus) == {"seed": b"my corpus"}
+    assert _tree(previous) == sources                 # products and fuzz-out gone, sources kept
 
 
 @pytest.fixture(params=[0o022, 0o077], ids=["umask022", "umask077"])

@@ -7,7 +7,8 @@
 #   make run      run the example (simulates the spec's x0)
 #   make fuzz     build the libFuzzer harnesses of rigid_body_coefficients and rigid_body_step (clang,
 #                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
-#                 FUZZ_DIR (make clean removes it; nhoa-gen does not regenerate over it)
+#                 FUZZ_DIR (default fuzz-out; nhoa-gen does not regenerate over it)
+#   make clean    remove the objects, the binaries and fuzz-out (never a FUZZ_DIR set elsewhere)
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Wpedantic
 AR ?= ar
@@ -52,6 +53,6 @@ fuzz: fuzz_rigid_body_coefficients fuzz_rigid_body_step
 
 clean:
 	rm -f $(OBJ) $(LIB) main_rigid_body fuzz_rigid_body_coefficients fuzz_rigid_body_step
-	rm -rf $(FUZZ_DIR)
+	rm -rf fuzz-out
 
 .PHONY: all run fuzz clean
