@@ -230,12 +230,15 @@ def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
         _check_name(name)
     foreign = check_writable(outdir, force, marker)
     if foreign:
+        for name in files:
+            _check_inside(outdir, name)
         for name, data in files.items():
             write_file(outdir / name, data)
         return outdir
     outdir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
     try:
+        os.chmod(tmp, 0o777 & ~_umask())           # mkdtemp makes it 0700
         for name, data in files.items():
             (tmp / name).parent.mkdir(parents=True, exist_ok=True)
             (tmp / name).write_bytes(data if isinstance(data, bytes) else data.encode())
@@ -270,6 +273,15 @@ def _check_name(name: str) -> None:
     if not parts or Path(name).is_absolute() or any(p in ("..", ".") for p in parts) \
             or "\\" in name or "\0" in name:
         raise OutputError(f"refusing to write {name!r}: not a plain relative file name")
+
+
+def _check_inside(outdir: Path, name: str) -> None:
+    """Writing into an existing ``outdir`` follows its links: refuse a ``name`` whose directory
+    resolves outside (``c/x.c`` where ``outdir/c`` links elsewhere)."""
+    parent = (outdir / name).parent.resolve()
+    if not parent.is_relative_to(outdir):
+        raise OutputError(f"refusing to write {name!r}: {(outdir / name).parent} leads to "
+                          f"{parent}, outside {outdir}")
 
 
 def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> bool:
@@ -317,11 +329,27 @@ def write_file(path: Path, data: str | bytes) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as out:
+            os.fchmod(fd, 0o666 & ~_umask())       # mkstemp makes it 0600
             out.write(data if isinstance(data, bytes) else data.encode())
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where Linux shows it (/proc/self/status);
+    elsewhere set to 077 for an instant (a file created meanwhile is at worst too private)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o077)
+    os.umask(mask)
+    return mask
 
 
 def _marker(marker: Path) -> dict[str, Any] | None:

@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import stat
+import subprocess
 from pathlib import Path
 
 import pytest
 
 import cli
-from conftest import EXAMPLES
+from conftest import EXAMPLES, missing_tool
 from generator import codegen
 from generator.codegen import OutputError
 
@@ -156,6 +159,91 @@ def test_a_link_to_outside_survives_force_and_its_target_too(previous, tmp_path)
     assert cli.main(["generate", RIGID, "-o", str(previous), "--force"]) == 0
     assert (previous / "added").is_symlink()
     assert _tree(outside) == {"precious.txt": b"outside"}
+
+
+@pytest.mark.parametrize("link", ["c", "c/d"])
+def test_force_does_not_write_through_a_linked_directory(tmp_path, link):
+    """With --force the files are written one by one into the existing directory: a name
+    whose directory is a link to elsewhere (or under one) is refused before anything is written."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "x.c").write_text("theirs")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "c").symlink_to(outside, target_is_directory=True)
+    before = _tree(tmp_path)
+    name = f"{link}/x.c"
+    with pytest.raises(OutputError, match=f"refusing to write '{name}': .* outside "):
+        codegen.write({"ok.c": "x", name: "y"}, out, force=True)
+    assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("fuzz_dir", ["corpus", "."])
+def test_make_clean_deletes_no_fuzz_dir_but_the_default(previous, tmp_path, fuzz_dir):
+    """The generated Makefile's clean removes the build products and fuzz-out, never the
+    FUZZ_DIR a user points at their corpus (elsewhere, or the package itself)."""
+    if not shutil.which("make"):
+        missing_tool("make is not installed")
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    (corpus / "seed").write_bytes(b"my corpus")
+    products = json.loads((previous / "manifest.json").read_text())["build_products"]
+    for name in products:
+        (previous / name).write_bytes(b"built")
+    (previous / "fuzz-out" / "step").mkdir(parents=True)
+    (previous / "fuzz-out" / "step" / "crash-1").write_bytes(b"found")
+    sources = {k: v for k, v in _tree(previous).items()
+               if k not in products and not k.startswith("fuzz-out")}
+    where = str(corpus) if fuzz_dir == "corpus" else fuzz_dir
+    run = subprocess.run(["make", "clean", f"FUZZ_DIR={where}"], cwd=previous,
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert _tree(corpus) == {"seed": b"my corpus"}
+    assert _tree(previous) == sources                 # products and fuzz-out gone, sources kept
+
+
+@pytest.fixture(params=[0o022, 0o077], ids=["umask022", "umask077"])
+def mask(request):
+    """The process umask for the test (restored after): outputs get the modes it implies."""
+    old = os.umask(request.param)
+    yield request.param
+    os.umask(old)
+
+
+def _modes(root: Path) -> dict[str, int]:
+    return {p.relative_to(root).as_posix(): stat.S_IMODE(p.stat().st_mode)
+            for p in [root, *root.rglob("*")]}
+
+
+def test_outputs_get_the_modes_of_the_umask(tmp_path, mask, capsys):
+    """Not mkdtemp's 0700 and mkstemp's 0600: directories 0777 & ~umask, files 0666 & ~umask,
+    for a new package, a --force write into a foreign directory and a single file."""
+    d, f = 0o777 & ~mask, 0o666 & ~mask
+    out = tmp_path / "pkg"
+    assert cli.main(["generate", RIGID, "-o", str(out)]) == 0
+    modes = _modes(out)
+    assert modes.pop(".") == d and modes and set(modes.values()) == {f}, modes
+    codegen.write({"a.c": "x", "c/b.c": "y"}, tmp_path / "new")
+    assert _modes(tmp_path / "new") == {".": d, "a.c": f, "c": d, "c/b.c": f}
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    codegen.write({"a.c": "x", "c/b.c": "y"}, foreign, force=True)
+    assert _modes(foreign) == {".": d, "notes.txt": f, "a.c": f, "c": d, "c/b.c": f}
+    assert cli.main(["simulate", RIGID, "--duration", "5", "-o", str(tmp_path / "t.csv")]) == 0
+    assert stat.S_IMODE((tmp_path / "t.csv").stat().st_mode) == f
+
+
+def test_the_umask_is_read_without_proc_too(mask, monkeypatch):
+    """Where /proc/self/status is missing the umask is set and restored: same value, kept."""
+    assert codegen._umask() == mask
+
+    def no_proc(*args, **kwargs):
+        raise FileNotFoundError("/proc/self/status")
+    monkeypatch.setattr(codegen, "open", no_proc, raising=False)
+    assert codegen._umask() == mask
+    assert os.umask(mask) == mask                     # left as it was
 
 
 @pytest.mark.parametrize("name", ["../escape.c", "/tmp/abs.c", "a/../../b.c", "", "."])
