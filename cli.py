@@ -458,9 +458,12 @@ def _sweep_parser(sub: Any) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from generator import sweep
     from generator.codegen import write_file
+    from generator.freespace import FreeSpaceError
 
     if not 1 <= args.samples <= 10_000_000:
         raise UsageError(f"--samples: must be between 1 and 10000000, got {args.samples}")
+    if args.seed < 0:
+        raise UsageError(f"--seed: must be 0 or more, got {args.seed}")
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise UsageError(f"--workers: must be between 1 and 1024, got {args.workers}")
     if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
@@ -479,6 +482,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     d = generator.design(spec)
     try:
         points = sweep.parse_vary(args.vary, d)
+        sweep.check_size(args.samples, len(points))
     except sweep.SweepError as exc:
         raise UsageError(str(exc)) from None
     duration = spec.duration if args.duration is None else args.duration
@@ -491,33 +495,38 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from dask.distributed import Client
         try:
             client = Client(args.scheduler, timeout=10)
-        except (OSError, TimeoutError) as exc:
-            raise UsageError(f"--scheduler: cannot connect to {args.scheduler}: {exc}") from None
+        except (OSError, TimeoutError, ValueError) as exc:   # ValueError: a malformed address
+            raise UsageError(f"--scheduler: cannot connect to {args.scheduler}: "
+                             f"{one_line(str(exc))}") from None
     workers = args.workers or os.cpu_count() or 1
-    try:
-        result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
-                           workers=workers, client=client, progress=_sweep_progress)
-    finally:
-        if client is not None:
-            client.close()
-    rec = sweep.records(result)
-    summary = sweep.summary(result, rec)
-    if output is not None:
-        write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
-                   else sweep.csv_text(rec))
-    if plot is not None and len(rec["status"]):
-        write_file(plot, sweep.figure_png(result, rec, pair))
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        _sweep_lines(summary)
-    if result.interrupted:
-        if sys.stderr.isatty():
-            print(file=sys.stderr)          # end the progress bar's line
-        kept = f" in {output}" if output is not None else ""
-        print(f"nhoa-gen: interrupted: kept {result.finished} of {len(result.jobs)} batches "
-              f"({summary['samples']} trajectories){kept}", file=sys.stderr)
-        return 130
+    with sweep.StopFlag() as stop:      # Ctrl-C is a flag until every output is written
+        try:
+            result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
+                               workers=workers, client=client, progress=_sweep_progress,
+                               stop=stop)
+        except FreeSpaceError as exc:
+            raise UsageError(f"--samples: cannot draw {args.samples} starts: {exc}") from None
+        finally:
+            if client is not None:
+                client.close()
+        rec = sweep.records(result)
+        summary = sweep.summary(result, rec)
+        if output is not None:
+            write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
+                       else sweep.csv_text(rec))
+        if plot is not None and len(rec["status"]):
+            write_file(plot, sweep.figure_png(result, rec, pair))
+        if args.json:
+            print(json.dumps(summary, indent=2))
+        else:
+            _sweep_lines(summary)
+        if result.interrupted or stop.requested.is_set():
+            if sys.stderr.isatty():
+                print(file=sys.stderr)          # end the progress bar's line
+            kept = f" in {output}" if output is not None else ""
+            print(f"nhoa-gen: interrupted: kept {result.finished} of {len(result.jobs)} batches "
+                  f"({summary['samples']} trajectories){kept}", file=sys.stderr)
+            return EXIT_INTERRUPTED
     return EXIT_FAILED if bool((rec["status"] != 0).any()) else EXIT_OK   # left D, or an error
 
 

@@ -6,12 +6,14 @@ runtime arguments of ``<name>_simulate_batch``, so one compiled package serves t
 work is cut into batches of :data:`BATCH` trajectories whatever the number of workers, and each
 trajectory is computed by the same C from the same inputs, so the records, ordered by grid point
 and start, are identical on any backend: in this process (one worker), a local process pool, or
-a dask.distributed cluster. The workers receive the package's source files and build them
-through the cached build of :func:`generator.bindings.build_package` (once per machine and
-package); nothing compiled is shipped.
+a dask.distributed cluster. The workers receive the package's source files once (the pool's
+initializer, or one dask scatter) and build them through the cached build of
+:func:`generator.bindings.build_package` (once per machine and package); nothing compiled is
+shipped, and a batch carries only its starts and constants.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -19,6 +21,7 @@ import threading
 import time
 import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Sequence
 
@@ -29,6 +32,9 @@ from .bindings import STATUS, STEP_LEFT_FREE_SPACE
 from .symbolic import Design
 
 BATCH = 64                              # trajectories per task, fixed: results do not depend on it
+MAX_TRAJECTORIES = 10_000_000           # samples x grid points
+DRAWS_PER_START = 100                   # the sampler's budget: a free space down to 1 % of the box
+MIN_DRAWS = 10_000_000
 POLL_S = 0.1                            # how often a pool or cluster wait looks for Ctrl-C
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 RUNTIME = {"eps": "epsilon", "epsilon": "epsilon", "gamma": "gamma", "substeps": "substeps"}
@@ -76,6 +82,10 @@ def parse_vary(text: str | None, design: Design) -> list[Point]:
         if key in values:
             raise SweepError("--vary", f"{name} is given twice")
         values[key] = _range(name, rng)
+        repeated = sorted({v for v in values[key] if values[key].count(v) > 1})
+        if repeated:
+            raise SweepError("--vary", f"{name} = {repeated[0]:g} is given more than once "
+                             f"(in {item.strip()!r}): each grid point must be distinct")
     eps = values.get("epsilon", [design.epsilon])
     gamma = values.get("gamma", [design.gamma])
     subs = values.get("substeps", [float(design.substeps)])
@@ -88,6 +98,13 @@ def parse_vary(text: str | None, design: Design) -> list[Point]:
                              f"{design.substeps} (the phase table is compiled for it); "
                              f"regenerate with a multiple of every substeps you need")
     return [Point(float(e), float(g), int(round(s))) for e in eps for g in gamma for s in subs]
+
+
+def check_size(samples: int, points: int) -> None:
+    """At most :data:`MAX_TRAJECTORIES` trajectories (every job is built up front)."""
+    if samples * points > MAX_TRAJECTORIES:
+        raise SweepError("--samples", f"{samples} starts x {points} grid points = "
+                         f"{samples * points} trajectories, more than {MAX_TRAJECTORIES}")
 
 
 def _range(name: str, text: str) -> list[float]:
@@ -107,9 +124,11 @@ def _range(name: str, text: str) -> list[float]:
 
 # -- the starts -----------------------------------------------------------------------------------
 def sample_starts(design: Design, count: int, seed: int = 0) -> np.ndarray:
-    """``count`` states uniform in the free space inside the sampling box, from ``seed``."""
+    """``count`` states uniform in the free space inside the sampling box, from ``seed``; the
+    draws allowed grow with ``count`` (:class:`generator.freespace.FreeSpaceError` past them)."""
     box = np.array(design.rank.box, dtype=float)
-    return freespace.sample(box, count, symbolic.batch(design.symbolic.betas_fun), seed)
+    return freespace.sample(box, count, symbolic.batch(design.symbolic.betas_fun), seed,
+                            max_draws=max(MIN_DRAWS, DRAWS_PER_START * count))
 
 
 # -- the work -------------------------------------------------------------------------------------
@@ -132,6 +151,7 @@ def jobs(samples: int, points: int) -> list[Job]:
 
 
 _LOADED: dict[str, bindings.Controller] = {}
+_WORKER: list[bindings.Controller] = []         # a pool worker's controller (its initializer)
 
 
 def _controller(files: dict[str, str]) -> bindings.Controller:
@@ -151,9 +171,29 @@ def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: 
 
 
 def _ignore_sigint(files: dict[str, str]) -> None:
-    """Pool initializer: Ctrl-C is the parent's to handle; build the package once."""
+    """Pool initializer: Ctrl-C is the parent's to handle; build the package once and keep it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _controller(files)
+    _WORKER[:] = [_controller(files)]
+
+
+def run_pooled(starts: np.ndarray, point: Point, intervals: int, target: Sequence[float],
+               tolerance: float) -> dict[str, np.ndarray]:
+    """One batch in a pool worker, on the controller its initializer built (no files sent)."""
+    return _WORKER[0].simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
+                                     substeps=point.substeps, target=target, tolerance=tolerance)
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread: processes started meanwhile inherit the blocked mask
+    (fork and exec keep it), so a terminal's Ctrl-C, sent to the whole process group, never
+    reaches a pool worker, not even while it imports. A SIGINT arriving meanwhile stays pending
+    and is delivered here when the mask is restored."""
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 @dataclass
@@ -180,40 +220,55 @@ class Sweep:
 
 def run(design: Design, samples: int, seed: int = 0, duration: float | None = None,
         points: list[Point] | None = None, tolerance: float | None = None, workers: int = 1,
-        client: Any = None, progress: Progress | None = None) -> Sweep:
+        client: Any = None, progress: Progress | None = None,
+        stop: "StopFlag | None" = None) -> Sweep:
     """Run a sweep: in this process (``workers == 1``), on a local process pool of ``workers``,
     or on the dask.distributed ``client``. Ctrl-C (KeyboardInterrupt) stops it: the finished
-    batches are kept and ``interrupted`` is set."""
+    batches are kept and ``interrupted`` is set. ``stop``: a caller's :class:`StopFlag` that
+    stays installed after the run (Ctrl-C while it writes the outputs is then a flag too)."""
     from . import codegen
 
-    files = codegen.render(design)
     points = points or [Point(design.epsilon, design.gamma, design.substeps)]
+    check_size(samples, len(points))
+    files = codegen.render(design)
     sweep = Sweep(design=design, starts=sample_starts(design, samples, seed), points=points,
                   duration=float(design.spec.duration if duration is None else duration),
                   tolerance=default_tolerance(design) if tolerance is None else tolerance,
                   seed=seed, jobs=jobs(samples, len(points)))
     sweep.done = [None] * len(sweep.jobs)
     clock = time.perf_counter()
-    try:
-        if client is not None:
-            sweep.backend, sweep.workers = "dask", max(1, len(client.scheduler_info()["workers"]))
-            with StopFlag() as stop:
-                _collect(sweep, _dask(sweep, files, client, stop), progress)
-        elif workers > 1:
-            sweep.backend, sweep.workers = "local", workers
-            with StopFlag() as stop:
-                pool = ProcessPoolExecutor(workers, mp_context=_spawn(),
-                                           initializer=_ignore_sigint, initargs=(files,))
-                try:
-                    _collect(sweep, _pool(sweep, files, pool, stop), progress)
-                finally:        # after Ctrl-C: drop the queued batches, let the running finish
-                    pool.shutdown(wait=True, cancel_futures=True)
-        else:
-            _collect(sweep, _serial(sweep, files), progress)
-    except KeyboardInterrupt:
-        sweep.interrupted = True
+    with contextlib.nullcontext(stop) if stop is not None else StopFlag() as flag:
+        try:
+            flag.check()
+            if client is not None:
+                sweep.backend = "dask"
+                sweep.workers = max(1, len(client.scheduler_info()["workers"]))
+                _collect(sweep, _dask(sweep, files, client, flag), progress)
+            elif workers > 1:
+                sweep.backend, sweep.workers = "local", workers
+                _local(sweep, files, workers, flag, progress)
+            else:
+                with flag.raising():
+                    _collect(sweep, _serial(sweep, files), progress)
+        except KeyboardInterrupt:
+            sweep.interrupted = True
     sweep.wall_s = time.perf_counter() - clock
     return sweep
+
+
+def _local(sweep: Sweep, files: dict[str, str], workers: int, stop: "StopFlag",
+           progress: Progress | None) -> None:
+    """The sweep on a pool of spawned processes (started with SIGINT blocked)."""
+    from multiprocessing import resource_tracker
+    resource_tracker.ensure_running()   # first: starting its process unblocks SIGINT again
+    with _sigint_blocked():         # Python 3.11 spawns the workers inside submit()
+        pool = ProcessPoolExecutor(workers, mp_context=_spawn(), initializer=_ignore_sigint,
+                                   initargs=(files,))
+        pending = {pool.submit(run_pooled, *_args(sweep, job)): job.index for job in sweep.jobs}
+    try:
+        _collect(sweep, _pool(pending, stop), progress)
+    finally:                # after Ctrl-C: drop the queued batches, let the running finish
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 class StopFlag:
@@ -224,13 +279,29 @@ class StopFlag:
 
     def __init__(self) -> None:
         self.requested = threading.Event()
+        self._raise = False
         self._previous: Any = None
 
     def __enter__(self) -> "StopFlag":
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, lambda signum, frame:
-                                           self.requested.set())
+            self._previous = signal.signal(signal.SIGINT, self._handler)
         return self
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.requested.set()
+        if self._raise:             # once: a second Ctrl-C cannot interrupt the cleanup
+            self._raise = False
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def raising(self) -> Iterator[None]:
+        """Within: Ctrl-C also raises KeyboardInterrupt at once (the loop in this process)."""
+        self._raise = True
+        try:
+            self.check()
+            yield
+        finally:
+            self._raise = False
 
     def __exit__(self, *exc: Any) -> None:
         if self._previous is not None:
@@ -258,14 +329,16 @@ def _serial(sweep: Sweep, files: dict[str, str]) -> Iterator[tuple[int, dict]]:
         yield job.index, run_job(files, *_args(sweep, job))
 
 
-def _pool(sweep: Sweep, files: dict[str, str], pool: ProcessPoolExecutor, stop: StopFlag
-          ) -> Iterator[tuple[int, dict]]:
-    pending: dict[Future, int] = {pool.submit(run_job, files, *_args(sweep, job)): job.index
-                                  for job in sweep.jobs}
+def _pool(pending: dict[Future, int], stop: StopFlag) -> Iterator[tuple[int, dict]]:
     while pending:
         finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
         for fut in finished:
-            yield pending.pop(fut), fut.result()
+            try:
+                result = fut.result()
+            except BrokenProcessPool:
+                stop.check()        # a worker killed by the same Ctrl-C: an interrupt
+                raise
+            yield pending.pop(fut), result
         stop.check()
 
 
@@ -405,6 +478,9 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
     n = int(np.count_nonzero(rows))
     reached = int(np.count_nonzero(rec["reached"][rows]))
     clearance = rec["min_clearance"][rows]
+    nan = np.isnan(clearance)
+    control = rec["max_control"][rows]
+    control = control[~np.isnan(control)]
     groups: dict[str, int] = {}
     for label in rec["outcome"][rows]:
         if label != "reached":
@@ -414,14 +490,15 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
         "samples": n,
         "reached": reached,
         "collisions": int(np.count_nonzero(rec["status"][rows] == STEP_LEFT_FREE_SPACE)),
-        "min_clearance": float(np.min(clearance)) if n else None,
+        "min_clearance": float(np.min(clearance[~nan])) if np.any(~nan) else None,
         "final_distance_quantiles": _quantiles(rec["final_distance"][rows]),
         "time_to_target_quantiles": _quantiles(rec["time_to_target"][rows]),
         "failure_groups": [{"outcome": k, "count": v} for k, v in
                            sorted(groups.items(), key=lambda kv: (-kv[1], kv[0]))],
         "success_rate": reached / n if n else None,
         "success_ci95": [lo, hi],
-        "max_control": float(np.max(rec["max_control"][rows])) if n else None,
+        "max_control": float(np.max(control)) if len(control) else None,
+        "nan_clearances": int(np.count_nonzero(nan)),
     }
 
 
@@ -436,7 +513,8 @@ def summary(sweep: Sweep, rec: dict[str, np.ndarray]) -> dict[str, Any]:
     out["trajectories_per_s"] = done / sweep.wall_s if sweep.wall_s > 0 else None
     out["wall_s"] = sweep.wall_s
     out["workers"] = sweep.workers
-    out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control")}
+    out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control",
+                                 "nan_clearances")}
     out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
             "duration": sweep.duration, "tolerance": sweep.tolerance, "backend": sweep.backend,
             "batch": BATCH, "interrupted": sweep.interrupted,
