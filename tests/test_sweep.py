@@ -325,3 +325,132 @@ def test_cli_missing_optional_dependency_exits_2(tmp_path, capsys, monkeypatch, 
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and module in err[0] and "nhoa-gen[sweep]" in err[0]
     assert list(tmp_path.iterdir()) == []
+
+
+# -- review fixes (issue 8) -----------------------------------------------------------------------
+@pytest.mark.parametrize("extra, words", [
+    (["--seed", "-1"], ["--seed", "-1"]),
+    (["--scheduler", "localhost:notaport"], ["--scheduler", "notaport"]),
+    (["--scheduler", "foo://x:1"], ["--scheduler", "foo://x:1"]),
+    (["--vary", "gamma=0.3:0.3:2"], ["--vary", "gamma = 0.3"]),
+    (["--vary", "substeps=50:50:1000"], ["--vary", "substeps = 50"]),
+    (["--samples", "100000", "--vary", "eps=0.1:1:200"], ["--samples", "20000000"]),
+])
+def test_cli_bad_sweep_arguments_exit_2(tmp_path, capsys, extra, words):
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "10", *extra, "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert all(w in err[0] for w in words) and "Traceback" not in err[0], err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_duplicate_grid_points_are_refused(planted):
+    with pytest.raises(sweep.SweepError, match="0.3"):
+        sweep.parse_vary("eps=0.2:0.3:2,gamma=0.3:0.3:2", planted)
+    assert len(sweep.parse_vary("eps=0.2:0.3:2,gamma=0.3:0.4:2", planted)) == 4
+
+
+def test_cli_sampler_out_of_draws_exits_2(tmp_path, capsys, monkeypatch):
+    """More starts than the rejection sampler can draw: exit 2 naming --samples."""
+    import types
+
+    from generator import freespace
+    small = types.SimpleNamespace(sample=lambda *a, **k: freespace.sample(
+        *a, **(k | {"max_draws": 4096})))                  # the sweep's sampler only
+    monkeypatch.setattr(sweep, "freespace", small)
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "5000", "--workers", "1", "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--samples" in err[0] and "free space" in err[0], err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sampler_budget_grows_with_the_count(rolling_disc):
+    """The rolling disc's free space is ~8 % of its box: 800,000 starts need ~10.3 million draws,
+    more than a fixed budget of 10 million."""
+    starts = sweep.sample_starts(rolling_disc, 800_000, seed=1)
+    assert starts.shape == (800_000, rolling_disc.n)
+    assert np.all(symbolic_betas(rolling_disc, starts[::1000]) > 0)
+
+
+def symbolic_betas(design, x):
+    from generator import symbolic
+    return symbolic.batch(design.symbolic.betas_fun)(x)
+
+
+def test_summary_with_nan_clearances_is_strict_json(monkeypatch):
+    """halfspace.toml's obstacle sqrt(x1 + 2) is NaN past x1 = -2: starts just inside it leave
+    with a NaN clearance; the summary stays valid JSON and counts them."""
+    d = generator.design(generator.load_spec(ROOT / "tests" / "data" / "halfspace.toml"))
+    starts = np.array([[-1.9908724442272228, 0.40895670551850305, 1.962978872964888],
+                       [-1.9939336422423282, 1.849692372497524, -0.9412194864462404],
+                       [0.0, -1.0, 0.0]])
+    monkeypatch.setattr(sweep, "sample_starts", lambda design, count, seed=0: starts[:count])
+    result = sweep.run(d, 3, duration=25.0, workers=1,
+                       points=sweep.parse_vary("gamma=0.4:0.5:2", d))
+    rec = sweep.records(result)
+    nan = int(np.count_nonzero(np.isnan(rec["min_clearance"])))
+    assert nan >= 2
+    summary = json.loads(json.dumps(sweep.summary(result, rec), allow_nan=False))
+    assert list(summary)[:10] == JSON_KEYS
+    assert summary["nan_clearances"] == nan
+    assert summary["min_clearance"] == float(np.nanmin(rec["min_clearance"]))
+    assert sum(g["nan_clearances"] for g in summary["grid"]) == nan
+
+
+def test_cli_ctrl_c_while_writing_keeps_the_outputs(tmp_path, capsys, monkeypatch):
+    """A real SIGINT after the batches finished (while the CSV is made): every output is
+    written, then exit 130 with the usual message."""
+    import signal
+    real = sweep.csv_text
+
+    def interrupted_csv(rec):
+        signal.raise_signal(signal.SIGINT)
+        return real(rec)
+
+    monkeypatch.setattr(sweep, "csv_text", interrupted_csv)
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130
+    assert err == [f"nhoa-gen: interrupted: kept 5 of 5 batches (300 trajectories) in {out}"]
+    with open(out, newline="") as fh:
+        assert [int(r["sample"]) for r in csv.DictReader(fh)] == list(range(300))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.png"]
+
+
+def test_cli_real_sigint_in_one_process_stops_at_once(tmp_path, capsys, monkeypatch):
+    """--workers 1: a real SIGINT while a batch runs stops there (it is not only a flag)."""
+    import signal
+
+    def interrupt(done, total):
+        if done >= 2 * sweep.BATCH:
+            signal.raise_signal(signal.SIGINT)
+
+    monkeypatch.setattr(cli, "_sweep_progress", interrupt)
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130
+    assert err == [f"nhoa-gen: interrupted: kept 2 of 5 batches ({2 * sweep.BATCH} trajectories) "
+                   f"in {out}"]
+
+
+def test_local_pool_batches_carry_no_package_files(planted, planted_serial, monkeypatch):
+    """The pool's initializer builds the package once per worker; a batch sends only its starts
+    and constants (the ~60 KB of files went with every batch before)."""
+    import pickle
+    sizes: list[int] = []
+
+    class Spy(sweep.ProcessPoolExecutor):
+        def submit(self, fn, *args, **kwargs):
+            sizes.append(len(pickle.dumps((fn, args, kwargs))))
+            return super().submit(fn, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "ProcessPoolExecutor", Spy)
+    pooled = sweep.run(planted, 200, seed=7, workers=2)
+    files = len(pickle.dumps(generator.codegen.render(planted)))
+    assert len(sizes) == len(pooled.jobs) == 4
+    assert files > 20_000 and max(sizes) < 4_000, (files, sizes)
+    _assert_same_records(planted_serial, pooled)
