@@ -21,13 +21,14 @@ SWEEP_PROGRESS = re.compile(rb"\] (\d+)/(\d+) trajectories")
 WAIT_S = 300          # a generous bound on waiting for the child, not an assertion on speed
 
 
-def _interrupt_when_simulating(argv: list[str], progress: re.Pattern[bytes] = PROGRESS
-                               ) -> tuple[int, str]:
+def _interrupt_when_simulating(argv: list[str], progress: re.Pattern[bytes] = PROGRESS,
+                               group: bool = False) -> tuple[int, str]:
     """Run ``cli.py argv`` with stderr on a terminal (so it draws its progress bar), send
-    SIGINT once the bar shows completed intervals, return the exit code and stderr."""
+    SIGINT once the bar shows completed intervals, return the exit code and stderr. ``group``:
+    the child in its own session, SIGINT to its whole process group (as a terminal's Ctrl-C)."""
     master, slave = pty.openpty()
     proc = subprocess.Popen([sys.executable, "cli.py", *argv], cwd=ROOT, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=slave)
+                            stdout=subprocess.DEVNULL, stderr=slave, start_new_session=group)
     os.close(slave)
     seen, sent = b"", False
     deadline = time.monotonic() + WAIT_S
@@ -45,7 +46,10 @@ def _interrupt_when_simulating(argv: list[str], progress: re.Pattern[bytes] = PR
             if not sent:
                 done = [int(m.group(1)) for m in progress.finditer(seen)]
                 if done and max(done) > 0:
-                    proc.send_signal(signal.SIGINT)
+                    if group:
+                        os.killpg(proc.pid, signal.SIGINT)
+                    else:
+                        proc.send_signal(signal.SIGINT)
                     sent = True
             elif proc.poll() is not None and not ready:
                 break
@@ -105,24 +109,61 @@ def test_ctrl_c_during_run_keeps_the_previous_output_whole(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml", "out"]
 
 
+SWEEP_ARGS = ["sweep", str(EXAMPLES / "rigid_body.toml"), "--samples", "200000", "--duration",
+              "500", "--workers", "2"]
+KEPT = re.compile(r"nhoa-gen: interrupted: kept (\d+) of (\d+) batches \((\d+) trajectories\)")
+
+
 def test_ctrl_c_during_sweep_keeps_the_finished_batches_whole(tmp_path):
-    """A real SIGINT to a sweep on the local pool, once some batches are done: exit 130, the
-    message, and a complete CSV of exactly the trajectories it says it kept (no temp files)."""
+    """A terminal's Ctrl-C (SIGINT to the process group: the pool's workers too) once some
+    batches are done: exit 130, the message, and a complete CSV of exactly the trajectories it
+    says it kept (no temp files)."""
     import csv
     out = tmp_path / "r.csv"
-    code, err = _interrupt_when_simulating(
-        ["sweep", str(EXAMPLES / "rigid_body.toml"), "--samples", "200000", "--duration", "500",
-         "--workers", "2", "-o", str(out)], SWEEP_PROGRESS)
+    code, err = _interrupt_when_simulating([*SWEEP_ARGS, "-o", str(out)], SWEEP_PROGRESS,
+                                           group=True)
     assert code == 130, err
-    assert "Traceback" not in err
-    kept = re.search(r"nhoa-gen: interrupted: kept (\d+) of (\d+) batches \((\d+) trajectories\)",
-                     _last_line(err))
+    assert "Traceback" not in err and err.count("nhoa-gen:") == 1, err
+    kept = KEPT.search(_last_line(err))
     assert kept, err
     assert 0 < int(kept.group(1)) < int(kept.group(2))
     with out.open(newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == int(kept.group(3))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.png"]
+
+
+def test_ctrl_c_while_the_sweep_workers_start_is_exit_130():
+    """SIGINT to the process group just as the pool's workers appear (they are still
+    importing): exit 130, one message, no traceback, whichever moment it hits."""
+    import psutil                       # installed with dask.distributed (the test extra)
+    for delay in (0.0, 0.1, 0.2, 0.3):
+        proc = subprocess.Popen([sys.executable, "cli.py", *SWEEP_ARGS], cwd=ROOT,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            parent = psutil.Process(proc.pid)
+            deadline = time.monotonic() + WAIT_S
+            while time.monotonic() < deadline and proc.poll() is None and not any(
+                    "spawn_main" in " ".join(_cmdline(c)) for c in parent.children()):
+                time.sleep(0.005)
+            time.sleep(delay)             # when to interrupt, not an assertion on speed
+            os.killpg(proc.pid, signal.SIGINT)
+            _, err = proc.communicate(timeout=WAIT_S)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == 130, (delay, proc.returncode, err)
+        assert "Traceback" not in err and err.count("nhoa-gen:") == 1, (delay, err)
+        assert KEPT.fullmatch(err.strip()), (delay, err)
+
+
+def _cmdline(process) -> list[str]:
+    import psutil
+    try:
+        return process.cmdline()
+    except psutil.Error:                # gone, or not yet readable
+        return []
 
 
 # Runs cli.py as __main__ after saying "ready": the interpreter's own start-up (site, reading
