@@ -261,14 +261,20 @@ def _local(sweep: Sweep, files: dict[str, str], workers: int, stop: "StopFlag",
     """The sweep on a pool of spawned processes (started with SIGINT blocked)."""
     from multiprocessing import resource_tracker
     resource_tracker.ensure_running()   # first: starting its process unblocks SIGINT again
-    with _sigint_blocked():         # Python 3.11 spawns the workers inside submit()
-        pool = ProcessPoolExecutor(workers, mp_context=_spawn(), initializer=_ignore_sigint,
-                                   initargs=(files,))
-        pending = {pool.submit(run_pooled, *_args(sweep, job)): job.index for job in sweep.jobs}
+    pool: ProcessPoolExecutor | None = None
     try:
+        with _sigint_blocked():     # Python 3.11 spawns the workers inside submit()
+            pool = ProcessPoolExecutor(workers, mp_context=_spawn(), initializer=_ignore_sigint,
+                                       initargs=(files,))
+            pending = {pool.submit(run_pooled, *_args(sweep, job)): job.index
+                       for job in sweep.jobs}
         _collect(sweep, _pool(pending, stop), progress)
+    except BrokenProcessPool:       # a worker killed (in submit or later) by the same Ctrl-C
+        stop.check()
+        raise
     finally:                # after Ctrl-C: drop the queued batches, let the running finish
-        pool.shutdown(wait=True, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 class StopFlag:
@@ -333,12 +339,7 @@ def _pool(pending: dict[Future, int], stop: StopFlag) -> Iterator[tuple[int, dic
     while pending:
         finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
         for fut in finished:
-            try:
-                result = fut.result()
-            except BrokenProcessPool:
-                stop.check()        # a worker killed by the same Ctrl-C: an interrupt
-                raise
-            yield pending.pop(fut), result
+            yield pending.pop(fut), fut.result()
         stop.check()
 
 

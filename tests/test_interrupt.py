@@ -135,7 +135,9 @@ def test_ctrl_c_during_sweep_keeps_the_finished_batches_whole(tmp_path):
 
 def test_ctrl_c_while_the_sweep_workers_start_is_exit_130():
     """SIGINT to the process group just as the pool's workers appear (they are still
-    importing): exit 130, one message, no traceback, whichever moment it hits."""
+    importing): the workers have SIGINT blocked from their start (the parent blocked it while
+    spawning them), and the sweep ends with exit 130, one message, no traceback, whichever
+    moment it hits."""
     import psutil                       # installed with dask.distributed (the test extra)
     for delay in (0.0, 0.1, 0.2, 0.3):
         proc = subprocess.Popen([sys.executable, "cli.py", *SWEEP_ARGS], cwd=ROOT,
@@ -144,9 +146,12 @@ def test_ctrl_c_while_the_sweep_workers_start_is_exit_130():
         try:
             parent = psutil.Process(proc.pid)
             deadline = time.monotonic() + WAIT_S
-            while time.monotonic() < deadline and proc.poll() is None and not any(
-                    "spawn_main" in " ".join(_cmdline(c)) for c in parent.children()):
+            workers: list[int] = []
+            while time.monotonic() < deadline and proc.poll() is None and not workers:
+                workers = [c.pid for c in parent.children()
+                           if "spawn_main" in " ".join(_cmdline(c))]
                 time.sleep(0.005)
+            assert workers and all(_blocked(pid) & (1 << (signal.SIGINT - 1)) for pid in workers)
             time.sleep(delay)             # when to interrupt, not an assertion on speed
             os.killpg(proc.pid, signal.SIGINT)
             _, err = proc.communicate(timeout=WAIT_S)
@@ -156,6 +161,12 @@ def test_ctrl_c_while_the_sweep_workers_start_is_exit_130():
         assert proc.returncode == 130, (delay, proc.returncode, err)
         assert "Traceback" not in err and err.count("nhoa-gen:") == 1, (delay, err)
         assert KEPT.fullmatch(err.strip()), (delay, err)
+
+
+def _blocked(pid: int) -> int:
+    """The blocked-signal mask of process ``pid`` (Linux: /proc/<pid>/status SigBlk)."""
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1], 16) for line in f if line.startswith("SigBlk:"))
 
 
 def _cmdline(process) -> list[str]:

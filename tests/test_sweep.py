@@ -454,3 +454,30 @@ def test_local_pool_batches_carry_no_package_files(planted, planted_serial, monk
     assert len(sizes) == len(pooled.jobs) == 4
     assert files > 20_000 and max(sizes) < 4_000, (files, sizes)
     _assert_same_records(planted_serial, pooled)
+
+
+def test_a_worker_lost_to_the_same_ctrl_c_is_an_interrupt(planted, monkeypatch):
+    """A worker dies while the pool is being filled and a Ctrl-C is pending (SIGINT is blocked
+    there): the BrokenProcessPool that submit() raises is the interrupt, not a crash. (Uses the
+    executor's CPython internals ``_processes`` and ``_broken`` to kill and to wait.)"""
+    import signal
+    import time
+
+    class Dying(sweep.ProcessPoolExecutor):
+        calls = 0
+
+        def submit(self, fn, *args, **kwargs):
+            Dying.calls += 1
+            if Dying.calls == 3:
+                for process in list(self._processes.values()):
+                    process.kill()
+                deadline = time.monotonic() + 120
+                while not self._broken and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                signal.raise_signal(signal.SIGINT)     # pending until the mask is restored
+            return super().submit(fn, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "ProcessPoolExecutor", Dying)
+    cut = sweep.run(planted, 2000, seed=3, workers=2)
+    assert Dying.calls == 3 and cut.interrupted and cut.finished == 0
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
