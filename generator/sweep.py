@@ -231,13 +231,15 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
     points = points or [Point(design.epsilon, design.gamma, design.substeps)]
     check_size(samples, len(points))
     files = codegen.render(design)
-    sweep = Sweep(design=design, starts=sample_starts(design, samples, seed), points=points,
-                  duration=float(design.spec.duration if duration is None else duration),
-                  tolerance=default_tolerance(design) if tolerance is None else tolerance,
-                  seed=seed, jobs=jobs(samples, len(points)))
-    sweep.done = [None] * len(sweep.jobs)
-    clock = time.perf_counter()
     with contextlib.nullcontext(stop) if stop is not None else StopFlag() as flag:
+        with flag.raising():        # Ctrl-C while sampling: KeyboardInterrupt, nothing to keep
+            starts = sample_starts(design, samples, seed)
+        sweep = Sweep(design=design, starts=starts, points=points,
+                      duration=float(design.spec.duration if duration is None else duration),
+                      tolerance=default_tolerance(design) if tolerance is None else tolerance,
+                      seed=seed, jobs=jobs(samples, len(points)))
+        sweep.done = [None] * len(sweep.jobs)
+        clock = time.perf_counter()
         try:
             flag.check()
             if client is not None:

@@ -481,3 +481,21 @@ def test_a_worker_lost_to_the_same_ctrl_c_is_an_interrupt(planted, monkeypatch):
     cut = sweep.run(planted, 2000, seed=3, workers=2)
     assert Dying.calls == 3 and cut.interrupted and cut.finished == 0
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_cli_ctrl_c_while_sampling_stops_at_once(tmp_path, capsys, monkeypatch):
+    """A real SIGINT while the starts are drawn raises there (the draws can take seconds):
+    exit 130, `nhoa-gen: interrupted`, nothing written."""
+    import signal
+    real = sweep.sample_starts
+
+    def interrupted_sampling(design, count, seed=0):
+        signal.raise_signal(signal.SIGINT)
+        return real(design, count, seed)
+
+    monkeypatch.setattr(sweep, "sample_starts", interrupted_sampling)
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
+    assert code == 130
+    assert capsys.readouterr().err == "nhoa-gen: interrupted\n"
+    assert list(tmp_path.iterdir()) == []
