@@ -511,22 +511,28 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 client.close()
         rec = sweep.records(result)
         summary = sweep.summary(result, rec)
-        if output is not None:
-            write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
-                       else sweep.csv_text(rec))
-        if plot is not None and len(rec["status"]):
-            write_file(plot, sweep.figure_png(result, rec, pair))
+        if result.finished:             # an early Ctrl-C must not replace earlier outputs
+            if output is not None:
+                write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
+                           else sweep.csv_text(rec))
+            if plot is not None:
+                write_file(plot, sweep.figure_png(result, rec, pair))
         if args.json:
             print(json.dumps(summary, indent=2))
         else:
             _sweep_lines(summary)
+        kept = f" in {output}" if output is not None and result.finished else ""
         if result.interrupted or stop.requested.is_set():
             if sys.stderr.isatty():
                 print(file=sys.stderr)          # end the progress bar's line
-            kept = f" in {output}" if output is not None else ""
+            if not result.finished:
+                kept = " (nothing written)"
             print(f"nhoa-gen: interrupted: kept {result.finished} of {len(result.jobs)} batches "
                   f"({summary['samples']} trajectories){kept}", file=sys.stderr)
             return EXIT_INTERRUPTED
+        if result.error:
+            print(f"nhoa-gen: error: {one_line(result.error)}{kept}", file=sys.stderr)
+            return EXIT_FAILED
     return EXIT_FAILED if bool((rec["status"] != 0).any()) else EXIT_OK   # left D, or an error
 
 

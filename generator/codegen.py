@@ -12,6 +12,7 @@ import math
 import os
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -347,9 +348,13 @@ def _umask() -> int:
                     return int(line.split()[1], 8)
     except (OSError, ValueError, IndexError):
         pass
-    mask = os.umask(0o077)
-    os.umask(mask)
+    with _UMASK_LOCK:                   # two threads at once could otherwise keep 077 for good
+        mask = os.umask(0o077)
+        os.umask(mask)
     return mask
+
+
+_UMASK_LOCK = threading.Lock()
 
 
 def _marker(marker: Path) -> dict[str, Any] | None:

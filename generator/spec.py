@@ -35,6 +35,11 @@ C_HEADERS = frozenset("""assert complex ctype errno fenv float inttypes iso646 l
     setjmp signal stdalign stdarg stdatomic stdbool stddef stdint stdio stdlib stdnoreturn string
     tgmath threads time uchar wchar wctype""".split())   # C99/C11 <name.h>: the package's <name>.h
                                                          # would shadow it (the build has -I .)
+# Headers that glibc, newlib, gcc and Python.h include as <name.h> from the top of an include
+# directory (read off `gcc -H` on Python.h and the C headers the package uses, and off
+# arm-none-eabi-gcc's newlib), plus a few common POSIX ones: shadowed the same way.
+SYSTEM_HEADERS = frozenset("""alloca dirent dlfcn endian fcntl features malloc newlib poll
+    pthread sched semaphore strings syslimits termios unistd Python""".split())
 
 
 class SpecError(Exception):
@@ -260,8 +265,9 @@ class _Reader:
             raise self.fail(field, f"{value!r} may not start with '_' (reserved in C)")
         if value in C_KEYWORDS:
             raise self.fail(field, f"{value!r} is a C keyword")
-        if value in C_HEADERS:
-            raise self.fail(field, f"{value!r} names a C standard header ({value}.h would "
+        if value in C_HEADERS or value in SYSTEM_HEADERS:
+            kind = "C standard" if value in C_HEADERS else "system"
+            raise self.fail(field, f"{value!r} names a {kind} header ({value}.h would "
                                    f"shadow <{value}.h>)")
         if len(value) > MAX_NAME:
             raise self.fail(field, f"is {len(value)} characters long (limit {MAX_NAME})")

@@ -29,6 +29,7 @@ import numpy as np
 
 from . import bindings, freespace, symbolic
 from .bindings import STATUS, STEP_LEFT_FREE_SPACE
+from .spec import EPSILON_RANGE, MAX_GAMMA
 from .symbolic import Design
 
 BATCH = 64                              # trajectories per task, fixed: results do not depend on it
@@ -89,9 +90,13 @@ def parse_vary(text: str | None, design: Design) -> list[Point]:
     eps = values.get("epsilon", [design.epsilon])
     gamma = values.get("gamma", [design.gamma])
     subs = values.get("substeps", [float(design.substeps)])
-    for v in eps + gamma:
-        if not (math.isfinite(v) and v > 0):
-            raise SweepError("--vary", f"eps and gamma must be positive, got {v:g}")
+    lo, hi = EPSILON_RANGE
+    for v in eps:
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise SweepError("--vary", f"eps must be between {lo:g} and {hi:g}, got {v:g}")
+    for v in gamma:
+        if not (math.isfinite(v) and 0 < v <= MAX_GAMMA):
+            raise SweepError("--vary", f"gamma must be in (0, {MAX_GAMMA:g}], got {v:g}")
     for v in subs:
         if v != round(v) or v < 1 or design.substeps % round(v):
             raise SweepError("--vary", f"substeps = {v:g} must divide the package's SUBSTEPS = "
@@ -187,8 +192,9 @@ def run_pooled(starts: np.ndarray, point: Point, intervals: int, target: Sequenc
 def _sigint_blocked() -> Iterator[None]:
     """SIGINT blocked in this thread: processes started meanwhile inherit the blocked mask
     (fork and exec keep it), so a terminal's Ctrl-C, sent to the whole process group, never
-    reaches a pool worker, not even while it imports. A SIGINT arriving meanwhile stays pending
-    and is delivered here when the mask is restored."""
+    reaches a pool worker, not even while it imports. A SIGINT arriving meanwhile is either
+    taken by another thread of this process (the handler only sets the stop flag) or stays
+    pending and is delivered here when the mask is restored."""
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
@@ -212,6 +218,7 @@ class Sweep:
     workers: int = 1
     backend: str = "serial"
     interrupted: bool = False
+    error: str | None = None            # a worker process died (not Ctrl-C): what happened
 
     @property
     def finished(self) -> int:
@@ -271,9 +278,10 @@ def _local(sweep: Sweep, files: dict[str, str], workers: int, stop: "StopFlag",
             pending = {pool.submit(run_pooled, *_args(sweep, job)): job.index
                        for job in sweep.jobs}
         _collect(sweep, _pool(pending, stop), progress)
-    except BrokenProcessPool:       # a worker killed (in submit or later) by the same Ctrl-C
-        stop.check()
-        raise
+    except BrokenProcessPool as exc:    # a worker killed (in submit or later) by the same
+        stop.check()                    # Ctrl-C; else it died (a crash, the OOM killer)
+        sweep.error = f"a worker process died ({exc}); kept the {sweep.finished} batches it " \
+                      f"finished before"
     finally:                # after Ctrl-C: drop the queued batches, let the running finish
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -483,7 +491,7 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
     clearance = rec["min_clearance"][rows]
     nan = np.isnan(clearance)
     control = rec["max_control"][rows]
-    control = control[~np.isnan(control)]
+    control = control[np.isfinite(control)]
     groups: dict[str, int] = {}
     for label in rec["outcome"][rows]:
         if label != "reached":

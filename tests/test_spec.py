@@ -103,6 +103,8 @@ BAD = [
     ("name-c-keyword", 'name = "rigid_body"', 'name = "switch"', "name: 'switch' is a C keyword"),
     ("name-c-header", 'name = "rigid_body"', 'name = "math"', "name: 'math' names a C standard header"),
     ("name-c-header-stdint", 'name = "rigid_body"', 'name = "stdint"', "name: 'stdint' names a C standard header"),
+    ("name-system-header", 'name = "rigid_body"', 'name = "features"', "name: 'features' names a system header"),
+    ("name-python-header", 'name = "rigid_body"', 'name = "Python"', "name: 'Python' names a system header"),
     ("name-underscore", 'name = "rigid_body"', 'name = "_Rigid"', "name: '_Rigid' may not start with '_'"),
     ("name-long", 'name = "rigid_body"', 'name = "' + "r" * 41 + '"', "name: is 41 characters long"),
     ("name-unicode", 'name = "rigid_body"', 'name = "r\u00e9gion"', "name: 'région' is not a C identifier"),

@@ -567,7 +567,9 @@ def test_simulate_batch_null_pointers(pkg, null):
     name, c = pkg
     key = "starts_ptr" if null == "starts" else null
     status, outcomes = _batch_call(c, [FREE[name]], **{key: c.ctl.ffi.NULL})
-    assert status == BAD_ARGUMENT and _untouched(outcomes)
+    assert status == BAD_ARGUMENT
+    if null != "outcomes":          # with NULL outcomes, the buffer was never passed
+        assert _untouched(outcomes)
 
 
 def test_simulate_batch_negative_intervals(pkg):

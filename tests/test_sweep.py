@@ -253,7 +253,8 @@ def test_cli_json_keys(capsys):
 
 @pytest.mark.parametrize("vary, word", [("kappa=1:3:3", "kappa"), ("obstacles=1", "obstacles"),
                                         ("substeps=7", "substeps"), ("eps=1:2", "eps"),
-                                        ("speed=3", "speed")])
+                                        ("speed=3", "speed"), ("eps=1e-320", "eps"),
+                                        ("eps=0.5:2000:2", "eps"), ("gamma=2e6", "gamma")])
 def test_cli_bad_vary_exits_2(tmp_path, capsys, vary, word):
     out = tmp_path / "r.csv"
     code = cli.main(["sweep", str(PLANTED), "--samples", "10", "--vary", vary, "-o", str(out)])
@@ -310,6 +311,37 @@ def test_cli_ctrl_c_writes_the_finished_batches(tmp_path, capsys, monkeypatch):
                    f"in {out}"]
     with open(out, newline="") as fh:
         assert [int(r["sample"]) for r in csv.DictReader(fh)] == list(range(2 * sweep.BATCH))
+
+
+def test_cli_ctrl_c_before_any_batch_keeps_the_earlier_outputs(tmp_path, capsys, monkeypatch):
+    """Ctrl-C before the first batch is in: exit 130 and the outputs of an earlier sweep stay
+    as they were (an empty CSV would otherwise replace them)."""
+    def interrupt(done, total):
+        raise KeyboardInterrupt
+
+    out, png = tmp_path / "r.csv", tmp_path / "r.png"
+    out.write_text("an earlier sweep\n")
+    png.write_bytes(b"an earlier figure")
+    monkeypatch.setattr(cli, "_sweep_progress", interrupt)
+    code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130
+    assert err == ["nhoa-gen: interrupted: kept 0 of 5 batches (0 trajectories) (nothing written)"]
+    assert out.read_text() == "an earlier sweep\n" and png.read_bytes() == b"an earlier figure"
+
+
+def test_cli_a_dying_worker_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
+    """Pool workers that cannot build the package (their build cache is a file) break the pool:
+    one error line, exit 1, no traceback, nothing written."""
+    cache = tmp_path / "cache"
+    cache.write_text("not a directory")
+    monkeypatch.setenv("NHOA_GEN_CACHE", str(cache))
+    out = tmp_path / "r.csv"
+    code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "2", "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1, err
+    assert len(err) == 1 and err[0].startswith("nhoa-gen: error: a worker process died (")
+    assert "kept the 0 batches" in err[0] and not out.exists()
 
 
 @pytest.mark.parametrize("option, module", [(["-o", "r.parquet"], "pyarrow"),
