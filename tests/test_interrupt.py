@@ -160,7 +160,10 @@ def test_ctrl_c_while_the_sweep_workers_start_is_exit_130():
                 proc.kill()
         assert proc.returncode == 130, (delay, proc.returncode, err)
         assert "Traceback" not in err and err.count("nhoa-gen:") == 1, (delay, err)
-        assert KEPT.fullmatch(err.strip()), (delay, err)
+        kept = KEPT.match(err.strip())
+        assert kept, (delay, err)
+        tail = err.strip()[kept.end():]       # how the finished batches were kept
+        assert tail == (" (nothing written)" if kept.group(1) == "0" else ""), (delay, err)
 
 
 def _blocked(pid: int) -> int:
