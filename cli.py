@@ -160,23 +160,10 @@ def _interrupted() -> int:
 
 
 def _command(args: argparse.Namespace) -> int:
-    if args.command == "check":
-        return cmd_check(args)
-    if args.command == "generate":
-        return cmd_generate(args)
-    if args.command == "verify":
-        return cmd_verify(args)
-    if args.command == "run":
-        return cmd_run(args)
-    if args.command == "diagnose":
-        return cmd_diagnose(args)
-    if args.command == "bench":
-        return cmd_bench(args)
-    if args.command == "target-test":
-        return cmd_target_test(args)
-    if args.command == "sweep":
-        return cmd_sweep(args)
-    return cmd_simulate(args)
+    commands = {"check": cmd_check, "generate": cmd_generate, "verify": cmd_verify,
+                "run": cmd_run, "diagnose": cmd_diagnose, "bench": cmd_bench,
+                "target-test": cmd_target_test, "sweep": cmd_sweep, "simulate": cmd_simulate}
+    return commands[args.command](args)
 
 
 def _design(path: str) -> Any:

@@ -295,12 +295,19 @@ def test_cli_csv_and_parquet_round_trip(planted, tmp_path, capsys):
             np.testing.assert_array_equal(got_csv, want, err_msg=key)
 
 
-def test_cli_ctrl_c_writes_the_finished_batches(tmp_path, capsys, monkeypatch):
-    """Ctrl-C (a KeyboardInterrupt where the progress bar is drawn) after two batches: exit 130,
-    the two batches written, one line saying so."""
+@pytest.mark.parametrize("how", ["KeyboardInterrupt", "SIGINT"])
+def test_cli_ctrl_c_writes_the_finished_batches(tmp_path, capsys, monkeypatch, how):
+    """Ctrl-C after two batches, as a KeyboardInterrupt where the progress bar is drawn or as a
+    real SIGINT (with --workers 1 it stops there: it is not only a flag): exit 130, the two
+    batches written, one line saying so."""
+    import signal
+
     def interrupt(done, total):
         if done >= 2 * sweep.BATCH:
-            raise KeyboardInterrupt
+            if how == "SIGINT":
+                signal.raise_signal(signal.SIGINT)   # must stop the run by itself
+            else:
+                raise KeyboardInterrupt
 
     monkeypatch.setattr(cli, "_sweep_progress", interrupt)
     out = tmp_path / "r.csv"
@@ -450,23 +457,6 @@ def test_cli_ctrl_c_while_writing_keeps_the_outputs(tmp_path, capsys, monkeypatc
     with open(out, newline="") as fh:
         assert [int(r["sample"]) for r in csv.DictReader(fh)] == list(range(300))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.png"]
-
-
-def test_cli_real_sigint_in_one_process_stops_at_once(tmp_path, capsys, monkeypatch):
-    """--workers 1: a real SIGINT while a batch runs stops there (it is not only a flag)."""
-    import signal
-
-    def interrupt(done, total):
-        if done >= 2 * sweep.BATCH:
-            signal.raise_signal(signal.SIGINT)
-
-    monkeypatch.setattr(cli, "_sweep_progress", interrupt)
-    out = tmp_path / "r.csv"
-    code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 130
-    assert err == [f"nhoa-gen: interrupted: kept 2 of 5 batches ({2 * sweep.BATCH} trajectories) "
-                   f"in {out}"]
 
 
 def test_local_pool_batches_carry_no_package_files(planted, planted_serial, monkeypatch):
