@@ -18,9 +18,9 @@ try:                                    # importing CasADi takes a moment: Ctrl-
     from typing import Any, Sequence
 
     import generator
-    from generator import expressions
-    from generator.codegen import OutputError
-    from generator.spec import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
+    from generator.spec import expressions
+    from generator.output import OutputError
+    from generator.spec.reader import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
                                 outside_free_space)
 except KeyboardInterrupt:
     print("nhoa-gen: interrupted", file=sys.stderr)
@@ -172,7 +172,7 @@ def _design(path: str) -> Any:
 
 # -- check --------------------------------------------------------------------------------------
 def cmd_check(args: argparse.Namespace) -> int:
-    from generator import resonance
+    from generator.symbolic import resonance
 
     d = _design(args.spec)
     exact = resonance.check(d.m, d.S1, d.S2, d.S3, d.K2, d.K3)
@@ -206,7 +206,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 # -- verify -------------------------------------------------------------------------------------
 def cmd_verify(args: argparse.Namespace) -> int:
-    from generator.verify import verify
+    from generator.checks.verify import verify
 
     d = _design(args.spec)
     result = verify(d)
@@ -221,7 +221,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 # -- diagnose -----------------------------------------------------------------------------------
 def cmd_diagnose(args: argparse.Namespace) -> int:
-    from generator.diagnose import diagnose
+    from generator.checks.diagnose import diagnose
 
     d = _design(args.spec)
     result = diagnose(d)
@@ -236,13 +236,16 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 # -- run ----------------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
-    from generator import codegen, diagnose, report
-    from generator.simulate import simulate_compiled, trajectory_csv
-    from generator.verify import verify
+    from generator import output
+    from generator.codegen import package as codegen
+    from generator.checks import diagnose
+    from generator.tools import report
+    from generator.tools.simulate import simulate_compiled, trajectory_csv
+    from generator.checks.verify import verify
 
     spec = generator.load_spec(args.spec)
     outdir = Path(args.output) if args.output else Path("out") / spec.name
-    codegen.check_writable(outdir, args.force, marker="run.json")
+    output.check_writable(outdir, args.force, marker="run.json")
     d = generator.design(spec)
     print(f"{d.name}: design ok (rank condition at {d.rank.samples} samples, alpha = "
           f"{d.rank.alpha:.3g}); verifying ...")
@@ -266,7 +269,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                "result": _result(d, traj)}
     summary["files"] = sorted([*files, "run.json"])
     files["run.json"] = json.dumps(summary, indent=2, default=str) + "\n"
-    written = codegen.write(files, outdir, force=args.force, marker="run.json")
+    written = output.write(files, outdir, force=args.force, marker="run.json")
     res = summary["result"]
     print(f"  simulated {traj.intervals} of {intervals} intervals in {traj.wall_s:.2f} s: "
           f"{traj.status}")
@@ -299,14 +302,15 @@ def _progress(done: int, total: int) -> None:
 
 # -- generate -----------------------------------------------------------------------------------
 def cmd_generate(args: argparse.Namespace) -> int:
-    from generator import codegen
+    from generator import output
+    from generator.codegen import package as codegen
 
     spec = generator.load_spec(args.spec)
     outdir = Path(args.output) if args.output else Path("generated") / spec.name
-    codegen.check_writable(outdir, args.force)
+    output.check_writable(outdir, args.force)
     d = generator.design(spec)
     files = codegen.render(d, args.precision)
-    written = codegen.write(files, outdir, force=args.force)
+    written = output.write(files, outdir, force=args.force)
     ops = json.loads(files["manifest.json"])["ops"]
     print(f"{d.name}: wrote {len(files)} files ({args.precision}) to {written}")
     print("  kernel operations: " + ", ".join(f"{k} {v}" for k, v in ops.items()))
@@ -317,7 +321,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 # -- target-test --------------------------------------------------------------------------------
 def cmd_target_test(args: argparse.Namespace) -> int:
-    from generator import targets
+    from generator.targets import runner as targets
 
     try:
         targets.require_toolchain()
@@ -339,7 +343,7 @@ def cmd_target_test(args: argparse.Namespace) -> int:
 
 # -- bench --------------------------------------------------------------------------------------
 def cmd_bench(args: argparse.Namespace) -> int:
-    from generator import bench
+    from generator.tools import bench
 
     if not 1 <= args.intervals <= 1_000_000:
         raise UsageError(f"--intervals: must be between 1 and 1000000, got {args.intervals}")
@@ -358,7 +362,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 # -- simulate -----------------------------------------------------------------------------------
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from generator.simulate import CasadiStepper, simulate
+    from generator.tools.simulate import CasadiStepper, simulate
 
     spec = generator.load_spec(args.spec)
     x0 = _x0(args.x0, spec) if args.x0 is not None else spec.x0
@@ -376,18 +380,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     d = generator.design(spec)
     intervals = spec.intervals(duration)
     if args.backend == "c":
-        from generator.simulate import simulate_compiled
+        from generator.tools.simulate import simulate_compiled
         traj = simulate_compiled(d, generator.build(d), x0, intervals, progress=_progress)
     else:
         if args.backend == "reference":
-            from generator.reference import Reference
+            from generator.checks.reference import Reference
             stepper: Any = Reference(d)
         else:
             stepper = CasadiStepper(d)
         traj = simulate(d, stepper, x0, intervals)
     if args.output:
-        from generator.codegen import write_file
-        from generator.simulate import trajectory_csv
+        from generator.output import write_file
+        from generator.tools.simulate import trajectory_csv
         write_file(Path(args.output).resolve(), trajectory_csv(d, traj))
     result = _result(d, traj) | {"backend": args.backend}
     final, distance = traj.x[-1], result["final_distance"]
@@ -443,9 +447,9 @@ def _sweep_parser(sub: Any) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from generator import sweep
-    from generator.codegen import write_file
-    from generator.freespace import FreeSpaceError
+    from generator.tools import sweep
+    from generator.output import write_file
+    from generator.symbolic.freespace import FreeSpaceError
 
     if not 1 <= args.samples <= 10_000_000:
         raise UsageError(f"--samples: must be between 1 and 10000000, got {args.samples}")

@@ -44,7 +44,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import generator  # noqa: E402
-from generator import bench, codegen  # noqa: E402
+from generator.tools import bench  # noqa: E402
+from generator.codegen import package as codegen  # noqa: E402
 
 RADIUS = 0.2
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 import generator  # noqa: E402
-from generator import sweep  # noqa: E402
+from generator.tools import sweep  # noqa: E402
 
 
 def main() -> int:

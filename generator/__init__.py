@@ -9,22 +9,23 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from .spec import Spec, SpecError, load_spec
+from .spec.reader import Spec, SpecError, load_spec
 
 if TYPE_CHECKING:
-    from .symbolic import Design
+    from .runtime.bindings import Controller
+    from .symbolic.designer import Design
 
 __version__ = "0.1.0"
 __all__ = ["Spec", "SpecError", "load_spec", "design", "build", "__version__"]
 
 
 def design(spec: Spec, samples: int = 2000, seed: int = 0) -> "Design":
-    """Derive the design of a spec (see :func:`generator.symbolic.design`)."""
-    from .symbolic import design as _design
+    """Derive the design of a spec (see :func:`generator.symbolic.designer.design`)."""
+    from .symbolic.designer import design as _design
     return _design(spec, samples=samples, seed=seed)
 
 
 def build(design: "Design", precision: str = "double") -> "Controller":
-    """Generate and compile the C controller of a design (see :func:`generator.bindings.build`)."""
-    from .bindings import build as _build
+    """Generate and compile the C controller of a design (see :func:`generator.runtime.bindings.build`)."""
+    from .runtime.bindings import build as _build
     return _build(design, precision)

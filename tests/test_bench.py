@@ -13,7 +13,8 @@ import pytest
 
 import cli
 from conftest import EXAMPLES
-from generator import bench, codegen
+from generator.tools import bench
+from generator.codegen import package as codegen
 
 INTERVALS = 3
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import generator
-from generator import bindings
-from generator.bindings import STEP_LEFT_FREE_SPACE, ControllerError
-from generator.reference import Reference
-from generator.symbolic import free_samples, sampling_box
+from generator.runtime import bindings
+from generator.runtime.bindings import STEP_LEFT_FREE_SPACE, ControllerError
+from generator.checks.reference import Reference
+from generator.symbolic.designer import free_samples, sampling_box
 
 NAMES = ("rigid_body", "rolling_disc")
 POINTS = 200            # random free-space states per example that stay free for one interval

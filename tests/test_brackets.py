@@ -1,4 +1,4 @@
-"""The automatic choice of S1, S2, S3 (generator/brackets.py)."""
+"""The automatic choice of S1, S2, S3 (generator/symbolic/brackets.py)."""
 from __future__ import annotations
 
 import time
@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 import generator
-from generator import expressions, symbolic
-from generator.brackets import SINGULAR, BracketError, Choice, candidates, choose, given_sets
-from generator.lie import bracket, fmatrix
+from generator.spec import expressions
+from generator.symbolic import designer as symbolic
+from generator.symbolic.brackets import SINGULAR, BracketError, Choice, candidates, choose, given_sets
+from generator.symbolic.lie import bracket, fmatrix
 
 from conftest import EXAMPLES
 

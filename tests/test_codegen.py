@@ -18,8 +18,9 @@ import pytest
 
 import generator
 from conftest import EXAMPLES, ROOT
-from generator import codegen
-from generator.reference import Reference
+from generator import output
+from generator.codegen import package as codegen
+from generator.checks.reference import Reference
 
 NAMES = ("rigid_body", "rolling_disc")
 PRECISIONS = ("double", "float")
@@ -45,7 +46,7 @@ def rendered(designs):
 def packages(rendered, tmp_path_factory):
     """{(name, precision): package dir} written once per module."""
     root = tmp_path_factory.mktemp("packages")
-    return {key: codegen.write(files, root / f"{key[0]}-{key[1]}")
+    return {key: output.write(files, root / f"{key[0]}-{key[1]}")
             for key, files in rendered.items()}
 
 
@@ -88,7 +89,7 @@ def reference_finals(designs):
 @pytest.mark.parametrize("name", NAMES)
 def test_makefile_build_and_main_match_the_reference(rendered, reference_finals, name,
                                                      precision, tmp_path):
-    pkg = codegen.write(rendered[(name, precision)], tmp_path / "pkg")
+    pkg = output.write(rendered[(name, precision)], tmp_path / "pkg")
     make = subprocess.run(["make", "-s"], cwd=pkg, capture_output=True, text=True)
     assert make.returncode == 0, make.stdout + make.stderr
     assert (pkg / f"lib{name}.a").is_file() and (pkg / f"main_{name}").is_file()
@@ -113,12 +114,13 @@ WRITE_ALL = """
 import sys
 from pathlib import Path
 import generator
-from generator import codegen
+from generator import output
+from generator.codegen import package as codegen
 out = Path(sys.argv[1])
 for name in {names!r}:
     d = generator.design(generator.load_spec(Path({examples!r}) / (name + ".toml")))
     for p in {precisions!r}:
-        codegen.write(codegen.render(d, p), out / (name + "-" + p))
+        output.write(codegen.render(d, p), out / (name + "-" + p))
 """
 
 
@@ -281,51 +283,51 @@ def test_write_refuses_a_foreign_directory_and_leaves_it_alone(rendered, tmp_pat
     (target / "sub").mkdir()
     (target / "sub" / "data.bin").write_bytes(b"\x00\x01")
     before = read_tree(target)
-    with pytest.raises(codegen.OutputError):
-        codegen.write(files, target)
+    with pytest.raises(output.OutputError):
+        output.write(files, target)
     assert read_tree(target) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"], "temporary directory left"
 
     # a manifest.json that is not ours does not count either
     (target / "manifest.json").write_text('{"name": "something else"}\n')
     before = read_tree(target)
-    with pytest.raises(codegen.OutputError):
-        codegen.write(files, target)
+    with pytest.raises(output.OutputError):
+        output.write(files, target)
     assert read_tree(target) == before
 
     # a regular file in the way
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    with pytest.raises(codegen.OutputError):
-        codegen.write(files, blocker)
+    with pytest.raises(output.OutputError):
+        output.write(files, blocker)
     assert blocker.read_text() == "x"
 
     # force writes the package into it file by file and deletes nothing of the owner's
     (target / "manifest.json").unlink()
     before = read_tree(target)
-    assert codegen.write(files, target, force=True) == target.resolve()
+    assert output.write(files, target, force=True) == target.resolve()
     assert read_tree(target) == {**before, **{f: t.encode() for f, t in files.items()}}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "mine"], "temporary left"
 
 
 def test_write_replaces_its_own_output_without_force(rendered, tmp_path):
     target = tmp_path / "pkg"
-    codegen.write(rendered[("rolling_disc", "double")], target)
+    output.write(rendered[("rolling_disc", "double")], target)
     (target / "rolling_disc.o").write_text("build product of the Makefile")
     new = rendered[("rolling_disc", "float")]
-    codegen.write(new, target)
+    output.write(new, target)
     assert read_tree(target) == {f: t.encode() for f, t in new.items()}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pkg"], "temporary directory left"
     # a file the user added is not ours to delete
     (target / "app.c").write_text("user code")
-    with pytest.raises(codegen.OutputError, match="app.c"):
-        codegen.write(new, target)
+    with pytest.raises(output.OutputError, match="app.c"):
+        output.write(new, target)
     assert (target / "app.c").read_text() == "user code"
     (target / "app.c").unlink()
     # an empty existing directory is fine too
     empty = tmp_path / "empty"
     empty.mkdir()
-    codegen.write(new, empty)
+    output.write(new, empty)
     assert read_tree(empty) == read_tree(target)
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import generator
-from generator.reference import Reference
-from generator.symbolic import free_samples, sampling_box
+from generator.checks.reference import Reference
+from generator.symbolic.designer import free_samples, sampling_box
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = {name: ROOT / "examples" / f"{name}.toml" for name in ("rigid_body", "rolling_disc")}

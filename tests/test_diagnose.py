@@ -1,4 +1,4 @@
-"""generator.diagnose: critical points, the ideal gradient flow, the kappa scan, the control effort
+"""generator.checks.diagnose: critical points, the ideal gradient flow, the kappa scan, the control effort
 against eq. est_u and the largest eps for which P decreases.
 
 The planted spec (tests/data/planted.toml) has a custom potential whose critical points are known
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import generator
-from generator import diagnose as dg
-from generator import expressions
+from generator.checks import diagnose as dg
+from generator.spec import expressions
 
 DATA = Path(__file__).resolve().parent / "data"
 

@@ -6,8 +6,8 @@ import re
 
 import pytest
 
-from generator import expressions
-from generator.expressions import ExpressionError, evaluate_float, parse
+from generator.spec import expressions
+from generator.spec.expressions import ExpressionError, evaluate_float, parse
 
 
 @pytest.mark.parametrize("text, value", [

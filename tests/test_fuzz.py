@@ -22,9 +22,10 @@ import numpy as np
 import pytest
 
 import generator
-from generator import codegen
-from generator.bindings import OK
-from generator.symbolic import sampling_box
+from generator import output
+from generator.codegen import package as codegen
+from generator.runtime.bindings import OK
+from generator.symbolic.designer import sampling_box
 
 from conftest import missing_tool
 
@@ -57,7 +58,7 @@ def need_fuzzer(tmp: Path) -> None:
 
 
 def package(design, where: Path) -> Path:
-    return codegen.write(codegen.render(design, "double"), where)
+    return output.write(codegen.render(design, "double"), where)
 
 
 def decode(data: bytes, n: int, box: np.ndarray) -> np.ndarray | None:

@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 
 import generator
 from conftest import EXAMPLES
-from generator import expressions
-from generator.expressions import ExpressionError
-from generator.spec import SpecError
+from generator.spec import expressions
+from generator.spec.expressions import ExpressionError
+from generator.spec.reader import SpecError
 
 def fuzz(examples: int) -> settings:
     """Bounded, derandomized (reproducible in CI), no deadline, no example database."""
@@ -215,7 +215,7 @@ def test_expressions_parse_or_raise_expression_error(text):
 def test_expressions_build_casadi_or_raise_expression_error(text):
     import casadi as ca
 
-    from generator.symbolic import CASADI
+    from generator.symbolic.designer import CASADI
 
     try:
         expr = expressions.parse(text)
@@ -237,7 +237,7 @@ def test_constant_arithmetic_in_casadi_is_ieee_not_an_exception(text):
     finiteness checks turn into a SpecError."""
     import casadi as ca
 
-    from generator.symbolic import CASADI
+    from generator.symbolic.designer import CASADI
 
     x = ca.SX.sym("x", 1)
     env = {"x1": x[0], "a": ca.DM(2.0)}

@@ -14,8 +14,9 @@ import pytest
 
 import cli
 from conftest import EXAMPLES, missing_tool
-from generator import codegen
-from generator.codegen import OutputError
+from generator import output
+from generator.codegen import package as codegen
+from generator.output import OutputError
 
 RIGID = str(EXAMPLES / "rigid_body.toml")
 
@@ -107,7 +108,7 @@ def test_a_failed_swap_puts_the_previous_directory_back(previous, tmp_path, monk
         return real(src, dst)
     monkeypatch.setattr(os, "replace", replace)
     with pytest.raises(OSError):
-        codegen.write({"a.txt": "new"}, previous)
+        output.write({"a.txt": "new"}, previous)
     assert len(calls) == 3                       # aside, into place (failed), back
     assert _tree(tmp_path) == before
 
@@ -175,7 +176,7 @@ def test_force_does_not_write_through_a_linked_directory(tmp_path, link):
     before = _tree(tmp_path)
     name = f"{link}/x.c"
     with pytest.raises(OutputError, match=f"refusing to write '{name}': .* outside "):
-        codegen.write({"ok.c": "x", name: "y"}, out, force=True)
+        output.write({"ok.c": "x", name: "y"}, out, force=True)
     assert _tree(tmp_path) == before
 
 
@@ -224,12 +225,12 @@ def test_outputs_get_the_modes_of_the_umask(tmp_path, mask, capsys):
     assert cli.main(["generate", RIGID, "-o", str(out)]) == 0
     modes = _modes(out)
     assert modes.pop(".") == d and modes and set(modes.values()) == {f}, modes
-    codegen.write({"a.c": "x", "c/b.c": "y"}, tmp_path / "new")
+    output.write({"a.c": "x", "c/b.c": "y"}, tmp_path / "new")
     assert _modes(tmp_path / "new") == {".": d, "a.c": f, "c": d, "c/b.c": f}
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
-    codegen.write({"a.c": "x", "c/b.c": "y"}, foreign, force=True)
+    output.write({"a.c": "x", "c/b.c": "y"}, foreign, force=True)
     assert _modes(foreign) == {".": d, "notes.txt": f, "a.c": f, "c": d, "c/b.c": f}
     assert cli.main(["simulate", RIGID, "--duration", "5", "-o", str(tmp_path / "t.csv")]) == 0
     assert stat.S_IMODE((tmp_path / "t.csv").stat().st_mode) == f
@@ -237,19 +238,19 @@ def test_outputs_get_the_modes_of_the_umask(tmp_path, mask, capsys):
 
 def test_the_umask_is_read_without_proc_too(mask, monkeypatch):
     """Where /proc/self/status is missing the umask is set and restored: same value, kept."""
-    assert codegen._umask() == mask
+    assert output._umask() == mask
 
     def no_proc(*args, **kwargs):
         raise FileNotFoundError("/proc/self/status")
-    monkeypatch.setattr(codegen, "open", no_proc, raising=False)
-    assert codegen._umask() == mask
+    monkeypatch.setattr(output, "open", no_proc, raising=False)
+    assert output._umask() == mask
     assert os.umask(mask) == mask                     # left as it was
 
 
 @pytest.mark.parametrize("name", ["../escape.c", "/tmp/abs.c", "a/../../b.c", "", "."])
 def test_file_names_cannot_leave_the_output_directory(tmp_path, name):
     with pytest.raises(OutputError, match="not a plain relative file name"):
-        codegen.write({"ok.c": "x", name: "y"}, tmp_path / "out")
+        output.write({"ok.c": "x", name: "y"}, tmp_path / "out")
     assert list(tmp_path.iterdir()) == []
 
 

@@ -16,9 +16,9 @@ def test_wheel_contains_templates_cli_and_entry_point(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     for template in ["header.h.j2", "controller.c.j2", "sim.c.j2", "main.c.j2", "Makefile.j2",
                      "CMakeLists.txt.j2", "README.md.j2", "_macros.j2"]:
-        assert f"generator/templates/{template}" in names
+        assert f"generator/templates/c/{template}" in names
     for template in ["startup.c.j2", "link.ld.j2", "harness.c.j2", "image.c.j2"]:
-        assert f"generator/templates/target/{template}" in names
-    assert "cli.py" in names and "generator/reference.py" in names
+        assert f"generator/templates/c/target/{template}" in names
+    assert "cli.py" in names and "generator/checks/reference.py" in names
     (entry,) = [n for n in names if n.endswith("entry_points.txt")]
     assert "nhoa-gen = cli:main" in zipfile.ZipFile(wheel).read(entry).decode()

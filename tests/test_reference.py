@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import generator
-from generator.reference import Reference, Settings
-from generator.symbolic import Design, free_samples, sampling_box
+from generator.checks.reference import Reference, Settings
+from generator.symbolic.designer import Design, free_samples, sampling_box
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGID = ROOT / "examples" / "rigid_body.toml"
@@ -127,14 +127,14 @@ def test_one_interval_zero_gradient_at_target(rigid: Design) -> None:
 
 # -- independence from the CasADi side -----------------------------------------------------
 def test_import_does_not_load_casadi() -> None:
-    code = "import generator.reference, sys; print('casadi' in sys.modules)"
+    code = "import generator.checks.reference, sys; print('casadi' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"
 
 
 def test_imports_only_the_plain_side() -> None:
-    tree = ast.parse((ROOT / "generator" / "reference.py").read_text())
+    tree = ast.parse((ROOT / "generator" / "checks" / "reference.py").read_text())
     modules = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -143,6 +143,7 @@ def test_imports_only_the_plain_side() -> None:
             modules.add("." * node.level + (node.module or ""))
             if node.level and not node.module:
                 modules |= {"." + alias.name for alias in node.names}
-    forbidden = {"casadi", ".symbolic", ".lie", ".potential", ".controls", ".design"}
-    assert not any(m.split(".")[0] == "casadi" or m in forbidden
-                   or m.removeprefix("generator") in forbidden for m in modules), modules
+    # the CasADi side: the symbolic design, its printer and anything built from it
+    forbidden = {"casadi", "symbolic", "codegen", "runtime", "tools", "targets"}
+    roots = {m.lstrip(".").removeprefix("generator.").split(".")[0] for m in modules}
+    assert modules and not roots & forbidden, modules

@@ -1,4 +1,4 @@
-"""The exact resonance check (generator/resonance.py) against ERRATA.md and a nilpotent flow.
+"""The exact resonance check (generator/symbolic/resonance.py) against ERRATA.md and a nilpotent flow.
 
 Systems: rolling disc m=2, S1=(1,2), S2=((1,2),), S3=((1,2,2),); rigid body m=2, S1=(1,2),
 S2=(), S3=((1,2,1),). Brackets are written in the module's Hall basis ([fi, fj], i < j;
@@ -18,8 +18,8 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from generator import resonance as r
-from generator.frequencies import assumption1
+from generator.symbolic import resonance as r
+from generator.symbolic.frequencies import assumption1
 
 DISC = dict(m=2, S1=(1, 2), S2=((1, 2),), S3=((1, 2, 2),))
 BODY = dict(m=2, S1=(1, 2), S2=(), S3=((1, 2, 1),))

@@ -196,7 +196,7 @@ def test_brackets_that_blow_up_are_refused_before_they_are_built(tmp_path, capsy
 def test_given_brackets_are_charged_too(monkeypatch):
     """Listing the brackets skips the search, not the budget: their columns are estimated
     before they are built (the rigid body lists S1, S2 and S3)."""
-    import generator.brackets as brackets
+    from generator.symbolic import brackets
     spec = generator.load_spec(EXAMPLES / "rigid_body.toml")
     monkeypatch.setattr(brackets, "MAX_NODES", 100)
     with pytest.raises(generator.SpecError, match="brackets: the Lie brackets of the fields "
@@ -207,7 +207,7 @@ def test_given_brackets_are_charged_too(monkeypatch):
 def test_one_budget_caps_the_sum_of_the_bracket_stages(monkeypatch):
     """The search (brackets.choose), its candidates and the columns design() builds draw on one
     budget: with MAX_NODES below their sum but above each stage alone, the spec is refused."""
-    import generator.brackets as brackets
+    from generator.symbolic import brackets
     spec = generator.load_spec(EXAMPLES / "kinematic_car.toml")     # brackets chosen
     stages: dict[str, int] = {}
     charge = brackets.Budget.charge
@@ -233,7 +233,7 @@ def test_one_budget_caps_the_sum_of_the_bracket_stages(monkeypatch):
 
 
 def test_the_input_graph_cap_names_the_field(tmp_path, monkeypatch):
-    import generator.symbolic as symbolic
+    from generator.symbolic import designer as symbolic
     monkeypatch.setattr(symbolic, "MAX_INPUT_NODES", 30)
     path = tmp_path / "big.toml"
     path.write_text(BASE.replace('"x1**2"]', '"' + "+".join(f"sin({k}*x1)" for k in range(20)) + '"]'))

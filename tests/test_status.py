@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 
 import generator
-from generator.bindings import (BAD_ARGUMENT, NONFINITE_INPUT, NONFINITE_RESULT, OK,
+from generator.runtime.bindings import (BAD_ARGUMENT, NONFINITE_INPUT, NONFINITE_RESULT, OK,
                                 OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE,
                                 TAU_OUT_OF_RANGE, Controller)
-from generator.reference import Reference
-from generator.symbolic import free_samples, sampling_box
+from generator.checks.reference import Reference
+from generator.symbolic.designer import free_samples, sampling_box
 
 DATA = Path(__file__).resolve().parent / "data"
 NAMES = ("rigid_body", "rolling_disc")

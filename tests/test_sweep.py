@@ -11,8 +11,9 @@ from hypothesis import given, settings, strategies as st
 
 import cli
 import generator
-from generator import bindings, sweep
-from generator.reference import Reference, Settings
+from generator.runtime import bindings
+from generator.tools import sweep
+from generator.checks.reference import Reference, Settings
 
 from conftest import ROOT
 
@@ -105,7 +106,7 @@ def test_batch_runtime_constants_match_a_regenerated_package(planted, planted_c)
     """A runtime substeps (a divisor) is bit for bit the package generated with it (the table
     entries are the same correctly rounded numbers); runtime eps and gamma agree with the package
     generated with them to round-off (their constants are rounded differently)."""
-    from generator.symbolic import with_runtime
+    from generator.symbolic.designer import with_runtime
 
     starts = sweep.sample_starts(planted, 16, seed=9)
     halved = generator.build(with_runtime(planted, substeps=25))
@@ -394,7 +395,7 @@ def test_cli_sampler_out_of_draws_exits_2(tmp_path, capsys, monkeypatch):
     """More starts than the rejection sampler can draw: exit 2 naming --samples."""
     import types
 
-    from generator import freespace
+    from generator.symbolic import freespace
     small = types.SimpleNamespace(sample=lambda *a, **k: freespace.sample(
         *a, **(k | {"max_draws": 4096})))                  # the sweep's sampler only
     monkeypatch.setattr(sweep, "freespace", small)
@@ -414,7 +415,7 @@ def test_sampler_budget_grows_with_the_count(rolling_disc):
 
 
 def symbolic_betas(design, x):
-    from generator import symbolic
+    from generator.symbolic import designer as symbolic
     return symbolic.batch(design.symbolic.betas_fun)(x)
 
 

@@ -22,8 +22,10 @@ import pytest
 import cli
 import generator
 from conftest import EXAMPLES, REQUIRE_TOOLS, missing_tool
-from generator import codegen, targets
-from generator.reference import Reference
+from generator import output
+from generator.codegen import package as codegen
+from generator.targets import runner as targets
+from generator.checks.reference import Reference
 
 NAMES = ("rigid_body", "rolling_disc")
 TARGET_NAMES = ("cortex-m4f", "cortex-m3")
@@ -215,7 +217,7 @@ def test_a_fault_on_the_target_ends_the_run_with_the_fault_code(designs, helpers
 @pytest.mark.parametrize("name", NAMES)
 def test_cppcheck_finds_nothing_in_the_generated_c(designs, name, precision, tmp_path):
     need("cppcheck")
-    pkg = codegen.write(codegen.render(designs[name], precision), tmp_path / "pkg")
+    pkg = output.write(codegen.render(designs[name], precision), tmp_path / "pkg")
     sources = [f"{name}.c", f"{name}_sim.c", f"main_{name}.c", f"fuzz_{name}.c"]
     findings = []
     for platform in ("unix64", "unix32"):
@@ -231,7 +233,7 @@ def test_cppcheck_finds_nothing_in_the_generated_c(designs, name, precision, tmp
 @pytest.fixture(scope="module")
 def packages(designs, tmp_path_factory):
     root = tmp_path_factory.mktemp("analysis")
-    return {(n, p): codegen.write(codegen.render(designs[n], p), root / f"{n}-{p}")
+    return {(n, p): output.write(codegen.render(designs[n], p), root / f"{n}-{p}")
             for n in NAMES for p in PRECISIONS}
 
 

@@ -11,7 +11,7 @@ import pytest
 import cli
 import generator
 from conftest import EXAMPLES, ROOT
-from generator import verify as V
+from generator.checks import verify as V
 
 
 @pytest.mark.parametrize("name", ["kinematic_car", "chained_form", "nilpotent_235"])

@@ -16,8 +16,8 @@ from typing import Any
 import cffi
 import numpy as np
 
-from . import codegen
-from .symbolic import Design
+from ..codegen import package as codegen
+from ..symbolic.designer import Design
 
 STATUS = {
     0: "ok", 1: "non-finite input", 2: "state outside the free space",

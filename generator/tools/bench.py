@@ -39,8 +39,9 @@ from typing import Any, Callable
 import casadi as ca
 import numpy as np
 
-from . import bindings, codegen
-from .symbolic import Design
+from ..runtime import bindings
+from ..codegen import package as codegen
+from ..symbolic.designer import Design
 
 BACKENDS = ("ours", "casadi_vm", "casadi_codegen", "reference", "scipy")
 #: how far each backend's final state may be from ours (relative, norm-wise). The CasADi
@@ -439,7 +440,7 @@ def casadi_codegen_run(built: CasadiCodegen, x0: np.ndarray, intervals: int) -> 
 
 def reference_run(design: Design, x0: np.ndarray, intervals: int) -> Run:
     """The sympy/numpy reference through :func:`generator.simulate.simulate`."""
-    from .reference import Reference
+    from ..checks.reference import Reference
     from .simulate import simulate
 
     ref = Reference(design)
@@ -457,7 +458,7 @@ def scipy_run(design: Design, x0: np.ndarray, intervals: int) -> Run | None:
         from scipy.integrate import solve_ivp
     except ImportError:
         return None
-    from .reference import Reference
+    from ..checks.reference import Reference
 
     ref = Reference(design)
     eps = design.epsilon

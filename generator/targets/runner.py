@@ -28,9 +28,9 @@ from typing import Any, Sequence
 import jinja2
 import numpy as np
 
-from . import codegen
-from .kernels import PRECISIONS
-from .symbolic import Design, free_samples, sampling_box
+from ..codegen import package as codegen
+from ..codegen.printer import PRECISIONS
+from ..symbolic.designer import Design, free_samples, sampling_box
 
 
 @dataclass(frozen=True)
@@ -310,7 +310,7 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
                  count: int = CASES) -> Cases:
     """``count`` free-space states whose reference interval stays in the free space with a
     margin, the control times, the status probes, and what host and reference compute there."""
-    from .bindings import ControllerError
+    from ..runtime.bindings import ControllerError
 
     spec = design.spec
     box = sampling_box(spec, design.symbolic)
@@ -360,7 +360,7 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
 def probes(design: Design, precision: str, host: Any, x: np.ndarray, a: np.ndarray,
            eps: float) -> list[dict[str, Any]]:
     """Status probes: bad inputs whose status the target must report as the host does."""
-    from .bindings import ControllerError
+    from ..runtime.bindings import ControllerError
 
     n = design.n
     nan = [math.nan] + list(x[1:])
@@ -691,7 +691,7 @@ def target_test(design: Design, target: str, precision: str | None = None,
     already built controller and reference, to save their construction.
     """
     import generator
-    from .reference import Reference
+    from ..checks.reference import Reference
 
     require_toolchain()
     if target not in TARGETS:

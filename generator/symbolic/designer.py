@@ -13,11 +13,15 @@ from typing import Any, Callable, Protocol
 import casadi as ca
 import numpy as np
 
-from . import brackets, expressions, freespace, frequencies, resonance
+from . import brackets
+from ..spec import expressions
+from . import freespace
+from . import frequencies
+from . import resonance
 from .controls import controls
 from .lie import SINGULAR, fmatrix
-from .potential import gradient, navigation
-from .spec import Spec, SpecError
+from .potentials import gradient, navigation
+from ..spec.reader import Spec, SpecError
 
 MAX_INPUT_NODES = 200_000        # SX nodes of the fields, and of the betas, as the spec writes them
 SAMPLING_BUDGET = 1_000_000_000  # beta nodes evaluated while sampling the free space: draws

@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from .bindings import STATUS, Controller, ControllerError, build
+from ..runtime.bindings import STATUS, Controller, ControllerError, build
 from .diagnose import ROUNDOFF, decrease_flags
 from .reference import Reference
-from .symbolic import Design, free_samples, sampling_box, with_runtime
+from ..symbolic.designer import Design, free_samples, sampling_box, with_runtime
 
 ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
 ORDER_SLOPE = 0.25       # median log-log slope required (the theorem's remainder gives 1/3)
@@ -91,7 +91,8 @@ def check_rank(d: Design) -> Check:
 
 
 def check_frequencies(d: Design) -> Check:
-    from . import frequencies, resonance
+    from ..symbolic import frequencies
+    from ..symbolic import resonance
 
     report = resonance.check(d.m, d.S1, d.S2, d.S3, d.K2, d.K3)
     literal = frequencies.assumption1(d.S2, d.K2, d.S3, d.K3)

@@ -27,10 +27,12 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from . import bindings, freespace, symbolic
-from .bindings import STATUS, STEP_LEFT_FREE_SPACE
-from .spec import EPSILON_RANGE, MAX_GAMMA
-from .symbolic import Design
+from ..runtime import bindings
+from ..symbolic import freespace
+from ..symbolic import designer as symbolic
+from ..runtime.bindings import STATUS, STEP_LEFT_FREE_SPACE
+from ..spec.reader import EPSILON_RANGE, MAX_GAMMA
+from ..symbolic.designer import Design
 
 BATCH = 64                              # trajectories per task, fixed: results do not depend on it
 MAX_TRAJECTORIES = 10_000_000           # samples x grid points
@@ -233,7 +235,7 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
     or on the dask.distributed ``client``. Ctrl-C (KeyboardInterrupt) stops it: the finished
     batches are kept and ``interrupted`` is set. ``stop``: a caller's :class:`StopFlag` that
     stays installed after the run (Ctrl-C while it writes the outputs is then a flag too)."""
-    from . import codegen
+    from ..codegen import package as codegen
 
     points = points or [Point(design.epsilon, design.gamma, design.substeps)]
     check_size(samples, len(points))
@@ -448,7 +450,7 @@ class Groups:
                 stalled |= bool(np.any((res["status"] == 0) & (res["distance"] >= sweep.tolerance)))
         if not stalled:
             return cls((), sweep.tolerance)
-        from .diagnose import critical_points
+        from ..checks.diagnose import critical_points
         cps = tuple(c for c in critical_points(sweep.design) if not c.is_target)
         return cls(cps, sweep.tolerance)
 

@@ -30,7 +30,7 @@ from typing import Any, Sequence
 import casadi as ca
 import numpy as np
 
-from .symbolic import Design, build_symbolic, with_runtime
+from ..symbolic.designer import Design, build_symbolic, with_runtime
 
 #: critical points: converged when |grad P| <= GRAD_TOL * (median |grad P| over the free space)
 GRAD_TOL = 1e-10
@@ -581,8 +581,8 @@ def control_effort(design: Design, trajectory_x: np.ndarray, tau_points: int | N
 # -- eps ------------------------------------------------------------------------------------------
 def _eps_run(design: Design, e: float, intervals: int) -> tuple[np.ndarray, int, str, float]:
     """Simulate ``intervals`` intervals from x0 with the generated C at sampling interval e."""
-    from . import build
-    from .bindings import OK, STATUS
+    from .. import build
+    from ..runtime.bindings import OK, STATUS
 
     d = design if e == design.epsilon else with_runtime(design, epsilon=e)
     traj, min_clearance, completed, status = build(d).run(design.spec.x0, intervals)

@@ -19,8 +19,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import sympy
 
-from . import expressions
-from .spec import Spec
+from ..spec import expressions
+from ..spec.reader import Spec
 
 Index2 = tuple[int, int]
 Index3 = tuple[int, int, int]

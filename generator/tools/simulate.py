@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING, Callable, Protocol
 import casadi as ca
 import numpy as np
 
-from .symbolic import Design
+from ..symbolic.designer import Design
 
 if TYPE_CHECKING:
-    from .bindings import Controller
+    from ..runtime.bindings import Controller
 
 
 class Stepper(Protocol):
@@ -118,7 +118,7 @@ def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
                       chunks: int = 50) -> Trajectory:
     """The run inside the generated C (``<name>_simulate``), in ``chunks`` calls so that
     ``progress(done, total)`` can report, as a :class:`Trajectory`."""
-    from .bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
+    from ..runtime.bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
 
     start = time.perf_counter()
     pieces = [np.asarray(x0, dtype=float)[None, :]]

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from .simulate import Trajectory
-from .symbolic import Design
+from ..symbolic.designer import Design
 
 
 def figure_png(d: Design, traj: Trajectory) -> bytes:

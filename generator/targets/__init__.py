@@ -1,0 +1,2 @@
+"""Embedded targets: the package cross-compiled for Cortex-M and run under QEMU.
+"""

@@ -1,0 +1,2 @@
+"""What users run on a design: simulation, Monte Carlo sweeps, benchmarks and the report.
+"""
