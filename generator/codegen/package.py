@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ import casadi as ca
 import jinja2
 
 from .. import __version__
+from ..spec import expressions
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .printer import PRECISIONS, Kernel, Precision, print_kernel
 from ..symbolic.designer import Design, sampling_box
@@ -69,7 +71,8 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
     columns = [f"f{i}" for i in design.S1]
     columns += [f"[f{j1}, f{j2}]" for j1, j2 in design.S2]
     columns += [f"[[f{a}, f{b}], f{c}]" for a, b, c in design.S3]
-    potential = (f"the custom potential {spec.potential}" if spec.potential else
+    potential = (f"the custom potential {expressions.canonical(expressions.parse(spec.potential))}"
+                 if spec.potential else
                  f"the navigation function of eq. p_nav with kappa = {spec.kappa:g}")
     ks = [*design.K2, *(k for pair in design.K3 for k in (pair[0], pair[1], sum(pair)))]
     return {
@@ -87,6 +90,84 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
         "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),
         "parameters": dict(spec.parameters),
     }
+
+
+# -- spec text in generated files ------------------------------------------------------------
+# Every text of the spec a template prints goes through one of these filters, for the language
+# of the file; the template environment refuses a spec text printed without one (SpecText).
+# Names (the model, states, parameters) are checked C identifiers and print as they are.
+
+class SpecText(str):
+    """Text from the spec (the description, the file name, a printed expression) as the
+    templates see it: printable only through an escaping filter."""
+
+
+#: Manifest fields that hold spec text.
+SPEC_TEXT_FIELDS = ("description", "spec_file", "potential_kind")
+
+
+def _printable(text: str, backslash: bool = True, unicode: bool = False) -> str:
+    """``text`` as printable ASCII (with ``unicode``: printable characters): every other
+    character (line breaks, NUL, U+2028, U+202E, ...) and, with ``backslash``, the backslash
+    itself become ``\\xNN``/``\\uNNNN``/``\\UNNNNNNNN``, so the result has no line break and never
+    ends in a backslash (no line splice)."""
+    out = []
+    for c in text:
+        code = ord(c)
+        if (" " <= c <= "~" or unicode and c.isprintable()) and (c != "\\" or not backslash):
+            out.append(c)
+        elif code < 0x100:
+            out.append(f"\\x{code:02x}")
+        elif code < 0x10000:
+            out.append(f"\\u{code:04x}")
+        else:
+            out.append(f"\\U{code:08x}")
+    return "".join(out)
+
+
+def c_comment(text: str) -> str:
+    """``text`` inside a C comment (``//`` or ``/* */``): printable ASCII on one line, a
+    backslash only as the start of an escape, and a space breaks every ``*/``, ``/*`` and ``??``
+    (a trigraph: ``??/`` is a backslash)."""
+    out = _printable(text)
+    for pattern, repl in ((r"\*(?=/)", "* "), (r"/(?=\*)", "/ "), (r"\?(?=\?)", "? ")):
+        out = re.sub(pattern, repl, out)
+    return out
+
+
+def hash_comment(text: str) -> str:
+    """``text`` inside a ``#`` line comment of the Makefile or CMakeLists.txt: printable ASCII on
+    one line that never ends in a backslash (make continues a comment after backslash-newline)."""
+    return _printable(text)
+
+
+_MD_SPECIAL = re.compile(r"([\\`*\[\]<>&#|~!])")
+
+
+def md_text(text: str) -> str:
+    """``text`` in Markdown prose: one line (line breaks become spaces, other non-printable
+    characters escapes) with every character that starts markup or HTML backslash-escaped."""
+    spaced = re.sub(r"[\r\n\t\v\f\x1c-\x1e\x85\u2028\u2029]", " ", text)
+    return _printable(_MD_SPECIAL.sub(r"\\\1", spaced), backslash=False, unicode=True)
+
+
+def md_code(text: str) -> str:
+    """``text`` as a Markdown code span: fenced by more backticks than any run inside it."""
+    inner = _printable(text, backslash=False, unicode=True)
+    fence = "`" * (1 + max((len(run) for run in re.findall(r"`+", inner)), default=0))
+    pad = " " if inner.startswith("`") or inner.endswith("`") else ""
+    return f"{fence}{pad}{inner}{pad}{fence}"
+
+
+def _refuse_raw_spec_text(value: Any) -> Any:
+    """The environment's ``finalize``: a spec text printed without an escaping filter is a bug."""
+    if isinstance(value, SpecText):
+        raise TypeError(f"spec text {value[:40]!r} printed without an escaping filter")
+    return value
+
+
+FILTERS = {"c_comment": c_comment, "hash_comment": hash_comment, "md_text": md_text,
+           "md_code": md_code}
 
 
 def control_terms(design: Design) -> dict[str, list[dict[str, Any]]]:
@@ -188,14 +269,16 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
     prec = PRECISIONS[precision]
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
                              undefined=jinja2.StrictUndefined, autoescape=False,
-                             keep_trailing_newline=True)
+                             keep_trailing_newline=True, finalize=_refuse_raw_spec_text)
+    env.filters.update(FILTERS)
     env.filters["lit"] = prec.literal
     p = design.name
     printed = kernels(design, prec)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
     box = sampling_box(design.spec, design.symbolic)
-    context = {"m": meta, "kernels": printed, "controls": control_terms(design),
+    shown = meta | {key: SpecText(meta[key]) for key in SPEC_TEXT_FIELDS}
+    context = {"m": shown, "kernels": printed, "controls": control_terms(design),
                "stage": stage_controls(design, prec), "p": p,
                "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn,
                "box_lo": [prec.literal(float(lo)) for lo, _ in box],

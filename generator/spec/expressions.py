@@ -79,6 +79,8 @@ def parse(text: str) -> Expression:
         raise ExpressionError(f"expression is {len(text)} characters long (limit {MAX_LENGTH})")
     if not text.strip():
         raise ExpressionError("expression is empty")
+    if "#" in text:         # a Python comment: invisible to the whitelist, so refused
+        raise ExpressionError("'#' is not allowed in an expression (no comments)")
     source = text.replace("^", "**").strip()
     try:
         tree = ast.parse(source, mode="eval").body
@@ -95,6 +97,13 @@ def parse(text: str) -> Expression:
         raise ExpressionError(f"{_short(text)} has degree up to {degree:g} (limit {MAX_DEGREE}): "
                               f"nested powers or products of powers are too large")
     return Expression(text=text, tree=tree, names=frozenset(names))
+
+
+def canonical(expr: Expression) -> str:
+    """The expression printed from its tree (``x ** 2 + y``): what generated files show, never
+    the source text. Printable ASCII for every expression the spec reader accepts (its names are
+    ASCII identifiers, its literals finite numbers)."""
+    return ast.unparse(expr.tree)
 
 
 def _short(text: str, limit: int = 60) -> str:

@@ -40,6 +40,14 @@ C_HEADERS = frozenset("""assert complex ctype errno fenv float inttypes iso646 l
 # arm-none-eabi-gcc's newlib), plus a few common POSIX ones: shadowed the same way.
 SYSTEM_HEADERS = frozenset("""alloca dirent dlfcn endian fcntl features malloc newlib poll
     pthread sched semaphore strings syslimits termios unistd Python""".split())
+# <NAME>_OK, <NAME>_EPSILON, <NAME>_H, ...: the package's macros and enum constants are the
+# upper-case name and a suffix. Upper-case names whose macros the system headers already define
+# (read off `gcc -dM -E` of Python.h and the C headers the package uses, and off newlib's):
+# <unistd.h>'s F_OK R_OK W_OK X_OK, <float.h>'s DBL/FLT/LDBL_EPSILON, and Python's namespace
+# (Python.h reserves the prefix Py: PYMACCONFIG_H, PYCTYPE_H, PY_RELEASE_LEVEL_GAMMA, ...; and
+# pyconfig.h defines HAVE_<X>_H).
+MACRO_CLASHES = frozenset({"F", "R", "W", "X", "DBL", "FLT", "LDBL"})
+MACRO_CLASH_PREFIXES = ("PY", "HAVE_")
 
 
 class SpecError(Exception):
@@ -123,6 +131,9 @@ _KEYS = {
 def load_spec(path: str | Path) -> Spec:
     """Read and validate a spec file; raises :class:`SpecError` on any problem."""
     path_str = str(path)
+    if not Path(path).name.isprintable():    # it is printed into every generated file's banner
+        raise SpecError(path_str, "", "the file name has a non-printable character (a line "
+                                      "break, a control or format character); rename the file")
     try:
         with open(path, "rb") as file:
             raw = file.read(MAX_SPEC_BYTES + 1)
@@ -269,6 +280,12 @@ class _Reader:
             kind = "C standard" if value in C_HEADERS else "system"
             raise self.fail(field, f"{value!r} names a {kind} header ({value}.h would "
                                    f"shadow <{value}.h>)")
+        upper = value.upper()
+        if upper in MACRO_CLASHES or upper.startswith(MACRO_CLASH_PREFIXES):
+            raise self.fail(field, f"{value!r} clashes with system macros: the package "
+                                   f"defines {upper}_OK, {upper}_EPSILON, {upper}_H, ..., and "
+                                   f"<unistd.h> (F/R/W/X_OK), <float.h> (DBL/FLT/LDBL_EPSILON) "
+                                   f"or Python.h (PY*, HAVE_*) define such names")
         if len(value) > MAX_NAME:
             raise self.fail(field, f"is {len(value)} characters long (limit {MAX_NAME})")
         return value
