@@ -20,6 +20,7 @@ try:                                    # importing CasADi takes a moment: Ctrl-
     import generator
     from generator.spec import expressions
     from generator.output import OutputError
+    from generator.runtime.bindings import BuildError
     from generator.spec.reader import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
                                 outside_free_space)
 except KeyboardInterrupt:
@@ -132,6 +133,9 @@ def _main(argv: Sequence[str] | None) -> int:
     except (UsageError, OutputError) as exc:     # an argument: named after the spec file
         print(f"nhoa-gen: error: {args.spec}: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BuildError as exc:           # the C compiler failed: our bug or the toolchain's
+        print(f"nhoa-gen: error: {one_line(str(exc))}", file=sys.stderr)
+        return EXIT_FAILED
     except BrokenPipeError:             # stdout closed early (| head): not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK

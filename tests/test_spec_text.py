@@ -168,3 +168,15 @@ def test_md_code_spans_cannot_be_closed_early(text):
     inner = span[len(fence):-len(fence)]
     assert span.endswith(fence) and fence not in inner.strip()
     assert inner.strip() == text
+
+
+def test_a_build_failure_is_one_line_and_exit_1(tmp_path, capfd, monkeypatch):
+    from generator.runtime import bindings
+    monkeypatch.setattr(bindings, "CFLAGS", [*bindings.CFLAGS, "-include", "no_such_header_q.h"])
+    spec = tmp_path / "s.toml"
+    spec.write_text(SMALL.replace('"A point in the plane"', '"a build that fails"'))
+    code = cli.main(["simulate", str(spec), "--duration", "1"])
+    err = capfd.readouterr().err
+    ours = [line for line in err.splitlines() if line.startswith("nhoa-gen")]
+    assert code == 1 and "Traceback" not in err, err
+    assert len(ours) == 1 and "cannot build" in ours[0] and "plane" in ours[0], err

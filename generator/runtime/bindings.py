@@ -30,6 +30,10 @@ STEP_LEFT_FREE_SPACE, NONFINITE_RESULT, BAD_ARGUMENT = 5, 6, 7
 CFLAGS = ["-std=c99", "-O2"]
 
 
+class BuildError(RuntimeError):
+    """The C compiler or cffi could not build a package: one line (the CLI's exit code 1)."""
+
+
 class ControllerError(RuntimeError):
     """A generated C function returned a non-zero status."""
 
@@ -103,7 +107,11 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
                        sources=[str(package / f"{name}.c"), str(package / f"{name}_sim.c")],
                        include_dirs=[str(package)], extra_compile_args=CFLAGS,
                        libraries=["m"])
-        ffi.compile(tmpdir=str(work / "build"), verbose=False)
+        try:
+            ffi.compile(tmpdir=str(work / "build"), verbose=False)
+        except (cffi.VerificationError, cffi.CDefError) as exc:
+            message = " ".join(str(exc).split())
+            raise BuildError(f"cannot build the {name} package ({precision}): {message}") from None
         (work / "built").write_text(key + "\n")
         try:
             os.replace(work, target)

@@ -13,6 +13,8 @@ import casadi as ca
 import numpy as np
 
 from .simulate import Trajectory
+from ..codegen.package import md_code, md_text
+from ..spec import expressions
 from ..symbolic.designer import Design
 
 
@@ -107,7 +109,7 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
     reached = distance < 1e-3 * max(1.0, float(np.linalg.norm(spec.target)))
     lines = [
         f"# {d.name}: nhoa-gen report", "",
-        spec.description, "",
+        md_text(spec.description), "",
         "## Result", "",
         f"- {'The target was reached' if reached else 'The target was NOT reached'}: after "
         f"{traj.intervals} of {traj.requested} intervals (t = {traj.t[-1]:g}) the distance to "
@@ -122,7 +124,7 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         f" ({'from the spec' if spec.has_brackets else 'chosen automatically where the spec left them out'})",
         f"- frequencies: S2 K = {list(d.K2)}, S3 (K1, K2) = {[list(k) for k in d.K3]}",
         f"- eps = {d.epsilon:g}, gamma = {d.gamma:g}, {d.substeps} RK4 substeps per interval",
-        f"- potential: {'custom: ' + spec.potential if spec.potential else f'navigation function (eq. p_nav), kappa = {spec.kappa:g}'}",
+        f"- potential: {'custom: ' + md_code(expressions.canonical(expressions.parse(spec.potential))) if spec.potential else f'navigation function (eq. p_nav), kappa = {spec.kappa:g}'}",
         "",
         "## Checks", "",
         "| check | result | |", "|---|---|---|",
