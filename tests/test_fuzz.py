@@ -1,11 +1,12 @@
 """libFuzzer on the generated C: fuzz_<name>.c against <name>_coefficients and <name>_step.
 
-For both paper examples and both entries, through the package's own `make fuzz` (clang,
+For both paper examples (double) and the float package of the rigid body, and both entries, through the package's own `make fuzz` (clang,
 -fsanitize=fuzzer,address,undefined): the committed regression corpus tests/data/fuzz/<example>/
 <entry>/ (NaN, Inf, denormals, boundary states, a leaving and a staying state, ...) replays clean,
 a bounded fuzzing run (FUZZ_SECONDS, at most FUZZ_RUNS executions) ends with exit 0 and no
 sanitizer report, and the corpus it leaves reaches the OK path of the entry (decoded here and
-replayed through the bindings). A last test breaks the contract on purpose and checks that the
+replayed through the bindings). The float package replays the same corpus (its bytes decode to
+float32 bit patterns and box fractions). A last test breaks the contract on purpose and checks that the
 harness aborts, so a harness that checked nothing would fail it.
 
 Without clang or its fuzzer runtime the tests skip and say so; with NHOA_GEN_REQUIRE_TARGETS=1
@@ -31,6 +32,7 @@ from conftest import missing_tool
 
 DATA = Path(__file__).resolve().parent / "data" / "fuzz"
 NAMES = ("rigid_body", "rolling_disc")
+CASES = [*((name, "double") for name in NAMES), ("rigid_body", "float")]   # (example, precision)
 ENTRIES = ("coefficients", "step")
 FUZZ_SECONDS = 10
 FUZZ_RUNS = 3_000_000
@@ -57,30 +59,31 @@ def need_fuzzer(tmp: Path) -> None:
         missing_tool(problem)
 
 
-def package(design, where: Path) -> Path:
-    return output.write(codegen.render(design, "double"), where)
+def package(design, where: Path, precision: str = "double") -> Path:
+    return output.write(codegen.render(design, precision), where)
 
 
-def decode(data: bytes, n: int, box: np.ndarray) -> np.ndarray | None:
-    """The harness's state_from() in numpy (double packages)."""
-    if len(data) >= 1 + 8 * n and data[0] % 2 == 0:
-        return np.frombuffer(data[1:1 + 8 * n], dtype=np.float64).copy()
+def decode(data: bytes, n: int, box: np.ndarray, dtype: type = np.float64) -> np.ndarray | None:
+    """The harness's state_from() in numpy, for reals of ``dtype`` (float64 or float32)."""
+    size = np.dtype(dtype).itemsize
+    if len(data) >= 1 + size * n and data[0] % 2 == 0:
+        return np.frombuffer(data[1:1 + size * n], dtype=dtype).copy()
     if len(data) >= 1 + 4 * n and data[0] % 2 == 1:
         words = np.frombuffer(data[1:1 + 4 * n], dtype="<u4")
-        lo, width = box[:, 0], box[:, 1] - box[:, 0]
-        return lo + width * ((words >> 8).astype(np.float64) * 2.0 ** -24)
+        lo, width = box[:, 0].astype(dtype), (box[:, 1] - box[:, 0]).astype(dtype)
+        return lo + width * ((words >> 8).astype(dtype) * dtype(2.0 ** -24))
     return None
 
 
 def statuses(ctl, entry: str, inputs: list[bytes], box: np.ndarray) -> list[int]:
     out = []
     for data in inputs:
-        x = decode(data, ctl.n, box)
+        x = decode(data, ctl.n, box, ctl.dtype)
         if x is None:
             continue
-        xs = np.array(x)
+        xs = np.array(x, dtype=ctl.dtype)
         c = ctl.ffi.new(f"{ctl.name}_real *")
-        a = np.zeros(ctl.n)
+        a = np.zeros(ctl.n, dtype=ctl.dtype)
         buf = ctl.ffi.from_buffer(f"{ctl.name}_real[]", xs)
         fn = getattr(ctl.lib, f"{ctl.name}_{entry}")
         out.append(fn(buf, ctl.ffi.from_buffer(f"{ctl.name}_real[]", a)) if entry == "coefficients"
@@ -94,11 +97,11 @@ def final_stats(output: str) -> list[tuple[int, int]]:
     return list(zip(runs, rates))
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, tmp_path):
+@pytest.mark.parametrize("name, precision", CASES)
+def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, precision, tmp_path):
     need_fuzzer(tmp_path)
     d = designs[name]
-    pkg = package(d, tmp_path / name)
+    pkg = package(d, tmp_path / name, precision)
     fuzz_dir = tmp_path / "fuzz-out"
     for entry in ENTRIES:
         shutil.copytree(DATA / name / entry, fuzz_dir / entry)
@@ -121,10 +124,10 @@ def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, tmp_pat
     stats = final_stats(run.stderr)
     assert len(stats) == 2 and all(runs > 1000 for runs, _ in stats), stats
     for entry, (runs, rate) in zip(ENTRIES, stats):
-        print(f"\n{name} {entry}: {runs} runs, {rate} exec/s")
+        print(f"\n{name} {precision} {entry}: {runs} runs, {rate} exec/s")
     assert not list(fuzz_dir.glob("*-crash-*")) and not list(fuzz_dir.glob("*-leak-*"))
     # the corpus left behind reaches OK (and, for step, the failure that is only step's)
-    ctl = generator.build(d, "double")
+    ctl = generator.build(d, precision)
     box = sampling_box(d.spec, d.symbolic)
     for entry in ENTRIES:
         inputs = [p.read_bytes() for p in (fuzz_dir / entry).iterdir()]
