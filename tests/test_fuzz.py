@@ -1,13 +1,14 @@
 """libFuzzer on the generated C: fuzz_<name>.c against <name>_coefficients and <name>_step.
 
-For both paper examples (double) and the float package of the rigid body, and both entries, through the package's own `make fuzz` (clang,
--fsanitize=fuzzer,address,undefined): the committed regression corpus tests/data/fuzz/<example>/
-<entry>/ (NaN, Inf, denormals, boundary states, a leaving and a staying state, ...) replays clean,
-a bounded fuzzing run (FUZZ_SECONDS, at most FUZZ_RUNS executions) ends with exit 0 and no
-sanitizer report, and the corpus it leaves reaches the OK path of the entry (decoded here and
-replayed through the bindings). The float package replays the same corpus (its bytes decode to
-float32 bit patterns and box fractions). A last test breaks the contract on purpose and checks that the
-harness aborts, so a harness that checked nothing would fail it.
+For both paper examples (double) and the float package of the rigid body, and both entries,
+through the package's own `make fuzz` (clang, -fsanitize=fuzzer,address,undefined): the
+committed regression corpus tests/data/fuzz/<example>/<entry>/ (NaN, Inf, denormals, boundary
+states, a leaving and a staying state, ...) replays clean, a bounded fuzzing run (FUZZ_SECONDS,
+at most FUZZ_RUNS executions) ends with exit 0 and no sanitizer report, and the corpus it leaves
+reaches the OK path of the entry (decoded here and replayed through the bindings). The float
+package replays the same corpus (its bytes decode to float32 bit patterns and box fractions). A
+last test breaks the contract on purpose and checks that the harness aborts, so a harness that
+checked nothing would fail it.
 
 Without clang or its fuzzer runtime the tests skip and say so; with NHOA_GEN_REQUIRE_TARGETS=1
 (CI) that is a failure. Executions per second and runs are printed (-s).
