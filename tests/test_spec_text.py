@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -180,3 +181,17 @@ def test_a_build_failure_is_one_line_and_exit_1(tmp_path, capfd, monkeypatch):
     ours = [line for line in err.splitlines() if line.startswith("nhoa-gen")]
     assert code == 1 and "Traceback" not in err, err
     assert len(ours) == 1 and "cannot build" in ours[0] and "plane" in ours[0], err
+
+
+def test_a_template_that_prints_spec_text_raw_is_refused(tmp_path, monkeypatch):
+    """The environment's guard: a template printing the description without a filter fails."""
+    templates = tmp_path / "c"
+    shutil.copytree(codegen.template_dir(), templates)
+    readme = templates / "README.md.j2"
+    text = readme.read_text()
+    assert text.count("{{ m.description | md_text }}") == 1
+    readme.write_text(text.replace("{{ m.description | md_text }}", "{{ m.description }}"))
+    monkeypatch.setattr(codegen, "template_dir", lambda: templates)
+    design = generator.design(generator.load_spec(_benign(tmp_path)))
+    with pytest.raises(TypeError, match="printed without an escaping filter"):
+        codegen.render(design)

@@ -264,13 +264,20 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
 
 
-def render(design: Design, precision: str = "double") -> dict[str, str]:
-    """The whole package as ``{file name: text}``, byte-for-byte deterministic."""
-    prec = PRECISIONS[precision]
+def environment() -> jinja2.Environment:
+    """The C backend's template environment: StrictUndefined, trailing newlines kept, the
+    escaping filters, and no spec text printed without one."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
                              undefined=jinja2.StrictUndefined, autoescape=False,
                              keep_trailing_newline=True, finalize=_refuse_raw_spec_text)
     env.filters.update(FILTERS)
+    return env
+
+
+def render(design: Design, precision: str = "double") -> dict[str, str]:
+    """The whole package as ``{file name: text}``, byte-for-byte deterministic."""
+    prec = PRECISIONS[precision]
+    env = environment()
     env.filters["lit"] = prec.literal
     p = design.name
     printed = kernels(design, prec)

@@ -407,10 +407,8 @@ def outside_state(design: Design, precision: str) -> np.ndarray | None:
 
 # -- the build ------------------------------------------------------------------------------------
 def environment() -> jinja2.Environment:
-    """The templates, with codegen's settings: StrictUndefined, trailing newlines kept."""
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(codegen.template_dir())),
-                              undefined=jinja2.StrictUndefined, autoescape=False,
-                              keep_trailing_newline=True)
+    """The templates, with codegen's environment (its settings and escaping filters)."""
+    return codegen.environment()
 
 
 def render_target(design: Design, target: Target, precision: str, cases: Cases,
