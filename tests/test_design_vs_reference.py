@@ -9,6 +9,7 @@ import pytest
 
 import generator
 from generator.checks.reference import Reference
+from generator.spec.potentials import Potential
 from generator.symbolic.designer import free_samples, sampling_box
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -150,7 +151,8 @@ def test_rolling_disc_coefficients_closed_form(disc: Case) -> None:
 @pytest.mark.parametrize("changes", [
     {"kappa": 1.5},
     {"kappa": 3.0},
-    {"potential": "q*(x1 - 1)**2 + sin(x2)*x3 + abs(x1*x2)^1.5/3", "parameters": {"q": 0.3}},
+    {"potential": Potential("custom", {"potential": "q*(x1 - 1)**2 + sin(x2)*x3 + abs(x1*x2)^1.5/3"}),
+     "parameters": {"q": 0.3}},
 ], ids=["kappa=1.5", "kappa=3", "custom"])
 def test_other_potentials_agree(rigid: Case, changes: dict) -> None:
     """Rigid body only: on the flat disc with kappa = 3 (P ~ 1, |grad P| ~ 1e-4) both sides

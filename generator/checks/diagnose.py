@@ -30,6 +30,7 @@ from typing import Any, Sequence
 import casadi as ca
 import numpy as np
 
+from ..spec.potentials import kind_of
 from ..symbolic.designer import Design, build_symbolic, with_runtime
 
 #: critical points: converged when |grad P| <= GRAD_TOL * (median |grad P| over the free space)
@@ -302,7 +303,7 @@ def _critical_points(ev: _Evaluator, samples: int, seed: int,
     P = P[np.argsort(P, kind="stable")]
     near = ev.boundary_distance(found) <= BOUNDARY_TOL * ev.diag if len(found) else \
         np.zeros(0, bool)
-    if ev.design.spec.potential is None:
+    if kind_of(ev.design.spec).navigation_function:
         near |= 1.0 - P <= FLAT_TOL
     artifacts = int(np.count_nonzero(near))
     return [_critical_point(ev, x) for x in _dedup(ev, found[~near])], artifacts
@@ -470,8 +471,8 @@ def kappa_scan(design: Design, kappas: Sequence[float] = (1, 2, 3, 4, 6, 8),
     besides the target, P(x0), |grad P(x0)|, where the ideal flow from x0 ends (by ``t_max``),
     and ``flat_fraction``, the share of free-space samples where 1 - P < 1e-8 (P numerically
     flat: tiny gradients, tiny controls)."""
-    if design.spec.potential is not None:
-        raise ValueError("kappa_scan needs the navigation function (the spec sets a potential)")
+    if not kind_of(design.spec).navigation_function:
+        raise ValueError("kappa_scan needs a navigation function (the spec sets another potential)")
     rows = []
     for kappa in kappas:
         start = time.perf_counter()
@@ -791,7 +792,7 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
     cps, artifacts = _critical_points(ev, samples, seed, [flow.end])
     timings["critical_points"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    kappa = (kappa_scan(design, kappas, samples, seed) if design.spec.potential is None
+    kappa = (kappa_scan(design, kappas, samples, seed) if kind_of(design.spec).navigation_function
              else None)
     timings["kappa"] = time.perf_counter() - clock
     clock = time.perf_counter()

@@ -7,8 +7,9 @@ ERRATA.md), the potential (eq. ``p_nav`` or the spec's own) and its gradient, th
 integrates one pi_eps interval with a fixed-step classic RK4.
 
 It imports nothing from the CasADi side (no ``casadi``, ``generator.symbolic``, ``lie``,
-``potential``, ``controls`` or ``design``): only :mod:`generator.spec` and
-:mod:`generator.expressions`, so that agreement with the design is evidence, not an echo.
+``controls`` or ``design``): only :mod:`generator.spec` (the potential kinds' sympy formulas of
+:mod:`generator.spec.potentials` among it) and :mod:`generator.spec.expressions`, so that
+agreement with the design is evidence, not an echo.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import numpy as np
 import sympy
 
 from ..spec import expressions
+from ..spec.potentials import Inputs, kind_of
 from ..spec.reader import Spec
 
 Index2 = tuple[int, int]
@@ -92,14 +94,6 @@ def fmatrix_columns(fields: Sequence[sympy.Matrix], x: sympy.Matrix, S1: Sequenc
     return cols
 
 
-def navigation(x: sympy.Matrix, target: Sequence[float], betas: Sequence[sympy.Expr],
-               kappa: float) -> sympy.Expr:
-    """Eq. ``p_nav`` with general kappa: ``P = d2 / (d2^kappa + prod_j beta_j)^(1/kappa)``."""
-    k = _exact(kappa)
-    d2 = sum(((xi - _exact(ti)) ** 2 for xi, ti in zip(x, target)), sympy.Integer(0))
-    return d2 / (d2 ** k + sympy.Mul(*betas)) ** (1 / k)
-
-
 @dataclass(frozen=True)
 class Derivation:
     """The sympy expressions of a spec, in state symbols ``x``."""
@@ -126,7 +120,7 @@ def derive(spec: Spec, S1: Sequence[int], S2: Sequence[Index2], S3: Sequence[Ind
 
     fields = tuple(sympy.Matrix([expr(e) for e in f]) for f in spec.fields)
     betas = tuple(expr(b) for b in spec.betas)
-    P = expr(spec.potential) if spec.potential else navigation(x, spec.target, betas, spec.kappa)
+    P = kind_of(spec).sympy(spec, Inputs(x=x, betas=betas, expr=expr, number=_exact))
     grad_P = sympy.Matrix([sympy.diff(P, xi) for xi in x])
     F = sympy.Matrix.hstack(*fmatrix_columns(fields, x, S1, S2, S3))
     return Derivation(x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=betas)

@@ -17,6 +17,7 @@ import casadi as ca
 import jinja2
 
 from .. import __version__
+from ..spec.potentials import kind_of
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .printer import PRECISIONS, Kernel, Precision, print_kernel
 from ..symbolic.designer import Design, sampling_box
@@ -69,8 +70,6 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
     columns = [f"f{i}" for i in design.S1]
     columns += [f"[f{j1}, f{j2}]" for j1, j2 in design.S2]
     columns += [f"[[f{a}, f{b}], f{c}]" for a, b, c in design.S3]
-    potential = (f"the custom potential {spec.potential}" if spec.potential else
-                 f"the navigation function of eq. p_nav with kappa = {spec.kappa:g}")
     ks = [*design.K2, *(k for pair in design.K3 for k in (pair[0], pair[1], sum(pair)))]
     return {
         "nhoa_gen": __version__, "name": design.name, "description": spec.description,
@@ -81,7 +80,7 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
         "S3": [list(t) for t in design.S3],
         "K2": list(design.K2), "K3": [list(k) for k in design.K3], "columns": columns,
         "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
-        "kappa": spec.kappa, "potential_kind": potential,
+        "kappa": spec.kappa, "potential_kind": kind_of(spec).describe(spec),
         "target": list(spec.target), "x0": list(spec.x0),
         "intervals": max(1, round(spec.duration / design.epsilon)),
         "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),

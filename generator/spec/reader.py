@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import expressions
+from . import expressions, potentials
 from .expressions import ExpressionError
+from .potentials import Potential
 
 MAX_STATES = 32
 MAX_INPUTS = 32
@@ -77,7 +78,7 @@ class Spec:
     workspace: str                               # beta_0(x) >= 0 inside the workspace
     obstacles: tuple[str, ...]                   # beta_j(x) > 0 outside obstacle j
     kappa: float
-    potential: str | None                        # custom potential instead of eq. p_nav
+    potential: Potential                         # its kind (generator.spec.potentials), values
     bounds: tuple[tuple[float, float], ...] | None
     epsilon: float
     gamma: float
@@ -114,7 +115,7 @@ _TOP = {"name", "description", "parameters", "system", "brackets", "navigation",
 _KEYS = {
     "system": {"states", "fields"},
     "brackets": {"S1", "S2", "S3"},
-    "navigation": {"target", "workspace", "obstacles", "kappa", "potential", "bounds"},
+    "navigation": {"target", "workspace", "obstacles", "kappa", "bounds"},  # + potentials.keys()
     "control": {"epsilon", "gamma", "substeps"},
     "simulation": {"x0", "duration"},
 }
@@ -157,7 +158,8 @@ class _Reader:
         self.known_keys(doc, _TOP, "")
         for table, keys in _KEYS.items():
             if table in doc:
-                self.known_keys(self.table(doc, table, required=False), keys, table + ".")
+                allowed = keys | potentials.keys() if table == "navigation" else keys
+                self.known_keys(self.table(doc, table, required=False), allowed, table + ".")
         name = self.c_name(self.require(doc, "name", "name"), "name")
         description = doc.get("description", "")
         if not isinstance(description, str):
@@ -183,9 +185,7 @@ class _Reader:
                                     "navigation.workspace", names)
         obstacles = self.obstacles(nav, names)
         kappa = self.positive(nav.get("kappa", 2), "navigation.kappa")
-        potential = None
-        if "potential" in nav:
-            potential = self.expression(nav["potential"], "navigation.potential", names)
+        potential = potentials.read(self, nav, names)
         bounds = self.bounds(nav, n, parameters) if "bounds" in nav else None
 
         control = self.table(doc, "control")

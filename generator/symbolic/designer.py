@@ -20,7 +20,8 @@ from . import frequencies
 from . import resonance
 from .controls import controls
 from .lie import SINGULAR, fmatrix
-from .potentials import gradient, navigation
+from ..spec.potentials import Inputs, kind_of
+from .potentials import gradient
 from ..spec.reader import Spec, SpecError
 
 MAX_INPUT_NODES = 200_000        # SX nodes of the fields, and of the betas, as the spec writes them
@@ -256,7 +257,7 @@ def build_symbolic(spec: Spec, K2: tuple[int, ...], K3: tuple[tuple[int, int], .
     sx = _reader(spec, x)
     fields = tuple(ca.vertcat(*[sx(e) for e in f]) for f in spec.fields)
     betas = [sx(b) for b in spec.betas]
-    P = sx(spec.potential) if spec.potential else navigation(x, spec.target, betas, spec.kappa)
+    P = kind_of(spec).casadi(spec, Inputs(x=x, betas=betas, expr=sx, number=float))
     grad_P = gradient(P, x)
     F = fmatrix(fields, x, spec.S1, spec.S2, spec.S3)
     tau = ca.SX.sym("tau")

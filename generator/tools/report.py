@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 
 from .simulate import Trajectory
+from ..spec.potentials import kind_of
 from ..symbolic.designer import Design
 
 
@@ -122,7 +123,7 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         f" ({'from the spec' if spec.has_brackets else 'chosen automatically where the spec left them out'})",
         f"- frequencies: S2 K = {list(d.K2)}, S3 (K1, K2) = {[list(k) for k in d.K3]}",
         f"- eps = {d.epsilon:g}, gamma = {d.gamma:g}, {d.substeps} RK4 substeps per interval",
-        f"- potential: {'custom: ' + spec.potential if spec.potential else f'navigation function (eq. p_nav), kappa = {spec.kappa:g}'}",
+        f"- potential: {kind_of(spec).describe(spec)}",
         "",
         "## Checks", "",
         "| check | result | |", "|---|---|---|",

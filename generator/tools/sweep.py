@@ -31,6 +31,7 @@ from ..runtime import bindings
 from ..symbolic import freespace
 from ..symbolic import designer as symbolic
 from ..runtime.bindings import STATUS, STEP_LEFT_FREE_SPACE
+from ..spec import potentials
 from ..spec.reader import EPSILON_RANGE, MAX_GAMMA
 from ..symbolic.designer import Design
 
@@ -41,7 +42,7 @@ MIN_DRAWS = 10_000_000
 POLL_S = 0.1                            # how often a pool or cluster wait looks for Ctrl-C
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 RUNTIME = {"eps": "epsilon", "epsilon": "epsilon", "gamma": "gamma", "substeps": "substeps"}
-NEEDS_PACKAGE = ("kappa", "obstacles", "workspace", "potential", "target", "fields", "bounds")
+NEEDS_PACKAGE = ("kappa", "obstacles", "workspace", "target", "fields", "bounds")  # + potentials
 Progress = Callable[[int, int], None]
 
 
@@ -74,7 +75,7 @@ def parse_vary(text: str | None, design: Design) -> list[Point]:
     for item in (text.split(",") if text else []):
         name, sep, rng = item.strip().partition("=")
         name = name.strip()
-        if name in NEEDS_PACKAGE:
+        if name in NEEDS_PACKAGE or name in potentials.keys():
             raise SweepError("--vary", f"{name} changes the compiled package (P, its gradient "
                              f"and the betas are printed into it); regenerate with a spec per "
                              f"{name} value instead")
