@@ -14,35 +14,15 @@ from pathlib import Path
 from typing import Any
 
 import casadi as ca
-import jinja2
 
 from .. import __version__
 from ..spec.potentials import kind_of
 from ..symbolic.controls import s2_amplitude, s3_amplitude
-from .printer import PRECISIONS, Kernel, Precision, print_kernel
+from .backend import C, Backend
+from .printer import PRECISIONS, Kernel, Precision
 from ..symbolic.designer import Design, sampling_box
 
-TEMPLATES = {
-    "{p}.h": "header.h.j2",
-    "{p}.c": "controller.c.j2",
-    "{p}_sim.c": "sim.c.j2",
-    "main_{p}.c": "main.c.j2",
-    "fuzz_{p}.c": "fuzz.c.j2",
-    "Makefile": "Makefile.j2",
-    "CMakeLists.txt": "CMakeLists.txt.j2",
-    "README.md": "README.md.j2",
-}
-
-
-def template_dir() -> Path:
-    """The C backend's templates: ``templates/c/`` of an installed nhoa-gen's package data, else
-    of the checkout."""
-    here = Path(__file__).resolve().parents[1]
-    installed = here / "templates"
-    return (installed if installed.is_dir() else here.parent / "templates") / "c"
-
-
-def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
+def kernels(design: Design, prec: Precision, backend: Backend = C) -> dict[str, Kernel]:
     """The printed SX kernels: F (row-major), grad P, (P, betas), the betas alone (the
     integrator's clearance) and the dynamics."""
     sym = design.symbolic
@@ -53,6 +33,7 @@ def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
     def fun(name: str, ins: list[ca.SX], outs: list[ca.SX]) -> ca.Function:
         return ca.Function(name, ins, [ca.cse(ca.densify(o)) for o in outs])
 
+    print_kernel = backend.printer
     return {
         "fmatrix": print_kernel("fmatrix", fun("fmatrix", [x], [ca.vec(F.T)]), ["x"], ["F"], prec),
         "grad_P": print_kernel("grad_P", fun("grad_P", [x], [grad]), ["x"], ["g"], prec),
@@ -182,15 +163,13 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
 
 
-def render(design: Design, precision: str = "double") -> dict[str, str]:
-    """The whole package as ``{file name: text}``, byte-for-byte deterministic."""
-    prec = PRECISIONS[precision]
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
-                             undefined=jinja2.StrictUndefined, autoescape=False,
-                             keep_trailing_newline=True)
-    env.filters["lit"] = prec.literal
+def render(design: Design, precision: str = "double", backend: Backend = C) -> dict[str, str]:
+    """The whole package as ``{file name: text}``, byte-for-byte deterministic: the backend's
+    files rendered from its templates, kernels printed by its printer."""
+    prec = backend.precisions[precision]
+    env = backend.environment(precision)
     p = design.name
-    printed = kernels(design, prec)
+    printed = kernels(design, prec, backend)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
     box = sampling_box(design.spec, design.symbolic)
@@ -200,11 +179,10 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
                "box_lo": [prec.literal(float(lo)) for lo, _ in box],
                "box_width": [prec.literal(float(hi - lo)) for lo, hi in box]}
     files = {out.format(p=p): env.get_template(tpl).render(context)
-             for out, tpl in TEMPLATES.items()}
+             for out, tpl in backend.files.items()}
     meta["package_sha256"] = hashlib.sha256(
         "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
     meta["files"] = sorted([*files, "manifest.json"])
-    meta["build_products"] = [f"{p}.o", f"{p}_sim.o", f"lib{p}.a", f"main_{p}",   # the Makefile's
-                              f"fuzz_{p}_coefficients", f"fuzz_{p}_step"]
+    meta["build_products"] = backend.names(backend.build_products, p)
     files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
     return files

@@ -29,6 +29,7 @@ import jinja2
 import numpy as np
 
 from ..codegen import package as codegen
+from ..codegen.backend import C
 from ..codegen.printer import PRECISIONS
 from ..symbolic.designer import Design, free_samples, sampling_box
 
@@ -408,7 +409,7 @@ def outside_state(design: Design, precision: str) -> np.ndarray | None:
 # -- the build ------------------------------------------------------------------------------------
 def environment() -> jinja2.Environment:
     """The templates, with codegen's settings: StrictUndefined, trailing newlines kept."""
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(codegen.template_dir())),
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(C.template_dir())),
                               undefined=jinja2.StrictUndefined, autoescape=False,
                               keep_trailing_newline=True)
 

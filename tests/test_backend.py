@@ -1,0 +1,37 @@
+"""render() takes everything backend-specific from its Backend: the files and their templates,
+the printer of the kernels and the build products."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+from generator.codegen import render
+from generator.codegen.backend import C
+from generator.codegen.printer import print_kernel
+
+
+def test_render_takes_files_printer_and_products_from_the_backend(rigid_body):
+    printed: list[str] = []
+
+    def printer(name: str, *args: Any) -> Any:
+        printed.append(name)
+        return print_kernel(name, *args)
+
+    header_only = dataclasses.replace(C, files={"only_{p}.h": "header.h.j2"},
+                                      build_products=("lib{p}.a",), printer=printer)
+    files = render(rigid_body, "double", header_only)
+    assert sorted(files) == ["manifest.json", "only_rigid_body.h"]
+    assert files["only_rigid_body.h"] == render(rigid_body, "double")["rigid_body.h"]
+    manifest = json.loads(files["manifest.json"])
+    assert manifest["files"] == ["manifest.json", "only_rigid_body.h"]
+    assert manifest["build_products"] == ["librigid_body.a"]
+    assert sorted(printed) == ["betas", "dynamics", "fmatrix", "grad_P", "potential"]
+
+
+def test_the_c_backend_lists_what_its_makefile_builds(rigid_body):
+    files = render(rigid_body, "double")
+    makefile = files["Makefile"]
+    assert sorted(files) == sorted([*C.names(C.files, "rigid_body"), "manifest.json"])
+    for product in C.names(C.build_products, "rigid_body"):
+        assert product in makefile, product
