@@ -19,6 +19,7 @@ try:                                    # importing CasADi takes a moment: Ctrl-
 
     import generator
     from generator.spec import expressions
+    from generator.targets import TARGETS
     from generator.output import OutputError
     from generator.spec.reader import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
                                 outside_free_space)
@@ -96,12 +97,15 @@ def parser() -> argparse.ArgumentParser:
                        help="skip the callgrind instruction counts")
     bench.add_argument("--json", action="store_true", help="print the result as JSON")
 
-    tt = sub.add_parser("target-test", help="cross-compile for a Cortex-M, run under QEMU, "
-                                            "compare with the host and report code size")
+    tt = sub.add_parser("target-test", help="cross-compile for an embedded target, run it in "
+                                            "its emulator, compare with the host and report "
+                                            "code size")
     tt.add_argument("spec", help="spec file (TOML)")
-    tt.add_argument("--target", choices=["cortex-m4f", "cortex-m3"], required=True)
+    tt.add_argument("--target", choices=list(TARGETS), required=True,
+                    help="; ".join(f"{t.name}: {t.description}" for t in TARGETS.values()))
     tt.add_argument("--precision", choices=["double", "float"],
-                    help="default: float on cortex-m4f, double on cortex-m3")
+                    help="default: " + ", ".join(f"{t.precision} on {t.name}"
+                                                 for t in TARGETS.values()))
     tt.add_argument("--json", action="store_true", help="print the result as JSON")
     _sweep_parser(sub)
     return p
@@ -321,15 +325,17 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 # -- target-test --------------------------------------------------------------------------------
 def cmd_target_test(args: argparse.Namespace) -> int:
-    from generator.targets import runner as targets
+    from generator import targets
+    from generator.targets.runner import target_test
+    from generator.targets.toolchain import require_toolchain
 
     try:
-        targets.require_toolchain()
+        require_toolchain(TARGETS[args.target])
     except targets.ToolchainError as exc:
         raise UsageError(f"target-test: {exc}") from None
     d = _design(args.spec)
     try:
-        result = targets.target_test(d, args.target, args.precision)
+        result = target_test(d, args.target, args.precision)
     except (targets.TargetError, targets.TargetBuildError) as exc:
         print(f"nhoa-gen: target-test: {exc}", file=sys.stderr)
         return EXIT_FAILED

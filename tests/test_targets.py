@@ -24,7 +24,8 @@ import generator
 from conftest import EXAMPLES, REQUIRE_TOOLS, missing_tool
 from generator import output
 from generator.codegen import package as codegen
-from generator.targets import runner as targets
+from generator.targets import TARGETS, cases, elf, harness, qemu, runner, tolerances
+from generator.targets import toolchain as cross
 from generator.checks.reference import Reference
 
 NAMES = ("rigid_body", "rolling_disc")
@@ -43,7 +44,7 @@ def need(*tools: str, toolchain: bool = False) -> None:
     """Skip (locally) or fail (NHOA_GEN_REQUIRE_TARGETS=1) when a tool is missing."""
     missing = [t for t in tools if shutil.which(t) is None]
     if toolchain:
-        missing += [t for t in targets.missing_tools() if t not in missing]
+        missing += [t for t in cross.missing_tools(list(TARGETS.values())) if t not in missing]
     if missing:
         message = f"missing {', '.join(missing)} (see .ci/run for the packages)"
         missing_tool(message)
@@ -59,14 +60,14 @@ def helpers(designs):
 @pytest.fixture(scope="module")
 def results(designs, helpers):
     """target-test results, computed on first use: {(name, target): TargetResult}."""
-    cache: dict[tuple[str, str], targets.TargetResult] = {}
+    cache: dict[tuple[str, str], runner.TargetResult] = {}
 
-    def get(name: str, target: str) -> targets.TargetResult:
+    def get(name: str, target: str) -> runner.TargetResult:
         need(toolchain=True)
         if (name, target) not in cache:
-            precision = targets.TARGETS[target].precision
+            precision = TARGETS[target].precision
             hosts, ref = helpers[name]
-            cache[(name, target)] = targets.target_test(designs[name], target,
+            cache[(name, target)] = runner.target_test(designs[name], target,
                                                         host=hosts[precision], reference=ref)
         return cache[(name, target)]
     return get
@@ -79,9 +80,9 @@ def test_target_matches_host_and_reference(results, name, target):
     r = results(name, target)
     print("\n" + "\n".join(r.summary()))
     assert r.ok, "\n".join(r.failures)
-    assert r.precision == targets.TARGETS[target].precision
-    assert r.cases == targets.CASES
-    limits = targets.bounds(r.precision)
+    assert r.precision == TARGETS[target].precision
+    assert r.cases == cases.CASES
+    limits = tolerances.bounds(r.precision)
     for side in ("host", "reference"):
         for quantity, err in r.errors[side].items():
             assert err <= limits[side][quantity], (side, quantity, err)
@@ -89,8 +90,8 @@ def test_target_matches_host_and_reference(results, name, target):
     # HOST_INTERVAL
     assert r.max_rel_err == max(r.errors["host"].values())
     assert r.max_rel_err <= max(limits["host"].values())
-    single = max(r.errors["host"][q] for q in targets.SINGLE)
-    assert single <= targets.HOST_ULP * targets.UNIT[r.precision]
+    single = max(r.errors["host"][q] for q in tolerances.SINGLE)
+    assert single <= tolerances.HOST_ULP * tolerances.UNIT[r.precision]
     # every status probe (NaN, tau out of range, Inf in a, a state outside) agrees with the host
     assert len(r.probes) >= 5
     assert all(p["target"] == p["host"] != 0 for p in r.probes), r.probes
@@ -103,8 +104,8 @@ def test_cli_target_test_json(capsys):
     report = json.loads(capsys.readouterr().out)
     assert list(report)[:len(JSON_KEYS)] == JSON_KEYS
     assert report["target"] == "cortex-m3" and report["precision"] == "double"
-    assert report["ok"] is True and report["cases"] == targets.CASES
-    assert 0 <= report["max_rel_err"] <= targets.HOST_INTERVAL["double"]
+    assert report["ok"] is True and report["cases"] == cases.CASES
+    assert 0 <= report["max_rel_err"] <= tolerances.HOST_INTERVAL["double"]
     assert all(isinstance(report[k], int) and report[k] >= 0
                for k in JSON_KEYS if k.endswith("_bytes"))
 
@@ -116,6 +117,24 @@ def test_cli_target_test_text_and_precision_option(capsys):
     out = capsys.readouterr().out
     assert out.startswith("rolling_disc on cortex-m4f (mps2-an386, double): ok")
     assert "stack of rolling_disc_step" in out and "whole image" in out
+
+
+def test_a_new_cortex_m_target_is_one_table_entry(monkeypatch, capsys):
+    """A Cortex-M7 with the double-precision FPv5 FPU on QEMU's mps2-an500, registered here as
+    one entry: the CLI offers it, and the build, the harness and the emulator run take it."""
+    need(toolchain=True)
+    m7 = dataclasses.replace(
+        TARGETS["cortex-m4f"], name="cortex-m7-test", machine="mps2-an500", precision="double",
+        description="Cortex-M7 with the FPv5-D16 FPU (test entry)",
+        cflags=("-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-d16", "-mfloat-abi=hard"))
+    monkeypatch.setitem(TARGETS, m7.name, m7)
+    spec = str(EXAMPLES / "rigid_body.toml")
+    assert cli.main(["target-test", spec, "--target", m7.name, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert (report["target"], report["machine"], report["precision"]) == \
+        (m7.name, "mps2-an500", "double")
+    assert report["ok"] is True and report["cases"] == cases.CASES
+    assert "sin" in report["imports"] and "__aeabi_dmul" not in report["imports"]  # FPU double
 
 
 def test_cli_target_test_without_toolchain(monkeypatch, capsys):
@@ -167,17 +186,18 @@ def test_soft_float_double_costs_more_than_the_fpu(results, name):
 def test_arm_objects_are_prefixed_stateless_and_use_no_stdio_or_heap(designs, name, target,
                                                                      precision, opt, tmp_path):
     need(toolchain=True)
-    objects = targets.compile_library(designs[name], target, precision, tmp_path, [opt])
+    objects = cross.compile_library(designs[name], TARGETS[target], precision, tmp_path,
+                                        [opt])
     for obj in objects:
-        table = subprocess.run(["arm-none-eabi-nm", str(obj)], capture_output=True, text=True,
-                               check=True).stdout
+        table = subprocess.run([TARGETS[target].tool("nm"), str(obj)], capture_output=True,
+                               text=True, check=True).stdout
         rows = [line.split()[-2:] for line in table.splitlines() if len(line.split()) >= 2]
         defined = [s for t, s in rows if t in "TDBRCGSV"]
         assert defined and all(s.startswith(f"{name}_") for s in defined), (obj.name, defined)
         mutable = [(t, s) for t, s in rows if t in "dDbBCgGsS"]
         assert not mutable, f"{obj.name}: global or static mutable data: {mutable}"
         undefined = [s for t, s in rows if t == "U"]
-        bad = [s for s in undefined if s in targets.FORBIDDEN or "printf" in s
+        bad = [s for s in undefined if s in elf.FORBIDDEN or "printf" in s
                or re.match(r"^(f?open|f?close|f?puts|putc|getc|mem(alloc|align))", s)]
         assert not bad, f"{obj.name} uses {bad}"
         # what it does use: libm, and libgcc's soft-float helpers
@@ -185,8 +205,8 @@ def test_arm_objects_are_prefixed_stateless_and_use_no_stdio_or_heap(designs, na
                    or re.fullmatch(r"(sin|cos|cbrt|sqrt|fmax|fmin|fabs|exp|log|pow|tan|atan2?"
                                    r"|asin|acos|sinh|cosh|tanh)f?", s)
                    for s in undefined), (obj.name, undefined)
-    defined, undefined = targets.symbols(objects)
-    assert not targets.symbol_problems(name, defined, undefined)
+    defined, undefined = elf.symbols(TARGETS[target], objects)
+    assert not elf.symbol_problems(name, defined, undefined)
 
 
 # -- 4. a crash on the target fails the run -----------------------------------------------------------
@@ -197,15 +217,15 @@ def test_a_fault_on_the_target_ends_the_run_with_the_fault_code(designs, helpers
     need(toolchain=True)
     d = designs["rigid_body"]
     hosts, ref = helpers["rigid_body"]
-    cases = targets.select_cases(d, "float", hosts["float"], ref, count=2)
+    chosen = cases.select_cases(d, "float", hosts["float"], ref, count=2)
     package = codegen.render(d, "float")
-    broken = dataclasses.replace(targets.TARGETS["cortex-m4f"], fpu=False)
+    broken = dataclasses.replace(TARGETS["cortex-m4f"], fpu=False)
     files = dict(package)
-    files.update(targets.render_target(d, broken, "float", cases,
+    files.update(harness.render_target(d, broken, "float", chosen,
                                        json.loads(package["manifest.json"])))
-    built = targets.build(d, broken, "float", files, tmp_path)
-    code, output = targets.run_qemu(broken, built.images["harness"], timeout=30)
-    assert code == targets.FAULT_EXIT, output
+    built = cross.build(d, broken, "float", files, tmp_path)
+    code, output = qemu.run_emulator(broken, built.images["harness"], timeout=30)
+    assert code == harness.FAULT_EXIT, output
     match = re.search(r"nhoa-target fault vector ([0-9a-f]{8}) cfsr ([0-9a-f]{8})", output)
     assert match, output
     assert int(match.group(1), 16) == 3                  # HardFault
