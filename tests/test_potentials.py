@@ -4,9 +4,10 @@ without any other change."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -47,7 +48,8 @@ SCALED = Kind(
     name="scaled", keys=frozenset({"scale"}),
     read=lambda reader, nav, names: {"scale": reader.positive(nav["scale"], "navigation.scale")},
     casadi=_scaled_casadi, sympy=_scaled_sympy,
-    describe=lambda spec: f"a scaled kappa = 1 navigation function, s = {spec.potential.values['scale']:g}",
+    describe=lambda spec: ("a scaled kappa = 1 navigation function, "
+                           f"s = {spec.potential.values['scale']:g}"),
     navigation_function=False)
 
 
@@ -98,5 +100,5 @@ def test_design_reference_report_and_manifest_take_a_registered_kind(tmp_path: P
     traj = SimpleNamespace(x=np.array([spec.x0]), t=np.array([0.0]), intervals=0, requested=0,
                            status="OK", min_clearance=1.0)
     text = report.markdown(design, SimpleNamespace(checks=[]), traj,
-                           SimpleNamespace(summary=lambda: []), {}, [])
+                           SimpleNamespace(summary=list), {}, [])
     assert f"- potential: {line}\n" in text

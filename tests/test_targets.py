@@ -17,6 +17,7 @@ import shutil
 import subprocess
 import tempfile
 
+import numpy as np
 import pytest
 
 import cli
@@ -24,7 +25,7 @@ import generator
 from conftest import EXAMPLES, REQUIRE_TOOLS, missing_tool
 from generator import output
 from generator.codegen import package as codegen
-from generator.targets import TARGETS, cases, elf, harness, qemu, runner, tolerances
+from generator.targets import TARGETS, Memory, cases, elf, harness, qemu, runner, tolerances
 from generator.targets import toolchain as cross
 from generator.checks.reference import Reference
 
@@ -207,6 +208,22 @@ def test_arm_objects_are_prefixed_stateless_and_use_no_stdio_or_heap(designs, na
                    for s in undefined), (obj.name, undefined)
     defined, undefined = elf.symbols(TARGETS[target], objects)
     assert not elf.symbol_problems(name, defined, undefined)
+
+
+def test_the_start_up_and_linker_script_take_the_target_description(designs):
+    """The memory map, the emulator and the board in the rendered start-up code and linker
+    script are the Target's (no toolchain needed)."""
+    d = designs["rigid_body"]
+    moved = dataclasses.replace(TARGETS["cortex-m3"], machine="mps2-an511", emulator="qemu-x",
+                                memory=Memory(0x08000000, 512, 0x20400000, 128))
+    zero = np.zeros((1, d.n))
+    chosen = cases.Cases(states=zero, held=zero, taus=np.zeros(1), host={}, reference={},
+                         probes=[])
+    package = codegen.render(d, "double")
+    files = harness.render_target(d, moved, "double", chosen, json.loads(package["manifest.json"]))
+    assert "FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 512K" in files["link.ld"]
+    assert "RAM   (rwx) : ORIGIN = 0x20400000, LENGTH = 128K" in files["link.ld"]
+    assert "// qemu-x -M mps2-an511:" in files["startup.c"]
 
 
 # -- 4. a crash on the target fails the run -----------------------------------------------------------

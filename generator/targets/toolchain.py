@@ -13,6 +13,7 @@ from ..codegen.backend import C
 from ..symbolic.designer import Design
 from .base import Target, TargetBuildError, ToolchainError
 
+#: The compile flags of every object that is compared. -std=c99 already implies
 #: -ffp-contract=off; it is given explicitly because with fused multiply-adds (the M4F has
 #: them, and GCC fuses under gnu99) the target's results differ from the host's.
 CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-ffunction-sections", "-fdata-sections")
