@@ -102,3 +102,12 @@ def test_design_reference_report_and_manifest_take_a_registered_kind(tmp_path: P
     text = report.markdown(design, SimpleNamespace(checks=[]), traj,
                            SimpleNamespace(summary=list), {}, [])
     assert f"- potential: {line}\n" in text
+
+
+def test_the_sweep_refuses_to_vary_a_registered_kinds_key(tmp_path: Path, scaled: Kind) -> None:
+    from generator.tools.sweep import SweepError, parse_vary
+
+    design = generator.design(generator.load_spec(write(tmp_path, f"scale = {SCALE}")))
+    with pytest.raises(SweepError, match=r"--vary: scale changes the compiled package"):
+        parse_vary("scale=1:2:2", design)
+    assert parse_vary("gamma=0.25", design)[0].gamma == 0.25
