@@ -24,7 +24,7 @@ import pytest
 from hypothesis import HealthCheck, Phase, event, given, settings, strategies as st
 
 import cli
-from generator.codegen.package import md_code, md_text
+from generator.codegen.escape import md_code, md_text
 
 from test_spec_text import SMALL
 

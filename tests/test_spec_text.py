@@ -17,7 +17,8 @@ import pytest
 import cli
 import generator
 from generator.codegen import package as codegen
-from generator.codegen.package import c_comment, hash_comment, md_code, md_text
+from generator.codegen.backend import C, Backend
+from generator.codegen.escape import c_comment, hash_comment, md_code, md_text
 
 # A fully actuated system in the plane with a custom potential: designed in a fraction of a second.
 SMALL = """name = "plane"
@@ -186,12 +187,12 @@ def test_a_build_failure_is_one_line_and_exit_1(tmp_path, capfd, monkeypatch):
 def test_a_template_that_prints_spec_text_raw_is_refused(tmp_path, monkeypatch):
     """The environment's guard: a template printing the description without a filter fails."""
     templates = tmp_path / "c"
-    shutil.copytree(codegen.template_dir(), templates)
+    shutil.copytree(C.template_dir(), templates)
     readme = templates / "README.md.j2"
     text = readme.read_text()
     assert text.count("{{ m.description | md_text }}") == 1
     readme.write_text(text.replace("{{ m.description | md_text }}", "{{ m.description }}"))
-    monkeypatch.setattr(codegen, "template_dir", lambda: templates)
+    monkeypatch.setattr(Backend, "template_dir", lambda self: templates)
     design = generator.design(generator.load_spec(_benign(tmp_path)))
     with pytest.raises(TypeError, match="printed without an escaping filter"):
         codegen.render(design)

@@ -10,40 +10,20 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
-import jinja2
 
 from .. import __version__
-from ..spec import expressions
+from ..spec.potentials import kind_of
 from ..symbolic.controls import s2_amplitude, s3_amplitude
-from .printer import PRECISIONS, Kernel, Precision, print_kernel
+from .backend import C, Backend
+from .escape import SPEC_TEXT_FIELDS, SpecText
+from .printer import PRECISIONS, Kernel, Precision
 from ..symbolic.designer import Design, sampling_box
 
-TEMPLATES = {
-    "{p}.h": "header.h.j2",
-    "{p}.c": "controller.c.j2",
-    "{p}_sim.c": "sim.c.j2",
-    "main_{p}.c": "main.c.j2",
-    "fuzz_{p}.c": "fuzz.c.j2",
-    "Makefile": "Makefile.j2",
-    "CMakeLists.txt": "CMakeLists.txt.j2",
-    "README.md": "README.md.j2",
-}
-
-
-def template_dir() -> Path:
-    """The C backend's templates: ``templates/c/`` of an installed nhoa-gen's package data, else
-    of the checkout."""
-    here = Path(__file__).resolve().parents[1]
-    installed = here / "templates"
-    return (installed if installed.is_dir() else here.parent / "templates") / "c"
-
-
-def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
+def kernels(design: Design, prec: Precision, backend: Backend = C) -> dict[str, Kernel]:
     """The printed SX kernels: F (row-major), grad P, (P, betas), the betas alone (the
     integrator's clearance) and the dynamics."""
     sym = design.symbolic
@@ -54,6 +34,7 @@ def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
     def fun(name: str, ins: list[ca.SX], outs: list[ca.SX]) -> ca.Function:
         return ca.Function(name, ins, [ca.cse(ca.densify(o)) for o in outs])
 
+    print_kernel = backend.printer
     return {
         "fmatrix": print_kernel("fmatrix", fun("fmatrix", [x], [ca.vec(F.T)]), ["x"], ["F"], prec),
         "grad_P": print_kernel("grad_P", fun("grad_P", [x], [grad]), ["x"], ["g"], prec),
@@ -71,9 +52,6 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
     columns = [f"f{i}" for i in design.S1]
     columns += [f"[f{j1}, f{j2}]" for j1, j2 in design.S2]
     columns += [f"[[f{a}, f{b}], f{c}]" for a, b, c in design.S3]
-    potential = (f"the custom potential {expressions.canonical(expressions.parse(spec.potential))}"
-                 if spec.potential else
-                 f"the navigation function of eq. p_nav with kappa = {spec.kappa:g}")
     ks = [*design.K2, *(k for pair in design.K3 for k in (pair[0], pair[1], sum(pair)))]
     return {
         "nhoa_gen": __version__, "name": design.name, "description": spec.description,
@@ -84,90 +62,12 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
         "S3": [list(t) for t in design.S3],
         "K2": list(design.K2), "K3": [list(k) for k in design.K3], "columns": columns,
         "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
-        "kappa": spec.kappa, "potential_kind": potential,
+        "kappa": spec.kappa, "potential_kind": kind_of(spec).describe(spec),
         "target": list(spec.target), "x0": list(spec.x0),
         "intervals": max(1, round(spec.duration / design.epsilon)),
         "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),
         "parameters": dict(spec.parameters),
     }
-
-
-# -- spec text in generated files ------------------------------------------------------------
-# Every text of the spec a template prints goes through one of these filters, for the language
-# of the file; the template environment refuses a spec text printed without one (SpecText).
-# Names (the model, states, parameters) are checked C identifiers and print as they are.
-
-class SpecText(str):
-    """Text from the spec (the description, the file name, a printed expression) as the
-    templates see it: printable only through an escaping filter."""
-
-
-#: Manifest fields that hold spec text.
-SPEC_TEXT_FIELDS = ("description", "spec_file", "potential_kind")
-
-
-def _printable(text: str, backslash: bool = True, unicode: bool = False) -> str:
-    """``text`` as printable ASCII (with ``unicode``: printable characters): every other
-    character (line breaks, NUL, U+2028, U+202E, ...) and, with ``backslash``, the backslash
-    itself become ``\\xNN``/``\\uNNNN``/``\\UNNNNNNNN``, so the result has no line break and never
-    ends in a backslash (no line splice)."""
-    out = []
-    for c in text:
-        code = ord(c)
-        if (" " <= c <= "~" or unicode and c.isprintable()) and (c != "\\" or not backslash):
-            out.append(c)
-        elif code < 0x100:
-            out.append(f"\\x{code:02x}")
-        elif code < 0x10000:
-            out.append(f"\\u{code:04x}")
-        else:
-            out.append(f"\\U{code:08x}")
-    return "".join(out)
-
-
-def c_comment(text: str) -> str:
-    """``text`` inside a C comment (``//`` or ``/* */``): printable ASCII on one line, a
-    backslash only as the start of an escape, and a space breaks every ``*/``, ``/*`` and ``??``
-    (a trigraph: ``??/`` is a backslash)."""
-    out = _printable(text)
-    for pattern, repl in ((r"\*(?=/)", "* "), (r"/(?=\*)", "/ "), (r"\?(?=\?)", "? ")):
-        out = re.sub(pattern, repl, out)
-    return out
-
-
-def hash_comment(text: str) -> str:
-    """``text`` inside a ``#`` line comment of the Makefile or CMakeLists.txt: printable ASCII on
-    one line that never ends in a backslash (make continues a comment after backslash-newline)."""
-    return _printable(text)
-
-
-_MD_SPECIAL = re.compile(r"([\\`*\[\]<>&#|~!])")
-
-
-def md_text(text: str) -> str:
-    """``text`` in Markdown prose: one line (line breaks become spaces, other non-printable
-    characters escapes) with every character that starts markup or HTML backslash-escaped."""
-    spaced = re.sub(r"[\r\n\t\v\f\x1c-\x1e\x85\u2028\u2029]", " ", text)
-    return _printable(_MD_SPECIAL.sub(r"\\\1", spaced), backslash=False, unicode=True)
-
-
-def md_code(text: str) -> str:
-    """``text`` as a Markdown code span: fenced by more backticks than any run inside it."""
-    inner = _printable(text, backslash=False, unicode=True)
-    fence = "`" * (1 + max((len(run) for run in re.findall(r"`+", inner)), default=0))
-    pad = " " if inner.startswith("`") or inner.endswith("`") else ""
-    return f"{fence}{pad}{inner}{pad}{fence}"
-
-
-def _refuse_raw_spec_text(value: Any) -> Any:
-    """The environment's ``finalize``: a spec text printed without an escaping filter is a bug."""
-    if isinstance(value, SpecText):
-        raise TypeError(f"spec text {value[:40]!r} printed without an escaping filter")
-    return value
-
-
-FILTERS = {"c_comment": c_comment, "hash_comment": hash_comment, "md_text": md_text,
-           "md_code": md_code}
 
 
 def control_terms(design: Design) -> dict[str, list[dict[str, Any]]]:
@@ -264,23 +164,13 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
 
 
-def environment() -> jinja2.Environment:
-    """The C backend's template environment: StrictUndefined, trailing newlines kept, the
-    escaping filters, and no spec text printed without one."""
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
-                             undefined=jinja2.StrictUndefined, autoescape=False,
-                             keep_trailing_newline=True, finalize=_refuse_raw_spec_text)
-    env.filters.update(FILTERS)
-    return env
-
-
-def render(design: Design, precision: str = "double") -> dict[str, str]:
-    """The whole package as ``{file name: text}``, byte-for-byte deterministic."""
-    prec = PRECISIONS[precision]
-    env = environment()
-    env.filters["lit"] = prec.literal
+def render(design: Design, precision: str = "double", backend: Backend = C) -> dict[str, str]:
+    """The whole package as ``{file name: text}``, byte-for-byte deterministic: the backend's
+    files rendered from its templates, kernels printed by its printer."""
+    prec = backend.precisions[precision]
+    env = backend.environment(precision)
     p = design.name
-    printed = kernels(design, prec)
+    printed = kernels(design, prec, backend)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
     box = sampling_box(design.spec, design.symbolic)
@@ -291,11 +181,10 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
                "box_lo": [prec.literal(float(lo)) for lo, _ in box],
                "box_width": [prec.literal(float(hi - lo)) for lo, hi in box]}
     files = {out.format(p=p): env.get_template(tpl).render(context)
-             for out, tpl in TEMPLATES.items()}
+             for out, tpl in backend.files.items()}
     meta["package_sha256"] = hashlib.sha256(
         "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
     meta["files"] = sorted([*files, "manifest.json"])
-    meta["build_products"] = [f"{p}.o", f"{p}_sim.o", f"lib{p}.a", f"main_{p}",   # the Makefile's
-                              f"fuzz_{p}_coefficients", f"fuzz_{p}_step"]
+    meta["build_products"] = backend.names(backend.build_products, p)
     files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
     return files

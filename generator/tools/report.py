@@ -13,8 +13,8 @@ import casadi as ca
 import numpy as np
 
 from .simulate import Trajectory
-from ..codegen.package import md_code, md_text
-from ..spec import expressions
+from ..codegen.escape import md_text
+from ..spec.potentials import kind_of
 from ..symbolic.designer import Design
 
 
@@ -124,7 +124,7 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         f" ({'from the spec' if spec.has_brackets else 'chosen automatically where the spec left them out'})",
         f"- frequencies: S2 K = {list(d.K2)}, S3 (K1, K2) = {[list(k) for k in d.K3]}",
         f"- eps = {d.epsilon:g}, gamma = {d.gamma:g}, {d.substeps} RK4 substeps per interval",
-        f"- potential: {'custom: ' + md_code(expressions.canonical(expressions.parse(spec.potential))) if spec.potential else f'navigation function (eq. p_nav), kappa = {spec.kappa:g}'}",
+        f"- potential: {md_text(kind_of(spec).describe(spec))}",
         "",
         "## Checks", "",
         "| check | result | |", "|---|---|---|",
