@@ -172,14 +172,10 @@ def _design(path: str) -> Any:
 
 # -- check --------------------------------------------------------------------------------------
 def cmd_check(args: argparse.Namespace) -> int:
-    from generator.symbolic import resonance
-
     d = _design(args.spec)
-    exact = resonance.check(d.m, d.S1, d.S2, d.S3, d.K2, d.K3)
+    exact = d.resonance
     report = {
-        "name": d.name, "n": d.n, "m": d.m,
-        "S1": list(d.S1), "S2": [list(p) for p in d.S2], "S3": [list(t) for t in d.S3],
-        "frequencies": {"S2": list(d.K2), "S3": [list(k) for k in d.K3]},
+        "name": d.name, "n": d.n, "m": d.m, **d.columns.to_json(),
         "rank_ok": d.rank.ok, "min_singular_value": d.rank.min_singular_value,
         "alpha": d.rank.alpha, "samples": d.rank.samples,
         "box": [list(b) for b in d.rank.box], "resonance": exact.to_json(),

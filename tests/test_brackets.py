@@ -13,6 +13,7 @@ import generator
 from generator.spec import expressions
 from generator.symbolic import designer as symbolic
 from generator.symbolic.brackets import SINGULAR, BracketError, Choice, candidates, choose, given_sets
+from generator.symbolic.columns import index_sets
 from generator.symbolic.lie import bracket, fmatrix
 
 from conftest import EXAMPLES
@@ -62,7 +63,7 @@ def box(n: int, lo: float = -1.0, hi: float = 1.0, count: int = 2000, seed: int 
 
 def sigma(fields, x, choice: Choice, points: np.ndarray) -> np.ndarray:
     """Singular values of F at every point, computed independently of the search."""
-    F = ca.Function("F", [x], [fmatrix(fields, x, choice.S1, choice.S2, choice.S3)])
+    F = ca.Function("F", [x], [fmatrix(fields, x, index_sets(choice.S1, choice.S2, choice.S3))])
     n = points.shape[1]
     values = np.array(F.map(len(points))(points.T), dtype=float)
     return np.linalg.svd(values.reshape(n, len(points), n).transpose(1, 0, 2), compute_uv=False)

@@ -263,9 +263,10 @@ def test_banner_and_manifest(designs, rendered, name, precision):
     assert m["name"] == name and m["precision"] == precision
     assert m["spec_file"] == f"{name}.toml" and m["spec_sha256"] == sha
     assert m["tool"] == {"nhoa_gen": generator.__version__, "casadi": casadi.__version__}
-    assert m["S1"] == list(d.S1)
-    assert m["S2"] == [list(p) for p in d.S2] and m["S3"] == [list(t) for t in d.S3]
-    assert m["K2"] == list(d.K2) and m["K3"] == [list(k) for k in d.K3]
+    c = d.columns
+    assert m["S1"] == list(c.S1)
+    assert m["S2"] == [list(p) for p in c.S2] and m["S3"] == [list(t) for t in c.S3]
+    assert m["K2"] == list(c.K2) and m["K3"] == [list(k) for k in c.K3]
     assert m["epsilon"] == d.epsilon and m["gamma"] == d.gamma and m["substeps"] == d.substeps
     assert m["n"] == d.n and m["m"] == d.m
     assert re.fullmatch(r"[0-9a-f]{64}", m["package_sha256"])

@@ -54,7 +54,8 @@ def disc() -> Case:
 # -- design vs reference --------------------------------------------------------------------
 def test_reference_takes_the_design_values(case: Case) -> None:
     d, r = case.design, case.ref
-    assert (r.S1, r.S2, r.S3, r.K2, r.K3) == (d.S1, d.S2, d.S3, d.K2, d.K3)
+    c = d.columns
+    assert (r.S1, r.S2, r.S3, r.K2, r.K3) == (c.S1, c.S2, c.S3, c.K2, c.K3)
     assert (r.epsilon, r.gamma, r.substeps) == (d.epsilon, d.gamma, d.substeps)
     assert Reference(d, substeps=400).substeps == 400
 

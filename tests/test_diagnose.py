@@ -19,6 +19,7 @@ from generator.checks import diagnose as dg
 from generator.spec import expressions
 
 DATA = Path(__file__).resolve().parent / "data"
+ROOT = DATA.parents[1]
 
 # -- the planted potential, by hand ---------------------------------------------------------------
 # P = (3 x1^4 + 4 x1^3 - 12 x1^2 + 32)/32 + (x2 - x1^2/4)^2 + x3^2/2, zeros of grad P at
@@ -229,6 +230,22 @@ def test_kappa_scan_rigid_body(rigid_body):
     assert rows[-1]["flat_fraction"] > rows[0]["flat_fraction"]
 
 
+def test_with_kappa_keeps_automatically_chosen_sets():
+    """chained_form leaves [brackets] out: the chosen sets and frequencies must survive a kappa
+    change (they once were read back from the spec, whose sets are empty then)."""
+    from generator.checks.reference import Reference, Settings
+
+    d = generator.design(generator.load_spec(ROOT / "examples" / "chained_form.toml"))
+    assert not d.spec.has_brackets
+    d3 = dg.with_kappa(d, 3.0)
+    x = np.array(d.spec.x0)
+    assert d3.fmatrix(x).shape == (4, 4)
+    spec3 = dataclasses.replace(d.spec, kappa=3.0)
+    ref = Reference(dataclasses.replace(Settings.of(d), spec=spec3))
+    np.testing.assert_allclose(d3.coefficients(x), ref.coefficients(x), rtol=1e-10, atol=1e-14)
+    assert d3.potential(x) == pytest.approx(nav_numpy(spec3, x, 3.0), rel=1e-12)
+
+
 def test_kappa_scan_refuses_a_custom_potential(planted):
     with pytest.raises(ValueError):
         dg.kappa_scan(planted)
@@ -238,14 +255,14 @@ def test_kappa_scan_refuses_a_custom_potential(planted):
 def est_u_first_line(design, a) -> float:
     """First line of est_u: sum |a_i| + 4 sum sqrt(pi K |a_ij| / eps)
     + 6 cbrt(2 pi^2 / eps^2) sum cbrt(|K2^2 - K1^2| |a_l|)."""
-    eps, col, total = design.epsilon, 0, 0.0
-    for _ in design.S1:
+    eps, col, total, c = design.epsilon, 0, 0.0, design.columns
+    for _ in c.S1:
         total += abs(a[col])
         col += 1
-    for K in design.K2:
+    for K in c.K2:
         total += 4 * math.sqrt(math.pi * K * abs(a[col]) / eps)
         col += 1
-    for K1, K2 in design.K3:
+    for K1, K2 in c.K3:
         total += 6 * (2 * math.pi ** 2 / eps ** 2) ** (1 / 3) * (abs(K2 ** 2 - K1 ** 2)
                                                                  * abs(a[col])) ** (1 / 3)
         col += 1
@@ -271,7 +288,7 @@ def test_control_effort_within_est_u(example, request):
     assert effort["bound_x0"] == pytest.approx(est_u_first_line(design, a0), rel=1e-12)
     # a lower bound: the tau-average of u_k is its S1 coefficient, so max |u_k| >= |a_k|
     assert effort["max_abs_u"] >= max(abs(a0[0]), abs(a0[1])) > 0
-    K = max([*design.K2, *(k for pair in design.K3 for k in pair)])
+    K = max([*design.columns.K2, *(k for pair in design.columns.K3 for k in pair)])
     assert effort["max_frequency_rad_s"] == pytest.approx(2 * math.pi * K / design.epsilon)
 
 

@@ -67,7 +67,7 @@ def disc() -> Design:
 @pytest.fixture(scope="module")
 def disc_slopes(disc: Design) -> dict[int, np.ndarray]:
     """Slopes of the disc with the paper's K12 = 1 (resonant, ERRATA.md) and with K12 = 2."""
-    assert disc.K2 == (1,) and disc.K3 == ((3, 7),)
+    assert disc.columns.K2 == (1,) and disc.columns.K3 == ((3, 7),)
     return {1: one_step_slopes(disc), 2: one_step_slopes(disc, K2=(2,))}
 
 
@@ -107,7 +107,8 @@ def test_step_and_simulate(disc: Design) -> None:
 
 def test_substeps_override_and_plain_values(rigid: Design) -> None:
     a = Reference(rigid, substeps=400)
-    b = Reference.from_values(rigid.spec, rigid.S1, rigid.S2, rigid.S3, rigid.K2, rigid.K3,
+    c = rigid.columns
+    b = Reference.from_values(rigid.spec, c.S1, c.S2, c.S3, c.K2, c.K3,
                               rigid.epsilon, rigid.gamma, 400)
     assert a.substeps == b.substeps == 400
     x0 = np.array(rigid.spec.x0) + 0.1

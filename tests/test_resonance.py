@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from generator.symbolic import resonance as r
+from generator.symbolic.columns import Columns
 from generator.symbolic.frequencies import assumption1
 
 DISC = dict(m=2, S1=(1, 2), S2=((1, 2),), S3=((1, 2, 2),))
@@ -26,11 +27,11 @@ BODY = dict(m=2, S1=(1, 2), S2=(), S3=((1, 2, 1),))
 
 
 def disc(K12: int, K3: tuple[int, int]) -> r.ResonanceReport:
-    return r.check(DISC["m"], DISC["S1"], DISC["S2"], DISC["S3"], (K12,), (K3,))
+    return r.check(Columns.of(DISC["m"], DISC["S1"], DISC["S2"], DISC["S3"], (K12,), (K3,)))
 
 
 def body(K3: tuple[int, int]) -> r.ResonanceReport:
-    return r.check(BODY["m"], BODY["S1"], BODY["S2"], BODY["S3"], (), (K3,))
+    return r.check(Columns.of(BODY["m"], BODY["S1"], BODY["S2"], BODY["S3"], (), (K3,)))
 
 
 # ------------------------------------------------------------------------------ the method
@@ -79,7 +80,8 @@ def test_prefilter_is_sound(monkeypatch: pytest.MonkeyPatch) -> None:
     for flag in (True, False):
         monkeypatch.setattr(r, "PREFILTER", flag)
         r.clear_caches()
-        reports[flag] = [r.check(s["m"], s["S1"], s["S2"], s["S3"], *K) for s, K in cases]
+        reports[flag] = [r.check(Columns.of(s["m"], s["S1"], s["S2"], s["S3"], *K))
+                         for s, K in cases]
     r.clear_caches()
     assert reports[True] == reports[False]
 
@@ -126,14 +128,14 @@ def test_rigid_body_1_3_is_harmless_although_assumption1_is_violated() -> None:
 
 # ----------------------------------------------------------------------- hand-made resonances
 def test_two_S2_entries_with_one_frequency_break_the_averaging() -> None:
-    rep = r.check(3, (1, 2, 3), ((1, 2), (1, 3)), (), (2, 2), ())
+    rep = r.check(Columns.of(3, (1, 2, 3), ((1, 2), (1, 3)), (), (2, 2), ()))
     assert not rep.ok and rep.worst_order == 1
     got = {(t.kinds, t.bracket, t.monomial) for t in rep.harmful}
     # cos on u1 of one entry with sin on u2/u3 of the other: areas [f1, f3] and [f1, f2]
     assert got == {("S2-S2", "[f1, f2]", "|a12|^(1/2) sign(a13) |a13|^(1/2)"),
                    ("S2-S2", "[f1, f3]", "sign(a12) |a12|^(1/2) |a13|^(1/2)")}
     assert all(t.severity == "breaks the first-order averaging" for t in rep.harmful)
-    assert r.check(3, (1, 2, 3), ((1, 2), (1, 3)), (), (1, 2), ()).ok
+    assert r.check(Columns.of(3, (1, 2, 3), ((1, 2), (1, 3)), (), (1, 2), ())).ok
 
 
 def test_s3_resonance_at_order_2_3() -> None:
@@ -151,12 +153,12 @@ def test_s3_resonance_at_order_2_3() -> None:
 def test_s3_resonance_at_order_1() -> None:
     """Triple (1, 2, 3), (K1, K2) = (2, 3): K4 = 1 and K1 = 2 = K4 + K4, so the product component
     (u3) twice with cos 2 (u1) resonates: [[f1, f3], f3] at order eps^1."""
-    rep = r.check(3, (1, 2, 3), (), ((1, 2, 3),), (), ((2, 3),))
+    rep = r.check(Columns.of(3, (1, 2, 3), (), ((1, 2, 3),), (), ((2, 3),)))
     assert not rep.ok and rep.worst_order == 1
     assert [(t.kinds, t.bracket) for t in rep.harmful] == [("S3-S3-S3", "[[f1, f3], f3]")]
     assert rep.problems == ()                  # the intended term itself is still exact
     # on the disc the same coincidence lands on the intended bracket and changes it to 13/8
-    rep = r.check(2, (1, 2), (), ((1, 2, 2),), (), ((2, 3),))
+    rep = r.check(Columns.of(2, (1, 2), (), ((1, 2, 2),), (), ((2, 3),)))
     assert not rep.ok and rep.worst_order == 1
     [excess] = rep.harmful
     assert excess.bracket == "[[f1, f2], f2]" and excess.coefficient == pytest.approx(0.625)
@@ -167,7 +169,7 @@ def test_disc_1_3_is_harmless_although_assumption1_is_violated() -> None:
     (sin theta, sin^2 theta): a parabola run back and forth, a tree-like path with trivial
     signature. The exact check sees no term; Assumption 1 is only sufficient."""
     assert assumption1(DISC["S2"], (2,), DISC["S3"], ((1, 3),))
-    assert r.check(2, (1, 2), (), ((1, 2, 2),), (), ((1, 3),)).ok
+    assert r.check(Columns.of(2, (1, 2), (), ((1, 2, 2),), (), ((1, 3),))).ok
 
 
 def test_S2_S3_collision_not_covered_by_assumption1() -> None:
@@ -200,7 +202,7 @@ def test_intended_coefficients_are_exactly_one(system) -> None:
     S1, S2, S3 = system["S1"], system["S2"], system["S3"]
     for _ in range(4):
         K2, K3 = _random_valid(rng, S2, S3)
-        rep = r.check(system["m"], S1, S2, S3, K2, K3)
+        rep = r.check(Columns.of(system["m"], S1, S2, S3, K2, K3))
         assert rep.problems == (), (K2, K3, rep.problems)
         want = [f"f{i}" for i in S1] + [f"[f{a}, f{b}]" for a, b in S2] + \
             [f"[[f{a}, f{b}], f{c}]" for a, b, c in S3]
@@ -215,7 +217,7 @@ def test_choose_disc() -> None:
     K2, K3 = r.choose(DISC["m"], DISC["S1"], DISC["S2"], DISC["S3"])
     assert (K2, K3) == r.choose(DISC["m"], DISC["S1"], DISC["S2"], DISC["S3"])  # deterministic
     assert assumption1(DISC["S2"], K2, DISC["S3"], K3) == []
-    assert r.check(DISC["m"], DISC["S1"], DISC["S2"], DISC["S3"], K2, K3).ok
+    assert r.check(Columns.of(DISC["m"], DISC["S1"], DISC["S2"], DISC["S3"], K2, K3)).ok
     top = max(K2 + K3[0])
     for K in range(1, top + 1):                    # nothing smaller (lexicographically) passes
         for a, b in itertools.combinations(range(1, top + 1), 2):
@@ -256,15 +258,15 @@ def test_choose_keeps_given_frequencies() -> None:
 def test_choose_three_inputs() -> None:
     S1, S2, S3 = (1, 2, 3), ((1, 2), (2, 3)), ((1, 2, 3),)
     K2, K3 = r.choose(3, S1, S2, S3)
-    assert assumption1(S2, K2, S3, K3) == [] and r.check(3, S1, S2, S3, K2, K3).ok
+    assert assumption1(S2, K2, S3, K3) == [] and r.check(Columns.of(3, S1, S2, S3, K2, K3)).ok
 
 
 # ---------------------------------------------------------------------------------- speed
 def test_check_speed_three_inputs() -> None:
     r.clear_caches()
     start = time.perf_counter()
-    rep = r.check(3, (1, 2, 3), ((1, 2), (2, 3)), ((1, 2, 3),), (1, 2), ((3, 7),))
-    r.check(3, (1,), ((1, 2),), ((1, 2, 3), (2, 3, 1)), (1,), ((3, 7), (4, 11)))
+    rep = r.check(Columns.of(3, (1, 2, 3), ((1, 2), (2, 3)), ((1, 2, 3),), (1, 2), ((3, 7),)))
+    r.check(Columns.of(3, (1,), ((1, 2),), ((1, 2, 3), (2, 3, 1)), (1,), ((3, 7), (4, 11))))
     elapsed = time.perf_counter() - start
     assert elapsed < 1.0, elapsed
     assert rep.worst_order == Fraction(7, 6)
@@ -350,7 +352,7 @@ def _predicted(eps: float, rep: r.ResonanceReport, values) -> np.ndarray:
 def test_nilpotent_flow_matches_exact_prediction(S2, K2, S3, K3) -> None:
     """x(eps) from RK4 equals the sum of ALL degree-<=3 terms (orders >= 4/3 included) to 1e-9
     relative, for either sign of every a: integrals, Lie projection and sign bookkeeping."""
-    rep = r.lie_terms(2, (), S2, S3, K2, K3, below=None)
+    rep = r.lie_terms(Columns.of(2, (), S2, S3, K2, K3), below=None)
     rng = np.random.default_rng(3)
     names = ["a" + "".join(map(str, e)) for e in list(S2) + list(S3)]
     values = {n: rng.choice([-1, 1], 4) * rng.uniform(0.3, 2.0, 4) for n in names}
@@ -387,6 +389,7 @@ def test_choose_falls_back_to_a_greedy_choice_when_the_search_is_too_long() -> N
     S1, S3 = (1, 2, 3, 4, 5, 6), ((1, 2, 1), (3, 4, 3), (5, 6, 5))
     K2, K3 = r.choose(6, S1, (), S3, budget=0.0)
     assert K2 == () and len(K3) == 3
-    assert assumption1((), (), S3, K3) == [] and r.check(6, S1, (), S3, (), K3).ok
+    assert assumption1((), (), S3, K3) == [] and r.check(Columns.of(6, S1, (), S3, (), K3)).ok
     # within budget the result is the exhaustive one (the disc: nothing smaller passes)
     assert r.choose(**DISC) == ((3,), ((1, 6),))
+

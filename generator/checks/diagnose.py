@@ -460,8 +460,9 @@ def _gradient_flow(ev: _Evaluator, x0: Sequence[float] | None, t_max: float | No
 def with_kappa(design: Design, kappa: float) -> Design:
     """The design with the navigation function's kappa changed (the rank check is unaffected)."""
     spec = dataclasses.replace(design.spec, kappa=float(kappa))
-    return dataclasses.replace(design, spec=spec,
-                               symbolic=build_symbolic(spec, design.K2, design.K3))
+    sym = design.symbolic
+    return dataclasses.replace(design, spec=spec, symbolic=build_symbolic(
+        spec, sym.geometry, design.columns, sym.F))
 
 
 def kappa_scan(design: Design, kappas: Sequence[float] = (1, 2, 3, 4, 6, 8),
@@ -508,10 +509,13 @@ def _coefficients(design: Design, X: np.ndarray) -> np.ndarray:
 
 def _frequencies(design: Design) -> list[dict]:
     w = 2.0 * math.pi / design.epsilon
-    out = [{"term": f"S2 {list(p)}", "K": K, "rad_s": K * w} for p, K in zip(design.S2, design.K2)]
-    for t, (K1, K2) in zip(design.S3, design.K3):
-        out += [{"term": f"S3 {list(t)} cos", "K": K1, "rad_s": K1 * w},
-                {"term": f"S3 {list(t)} sin", "K": K2, "rad_s": K2 * w}]
+    out = []
+    for kind, inputs, K, _ in design.columns:
+        if kind == "S2":
+            out.append({"term": f"S2 {list(inputs)}", "K": K[0], "rad_s": K[0] * w})
+        elif kind == "S3":
+            out += [{"term": f"S3 {list(inputs)} cos", "K": K[0], "rad_s": K[0] * w},
+                    {"term": f"S3 {list(inputs)} sin", "K": K[1], "rad_s": K[1] * w}]
     return out
 
 
@@ -519,18 +523,17 @@ def effort_bound(design: Design, a: np.ndarray) -> np.ndarray:
     """The first line of eq. ``est_u``: a bound on max_t sum_i |u_i| for coefficients ``a``
     ``(N, n)`` held over an interval."""
     a = np.atleast_2d(np.abs(a))
-    eps, col = design.epsilon, 0
+    eps = design.epsilon
     total = np.zeros(len(a))
-    for _ in design.S1:
-        total += a[:, col]
-        col += 1
-    for K in design.K2:
-        total += 4.0 * np.sqrt(math.pi * K * a[:, col] / eps)
-        col += 1
-    for K1, K2 in design.K3:
-        total += 6.0 * np.cbrt(2.0 * math.pi ** 2 / eps ** 2) * np.cbrt(abs(K2 ** 2 - K1 ** 2)
-                                                                       * a[:, col])
-        col += 1
+    for kind, _, K, col in design.columns:
+        if kind == "S1":
+            total += a[:, col]
+        elif kind == "S2":
+            total += 4.0 * np.sqrt(math.pi * K[0] * a[:, col] / eps)
+        else:
+            K1, K2 = K
+            total += 6.0 * np.cbrt(2.0 * math.pi ** 2 / eps ** 2) * np.cbrt(abs(K2 ** 2 - K1 ** 2)
+                                                                           * a[:, col])
     return total
 
 
@@ -542,7 +545,7 @@ def control_effort(design: Design, trajectory_x: np.ndarray, tau_points: int | N
     X = np.atleast_2d(np.asarray(trajectory_x, float))
     eps, m = design.epsilon, design.m
     freqs = _frequencies(design)
-    k_top = max([f["K"] for f in freqs] + [K1 + K2 for K1, K2 in design.K3] + [1])
+    k_top = max([f["K"] for f in freqs] + [K1 + K2 for K1, K2 in design.columns.K3] + [1])
     T = tau_points or max(256, 64 * k_top)
     taus = np.arange(T) * (eps / T)
     A = _coefficients(design, X)
@@ -573,7 +576,8 @@ def control_effort(design: Design, trajectory_x: np.ndarray, tau_points: int | N
         "max_frequency_rad_s": top["rad_s"] if top else 0.0,
         "max_frequency_term": top["term"] if top else None,
         "max_frequency_hz": (top["rad_s"] / (2 * math.pi)) if top else 0.0,
-        "product_frequency_rad_s": max([(K1 + K2) * w for K1, K2 in design.K3], default=0.0),
+        "product_frequency_rad_s": max([(K1 + K2) * w for K1, K2 in design.columns.K3],
+                                       default=0.0),
         "frequencies": freqs,
     }
 

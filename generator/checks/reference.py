@@ -68,10 +68,12 @@ class Settings:
 
     @classmethod
     def of(cls, design: Any) -> "Settings":
-        """Copy the plain values out of a design (nothing else of it is kept)."""
-        return cls(spec=design.spec, S1=tuple(design.S1), S2=tuple(map(tuple, design.S2)),
-                   S3=tuple(map(tuple, design.S3)), K2=tuple(int(k) for k in design.K2),
-                   K3=tuple((int(k1), int(k2)) for k1, k2 in design.K3),
+        """Copy the plain values out of a design (nothing else of it is kept): its ``columns``
+        (``generator.symbolic.columns.Columns``, read as plain ints) and runtime constants."""
+        c = design.columns
+        return cls(spec=design.spec, S1=tuple(c.S1), S2=tuple(map(tuple, c.S2)),
+                   S3=tuple(map(tuple, c.S3)), K2=tuple(int(k) for k in c.K2),
+                   K3=tuple((int(k1), int(k2)) for k1, k2 in c.K3),
                    epsilon=float(design.epsilon), gamma=float(design.gamma),
                    substeps=int(design.substeps))
 
@@ -141,7 +143,7 @@ class Reference:
     """Numeric F, grad P, a(x), the controls and the pi_eps integration, from sympy."""
 
     def __init__(self, design: Any, substeps: int | None = None) -> None:
-        s = Settings.of(design)
+        s = design if isinstance(design, Settings) else Settings.of(design)
         spec = s.spec
         n, m = spec.n, spec.m
         if len(s.S1) + len(s.S2) + len(s.S3) != n:

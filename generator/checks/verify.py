@@ -92,10 +92,9 @@ def check_rank(d: Design) -> Check:
 
 def check_frequencies(d: Design) -> Check:
     from ..symbolic import frequencies
-    from ..symbolic import resonance
 
-    report = resonance.check(d.m, d.S1, d.S2, d.S3, d.K2, d.K3)
-    literal = frequencies.assumption1(d.S2, d.K2, d.S3, d.K3)
+    report, c = d.resonance, d.columns
+    literal = frequencies.assumption1(c.S2, c.K2, c.S3, c.K3)
     if report.ok:
         summary = "no unintended bracket term below the eps^(4/3) remainder"
     else:

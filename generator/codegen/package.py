@@ -65,21 +65,18 @@ def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
 
 def manifest(design: Design, precision: str) -> dict[str, Any]:
     """The serialized design: what the package implements, from which spec, by which tools."""
-    spec = design.spec
-    columns = [f"f{i}" for i in design.S1]
-    columns += [f"[f{j1}, f{j2}]" for j1, j2 in design.S2]
-    columns += [f"[[f{a}, f{b}], f{c}]" for a, b, c in design.S3]
+    spec, cols = design.spec, design.columns
     potential = (f"the custom potential {spec.potential}" if spec.potential else
                  f"the navigation function of eq. p_nav with kappa = {spec.kappa:g}")
-    ks = [*design.K2, *(k for pair in design.K3 for k in (pair[0], pair[1], sum(pair)))]
+    ks = [*cols.K2, *(k for pair in cols.K3 for k in (pair[0], pair[1], sum(pair)))]
     return {
         "nhoa_gen": __version__, "name": design.name, "description": spec.description,
         "spec_file": Path(spec.path).name, "spec_sha256": spec.sha256,
         "precision": precision, "tool": {"nhoa_gen": __version__, "casadi": ca.__version__},
         "n": design.n, "m": design.m, "states": list(spec.states), "nbeta": len(spec.betas),
-        "S1": list(design.S1), "S2": [list(p) for p in design.S2],
-        "S3": [list(t) for t in design.S3],
-        "K2": list(design.K2), "K3": [list(k) for k in design.K3], "columns": columns,
+        "S1": list(cols.S1), "S2": [list(p) for p in cols.S2], "S3": [list(t) for t in cols.S3],
+        "K2": list(cols.K2), "K3": [list(k) for k in cols.K3],
+        "columns": [e.label for e in cols],
         "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
         "kappa": spec.kappa, "potential_kind": potential,
         "target": list(spec.target), "x0": list(spec.x0),
@@ -93,20 +90,19 @@ def control_terms(design: Design) -> dict[str, list[dict[str, Any]]]:
     """The terms of eqs. cont/phi with their amplitudes and angular frequencies (0-based)."""
     eps = design.epsilon
     w = 2.0 * math.pi / eps
-    col = 0
     out: dict[str, list[dict[str, Any]]] = {"S1": [], "S2": [], "S3": []}
-    for i in design.S1:
-        out["S1"].append({"input": i - 1, "col": col, "label": str(i)})
-        col += 1
-    for (j1, j2), K in zip(design.S2, design.K2):
-        out["S2"].append({"j1": j1 - 1, "j2": j2 - 1, "col": col, "K": K, "freq": K * w,
-                          "amp": s2_amplitude(eps, K)})
-        col += 1
-    for (l1, l2, l3), (K1, K2) in zip(design.S3, design.K3):
-        out["S3"].append({"l1": l1 - 1, "l2": l2 - 1, "l3": l3 - 1, "col": col, "K1": K1,
-                          "K2": K2, "freq1": K1 * w, "freq2": K2 * w,
-                          "amp": s3_amplitude(eps, K1, K2)})
-        col += 1
+    for kind, inputs, K, col in design.columns:
+        if kind == "S1":
+            out["S1"].append({"input": inputs[0] - 1, "col": col, "label": str(inputs[0])})
+        elif kind == "S2":
+            (j1, j2), (k,) = inputs, K
+            out["S2"].append({"j1": j1 - 1, "j2": j2 - 1, "col": col, "K": k, "freq": k * w,
+                              "amp": s2_amplitude(eps, k)})
+        else:
+            (l1, l2, l3), (K1, K2) = inputs, K
+            out["S3"].append({"l1": l1 - 1, "l2": l2 - 1, "l3": l3 - 1, "col": col, "K1": K1,
+                              "K2": K2, "freq1": K1 * w, "freq2": K2 * w,
+                              "amp": s3_amplitude(eps, K1, K2)})
     return out
 
 
@@ -128,7 +124,7 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
     import numpy as np
 
     phases = 2 * design.substeps
-    trigonometric = bool(design.S2 or design.S3)
+    trigonometric = design.columns.oscillating
     with mpmath.workdps(40):
         def table(fn: Any) -> list[str]:
             out: list[str] = []
@@ -157,29 +153,31 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
                             "table": "phase_sin" if kind == "sin" and sin_table else "phase_cos"})
         return name
 
-    col = slot = 0
-    for i in design.S1:
-        terms[i - 1].append(f"a[{col}]")
-        col += 1
-    for (j1, j2), K in zip(design.S2, design.K2):   # c[slot] = r sign(a), c[slot + 1] = r
-        amplitudes.append({"kind": "S2", "slot": slot, "col": col, "K": K, "j1": j1, "j2": j2,
-                           "amp": s2_amplitude(design.epsilon, K)})
-        terms[j1 - 1].append(f"c[{slot}] * {factor('cos', K)}")
-        terms[j2 - 1].append(f"c[{slot + 1}] * {factor('sin', K)}")
-        col, slot = col + 1, slot + 2
-    for (l1, l2, l3), (K1, K2) in zip(design.S3, design.K3):   # c[slot] = c
-        amplitudes.append({"kind": "S3", "slot": slot, "col": col, "K1": K1, "K2": K2,
-                           "l1": l1, "l2": l2, "l3": l3,
-                           "amp": s3_amplitude(design.epsilon, K1, K2)})
-        cos1, sin2 = factor("cos", K1), factor("sin", K2)
-        terms[l1 - 1].append(f"c[{slot}] * {cos1}")
-        terms[l2 - 1].append(f"c[{slot}] * {sin2}")
-        terms[l3 - 1].append(f"c[{slot}] * {cos1} * {sin2}")
-        col, slot = col + 1, slot + 1
+    slot = 0
+    for kind, inputs, K, col in design.columns:
+        if kind == "S1":
+            terms[inputs[0] - 1].append(f"a[{col}]")
+        elif kind == "S2":                            # c[slot] = r sign(a), c[slot + 1] = r
+            (j1, j2), (k,) = inputs, K
+            amplitudes.append({"kind": "S2", "slot": slot, "col": col, "K": k, "j1": j1,
+                               "j2": j2, "amp": s2_amplitude(design.epsilon, k)})
+            terms[j1 - 1].append(f"c[{slot}] * {factor('cos', k)}")
+            terms[j2 - 1].append(f"c[{slot + 1}] * {factor('sin', k)}")
+            slot += 2
+        else:                                         # c[slot] = c
+            (l1, l2, l3), (K1, K2) = inputs, K
+            amplitudes.append({"kind": "S3", "slot": slot, "col": col, "K1": K1, "K2": K2,
+                               "l1": l1, "l2": l2, "l3": l3,
+                               "amp": s3_amplitude(design.epsilon, K1, K2)})
+            cos1, sin2 = factor("cos", K1), factor("sin", K2)
+            terms[l1 - 1].append(f"c[{slot}] * {cos1}")
+            terms[l2 - 1].append(f"c[{slot}] * {sin2}")
+            terms[l3 - 1].append(f"c[{slot}] * {cos1} * {sin2}")
+            slot += 1
     return {"phases": phases, "cos_table": cos_table, "sin_table": sin_table,
             "quarter": phases // 4 if sin_table is None else None,
             "factors": factors, "amplitudes": amplitudes, "slots": slot,
-            "uses_a": bool(design.S1),
+            "uses_a": bool(design.columns.S1),
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
 
 

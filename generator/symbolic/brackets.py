@@ -41,6 +41,7 @@ from typing import Iterable, Iterator, NoReturn, Sequence
 import casadi as ca
 import numpy as np
 
+from .columns import index_sets
 from .lie import SINGULAR, bracket, columns
 
 Index = tuple[int, ...]
@@ -173,7 +174,7 @@ def choose(fields: Sequence[ca.SX], x: ca.SX, points: np.ndarray, n: int,
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     budget = Budget(x) if budget is None else budget
     budget.columns(fields, given[1] or (), given[2] or ())
-    fixed = columns(fields, x, *(g or () for g in given))
+    fixed = columns(fields, x, index_sets(*(g or () for g in given)))
     pool = [c for c in candidates(fields, x, budget) if given[_KIND[c[0]]] is None]
     cols = [*fixed, *(c[2] for c in pool)]
     # the search compares every pair of columns at every point (_redundant), then screens sets

@@ -13,9 +13,10 @@ With ``w = 2 pi / eps`` and the coefficients ``a`` ordered as the columns of F (
 from __future__ import annotations
 
 import math
-from typing import Sequence
 
 import casadi as ca
+
+from .columns import Columns
 
 
 def s2_amplitude(eps: float, K: int) -> float:
@@ -33,26 +34,23 @@ def signed_cbrt(v: ca.SX) -> ca.SX:
     return ca.sign(v) * ca.fabs(v) ** (1.0 / 3.0)
 
 
-def controls(tau: ca.SX, a: ca.SX, m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
-             S3: Sequence[tuple[int, int, int]], K2: Sequence[int],
-             K3: Sequence[tuple[int, int]], eps: float) -> ca.SX:
+def controls(tau: ca.SX, a: ca.SX, cols: Columns, eps: float) -> ca.SX:
     """The m controls at ``tau = t - t_j`` for the coefficients ``a`` held over the interval."""
     w = 2.0 * math.pi / eps
-    u = [ca.SX(0) for _ in range(m)]
-    col = 0
-    for i in S1:
-        u[i - 1] += a[col]
-        col += 1
-    for (j1, j2), K in zip(S2, K2):
-        amp = s2_amplitude(eps, K) * ca.sqrt(ca.fabs(a[col]))
-        u[j1 - 1] += amp * ca.sign(a[col]) * ca.cos(K * w * tau)
-        u[j2 - 1] += amp * ca.sin(K * w * tau)
-        col += 1
-    for (l1, l2, l3), (K1, K2_) in zip(S3, K3):
-        c = s3_amplitude(eps, K1, K2_) * signed_cbrt(a[col])
-        cos1, sin2 = ca.cos(K1 * w * tau), ca.sin(K2_ * w * tau)
-        u[l1 - 1] += c * cos1
-        u[l2 - 1] += c * sin2
-        u[l3 - 1] += c * cos1 * sin2
-        col += 1
+    u = [ca.SX(0) for _ in range(cols.m)]
+    for kind, inputs, K, col in cols:
+        if kind == "S1":
+            u[inputs[0] - 1] += a[col]
+        elif kind == "S2":
+            (j1, j2), (k,) = inputs, K
+            amp = s2_amplitude(eps, k) * ca.sqrt(ca.fabs(a[col]))
+            u[j1 - 1] += amp * ca.sign(a[col]) * ca.cos(k * w * tau)
+            u[j2 - 1] += amp * ca.sin(k * w * tau)
+        else:
+            (l1, l2, l3), (K1, K2) = inputs, K
+            c = s3_amplitude(eps, K1, K2) * signed_cbrt(a[col])
+            cos1, sin2 = ca.cos(K1 * w * tau), ca.sin(K2 * w * tau)
+            u[l1 - 1] += c * cos1
+            u[l2 - 1] += c * sin2
+            u[l3 - 1] += c * cos1 * sin2
     return ca.vertcat(*u)

@@ -18,9 +18,11 @@ from ..spec import expressions
 from . import freespace
 from . import frequencies
 from . import resonance
+from .columns import Columns, index_sets
 from .controls import controls
 from .lie import SINGULAR, fmatrix
 from .potentials import gradient, navigation
+from .resonance import ResonanceReport
 from ..spec.reader import Spec, SpecError
 
 MAX_INPUT_NODES = 200_000        # SX nodes of the fields, and of the betas, as the spec writes them
@@ -67,6 +69,7 @@ class Symbolic:
     a: ca.SX
     u: ca.SX
     F_fun: ca.Function = field(repr=False)
+    geometry: Geometry = field(repr=False)
     grad_fun: ca.Function = field(repr=False)
     P_fun: ca.Function = field(repr=False)
     betas_fun: ca.Function = field(repr=False)
@@ -76,14 +79,12 @@ class Symbolic:
 
 @dataclass(frozen=True)
 class Design:
-    """A spec turned into a controller: index sets (1-based), frequencies, parameters."""
+    """A spec turned into a controller: the columns of F (index sets and frequencies) with
+    their exact resonance report, the runtime parameters."""
 
     spec: Spec
-    S1: tuple[int, ...]
-    S2: tuple[tuple[int, int], ...]
-    S3: tuple[tuple[int, int, int], ...]
-    K2: tuple[int, ...]
-    K3: tuple[tuple[int, int], ...]
+    columns: Columns
+    resonance: ResonanceReport
     epsilon: float
     gamma: float
     substeps: int
@@ -125,26 +126,33 @@ class Design:
         return np.array(self.symbolic.control_fun(tau, np.asarray(a, float)), dtype=float).ravel()
 
 
-def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
+def design(spec: Spec, samples: int = 2000, seed: int = 0, columns: Columns | None = None
+           ) -> Design:
     """Derive the design of a spec; raises :class:`SpecError` if no index sets span R^n.
 
-    Index sets the spec leaves out are chosen by :func:`generator.brackets.choose`, frequencies
-    it leaves out by :func:`generator.resonance.choose` (Assumption 1 and the exact resonance
-    check); given ones are kept and checked, with warnings.
+    With ``columns`` the index sets and frequencies are those (checked, not chosen). Else index
+    sets the spec leaves out are chosen by :func:`generator.symbolic.brackets.choose`,
+    frequencies it leaves out by :func:`generator.symbolic.resonance.choose` (Assumption 1 and
+    the exact resonance check); given ones are kept and checked, with warnings. The spec is
+    never changed: the chosen sets live in ``Design.columns``.
     """
     geometry = build_geometry(spec)
     box = sampling_box(spec, geometry)
     points = free_samples(spec, geometry, box, samples, seed)
     budget = brackets.Budget(geometry.x)        # one budget for choosing and building the columns
-    S1, S2, S3 = _index_sets(spec, geometry, points, budget)
+    if columns is None:
+        S1, S2, S3 = _index_sets(spec, geometry, points, budget)
+    else:
+        S1, S2, S3 = columns.S1, columns.S2, columns.S3
     try:
         budget.columns(geometry.fields, S2, S3)
     except brackets.GraphError as exc:
         raise SpecError(spec.path, "brackets", str(exc)) from None
-    F = ca.Function("F", [geometry.x], [fmatrix(geometry.fields, geometry.x, S1, S2, S3)])
-    rank = rank_check(F, points, box)
+    F = fmatrix(geometry.fields, geometry.x, index_sets(S1, S2, S3))
+    F_fun = ca.Function("F", [geometry.x], [F])
+    rank = rank_check(F_fun, points, box)
     if not rank.ok:
-        worst = np.array(F(np.array(rank.worst_point)), dtype=float)
+        worst = np.array(F_fun(np.array(rank.worst_point)), dtype=float)
         if not np.all(np.isfinite(worst)):
             raise SpecError(spec.path, "system.fields",
                             f"F(x) is not finite at x = {_fmt(rank.worst_point)}")
@@ -152,6 +160,19 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
             spec.path, "brackets",
             f"F(x) is singular at x = {_fmt(rank.worst_point)} (smallest singular value "
             f"{rank.min_singular_value:.3g}): the chosen fields and brackets do not span R^{spec.n}")
+    if columns is None:
+        columns = _frequencies(spec, S1, S2, S3)
+    report = resonance.check(columns)
+    sym = build_symbolic(spec, geometry, columns, F)
+    _finite_at(spec, sym)
+    return Design(spec=spec, columns=columns, resonance=report,
+                  epsilon=spec.epsilon, gamma=spec.gamma, substeps=spec.substeps,
+                  rank=rank, warnings=_warnings(columns, report, rank), symbolic=sym)
+
+
+def _frequencies(spec: Spec, S1: tuple[int, ...], S2: tuple[tuple[int, int], ...],
+                 S3: tuple[tuple[int, int, int], ...]) -> Columns:
+    """The columns with the spec's frequencies, the missing ones chosen."""
     K2_given = spec.K2 if "S2" in spec.given else (None,) * len(S2)
     K3_given = spec.K3 if "S3" in spec.given else (None,) * len(S3)
     if None in K2_given or None in K3_given:
@@ -160,21 +181,14 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> Design:
         except ValueError as exc:
             raise SpecError(spec.path, "brackets", str(exc)) from None
     else:                           # all given: kept as they are, checked in _warnings
-        K2, K3 = K2_given, K3_given
-    sets = dataclasses.replace(spec, S1=S1, S2=S2, S3=S3)
-    sym = build_symbolic(sets, K2, K3)
-    _finite_at(spec, sym)
-    return Design(spec=spec, S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
-                  epsilon=spec.epsilon, gamma=spec.gamma, substeps=spec.substeps,
-                  rank=rank, warnings=_warnings(spec.m, S1, S2, S3, K2, K3, rank), symbolic=sym)
+        K2, K3 = K2_given, K3_given  # type: ignore[assignment]
+    return Columns(spec.m, S1, S2, S3, K2, K3)
 
 
 def with_runtime(d: Design, **changes: Any) -> Design:
     """The same design with other runtime constants (epsilon, gamma, substeps): the index sets
     and frequencies are kept, not chosen again."""
-    spec = dataclasses.replace(d.spec, S1=d.S1, S2=d.S2, S3=d.S3, K2=d.K2, K3=d.K3,
-                               given=frozenset({"S1", "S2", "S3"}), **changes)
-    return design(spec, samples=200)
+    return design(dataclasses.replace(d.spec, **changes), samples=200, columns=d.columns)
 
 
 def _finite_at(spec: Spec, sym: Symbolic) -> None:
@@ -201,16 +215,16 @@ def _index_sets(spec: Spec, geometry: Geometry, points: np.ndarray, budget: brac
     return choice.S1, choice.S2, choice.S3
 
 
-def _warnings(m: int, S1: Any, S2: Any, S3: Any, K2: Any, K3: Any, rank: RankReport
+def _warnings(columns: Columns, report: ResonanceReport, rank: RankReport
               ) -> tuple[str, ...]:
     """det F changing sign, Assumption 1 broken literally (often harmless), harmful resonances."""
     out = []
     if rank.det_changes_sign:
         out.append("det F(x) changes sign over the free-space samples: F is singular somewhere "
                    "between them unless the free space is disconnected")
+    c = columns
     out += [f"Assumption 1 does not hold literally: {p} (the exact check decides whether it "
-           f"matters)" for p in frequencies.assumption1(S2, K2, S3, K3)]
-    report = resonance.check(m, S1, S2, S3, K2, K3)
+           f"matters)" for p in frequencies.assumption1(c.S2, c.K2, c.S3, c.K3)]
     out += [f"harmful resonance: {t.describe()}" for t in report.harmful]
     return tuple(out)
 
@@ -221,6 +235,7 @@ class Geometry:
 
     x: ca.SX
     fields: tuple[ca.SX, ...]
+    betas: tuple[ca.SX, ...]
     betas_fun: ca.Function
 
 
@@ -229,14 +244,14 @@ def build_geometry(spec: Spec) -> Geometry:
     x = ca.SX.sym("x", spec.n)
     sx = _reader(spec, x)
     fields = tuple(ca.vertcat(*[sx(e) for e in f]) for f in spec.fields)
-    betas = ca.vertcat(*[sx(b) for b in spec.betas])
-    betas_fun = ca.Function("betas", [x], [betas])
+    betas = tuple(sx(b) for b in spec.betas)
+    betas_fun = ca.Function("betas", [x], [ca.vertcat(*betas)])
     for where, size in (("system.fields", ca.Function("fields", [x], list(fields)).n_nodes()),
                         ("navigation", betas_fun.n_nodes())):
         if size > MAX_INPUT_NODES:
             raise SpecError(spec.path, where, f"the expressions make a symbolic graph of {size} "
                                               f"nodes (limit {MAX_INPUT_NODES})")
-    return Geometry(x=x, fields=fields, betas_fun=betas_fun)
+    return Geometry(x=x, fields=fields, betas=betas, betas_fun=betas_fun)
 
 
 def _reader(spec: Spec, x: ca.SX) -> Callable[[str], ca.SX]:
@@ -249,28 +264,25 @@ def _reader(spec: Spec, x: ca.SX) -> Callable[[str], ca.SX]:
     return sx
 
 
-def build_symbolic(spec: Spec, K2: tuple[int, ...], K3: tuple[tuple[int, int], ...]) -> Symbolic:
-    """Build the SX expressions and Functions of a spec."""
+def build_symbolic(spec: Spec, geometry: Geometry, columns: Columns, F: ca.SX) -> Symbolic:
+    """The potential, its gradient, the controls and the dynamics on a spec's geometry and F."""
     n, m = spec.n, spec.m
-    x = ca.SX.sym("x", n)
-    sx = _reader(spec, x)
-    fields = tuple(ca.vertcat(*[sx(e) for e in f]) for f in spec.fields)
-    betas = [sx(b) for b in spec.betas]
-    P = sx(spec.potential) if spec.potential else navigation(x, spec.target, betas, spec.kappa)
+    x, fields = geometry.x, geometry.fields
+    P = (_reader(spec, x)(spec.potential) if spec.potential else
+         navigation(x, spec.target, list(geometry.betas), spec.kappa))
     grad_P = gradient(P, x)
-    F = fmatrix(fields, x, spec.S1, spec.S2, spec.S3)
     tau = ca.SX.sym("tau")
     a = ca.SX.sym("a", n)
-    u = controls(tau, a, m, spec.S1, spec.S2, spec.S3, K2, K3, spec.epsilon)
+    u = controls(tau, a, columns, spec.epsilon)
     uu = ca.SX.sym("u", m)
     xdot = sum((uu[i] * fields[i] for i in range(m)), ca.SX.zeros(n))
-    beta_vec = ca.vertcat(*betas)
+    beta_vec = ca.vertcat(*geometry.betas)
     return Symbolic(
         x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=beta_vec, tau=tau, a=a, u=u,
-        F_fun=ca.Function("F", [x], [F]),
+        F_fun=ca.Function("F", [x], [F]), geometry=geometry,
         grad_fun=ca.Function("grad_P", [x], [grad_P]),
         P_fun=ca.Function("P", [x], [P]),
-        betas_fun=ca.Function("betas", [x], [beta_vec]),
+        betas_fun=geometry.betas_fun,
         control_fun=ca.Function("control", [tau, a], [u]),
         dynamics_fun=ca.Function("dynamics", [x, uu], [xdot]),
     )

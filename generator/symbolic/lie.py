@@ -4,7 +4,7 @@ Convention (ERRATA.md): ``[f, g] = (dg/dx) f - (df/dx) g``.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import casadi as ca
 
@@ -17,17 +17,20 @@ def bracket(f: ca.SX, g: ca.SX, x: ca.SX) -> ca.SX:
     return ca.mtimes(ca.jacobian(g, x), f) - ca.mtimes(ca.jacobian(f, x), g)
 
 
-def columns(fields: Sequence[ca.SX], x: ca.SX, S1: Sequence[int],
-            S2: Sequence[tuple[int, int]], S3: Sequence[tuple[int, int, int]]) -> list[ca.SX]:
-    """The columns of F: f_i (i in S1), [f_j1, f_j2] (S2), [[f_l1, f_l2], f_l3] (S3); 1-based."""
-    f = [None, *fields]
-    cols = [f[i] for i in S1]
-    cols += [bracket(f[j1], f[j2], x) for j1, j2 in S2]
-    cols += [bracket(bracket(f[l1], f[l2], x), f[l3], x) for l1, l2, l3 in S3]
-    return [ca.simplify(c) for c in cols]
+def column(fields: Sequence[ca.SX], x: ca.SX, inputs: Sequence[int]) -> ca.SX:
+    """One column of F for 1-based ``inputs``: f_i, [f_j1, f_j2] or [[f_l1, f_l2], f_l3]."""
+    f = [fields[i - 1] for i in inputs]
+    if len(f) == 1:
+        return ca.simplify(f[0])
+    inner = bracket(f[0], f[1], x)
+    return ca.simplify(inner if len(f) == 2 else bracket(inner, f[2], x))
 
 
-def fmatrix(fields: Sequence[ca.SX], x: ca.SX, S1: Sequence[int],
-            S2: Sequence[tuple[int, int]], S3: Sequence[tuple[int, int, int]]) -> ca.SX:
+def columns(fields: Sequence[ca.SX], x: ca.SX, inputs: Iterable[Sequence[int]]) -> list[ca.SX]:
+    """The columns of F for the inputs of each column (``Columns.inputs``, in the order of F)."""
+    return [column(fields, x, i) for i in inputs]
+
+
+def fmatrix(fields: Sequence[ca.SX], x: ca.SX, inputs: Iterable[Sequence[int]]) -> ca.SX:
     """F(x) of eq. ``fmatrix``: the n x n matrix of the chosen fields and brackets."""
-    return ca.horzcat(*columns(fields, x, S1, S2, S3))
+    return ca.horzcat(*columns(fields, x, inputs))

@@ -37,6 +37,7 @@ from functools import cached_property, lru_cache
 from itertools import combinations_with_replacement, permutations, product
 from typing import Iterator, Optional, Sequence
 
+from .columns import Columns
 from .frequencies import assumption1, s3_components
 
 REMAINDER = Fraction(4, 3)          # Theorem 1: x(eps) - x0 = -eps gamma grad P + O(eps^(4/3))
@@ -337,28 +338,22 @@ class _Entry:
         return name if n == 3 else (f"cbrt({name})" if n == 1 else f"cbrt({name})^{n}")
 
 
-def _entries(m: int, S1, S2, S3, K2, K3) -> list[tuple[str, _Entry]]:
+def _entries(cols: Columns) -> list[tuple[str, _Entry]]:
     """``(label, entry)`` for every S-entry, validated, in the column order of F."""
-    if len(K2) != len(S2) or len(K3) != len(S3):
-        raise ValueError("K2/K3 must have one frequency (pair) per S2/S3 entry")
     out: list[tuple[str, _Entry]] = []
-    for e, i in enumerate(S1):
-        _inputs(m, (i,))
-        out.append((f"S1[{e}] {i}", _Entry("S1", (i,), ())))
-    for e, (pair, K) in enumerate(zip(S2, K2)):
-        pair = tuple(pair)
-        _inputs(m, pair)
-        if len(pair) != 2 or pair[0] == pair[1] or int(K) != K or K <= 0:
-            raise ValueError(f"S2 entry {pair}: need j1 != j2 and an integer K > 0 (got {K})")
-        out.append((f"S2[{e}] {pair}", _Entry("S2", pair, (int(K),))))
-    for q, (triple, Ks) in enumerate(zip(S3, K3)):
-        triple, Ks = tuple(triple), tuple(Ks)
-        _inputs(m, triple)
-        if len(triple) != 3 or triple[0] == triple[1] or len(Ks) != 2 or \
-                any(int(k) != k or k <= 0 for k in Ks) or Ks[0] == Ks[1]:
-            raise ValueError(f"S3 entry {triple}: need l1 != l2 and integers K1 != K2 > 0 "
-                             f"(got {Ks})")
-        out.append((f"S3[{q}] {triple}", _Entry("S3", triple, tuple(int(k) for k in Ks))))
+    position = {"S1": 0, "S2": 0, "S3": 0}
+    for kind, idx, K, _ in cols:
+        _inputs(cols.m, idx)
+        if kind == "S2" and (len(idx) != 2 or idx[0] == idx[1] or int(K[0]) != K[0] or
+                             K[0] <= 0):
+            raise ValueError(f"S2 entry {idx}: need j1 != j2 and an integer K > 0 (got {K[0]})")
+        if kind == "S3" and (len(idx) != 3 or idx[0] == idx[1] or len(K) != 2 or
+                             any(int(k) != k or k <= 0 for k in K) or K[0] == K[1]):
+            raise ValueError(f"S3 entry {idx}: need l1 != l2 and integers K1 != K2 > 0 "
+                             f"(got {K})")
+        label = f"{kind}[{position[kind]}] {idx[0] if kind == 'S1' else idx}"
+        position[kind] += 1
+        out.append((label, _Entry(kind, idx, tuple(int(k) for k in K))))
     return out
 
 
@@ -566,28 +561,23 @@ class ResonanceReport:
                 "problems": list(self.problems)}
 
 
-def check(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
-          S3: Sequence[tuple[int, int, int]], K2: Sequence[int],
-          K3: Sequence[tuple[int, int]]) -> ResonanceReport:
+def check(cols: Columns) -> ResonanceReport:
     """Exact Lie content of the controls of eqs. ``cont``/``phi`` below ``eps^(4/3)``.
 
     ``ok`` iff every intended term has coefficient exactly 1 (times ``eps a``, eq. ``a``) and
     no other bracket coefficient is nonzero: the exact condition Assumption 1 is sufficient
     for."""
-    return lie_terms(m, S1, S2, S3, K2, K3)
+    return lie_terms(cols)
 
 
-def lie_terms(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
-              S3: Sequence[tuple[int, int, int]], K2: Sequence[int],
-              K3: Sequence[tuple[int, int]], below: Optional[Fraction] = REMAINDER
-              ) -> ResonanceReport:
+def lie_terms(cols: Columns, below: Optional[Fraction] = REMAINDER) -> ResonanceReport:
     """:func:`check` for the combinations of order ``< below``; ``below=None`` takes every
     combination of degree <= 3 (then ``ok`` still judges all of them)."""
-    entries = _entries(m, S1, S2, S3, K2, K3)
+    entries = _entries(cols)
     terms: list[Term] = []
     problems: list[str] = []
     for group, order in _groups(entries, below):
-        t, p = _group_terms(m, entries, group, order)
+        t, p = _group_terms(cols.m, entries, group, order)
         terms += t
         problems += p
     return ResonanceReport(not problems and all(t.intended for t in terms), tuple(terms),
@@ -647,7 +637,7 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
     def literal_ok(k2: list, k3: list, s2: list, s3: list) -> bool:
         return _literal_ok(k2, k3) if not baseline else len(assumption1(s2, k2, s3, k3)) == baseline
 
-    rep = check(m, S1, sub[0], sub[2], sub[1], sub[3])
+    rep = check(Columns.of(m, S1, sub[0], sub[2], sub[1], sub[3]))  # type: ignore[arg-type]
     if not rep.ok:
         raise ValueError("the given frequencies resonate: " + "; ".join(
             [t.describe() for t in rep.harmful] + list(rep.problems)))
@@ -669,7 +659,7 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
             s2, k2, s3, k3 = subsystem(values)
             ok = literal_ok(k2, k3, s2, s3)
             if ok:
-                entries = _entries(m, S1, s2, s3, k2, k3)
+                entries = _entries(Columns.of(m, S1, s2, s3, k2, k3))
                 new = len(S1) + (len(s2) - 1 if free[len(values) - 1][0] == "S2"
                                  else len(s2) + len(s3) - 1)
                 for group, order in _groups(entries, REMAINDER, containing=new):
@@ -723,7 +713,8 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
         K3 = list(K3g)
         for (kind, i), v in zip(free, found):
             (K2 if kind == "S2" else K3)[i] = v
-        if len(assumption1(S2, K2, S3, K3)) != baseline or not check(m, S1, S2, S3, K2, K3).ok:
+        if len(assumption1(S2, K2, S3, K3)) != baseline or \
+                not check(Columns.of(m, S1, S2, S3, K2, K3)).ok:  # type: ignore[arg-type]
             raise AssertionError(f"pruned search accepted {K2}, {K3}")  # pragma: no cover
         return tuple(K2), tuple(tuple(p) for p in K3)  # type: ignore[arg-type]
     raise ValueError(f"no frequencies with maximum <= {bound} pass Assumption 1 and the exact "

@@ -101,7 +101,7 @@ def _obstacle_contours(d: Design, ax: Any, grid: int = 300) -> None:
 def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: dict[str, str],
              warnings: list[str]) -> str:
     """``report.md``: the design, the checks, the diagnosis and the result in plain words."""
-    spec = d.spec
+    spec, c = d.spec, d.columns
     final = traj.x[-1]
     distance = math.dist(final, spec.target)
     reached = distance < 1e-3 * max(1.0, float(np.linalg.norm(spec.target)))
@@ -118,9 +118,9 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         "",
         "## Design", "",
         f"- n = {d.n} states ({', '.join(spec.states)}), m = {d.m} inputs",
-        f"- S1 = {list(d.S1)}, S2 = {[list(p) for p in d.S2]}, S3 = {[list(t) for t in d.S3]}"
+        f"- S1 = {list(c.S1)}, S2 = {[list(p) for p in c.S2]}, S3 = {[list(t) for t in c.S3]}"
         f" ({'from the spec' if spec.has_brackets else 'chosen automatically where the spec left them out'})",
-        f"- frequencies: S2 K = {list(d.K2)}, S3 (K1, K2) = {[list(k) for k in d.K3]}",
+        f"- frequencies: S2 K = {list(c.K2)}, S3 (K1, K2) = {[list(k) for k in c.K3]}",
         f"- eps = {d.epsilon:g}, gamma = {d.gamma:g}, {d.substeps} RK4 substeps per interval",
         f"- potential: {'custom: ' + spec.potential if spec.potential else f'navigation function (eq. p_nav), kappa = {spec.kappa:g}'}",
         "",
