@@ -387,9 +387,56 @@ def test_choose_falls_back_to_a_greedy_choice_when_the_search_is_too_long() -> N
     """Three rigid bodies side by side: the exhaustive search takes minutes (it finds maximum
     30); with no budget the greedy fallback answers, with a valid choice."""
     S1, S3 = (1, 2, 3, 4, 5, 6), ((1, 2, 1), (3, 4, 3), (5, 6, 5))
-    K2, K3 = r.choose(6, S1, (), S3, budget=0.0)
+    K2, K3 = r.choose(6, S1, (), S3, budget=0)
     assert K2 == () and len(K3) == 3
     assert assumption1((), (), S3, K3) == [] and r.check(Columns.of(6, S1, (), S3, (), K3)).ok
     # within budget the result is the exhaustive one (the disc: nothing smaller passes)
     assert r.choose(**DISC) == ((3,), ((1, 6),))
 
+
+class _SlowClock:
+    """A clock on which every reading is an hour after the previous one."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        self.now += 3600.0
+        return self.now
+
+
+def _slow_clock(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("perf_counter", "monotonic", "time", "process_time"):
+        monkeypatch.setattr(time, name, _SlowClock())
+
+
+BROCKETT_4 = {"m": 4, "S1": (1, 2, 3, 4), "S3": (),
+              "S2": ((1, 2), (1, 3), (1, 4), (2, 3), (2, 4), (3, 4))}
+NILPOTENT = {"m": 2, "S1": (), "S2": ((1, 2),), "S3": ((1, 2, 1), (1, 2, 2))}
+COPIES_3 = {"m": 6, "S1": (1, 2, 3, 4, 5, 6), "S2": (), "S3": ((1, 2, 1), (3, 4, 3), (5, 6, 5))}
+
+
+@pytest.mark.parametrize("system, expected", [
+    (BROCKETT_4, ((1, 2, 3, 4, 5, 6), ())),
+    # examples/nilpotent_235.toml: 136,463 prefixes, a few seconds; a greedy choice would be
+    # ((1,), ((2, 7), (13, 30))), the exhaustive one has the smaller maximum 17
+    (NILPOTENT, ((2,), ((10, 17), (12, 16)))),
+])
+def test_choose_does_not_depend_on_the_clock(system, expected, monkeypatch) -> None:
+    """The search's budget counts work, not seconds: a clock that jumps an hour per reading
+    (a very slow machine) leaves the choice as it is."""
+    assert r.choose(**system) == expected
+    r.clear_caches()
+    _slow_clock(monkeypatch)
+    assert r.choose(**system) == expected
+    K2, K3 = expected
+    cols = Columns.of(system["m"], system["S1"], system["S2"], system["S3"], K2, K3)
+    assert assumption1(cols.S2, K2, cols.S3, K3) == [] and r.check(cols).ok
+
+
+def test_choose_three_rigid_bodies_under_a_slow_clock(monkeypatch) -> None:
+    """Three rigid bodies: the exhaustive search runs out of its work budget (it would take
+    minutes) and the greedy choice answers, the same one on a very slow clock."""
+    _slow_clock(monkeypatch)
+    K2, K3 = r.choose(**COPIES_3)
+    assert (K2, K3) == ((), ((1, 4), (11, 24), (33, 74))) == r.choose(**COPIES_3, budget=0)

@@ -30,7 +30,6 @@ antisymmetry, ``[[fj, fi], fk] = -[[fi, fj], fk]``, and Jacobi, ``[[fj, fk], fi]
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import cached_property, lru_cache
@@ -45,7 +44,11 @@ ALPHA = {"S1": Fraction(0), "S2": Fraction(1, 2), "S3": Fraction(2, 3)}
 # Words of k >= 4 letters cannot matter: every alpha is <= 2/3, so k - sum alpha >= k/3 >= 4/3.
 MAX_DEGREE = 3
 CHOOSE_BOUND = 60
-CHOOSE_BUDGET_S = 5.0    # seconds of exhaustive search before the greedy choice takes over
+#: Prefixes the exhaustive frequency search may analyse (each one exact check of the groups it
+#: adds) before the greedy choice takes over: a count, not seconds, so that every machine
+#: chooses the same frequencies. examples/nilpotent_235.toml needs 136,463 (a few seconds);
+#: the paper's examples fewer than 100.
+CHOOSE_BUDGET = 200_000
 PREFILTER = True    # skip words that are provably zero (see _may_be_nonzero); a speed switch
 
 Word = tuple[int, ...]
@@ -612,7 +615,7 @@ def _literal_ok(K2: Sequence[int], K3: Sequence[tuple[int, int]]) -> bool:
 def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
            S3: Sequence[tuple[int, int, int]], K2_given: Optional[Sequence[Optional[int]]] = None,
            K3_given: Optional[Sequence[Optional[tuple[int, int]]]] = None,
-           bound: int = CHOOSE_BOUND, budget: float = CHOOSE_BUDGET_S
+           bound: int = CHOOSE_BOUND, budget: int = CHOOSE_BUDGET
            ) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
     """The smallest free frequencies passing Assumption 1 literally and :func:`check`.
 
@@ -620,8 +623,9 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
     further violation); free ones (``None``) are searched by increasing largest free
     value, then lexicographically (S2 values, then S3 pairs ``(K1, K2)`` with ``K1 < K2``). A
     depth-first search prunes a prefix as soon as its entries alone resonate (a resonance of a
-    subsystem stays one of the whole system). After ``budget`` seconds (many free entries) it
-    falls back to a greedy choice, entry by entry: just as safe, not always the smallest."""
+    subsystem stays one of the whole system). Once it has analysed ``budget`` prefixes (many
+    free entries) it falls back to a greedy choice, entry by entry: just as safe, not always
+    the smallest. The budget counts work, not time: the choice does not depend on the machine."""
     S2 = [tuple(p) for p in S2]
     S3 = [tuple(t) for t in S3]
     K2g = list(K2_given) if K2_given is not None else [None] * len(S2)
@@ -674,10 +678,8 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
         return [K for K in range(1, top + 1)] if kind == "S2" else \
             [(a, b) for a in range(1, top + 1) for b in range(a + 1, top + 1)]
 
-    deadline = time.perf_counter() + budget
-
     def search(values: tuple, top: int) -> Optional[tuple]:
-        if time.perf_counter() > deadline:
+        if len(memo) > budget:
             raise TimeoutError
         if len(values) == len(free):
             return values
