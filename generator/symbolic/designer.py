@@ -57,10 +57,10 @@ class RankReport:
 
 @dataclass(frozen=True)
 class Symbolic:
-    """The CasADi side of a design: SX expressions and the Functions built from them."""
+    """The CasADi side of a design: SX expressions and the Functions built from them, on the
+    spec's :class:`Geometry` (the states ``x``, the fields and the betas, built once)."""
 
-    x: ca.SX
-    fields: tuple[ca.SX, ...]
+    geometry: Geometry = field(repr=False)
     F: ca.SX
     P: ca.SX
     grad_P: ca.SX
@@ -69,12 +69,22 @@ class Symbolic:
     a: ca.SX
     u: ca.SX
     F_fun: ca.Function = field(repr=False)
-    geometry: Geometry = field(repr=False)
     grad_fun: ca.Function = field(repr=False)
     P_fun: ca.Function = field(repr=False)
-    betas_fun: ca.Function = field(repr=False)
     control_fun: ca.Function = field(repr=False)
     dynamics_fun: ca.Function = field(repr=False)
+
+    @property
+    def x(self) -> ca.SX:
+        return self.geometry.x
+
+    @property
+    def fields(self) -> tuple[ca.SX, ...]:
+        return self.geometry.fields
+
+    @property
+    def betas_fun(self) -> ca.Function:
+        return self.geometry.betas_fun
 
 
 @dataclass(frozen=True)
@@ -276,20 +286,19 @@ def build_symbolic(spec: Spec, geometry: Geometry, columns: Columns, F: ca.SX) -
     u = controls(tau, a, columns, spec.epsilon)
     uu = ca.SX.sym("u", m)
     xdot = sum((uu[i] * fields[i] for i in range(m)), ca.SX.zeros(n))
-    beta_vec = ca.vertcat(*geometry.betas)
     return Symbolic(
-        x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=beta_vec, tau=tau, a=a, u=u,
-        F_fun=ca.Function("F", [x], [F]), geometry=geometry,
+        geometry=geometry, F=F, P=P, grad_P=grad_P, betas=ca.vertcat(*geometry.betas),
+        tau=tau, a=a, u=u, F_fun=ca.Function("F", [x], [F]),
         grad_fun=ca.Function("grad_P", [x], [grad_P]),
         P_fun=ca.Function("P", [x], [P]),
-        betas_fun=geometry.betas_fun,
         control_fun=ca.Function("control", [tau, a], [u]),
         dynamics_fun=ca.Function("dynamics", [x, uu], [xdot]),
     )
 
 
 class HasBetas(Protocol):
-    betas_fun: ca.Function
+    @property
+    def betas_fun(self) -> ca.Function: ...
 
 
 def sampling_box(spec: Spec, sym: HasBetas) -> np.ndarray:
