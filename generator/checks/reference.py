@@ -195,19 +195,28 @@ class Reference:
         """min_j beta_j(x): positive inside the free space."""
         return float(np.min(self._betas(_vec(x))))      # NaN propagates: never "free"
 
-    def coefficients(self, x: Any) -> np.ndarray:
-        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``); order S1, S2, S3."""
-        return -self.gamma * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
+    def coefficients(self, x: Any, gamma: float | None = None,
+                     rule: str = "inverse") -> np.ndarray:
+        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``; rule ``inverse``) or
+        ``-gamma F(x)^T grad P(x)`` (rule ``transpose``); order S1, S2, S3. gamma defaults to
+        the design's."""
+        g = self.gamma if gamma is None else gamma
+        if rule == "inverse":
+            return -g * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
+        if rule == "transpose":
+            return -g * (self.fmatrix(x).T @ self.grad_P(x))
+        raise ValueError(f"unknown coefficient rule {rule!r}")
 
     # -- controls ------------------------------------------------------------------------------
-    def controls(self, taus: Any, a: Any) -> np.ndarray:
+    def controls(self, taus: Any, a: Any, epsilon: float | None = None) -> np.ndarray:
         """The controls of eqs. ``cont``/``phi`` at the times ``taus`` (shape ``(T, m)``).
 
-        ``tau = t - t_j`` in ``[0, eps)``, ``w = 2 pi / eps``, a held over the interval.
+        ``tau = t - t_j`` in ``[0, eps)``, ``w = 2 pi / eps``, a held over the interval; eps
+        defaults to the design's.
         """
         tau = np.atleast_1d(np.asarray(taus, dtype=float))
         a = np.asarray(a, dtype=float)
-        eps = self.epsilon
+        eps = self.epsilon if epsilon is None else epsilon
         w = 2.0 * math.pi / eps
         u = np.zeros((tau.size, self.m))
         col = 0
@@ -255,12 +264,25 @@ class Reference:
             out[j + 1] = self.step(out[j])
         return out
 
-    def _integrate(self, x0: Any, track: bool) -> tuple[np.ndarray, float]:
+    def stage_times(self, epsilon: float) -> np.ndarray:
+        """The RK4 stage times ``tau_s = s h / 2``, ``s = 0 .. 2 substeps``, ``h = eps / substeps``."""
+        return np.arange(2 * self.substeps + 1) * (epsilon / self.substeps / 2.0)
+
+    def interval(self, x: Any, epsilon: float, gamma: float, rule: str = "inverse"
+                 ) -> tuple[np.ndarray, float]:
+        """One interval with the given eps and gamma (a from ``coefficients(x, gamma, rule)``):
+        the end state and the least clearance over the start and every substep state."""
+        return self._integrate(x, True, epsilon, self.coefficients(x, gamma, rule))
+
+    def _integrate(self, x0: Any, track: bool, epsilon: float | None = None,
+                   a: Any = None) -> tuple[np.ndarray, float]:
         x = np.array(x0, dtype=float)
         N = self.substeps
-        h = self.epsilon / N
+        eps = self.epsilon if epsilon is None else epsilon
+        h = eps / N
         # Stage times tau_k, tau_k + h/2, tau_k + h on the grid of half steps.
-        U = self.controls(np.arange(2 * N + 1) * (h / 2.0), self.coefficients(x)).tolist()
+        coeffs = self.coefficients(x) if a is None else a
+        U = self.controls(self.stage_times(eps), coeffs, eps).tolist()
         f = self._xdot
         least = self.clearance(x) if track else math.inf
         for k in range(N):
@@ -275,6 +297,117 @@ class Reference:
                 least = c if not c >= least else least      # keeps a NaN once it appears
         return x, least
 
+
+
+# -- the safe step (issue 14): an independent statement of the rule ----------------------------------
+P_ROUNDOFF = 64.0 * 2.0 ** -52
+"""The relative round-off allowed on ``P(end) <= P(start)``: 64 ulps of double precision."""
+
+
+@dataclass(frozen=True)
+class SafeParams:
+    """The safeguard's settings (``[control]`` of a spec).
+
+    mode ``eps`` shrinks lambda = eps * gamma through eps (shorter intervals), ``gain`` through
+    gamma (same interval); the floor is ``lambda_max * 2**-floor``; lambda doubles after
+    ``regrowth`` accepted intervals in a row; every substep's clearance must stay at least
+    ``margin`` times the start's; ``u_max`` (inf: none) halves the interval's gain until every
+    ``|u_i|`` at the stage times is at most u_max; ``coefficients`` is ``inverse`` or ``transpose``.
+    """
+
+    mode: str = "eps"
+    floor: int = 30
+    regrowth: int = 4
+    margin: float = 0.0
+    u_max: float = math.inf
+    coefficients: str = "inverse"
+
+
+@dataclass(frozen=True)
+class SafeState:
+    """What the caller keeps between intervals: the current lambda and the acceptance streak."""
+
+    lam: float
+    streak: int = 0
+
+
+@dataclass(frozen=True)
+class SafeResult:
+    """One safe step: the state after it (x unchanged when held), the new SafeState, the
+    decision (``accepted`` or ``held``: no safe step at the floor), the eps and gamma of the
+    accepted interval (the last attempt's when held), the attempts integrated and the gain
+    halvings of u_max."""
+
+    x: np.ndarray
+    state: SafeState
+    decision: str
+    epsilon: float
+    gamma: float
+    attempts: int
+    halvings: int
+
+
+def safe_attempt(ref: Reference, x: Any, epsilon: float, gamma: float, params: SafeParams
+                 ) -> tuple[bool, np.ndarray]:
+    """Whether the predicted interval from x is safe: every RK4 substep state finite and with
+    clearance ``> 0`` and ``>= margin * clearance(x)``, and ``P(end) <= P(x) (1 + P_ROUNDOFF)``."""
+    end, least = ref.interval(x, epsilon, gamma, params.coefficients)
+    c0 = ref.clearance(x)
+    if not (least > 0.0 and least >= params.margin * c0 and np.all(np.isfinite(end))):
+        return False, end
+    p0 = ref.potential(x)
+    return bool(ref.potential(end) <= p0 + P_ROUNDOFF * abs(p0)), end
+
+
+def _bounded_gain(ref: Reference, x: Any, epsilon: float, gamma: float, u_max: float,
+                  lam_floor: float) -> tuple[float | None, int]:
+    """gamma halved until every |u_i| at the stage times is <= u_max; None if that needs
+    eps * gamma below the floor. Returns (gamma, halvings)."""
+    halvings = 0
+    while True:
+        a = ref.coefficients(x, gamma)
+        if np.max(np.abs(ref.controls(ref.stage_times(epsilon), a, epsilon))) <= u_max:
+            return gamma, halvings
+        gamma, halvings = 0.5 * gamma, halvings + 1
+        if epsilon * gamma < lam_floor:
+            return None, halvings
+
+
+def safe_step(ref: Reference, x: Any, state: SafeState, params: SafeParams) -> SafeResult:
+    """The safe step of one sampling interval from x (issue 14, section 1).
+
+    lambda_max = eps * gamma of the design, lambda_floor = lambda_max 2^-floor. From
+    ``state.lam``: eps = lambda / gamma (mode ``eps``) or gamma = lambda / eps (mode ``gain``),
+    the gain bounded by u_max, then :func:`safe_attempt`. A rejected attempt halves lambda (the
+    streak restarts); below the floor the step is ``held``: x unchanged, lambda at the floor.
+    An accepted one extends the streak; at ``regrowth`` in a row lambda doubles, up to lambda_max,
+    and the streak restarts.
+    """
+    if params.mode not in ("eps", "gain"):
+        raise ValueError(f"unknown safeguard mode {params.mode!r}")
+    lam_max = ref.epsilon * ref.gamma
+    lam_floor = lam_max * 2.0 ** -params.floor
+    lam, attempts, halvings = state.lam, 0, 0
+    x = np.asarray(x, dtype=float)
+    while True:
+        eps, gamma = (lam / ref.gamma, ref.gamma) if params.mode == "eps" else \
+            (ref.epsilon, lam / ref.epsilon)
+        bounded, k = (gamma, 0) if math.isinf(params.u_max) else \
+            _bounded_gain(ref, x, eps, gamma, params.u_max, lam_floor)
+        halvings += k
+        if bounded is not None:
+            attempts += 1
+            ok, end = safe_attempt(ref, x, eps, bounded, params)
+            if ok:
+                streak = state.streak + 1 if attempts == 1 else 1
+                grown = streak >= params.regrowth
+                return SafeResult(end, SafeState(min(2.0 * lam, lam_max) if grown else lam,
+                                                 0 if grown else streak),
+                                  "accepted", eps, bounded, attempts, halvings)
+        lam *= 0.5
+        if bounded is None or lam < lam_floor:
+            return SafeResult(x.copy(), SafeState(lam_floor, 0), "held", eps,
+                              gamma if bounded is None else bounded, attempts, halvings)
 
 def _vec(x: Any) -> list[float]:
     return [float(v) for v in np.asarray(x, dtype=float).ravel()]
