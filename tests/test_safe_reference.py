@@ -14,9 +14,8 @@ import numpy as np
 import pytest
 
 import generator
-from generator.checks.reference import (P_ROUNDOFF, Reference, SafeParams, SafeState, Settings,
-                                        safe_step)
-from generator.spec.reader import Spec
+from generator.checks.reference import (P_ROUNDOFF, Reference, SafeState, Settings, safe_step)
+from generator.spec.reader import Safeguard, Spec
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANE = """
@@ -76,7 +75,7 @@ def test_accepted_interval_is_the_closed_form(tmp_path: Path, mode: str, margin:
     x = np.array(start)
     lam, attempts = expected_lambda(x, 0.25, 0.25 * 2.0 ** -30, margin)
     assert lam is not None
-    r = safe_step(ref, x, SafeState(0.25), SafeParams(mode=mode, margin=margin))
+    r = safe_step(ref, x, SafeState(0.25), Safeguard(mode=mode, margin=margin))
     assert r.decision == "accepted" and r.attempts == attempts
     np.testing.assert_allclose(r.x, (1 - 2 * lam) * x, rtol=0, atol=1e-13)
     assert math.isclose(r.epsilon * r.gamma, lam, rel_tol=1e-15)
@@ -90,8 +89,8 @@ def test_a_start_needing_the_margin_takes_more_attempts(tmp_path: Path) -> None:
     (accepted without margin), 1/16 at 1.26 (the first with 10 % of the start's 3.01)."""
     ref = plane(tmp_path)
     x = np.array([4.0, 0.1])
-    assert safe_step(ref, x, SafeState(0.25), SafeParams()).attempts == 2
-    r = safe_step(ref, x, SafeState(0.25), SafeParams(margin=0.1))
+    assert safe_step(ref, x, SafeState(0.25), Safeguard()).attempts == 2
+    r = safe_step(ref, x, SafeState(0.25), Safeguard(margin=0.1))
     assert r.attempts == 3
     np.testing.assert_allclose(r.x, [3.5, 0.0875], atol=1e-13)
 
@@ -101,7 +100,7 @@ def test_an_increase_of_P_is_rejected(tmp_path: Path) -> None:
     0.75 ends at -x/2."""
     ref = plane(tmp_path, eps=1.0, gamma=1.5)
     x = np.array([-3.0, 3.0])
-    r = safe_step(ref, x, SafeState(1.5), SafeParams())
+    r = safe_step(ref, x, SafeState(1.5), Safeguard())
     assert r.decision == "accepted" and r.attempts == 2
     np.testing.assert_allclose(r.x, -0.5 * x, atol=1e-13)
 
@@ -110,22 +109,25 @@ def test_the_round_off_allowance_admits_an_unchanged_P(tmp_path: Path) -> None:
     """lambda = 1 maps x to -x: P equal up to round-off, accepted."""
     ref = plane(tmp_path, eps=1.0, gamma=1.0)
     x = np.array([-3.0, 3.0])
-    r = safe_step(ref, x, SafeState(1.0), SafeParams())
+    r = safe_step(ref, x, SafeState(1.0), Safeguard())
     assert r.decision == "accepted" and r.attempts == 1
     assert abs(ref.potential(r.x) - ref.potential(x)) <= P_ROUNDOFF * ref.potential(x)
 
 
-def test_held_at_the_floor(tmp_path: Path) -> None:
+@pytest.mark.parametrize("near, per_lambda", [("hold", 1), ("s1", 2)])
+def test_held_at_the_floor(tmp_path: Path, near: str, per_lambda: int) -> None:
     """From 0.001 outside the obstacle, heading into it, no lambda >= 1/4 2^-4 is safe: the
-    state holds after floor + 1 attempts and lambda stays at the floor."""
+    state holds after floor + 1 attempts (and as many of the S1 descent, which on the plane is
+    the same segment) and lambda stays at the floor."""
     ref = plane(tmp_path)
     x = np.array([3.001, 0.0])
+    guard = Safeguard(floor=4, near_boundary=near)
     assert expected_lambda(x, 0.25, 0.25 / 16, 0.0) == (None, 5)
-    r = safe_step(ref, x, SafeState(0.25, 3), SafeParams(floor=4))
-    assert r.decision == "held" and r.attempts == 5
+    r = safe_step(ref, x, SafeState(0.25, 3), guard)
+    assert r.decision == "held" and r.attempts == 5 * per_lambda
     assert np.array_equal(r.x, x) and r.state == SafeState(0.25 / 16, 0)
-    again = safe_step(ref, x, r.state, SafeParams(floor=4))
-    assert again.decision == "held" and again.attempts == 1
+    again = safe_step(ref, x, r.state, guard)
+    assert again.decision == "held" and again.attempts == 1 + 5 * (per_lambda - 1)
 
 
 def test_regrowth_doubles_after_a_streak_and_never_exceeds_the_spec(tmp_path: Path) -> None:
@@ -136,7 +138,7 @@ def test_regrowth_doubles_after_a_streak_and_never_exceeds_the_spec(tmp_path: Pa
     lams = []
     for _ in range(10):
         lams.append(state.lam)
-        r = safe_step(ref, x, state, SafeParams(regrowth=3))
+        r = safe_step(ref, x, state, Safeguard(regrowth=3))
         assert r.decision == "accepted" and r.attempts == 1
         np.testing.assert_allclose(r.x, (1 - 2 * state.lam) * x, atol=1e-13)
         x, state = r.x, r.state
@@ -150,7 +152,7 @@ def test_u_max_halves_the_gain(tmp_path: Path, mode: str, u_max: float, halvings
     the obstacle: the first attempt is safe)."""
     ref = plane(tmp_path)
     x = np.array([-4.0, 1.0])
-    r = safe_step(ref, x, SafeState(0.25), SafeParams(mode=mode, u_max=u_max))
+    r = safe_step(ref, x, SafeState(0.25), Safeguard(mode=mode, u_max=u_max))
     assert r.halvings == halvings and r.attempts == 1
     assert r.gamma == 0.5 * 2.0 ** -halvings and r.epsilon == 0.5
     assert 2 * r.gamma * 4 <= u_max
@@ -160,14 +162,73 @@ def test_u_max_halves_the_gain(tmp_path: Path, mode: str, u_max: float, halvings
 def test_u_max_below_the_floor_holds(tmp_path: Path) -> None:
     ref = plane(tmp_path)
     x = np.array([-4.0, 1.0])
-    r = safe_step(ref, x, SafeState(0.25), SafeParams(u_max=4 / 2 ** 5, floor=4))
+    r = safe_step(ref, x, SafeState(0.25), Safeguard(u_max=4 / 2 ** 5, floor=4))
     assert r.decision == "held" and r.attempts == 0 and np.array_equal(r.x, x)
+
+
+HEISENBERG = """
+name = "heisenberg"
+[system]
+states = ["x1", "x2", "x3"]
+fields = [["1", "0", "-x2"], ["0", "1", "x1"]]
+[brackets]
+S1 = [1, 2]
+S2 = [{ pair = [1, 2], K = 1 }]
+S3 = []
+[navigation]
+target = [0, 0, 1]
+workspace = "100 - x1**2 - x2**2 - x3**2"
+obstacles = ["(x1 - 4.5)**2 + x2**2 + x3**2 - 1"]
+potential = "x1**2 + x2**2 + (x3 - 1)**2"
+[control]
+epsilon = 0.5
+gamma = 0.5
+substeps = 20
+[simulation]
+x0 = [3.2, 0, 0]
+"""
+
+
+@pytest.mark.parametrize("mode", ["eps", "gain"])
+def test_s1_descent_near_a_boundary_is_the_closed_form(tmp_path: Path, mode: str) -> None:
+    """The Heisenberg system x' = (u1, u2, x1 u2 - x2 u1) with a margin of 99 %: the oscillating
+    intervals (S2 bracket) cannot keep it, the S1 descent u = -gamma (f_i . grad P) is constant,
+    so x(t) = x + t (u1, u2, x1 u2 - x2 u1) exactly; the first lambda whose segment stays clear
+    of the obstacle at (4.5, 0, 0) and lowers P is applied."""
+    path = tmp_path / "heisenberg.toml"
+    path.write_text(HEISENBERG)
+    s = generator.load_spec(path)
+    ref = Reference.from_values(s, s.S1, s.S2, s.S3, (1,), (), 0.5, 0.5, 20)
+    x = np.array([3.2, 0.0, 0.0])
+    grad = np.array([2 * x[0], 2 * x[1], 2 * (x[2] - 1)])
+    g = np.array([grad[0] - x[1] * grad[2], grad[1] + x[0] * grad[2]])      # f_i . grad P
+    c0 = (x[0] - 4.5) ** 2 + x[1] ** 2 + x[2] ** 2 - 1
+
+    def end(lam: float, frac: float = 1.0) -> np.ndarray:
+        u = -g                         # u = -gamma g over eps = lam / gamma: t u = -lam g
+        return x + frac * lam * np.array([u[0], u[1], x[0] * u[1] - x[1] * u[0]])
+
+    def safe(lam: float) -> bool:
+        ys = [end(lam, k / 20) for k in range(1, 21)]
+        least = min((y[0] - 4.5) ** 2 + y[1] ** 2 + y[2] ** 2 - 1 for y in ys)
+        P = lambda y: y[0] ** 2 + y[1] ** 2 + (y[2] - 1) ** 2   # noqa: E731
+        return least >= 0.99 * c0 and P(end(lam)) < P(x)
+
+    lam = next(0.25 * 2.0 ** -j for j in range(5) if safe(0.25 * 2.0 ** -j))
+    r = safe_step(ref, x, SafeState(0.25), Safeguard(mode=mode, floor=4, margin=0.99))
+    held = safe_step(ref, x, SafeState(0.25), Safeguard(mode=mode, floor=4, margin=0.99,
+                                                        near_boundary="hold"))
+    assert held.decision == "held" and held.attempts == 5
+    assert r.decision == "descent" and r.attempts == 5 + round(math.log2(0.25 / lam)) + 1
+    np.testing.assert_allclose(r.x, end(lam), rtol=0, atol=1e-12)
+    assert r.state == SafeState(0.25 / 16, 0)
+    assert math.isclose(r.epsilon * r.gamma, lam, rel_tol=1e-15)
 
 
 def test_unknown_mode_and_rule_are_refused(tmp_path: Path) -> None:
     ref = plane(tmp_path)
     with pytest.raises(ValueError, match="mode"):
-        safe_step(ref, np.array([-3.0, 3.0]), SafeState(0.25), SafeParams(mode="off"))
+        safe_step(ref, np.array([-3.0, 3.0]), SafeState(0.25), Safeguard(mode="off"))
     with pytest.raises(ValueError, match="rule"):
         ref.coefficients(np.array([-3.0, 3.0]), rule="pseudo")
 

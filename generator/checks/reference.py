@@ -20,7 +20,7 @@ import numpy as np
 import sympy
 
 from ..spec import expressions
-from ..spec.reader import Spec
+from ..spec.reader import Safeguard, Spec
 
 Index2 = tuple[int, int]
 Index3 = tuple[int, int, int]
@@ -198,14 +198,18 @@ class Reference:
     def coefficients(self, x: Any, gamma: float | None = None,
                      rule: str = "inverse") -> np.ndarray:
         """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``; rule ``inverse``) or
-        ``-gamma F(x)^T grad P(x)`` (rule ``transpose``); order S1, S2, S3. gamma defaults to
-        the design's."""
+        ``-gamma F(x)^T grad P(x)`` (rule ``transpose``); order S1, S2, S3. Rule ``s1`` keeps
+        the transpose's S1 entries ``-gamma f_i . grad P`` and zeroes the others: first-order
+        descent along the S1 fields, no oscillation. gamma defaults to the design's."""
         g = self.gamma if gamma is None else gamma
         if rule == "inverse":
             return -g * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
-        if rule == "transpose":
-            return -g * (self.fmatrix(x).T @ self.grad_P(x))
-        raise ValueError(f"unknown coefficient rule {rule!r}")
+        if rule not in ("transpose", "s1"):
+            raise ValueError(f"unknown coefficient rule {rule!r}")
+        a = -g * (self.fmatrix(x).T @ self.grad_P(x))
+        if rule == "s1":
+            a[len(self.S1):] = 0.0
+        return a
 
     # -- controls ------------------------------------------------------------------------------
     def controls(self, taus: Any, a: Any, epsilon: float | None = None) -> np.ndarray:
@@ -265,7 +269,7 @@ class Reference:
         return out
 
     def stage_times(self, epsilon: float) -> np.ndarray:
-        """The RK4 stage times ``tau_s = s h / 2``, ``s = 0 .. 2 substeps``, ``h = eps / substeps``."""
+        """The RK4 stage times ``tau_s = s h / 2``, ``s = 0 .. 2 substeps``, h = eps / substeps."""
         return np.arange(2 * self.substeps + 1) * (epsilon / self.substeps / 2.0)
 
     def interval(self, x: Any, epsilon: float, gamma: float, rule: str = "inverse"
@@ -299,28 +303,9 @@ class Reference:
 
 
 
-# -- the safe step (issue 14): an independent statement of the rule ----------------------------------
+# -- the safe step (issue 14): an independent statement of the rule ------------------------------
 P_ROUNDOFF = 64.0 * 2.0 ** -52
 """The relative round-off allowed on ``P(end) <= P(start)``: 64 ulps of double precision."""
-
-
-@dataclass(frozen=True)
-class SafeParams:
-    """The safeguard's settings (``[control]`` of a spec).
-
-    mode ``eps`` shrinks lambda = eps * gamma through eps (shorter intervals), ``gain`` through
-    gamma (same interval); the floor is ``lambda_max * 2**-floor``; lambda doubles after
-    ``regrowth`` accepted intervals in a row; every substep's clearance must stay at least
-    ``margin`` times the start's; ``u_max`` (inf: none) halves the interval's gain until every
-    ``|u_i|`` at the stage times is at most u_max; ``coefficients`` is ``inverse`` or ``transpose``.
-    """
-
-    mode: str = "eps"
-    floor: int = 30
-    regrowth: int = 4
-    margin: float = 0.0
-    u_max: float = math.inf
-    coefficients: str = "inverse"
 
 
 @dataclass(frozen=True)
@@ -347,25 +332,26 @@ class SafeResult:
     halvings: int
 
 
-def safe_attempt(ref: Reference, x: Any, epsilon: float, gamma: float, params: SafeParams
-                 ) -> tuple[bool, np.ndarray]:
+def safe_attempt(ref: Reference, x: Any, epsilon: float, gamma: float, margin: float,
+                 coefficients: str = "inverse") -> tuple[bool, np.ndarray]:
     """Whether the predicted interval from x is safe: every RK4 substep state finite and with
-    clearance ``> 0`` and ``>= margin * clearance(x)``, and ``P(end) <= P(x) (1 + P_ROUNDOFF)``."""
-    end, least = ref.interval(x, epsilon, gamma, params.coefficients)
+    clearance ``> 0`` and ``>= margin * clearance(x)``, and ``P(end) <= P(x) (1 + P_ROUNDOFF)``
+    (rule ``s1``: ``P(end) < P(x)``, so that a descent always moves)."""
+    end, least = ref.interval(x, epsilon, gamma, coefficients)
     c0 = ref.clearance(x)
-    if not (least > 0.0 and least >= params.margin * c0 and np.all(np.isfinite(end))):
+    if not (least > 0.0 and least >= margin * c0 and np.all(np.isfinite(end))):
         return False, end
-    p0 = ref.potential(x)
-    return bool(ref.potential(end) <= p0 + P_ROUNDOFF * abs(p0)), end
+    p0, p1 = ref.potential(x), ref.potential(end)
+    return bool(p1 < p0 if coefficients == "s1" else p1 <= p0 + P_ROUNDOFF * abs(p0)), end
 
 
 def _bounded_gain(ref: Reference, x: Any, epsilon: float, gamma: float, u_max: float,
-                  lam_floor: float) -> tuple[float | None, int]:
+                  lam_floor: float, coefficients: str) -> tuple[float | None, int]:
     """gamma halved until every |u_i| at the stage times is <= u_max; None if that needs
     eps * gamma below the floor. Returns (gamma, halvings)."""
     halvings = 0
     while True:
-        a = ref.coefficients(x, gamma)
+        a = ref.coefficients(x, gamma, coefficients)
         if np.max(np.abs(ref.controls(ref.stage_times(epsilon), a, epsilon))) <= u_max:
             return gamma, halvings
         gamma, halvings = 0.5 * gamma, halvings + 1
@@ -373,41 +359,68 @@ def _bounded_gain(ref: Reference, x: Any, epsilon: float, gamma: float, u_max: f
             return None, halvings
 
 
-def safe_step(ref: Reference, x: Any, state: SafeState, params: SafeParams) -> SafeResult:
+def _lambda_split(ref: Reference, lam: float, mode: str) -> tuple[float, float]:
+    """(eps, gamma) with eps gamma = lambda: mode ``eps`` keeps gamma, ``gain`` keeps eps."""
+    return (lam / ref.gamma, ref.gamma) if mode == "eps" else (ref.epsilon, lam / ref.epsilon)
+
+
+def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
+              coefficients: str = "inverse") -> SafeResult:
     """The safe step of one sampling interval from x (issue 14, section 1).
 
     lambda_max = eps * gamma of the design, lambda_floor = lambda_max 2^-floor. From
-    ``state.lam``: eps = lambda / gamma (mode ``eps``) or gamma = lambda / eps (mode ``gain``),
-    the gain bounded by u_max, then :func:`safe_attempt`. A rejected attempt halves lambda (the
-    streak restarts); below the floor the step is ``held``: x unchanged, lambda at the floor.
-    An accepted one extends the streak; at ``regrowth`` in a row lambda doubles, up to lambda_max,
-    and the streak restarts.
+    ``state.lam``: eps and gamma from :func:`_lambda_split`, the gain bounded by u_max, then
+    :func:`safe_attempt` with the coefficient rule. A rejected attempt halves lambda (the streak
+    restarts). An accepted one extends the streak; at ``regrowth`` in a row lambda doubles, up
+    to lambda_max, and the streak restarts. Below the floor, with ``near_boundary = "s1"``, the
+    first-order descent (rule ``s1``) is tried from lambda_max down to the floor and the first
+    safe one applied (decision ``descent``); else the step is ``held``: x unchanged. Both leave
+    lambda at the floor.
     """
     if params.mode not in ("eps", "gain"):
-        raise ValueError(f"unknown safeguard mode {params.mode!r}")
+        raise ValueError(f"safeguard mode {params.mode!r} has no safe step (off: plain step)")
     lam_max = ref.epsilon * ref.gamma
     lam_floor = lam_max * 2.0 ** -params.floor
-    lam, attempts, halvings = state.lam, 0, 0
     x = np.asarray(x, dtype=float)
-    while True:
-        eps, gamma = (lam / ref.gamma, ref.gamma) if params.mode == "eps" else \
-            (ref.epsilon, lam / ref.epsilon)
+    attempts, halvings = 0, 0
+
+    def attempt(lam: float, rule: str) -> tuple[bool | None, np.ndarray, float, float]:
+        """(safe, end, eps, gamma); safe is None when u_max needs a gain below the floor."""
+        nonlocal attempts, halvings
+        eps, gamma = _lambda_split(ref, lam, params.mode)
         bounded, k = (gamma, 0) if math.isinf(params.u_max) else \
-            _bounded_gain(ref, x, eps, gamma, params.u_max, lam_floor)
+            _bounded_gain(ref, x, eps, gamma, params.u_max, lam_floor, rule)
         halvings += k
-        if bounded is not None:
-            attempts += 1
-            ok, end = safe_attempt(ref, x, eps, bounded, params)
-            if ok:
-                streak = state.streak + 1 if attempts == 1 else 1
-                grown = streak >= params.regrowth
-                return SafeResult(end, SafeState(min(2.0 * lam, lam_max) if grown else lam,
-                                                 0 if grown else streak),
-                                  "accepted", eps, bounded, attempts, halvings)
+        if bounded is None:
+            return None, x, eps, gamma
+        attempts += 1
+        ok, end = safe_attempt(ref, x, eps, bounded, params.margin, rule)
+        return ok, end, eps, bounded
+
+    lam = state.lam
+    while lam >= lam_floor:
+        ok, end, eps, gamma = attempt(lam, coefficients)
+        if ok:
+            streak = state.streak + 1 if attempts == 1 else 1
+            grown = streak >= params.regrowth
+            return SafeResult(end, SafeState(min(2.0 * lam, lam_max) if grown else lam,
+                                             0 if grown else streak),
+                              "accepted", eps, gamma, attempts, halvings)
+        if ok is None:
+            break
         lam *= 0.5
-        if bounded is None or lam < lam_floor:
-            return SafeResult(x.copy(), SafeState(lam_floor, 0), "held", eps,
-                              gamma if bounded is None else bounded, attempts, halvings)
+    if params.near_boundary == "s1":
+        lam = lam_max
+        while lam >= lam_floor:
+            ok, end, eps, gamma = attempt(lam, "s1")
+            if ok:
+                return SafeResult(end, SafeState(lam_floor, 0), "descent", eps, gamma, attempts,
+                                  halvings)
+            if ok is None:
+                break
+            lam *= 0.5
+    return SafeResult(x.copy(), SafeState(lam_floor, 0), "held", eps, gamma, attempts, halvings)
+
 
 def _vec(x: Any) -> list[float]:
     return [float(v) for v in np.asarray(x, dtype=float).ravel()]

@@ -42,6 +42,35 @@ SYSTEM_HEADERS = frozenset("""alloca dirent dlfcn endian fcntl features malloc n
     pthread sched semaphore strings syslimits termios unistd Python""".split())
 
 
+SAFEGUARDS = ("eps", "gain", "off")
+NEAR_BOUNDARY = ("s1", "hold")
+COEFFICIENTS = ("inverse", "transpose")
+MAX_FLOOR = 60                   # lambda_max 2^-60: far below any sampling rate a device has
+MAX_REGROWTH = 1_000_000
+
+
+@dataclass(frozen=True)
+class Safeguard:
+    """The safe step's settings (``[control]``; issue 14, section 1).
+
+    ``mode``: ``eps`` shrinks lambda = eps gamma through eps (shorter intervals), ``gain``
+    through gamma (same interval), ``off`` is the paper's plain controller. ``floor``: lambda
+    stops at ``eps gamma 2^-floor``; at the floor an unsafe interval is not applied (the state
+    holds). ``regrowth``: lambda doubles after that many accepted intervals in a row, never above
+    eps gamma. ``margin``: every substep's clearance must stay at least that fraction of the
+    start's. ``u_max``: every |u_i| at most u_max, by halving the interval's gain (inf: none).
+    ``near_boundary``: at the floor, ``s1`` tries a first-order descent along the S1 fields (no
+    oscillation) before holding; ``hold`` holds at once.
+    """
+
+    mode: str = "eps"
+    floor: int = 30
+    regrowth: int = 4
+    margin: float = 0.0
+    u_max: float = math.inf
+    near_boundary: str = "s1"
+
+
 class SpecError(Exception):
     """Bad input in a spec file: names the file, the field and what is wrong, on one line."""
 
@@ -84,6 +113,8 @@ class Spec:
     substeps: int
     x0: tuple[float, ...]
     duration: float
+    coefficients: str = "inverse"                # a = -gamma F^-1 grad P, or F^T: "transpose"
+    safeguard: Safeguard = Safeguard()
 
     @property
     def n(self) -> int:
@@ -115,7 +146,8 @@ _KEYS = {
     "system": {"states", "fields"},
     "brackets": {"S1", "S2", "S3"},
     "navigation": {"target", "workspace", "obstacles", "kappa", "potential", "bounds"},
-    "control": {"epsilon", "gamma", "substeps"},
+    "control": {"epsilon", "gamma", "substeps", "coefficients", "safeguard", "floor", "regrowth",
+                "margin", "u_max", "near_boundary"},
     "simulation": {"x0", "duration"},
 }
 
@@ -198,6 +230,9 @@ class _Reader:
         if gamma > MAX_GAMMA:
             raise self.fail("control.gamma", f"{gamma:g} exceeds the limit {MAX_GAMMA:g}")
         substeps = self.integer(control.get("substeps", 100), "control.substeps", 1, MAX_SUBSTEPS)
+        coefficients = self.choice(control.get("coefficients", "inverse"), "control.coefficients",
+                                   COEFFICIENTS)
+        safeguard = self.safeguard(control)
 
         sim = self.table(doc, "simulation")
         x0 = self.vector(self.require(sim, "x0", "simulation.x0"), "simulation.x0", n,
@@ -221,7 +256,8 @@ class _Reader:
             S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
             target=target, workspace=workspace, obstacles=obstacles, kappa=kappa,
             potential=potential, bounds=bounds, epsilon=epsilon, gamma=gamma,
-            substeps=substeps, x0=x0, duration=duration)
+            substeps=substeps, x0=x0, duration=duration, coefficients=coefficients,
+            safeguard=safeguard)
 
     # -- structure --------------------------------------------------------------------------
     def known_keys(self, table: dict[str, Any], allowed: set[str], prefix: str) -> None:
@@ -291,6 +327,12 @@ class _Reader:
             raise self.fail(field, f"must be positive, got {number:g}")
         return number
 
+    def choice(self, value: Any, field: str, allowed: tuple[str, ...]) -> str:
+        if not isinstance(value, str) or value not in allowed:
+            shown = repr(value) if isinstance(value, str) else _kind(value)
+            raise self.fail(field, f"must be one of {', '.join(map(repr, allowed))}, got {shown}")
+        return value
+
     def integer(self, value: Any, field: str, lo: int, hi: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(field, f"must be an integer, got {_kind(value)}")
@@ -323,6 +365,24 @@ class _Reader:
         return value
 
     # -- sections ---------------------------------------------------------------------------
+    def safeguard(self, control: dict[str, Any]) -> Safeguard:
+        """The safe step's keys of ``[control]``, defaults from :class:`Safeguard`."""
+        d = Safeguard()
+        mode = self.choice(control.get("safeguard", d.mode), "control.safeguard", SAFEGUARDS)
+        floor = self.integer(control.get("floor", d.floor), "control.floor", 0, MAX_FLOOR)
+        regrowth = self.integer(control.get("regrowth", d.regrowth), "control.regrowth", 1,
+                                MAX_REGROWTH)
+        margin = self.number(control.get("margin", d.margin), "control.margin")
+        if not 0.0 <= margin < 1.0:
+            raise self.fail("control.margin", f"must be in [0, 1), got {margin:g}")
+        u_max = d.u_max
+        if "u_max" in control:
+            u_max = self.positive(control["u_max"], "control.u_max")
+        near = self.choice(control.get("near_boundary", d.near_boundary), "control.near_boundary",
+                           NEAR_BOUNDARY)
+        return Safeguard(mode=mode, floor=floor, regrowth=regrowth, margin=margin, u_max=u_max,
+                         near_boundary=near)
+
     def parameters(self, table: dict[str, Any] | None) -> dict[str, float]:
         values: dict[str, float] = {}
         if len(table or {}) > MAX_PARAMETERS:
