@@ -73,7 +73,7 @@ def test_accepted_interval_is_the_closed_form(tmp_path: Path, mode: str, margin:
                                               start: tuple[float, float]) -> None:
     ref = plane(tmp_path)
     x = np.array(start)
-    lam, attempts = expected_lambda(x, 0.25, 0.25 * 2.0 ** -30, margin)
+    lam, attempts = expected_lambda(x, 0.25, 0.25 * 2.0 ** -Safeguard().floor, margin)
     assert lam is not None
     r = safe_step(ref, x, SafeState(0.25), Safeguard(mode=mode, margin=margin))
     assert r.decision == "accepted" and r.attempts == attempts

@@ -17,7 +17,7 @@ SUBSTEPS = "substeps = 100\n"
 def test_defaults_when_the_keys_are_absent():
     s = generator.load_spec(EXAMPLES / "rigid_body.toml")
     assert s.coefficients == "inverse"
-    assert s.safeguard == Safeguard(mode="eps", floor=30, regrowth=4, margin=0.0, u_max=math.inf,
+    assert s.safeguard == Safeguard(mode="eps", floor=10, regrowth=4, margin=0.0, u_max=math.inf,
                                     near_boundary="s1")
 
 

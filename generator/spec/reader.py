@@ -64,7 +64,7 @@ class Safeguard:
     """
 
     mode: str = "eps"
-    floor: int = 30
+    floor: int = 10
     regrowth: int = 4
     margin: float = 0.0
     u_max: float = math.inf
