@@ -231,6 +231,9 @@ def test_unknown_mode_and_rule_are_refused(tmp_path: Path) -> None:
         safe_step(ref, np.array([-3.0, 3.0]), SafeState(0.25), Safeguard(mode="off"))
     with pytest.raises(ValueError, match="rule"):
         ref.coefficients(np.array([-3.0, 3.0]), rule="pseudo")
+    for bad in (SafeState(0.5), SafeState(0.25 / 32), SafeState(0.25, -1)):
+        with pytest.raises(ValueError, match="lambda"):
+            safe_step(ref, np.array([-3.0, 3.0]), bad, Safeguard(floor=4))
 
 
 # -- the rigid body: properties of the interval map the rule relies on --------------------------

@@ -302,7 +302,6 @@ class Reference:
         return x, least
 
 
-
 # -- the safe step (issue 14): an independent statement of the rule ------------------------------
 P_ROUNDOFF = 64.0 * 2.0 ** -52
 """The relative round-off allowed on ``P(end) <= P(start)``: 64 ulps of double precision."""
@@ -319,9 +318,9 @@ class SafeState:
 @dataclass(frozen=True)
 class SafeResult:
     """One safe step: the state after it (x unchanged when held), the new SafeState, the
-    decision (``accepted`` or ``held``: no safe step at the floor), the eps and gamma of the
-    accepted interval (the last attempt's when held), the attempts integrated and the gain
-    halvings of u_max."""
+    decision (``accepted``, ``descent``: the S1 descent at the floor, or ``held``: no safe step
+    at the floor), the eps and gamma of the applied interval (the last tried when held), the
+    attempts integrated and the gain halvings of u_max."""
 
     x: np.ndarray
     state: SafeState
@@ -381,6 +380,9 @@ def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
         raise ValueError(f"safeguard mode {params.mode!r} has no safe step (off: plain step)")
     lam_max = ref.epsilon * ref.gamma
     lam_floor = lam_max * 2.0 ** -params.floor
+    if not lam_floor <= state.lam <= lam_max or state.streak < 0:
+        raise ValueError(f"lambda {state.lam:g} outside [{lam_floor:g}, {lam_max:g}] or a "
+                         f"negative streak {state.streak}")
     x = np.asarray(x, dtype=float)
     attempts, halvings = 0, 0
 
