@@ -153,10 +153,27 @@ def test_u_max_halves_the_gain(tmp_path: Path, mode: str, u_max: float, halvings
     ref = plane(tmp_path)
     x = np.array([-4.0, 1.0])
     r = safe_step(ref, x, SafeState(0.25), Safeguard(mode=mode, u_max=u_max))
-    assert r.halvings == halvings and r.attempts == 1
+    assert r.halvings == halvings and r.doublings == 0 and r.attempts == 1
     assert r.gamma == 0.5 * 2.0 ** -halvings and r.epsilon == 0.5
     assert 2 * r.gamma * 4 <= u_max
     assert r.state == SafeState(0.25, 1)
+
+
+@pytest.mark.parametrize("u_max, eps, halvings", [(4.0, 0.125, 0), (2.0, 0.25, 0), (1.5, 0.5, 0),
+                                                  (0.9, 0.5, 1)])
+def test_u_max_lengthens_a_short_interval_first(tmp_path: Path, u_max: float, eps: float,
+                                                halvings: int) -> None:
+    """Mode eps at lambda 1/16: eps 1/8, gamma 1/2, max |u_i| = 2 gamma 4 = 4. Over u_max, eps
+    doubles at constant lambda (gamma halves with it) up to the spec's 1/2, then gamma halves:
+    the interval keeps lambda = 1/16 (end (1 - 2 lambda) x) unless the gain must shrink."""
+    ref = plane(tmp_path)
+    x = np.array([-4.0, 1.0])
+    r = safe_step(ref, x, SafeState(0.0625), Safeguard(u_max=u_max))
+    assert r.decision == "accepted" and r.attempts == 1
+    assert r.epsilon == eps and r.doublings == round(math.log2(eps / 0.125))
+    assert r.halvings == halvings and r.gamma == 0.0625 / eps * 2.0 ** -halvings
+    assert 2 * r.gamma * 4 <= u_max
+    np.testing.assert_allclose(r.x, (1 - 2 * r.epsilon * r.gamma) * x, atol=1e-13)
 
 
 def test_u_max_below_the_floor_holds(tmp_path: Path) -> None:

@@ -320,7 +320,7 @@ class SafeResult:
     """One safe step: the state after it (x unchanged when held), the new SafeState, the
     decision (``accepted``, ``descent``: the S1 descent at the floor, or ``held``: no safe step
     at the floor), the eps and gamma of the applied interval (the last tried when held), the
-    attempts integrated and the gain halvings of u_max."""
+    attempts integrated, and u_max's interval doublings and gain halvings."""
 
     x: np.ndarray
     state: SafeState
@@ -328,6 +328,7 @@ class SafeResult:
     epsilon: float
     gamma: float
     attempts: int
+    doublings: int
     halvings: int
 
 
@@ -344,18 +345,24 @@ def safe_attempt(ref: Reference, x: Any, epsilon: float, gamma: float, margin: f
     return bool(p1 < p0 if coefficients == "s1" else p1 <= p0 + P_ROUNDOFF * abs(p0)), end
 
 
-def _bounded_gain(ref: Reference, x: Any, epsilon: float, gamma: float, u_max: float,
-                  lam_floor: float, coefficients: str) -> tuple[float | None, int]:
-    """gamma halved until every |u_i| at the stage times is <= u_max; None if that needs
-    eps * gamma below the floor. Returns (gamma, halvings)."""
-    halvings = 0
-    while True:
-        a = ref.coefficients(x, gamma, coefficients)
-        if np.max(np.abs(ref.controls(ref.stage_times(epsilon), a, epsilon))) <= u_max:
-            return gamma, halvings
+def _bounded(ref: Reference, x: Any, epsilon: float, gamma: float, u_max: float,
+             lam_floor: float, coefficients: str) -> tuple[float, float | None, int, int]:
+    """The interval within u_max: while some |u_i| at the stage times exceeds u_max, first
+    double eps up to the design's at constant eps * gamma (shorter intervals have larger
+    amplitudes), then halve gamma; gamma is None if that takes eps * gamma below the floor.
+    Returns (eps, gamma, doublings, halvings)."""
+    def peak(eps: float, g: float) -> float:
+        a = ref.coefficients(x, g, coefficients)
+        return float(np.max(np.abs(ref.controls(ref.stage_times(eps), a, eps))))
+
+    doublings = halvings = 0
+    while epsilon < ref.epsilon and peak(epsilon, gamma) > u_max:
+        epsilon, gamma, doublings = min(2.0 * epsilon, ref.epsilon), 0.5 * gamma, doublings + 1
+    while peak(epsilon, gamma) > u_max:
         gamma, halvings = 0.5 * gamma, halvings + 1
         if epsilon * gamma < lam_floor:
-            return None, halvings
+            return epsilon, None, doublings, halvings
+    return epsilon, gamma, doublings, halvings
 
 
 def _lambda_split(ref: Reference, lam: float, mode: str) -> tuple[float, float]:
@@ -368,9 +375,9 @@ def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
     """The safe step of one sampling interval from x (issue 14, section 1).
 
     lambda_max = eps * gamma of the design, lambda_floor = lambda_max 2^-floor. From
-    ``state.lam``: eps and gamma from :func:`_lambda_split`, the gain bounded by u_max, then
-    :func:`safe_attempt` with the coefficient rule. A rejected attempt halves lambda (the streak
-    restarts). An accepted one extends the streak; at ``regrowth`` in a row lambda doubles, up
+    ``state.lam``: eps and gamma from :func:`_lambda_split`, bounded by u_max (:func:`_bounded`),
+    then :func:`safe_attempt` with the coefficient rule. A rejected attempt halves lambda (the
+    streak restarts). An accepted one extends the streak; at ``regrowth`` in a row lambda doubles, up
     to lambda_max, and the streak restarts. Below the floor, with ``near_boundary = "s1"``, the
     first-order descent (rule ``s1``) is tried from lambda_max down to the floor and the first
     safe one applied (decision ``descent``); else the step is ``held``: x unchanged. Both leave
@@ -384,15 +391,16 @@ def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
         raise ValueError(f"lambda {state.lam:g} outside [{lam_floor:g}, {lam_max:g}] or a "
                          f"negative streak {state.streak}")
     x = np.asarray(x, dtype=float)
-    attempts, halvings = 0, 0
+    attempts = doublings = halvings = 0
 
     def attempt(lam: float, rule: str) -> tuple[bool | None, np.ndarray, float, float]:
         """(safe, end, eps, gamma); safe is None when u_max needs a gain below the floor."""
-        nonlocal attempts, halvings
+        nonlocal attempts, doublings, halvings
         eps, gamma = _lambda_split(ref, lam, params.mode)
-        bounded, k = (gamma, 0) if math.isinf(params.u_max) else \
-            _bounded_gain(ref, x, eps, gamma, params.u_max, lam_floor, rule)
-        halvings += k
+        bounded: float | None = gamma
+        if not math.isinf(params.u_max):
+            eps, bounded, d, k = _bounded(ref, x, eps, gamma, params.u_max, lam_floor, rule)
+            doublings, halvings = doublings + d, halvings + k
         if bounded is None:
             return None, x, eps, gamma
         attempts += 1
@@ -407,7 +415,7 @@ def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
             grown = streak >= params.regrowth
             return SafeResult(end, SafeState(min(2.0 * lam, lam_max) if grown else lam,
                                              0 if grown else streak),
-                              "accepted", eps, gamma, attempts, halvings)
+                              "accepted", eps, gamma, attempts, doublings, halvings)
         if ok is None:
             break
         lam *= 0.5
@@ -417,11 +425,12 @@ def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
             ok, end, eps, gamma = attempt(lam, "s1")
             if ok:
                 return SafeResult(end, SafeState(lam_floor, 0), "descent", eps, gamma, attempts,
-                                  halvings)
+                                  doublings, halvings)
             if ok is None:
                 break
             lam *= 0.5
-    return SafeResult(x.copy(), SafeState(lam_floor, 0), "held", eps, gamma, attempts, halvings)
+    return SafeResult(x.copy(), SafeState(lam_floor, 0), "held", eps, gamma, attempts,
+                      doublings, halvings)
 
 
 def _vec(x: Any) -> list[float]:
