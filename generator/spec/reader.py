@@ -58,7 +58,8 @@ class Safeguard:
     stops at ``eps gamma 2^-floor``; at the floor an unsafe interval is not applied (the state
     holds). ``regrowth``: lambda doubles after that many accepted intervals in a row, never above
     eps gamma. ``margin``: every substep's clearance must stay at least that fraction of the
-    start's. ``u_max``: every |u_i| at most u_max, by halving the interval's gain (inf: none).
+    start's. ``u_max``: every |u_i| at most u_max (inf: none), by lengthening a shortened
+    interval at the same lambda, then halving its gain.
     ``near_boundary``: at the floor, ``s1`` tries a first-order descent along the S1 fields (no
     oscillation) before holding; ``hold`` holds at once.
     """
