@@ -1,7 +1,7 @@
 """The ``nhoa-gen`` command line: argument parsing and exit codes; the work is in ``generator``.
 
 Exit codes: 0 success, 1 a check ran and failed, 2 bad input (spec or arguments), 130
-interrupted (Ctrl-C).
+interrupted (Ctrl-C, SIGINT), 143 terminated (SIGTERM, 128 + 15).
 """
 from __future__ import annotations
 
@@ -19,14 +19,15 @@ try:                                    # importing CasADi takes a moment: Ctrl-
 
     import generator
     from generator.spec import expressions
-    from generator.output import OutputError
+    from generator import output
+    from generator.output import OutputError, json_text
     from generator.spec.reader import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
                                 outside_free_space)
 except KeyboardInterrupt:
     print("nhoa-gen: interrupted", file=sys.stderr)
     raise SystemExit(130) from None
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 
 
 class UsageError(Exception):
@@ -107,23 +108,37 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, done: Any = None) -> int:
+    """Run one command; return its exit code. SIGINT and SIGTERM stop it with one line (exit
+    130 or 143); afterwards their handlers are restored, or SIGINT's set to ``done``."""
     try:
-        return _main(argv)
+        return _main(argv, done)
     except KeyboardInterrupt:           # before our handler is installed, or after it is gone
         return _interrupted()
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    args = parser().parse_args(argv)
-    interrupted = threading.Event()
+def entry() -> int:
+    """The console script, ``sys.exit(entry())``: from the moment the command is done a late
+    Ctrl-C is ignored (changes nothing), with no moment of Python's default handler between."""
+    return main(None, done=signal.SIG_IGN)
 
-    def on_sigint(signum: int, frame: Any) -> None:
-        interrupted.set()
+
+def _main(argv: Sequence[str] | None, done: Any) -> int:
+    args = parser().parse_args(argv)
+    caught: list[int] = []              # the signals that stopped the command
+
+    def on_signal(signum: int, frame: Any) -> None:
+        caught.append(signum)
         raise KeyboardInterrupt
 
-    main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            previous[signum] = signal.signal(signum, on_signal)
+
+    def interrupted() -> int:
+        return _interrupted(caught[0] if caught else signal.SIGINT)
+
     try:
         return _command(args)
     except SpecError as exc:
@@ -136,25 +151,31 @@ def _main(argv: Sequence[str] | None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
     except OSError as exc:              # an output path that cannot be written
-        if interrupted.is_set():
-            return _interrupted()
-        where = f": {exc.filename}" if exc.filename else ""
-        print(f"nhoa-gen: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
+        if caught:
+            return interrupted()
+        where = f": {one_line(str(exc.filename))}" if exc.filename else ""
+        print(f"nhoa-gen: error: cannot write{where}: {one_line(exc.strerror or str(exc))}",
+              file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        return _interrupted()
+        return interrupted()
     except Exception:
-        if interrupted.is_set():        # CasADi's wrappers turn a KeyboardInterrupt raised in
-            return _interrupted()       # a callback into NotImplementedError or SystemError
+        if caught:                      # CasADi's wrappers turn a KeyboardInterrupt raised in
+            return interrupted()        # a callback into NotImplementedError or SystemError
         raise
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+        for number, handler in previous.items():
+            signal.signal(number, done if done is not None and number == signal.SIGINT
+                          else handler)
 
 
-def _interrupted() -> int:
-    """Ctrl-C: every file is renamed into place whole, so none is left half-written."""
+def _interrupted(signum: int = signal.SIGINT) -> int:
+    """Ctrl-C (or SIGTERM): every file is renamed into place whole, so none is left
+    half-written."""
     newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
+    if signum == signal.SIGTERM:
+        print(f"{newline}nhoa-gen: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     print(f"{newline}nhoa-gen: interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
 
@@ -186,7 +207,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         "chosen": sorted({"S1", "S2", "S3"} - d.spec.given), "warnings": list(d.warnings),
     }
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json_text(report))
     else:
         print(f"{d.name}: n = {d.n} states, m = {d.m} inputs")
         print(f"  S1 = {report['S1']}  S2 = {report['S2']}  S3 = {report['S3']}")
@@ -211,7 +232,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     d = _design(args.spec)
     result = verify(d)
     if args.json:
-        print(json.dumps(result.to_json(), indent=2, default=str))
+        print(json_text(result.to_json()))
     else:
         print(f"{d.name}: {sum(c.ok for c in result.checks)} of {len(result.checks)} checks pass")
         for c in result.checks:
@@ -226,7 +247,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     d = _design(args.spec)
     result = diagnose(d)
     if args.json:
-        print(json.dumps(result.to_json(), indent=2, default=str))
+        print(json_text(result.to_json()))
     else:
         print(f"{d.name}:")
         for line in result.summary():
@@ -268,7 +289,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                "verify": checks.to_json(), "diagnosis": diagnosis.to_json(),
                "result": _result(d, traj)}
     summary["files"] = sorted([*files, "run.json"])
-    files["run.json"] = json.dumps(summary, indent=2, default=str) + "\n"
+    files["run.json"] = json_text(summary) + "\n"
     written = output.write(files, outdir, force=args.force, marker="run.json")
     res = summary["result"]
     print(f"  simulated {traj.intervals} of {intervals} intervals in {traj.wall_s:.2f} s: "
@@ -334,7 +355,7 @@ def cmd_target_test(args: argparse.Namespace) -> int:
         print(f"nhoa-gen: target-test: {exc}", file=sys.stderr)
         return EXIT_FAILED
     if args.json:
-        print(json.dumps(result.to_json(), indent=2))
+        print(json_text(result.to_json()))
     else:
         for line in result.summary():
             print(line)
@@ -354,7 +375,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     result = bench.bench(d, intervals=args.intervals, repeats=args.repeats,
                          callgrind=not args.no_callgrind, cse=args.casadi_cse, progress=say)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json_text(result))
     else:
         print("\n".join(bench.table(result)))
     return EXIT_OK if result["agree"] else EXIT_FAILED
@@ -371,8 +392,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             and duration / spec.epsilon <= MAX_INTERVALS):
         raise UsageError(f"--duration: must be between eps = {spec.epsilon:g} and "
                          f"{MAX_DURATION:g} (at most {MAX_INTERVALS} intervals), got {duration:g}")
-    if args.output:
-        out = Path(args.output).resolve()
+    if args.output == "-" and args.json:
+        raise UsageError("-o -: the CSV goes to stdout, where --json prints too; use a file "
+                         "for -o or leave out --json")
+    if args.output and args.output != "-":
+        out = output.resolve(Path(args.output))
         if not out.parent.is_dir():
             raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
         if out.is_dir():
@@ -390,19 +414,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             stepper = CasadiStepper(d)
         traj = simulate(d, stepper, x0, intervals)
     if args.output:
-        from generator.output import write_file
         from generator.tools.simulate import trajectory_csv
-        write_file(Path(args.output).resolve(), trajectory_csv(d, traj))
+        output.write_file(args.output if args.output == "-" else out, trajectory_csv(d, traj))
     result = _result(d, traj) | {"backend": args.backend}
     final, distance = traj.x[-1], result["final_distance"]
+    say = sys.stderr if args.output == "-" else sys.stdout      # stdout holds the CSV
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json_text(result))
     else:
         print(f"{d.name}: {traj.intervals} of {traj.requested} intervals (t = "
-              f"{traj.t[-1]:g}) with the {args.backend} backend in {traj.wall_s:.2f} s: {traj.status}")
+              f"{traj.t[-1]:g}) with the {args.backend} backend in {traj.wall_s:.2f} s: {traj.status}",
+              file=say)
         print(f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
-              f"{distance:.4g}, P = {d.potential(final):.4g}")
-        print(f"  smallest clearance min_j beta_j over all substeps: {traj.min_clearance:.4g}")
+              f"{distance:.4g}, P = {d.potential(final):.4g}", file=say)
+        print(f"  smallest clearance min_j beta_j over all substeps: {traj.min_clearance:.4g}",
+              file=say)
     return EXIT_OK if traj.ok else EXIT_FAILED
 
 
@@ -509,7 +535,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             if plot is not None:
                 write_file(plot, sweep.figure_png(result, rec, pair))
         if args.json:
-            print(json.dumps(summary, indent=2))
+            print(json_text(summary))
         else:
             _sweep_lines(summary)
         kept = f" in {output}" if output is not None and result.finished else ""
@@ -533,11 +559,12 @@ def _sweep_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Pat
     path = Path(text)
     if path.suffix.lower() not in suffixes:
         raise UsageError(f"{option}: expected a {' or '.join(suffixes)} file, got {text}")
-    if not path.resolve().parent.is_dir():
+    resolved = output.resolve(path)
+    if not resolved.parent.is_dir():
         raise UsageError(f"{option}: directory {path.parent} does not exist")
-    if path.is_dir():
+    if resolved.is_dir():
         raise UsageError(f"{option}: {text} is a directory, not a file name")
-    return path.resolve()
+    return resolved
 
 
 def _need(module: str, what: str) -> None:
@@ -591,6 +618,4 @@ def _sweep_lines(s: dict[str, Any]) -> None:
 
 
 if __name__ == "__main__":
-    code = main()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)     # done: a late Ctrl-C changes nothing
-    sys.exit(code)
+    sys.exit(entry())

@@ -92,6 +92,10 @@ def test_generate_writes_the_package_and_refuses_a_foreign_directory(tmp_path, c
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
 
 
+def _refuse(name: str) -> None:
+    raise ValueError(f"not strict JSON: {name}")
+
+
 def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
     """beta_4 = 1 + 1e-9 sqrt(x1 + 1) is NaN for x1 < -1: the run must stop there, in every
     backend, and never report a positive clearance for it."""
@@ -104,11 +108,12 @@ def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
     for backend in ["c", "casadi", "reference"]:
         assert cli.main(["simulate", str(spec), "--duration", "800", "--json",
                          "--backend", backend]) == 1
-        result = json.loads(capsys.readouterr().out)
+        result = json.loads(capsys.readouterr().out, parse_constant=_refuse)
         assert result["status"] != "ok"
         stopped[backend] = result["intervals"]
         if backend != "reference":                    # the reference raises a domain error
-            assert math.isnan(result["min_clearance"]), result
+            assert result["min_clearance"] is None, result          # strict JSON: null,
+            assert result["non_finite"]["min_clearance"] == "nan"   # and why
     assert len(set(stopped.values())) == 1, stopped   # the same interval everywhere
 
 

@@ -22,10 +22,11 @@ WAIT_S = 300          # a generous bound on waiting for the child, not an assert
 
 
 def _interrupt_when_simulating(argv: list[str], progress: re.Pattern[bytes] = PROGRESS,
-                               group: bool = False) -> tuple[int, str]:
+                               group: bool = False,
+                               sig: signal.Signals = signal.SIGINT) -> tuple[int, str]:
     """Run ``cli.py argv`` with stderr on a terminal (so it draws its progress bar), send
-    SIGINT once the bar shows completed intervals, return the exit code and stderr. ``group``:
-    the child in its own session, SIGINT to its whole process group (as a terminal's Ctrl-C)."""
+    ``sig`` once the bar shows completed intervals, return the exit code and stderr. ``group``:
+    the child in its own session, the signal to its whole process group (as a terminal's Ctrl-C)."""
     master, slave = pty.openpty()
     proc = subprocess.Popen([sys.executable, "cli.py", *argv], cwd=ROOT, stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=slave, start_new_session=group)
@@ -47,9 +48,9 @@ def _interrupt_when_simulating(argv: list[str], progress: re.Pattern[bytes] = PR
                 done = [int(m.group(1)) for m in progress.finditer(seen)]
                 if done and max(done) > 0:
                     if group:
-                        os.killpg(proc.pid, signal.SIGINT)
+                        os.killpg(proc.pid, sig)
                     else:
-                        proc.send_signal(signal.SIGINT)
+                        proc.send_signal(sig)
                     sent = True
             elif proc.poll() is not None and not ready:
                 break

@@ -97,6 +97,8 @@ def test_an_interrupt_while_writing_leaves_the_previous_directory_intact(previou
 
 
 def test_a_failed_swap_puts_the_previous_directory_back(previous, tmp_path, monkeypatch):
+    """The two renames used where there is no atomic exchange (renameat2)."""
+    monkeypatch.setattr(output, "_RENAMEAT2", None)
     before = _tree(tmp_path)
     real = os.replace
     calls = []

@@ -8,7 +8,6 @@ printed kernels and the control terms) and nothing else.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ import casadi as ca
 import jinja2
 
 from .. import __version__
+from ..output import json_text
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .printer import PRECISIONS, Kernel, Precision, print_kernel
 from ..symbolic.designer import Design, sampling_box
@@ -207,5 +207,5 @@ def render(design: Design, precision: str = "double") -> dict[str, str]:
     meta["files"] = sorted([*files, "manifest.json"])
     meta["build_products"] = [f"{p}.o", f"{p}_sim.o", f"lib{p}.a", f"main_{p}",   # the Makefile's
                               f"fuzz_{p}_coefficients", f"fuzz_{p}_step"]
-    files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    files["manifest.json"] = json_text(meta, sort_keys=True) + "\n"
     return files
