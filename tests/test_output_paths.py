@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 import cli
-from conftest import EXAMPLES, ROOT
+from conftest import EXAMPLES, ROOT, missing_tool
 from generator import output
 from generator.output import OutputError
 
@@ -53,7 +53,7 @@ def _device(path: Path, minor: int) -> Path:
     try:
         os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, minor))
     except PermissionError:
-        pytest.skip("mknod needs root")
+        missing_tool("mknod of a character device needs root (CAP_MKNOD)")
     return path
 
 
