@@ -409,3 +409,21 @@ def test_a_ctrl_c_as_the_entry_point_returns_changes_nothing(tmp_path):
                           text=True, timeout=300)
     assert proc.returncode == 0, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr and "rigid_body: n = 3" in proc.stdout
+
+
+def test_an_os_error_in_a_package_names_the_users_path(tmp_path, monkeypatch, capsys):
+    """The disk fills while the temporary directory is written: the message names
+    <outdir>/<file>, escaped to one line, not the temporary directory."""
+    out = tmp_path / "new\nline"
+    real = Path.write_bytes
+
+    def full(self, data):
+        if self.name == "rigid_body.c":
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return real(self, data)
+    monkeypatch.setattr(Path, "write_bytes", full)
+    assert cli.main(["generate", RIGID, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert "new\\nline/rigid_body.c: No space left on device" in err, err
+    assert list(tmp_path.iterdir()) == []
