@@ -396,7 +396,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError("-o -: the CSV goes to stdout, where --json prints too; use a file "
                          "for -o or leave out --json")
     if args.output and args.output != "-":
-        out = output.resolve(Path(args.output))
+        out = _resolve(args.output, "-o")
         if not out.parent.is_dir():
             raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
         if out.is_dir():
@@ -430,6 +430,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"  smallest clearance min_j beta_j over all substeps: {traj.min_clearance:.4g}",
               file=say)
     return EXIT_OK if traj.ok else EXIT_FAILED
+
+
+def _resolve(text: str, option: str) -> Path:
+    """The absolute path of an output option; a loop of links is bad input naming it."""
+    try:
+        return output.resolve(Path(text))
+    except OutputError as exc:
+        raise UsageError(f"{option}: {exc}") from None
 
 
 def _x0(text: str, spec: Spec) -> tuple[float, ...]:
@@ -559,7 +567,7 @@ def _sweep_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Pat
     path = Path(text)
     if path.suffix.lower() not in suffixes:
         raise UsageError(f"{option}: expected a {' or '.join(suffixes)} file, got {text}")
-    resolved = output.resolve(path)
+    resolved = _resolve(text, option)
     if not resolved.parent.is_dir():
         raise UsageError(f"{option}: directory {path.parent} does not exist")
     if resolved.is_dir():

@@ -36,8 +36,9 @@ def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
           marker: str = "manifest.json") -> Path:
     """Write ``files`` (names may have sub-directories) into ``outdir``, never half-written.
 
-    A new ``outdir``, or one that holds our ``marker`` file (a JSON object with ``nhoa_gen``),
-    is replaced as a whole: the files go to a temporary directory that is moved into place.
+    A new ``outdir``, or one that holds a valid ``marker`` of ours (see :func:`_marker`) and
+    nothing it does not list, is replaced as a whole: the files go to a temporary directory
+    that is exchanged with it (see :func:`_swap`).
     Into any other existing directory nhoa-gen writes only with ``force``, file by file,
     deleting nothing; every name is checked before the first is written. An OSError names
     the user's path, never a temporary one.
@@ -205,8 +206,8 @@ def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> 
     """Raise :class:`OutputError` unless ``write`` may replace ``outdir``; True when ``force``
     lets it write into a directory it may not replace (file by file, deleting nothing).
 
-    It may replace a directory that is new, empty, or holds its ``marker`` (a JSON object with
-    ``nhoa_gen``) and no file beyond the marker's ``files`` and ``build_products`` lists.
+    It may replace a directory that is new, empty, or holds a valid ``marker`` of ours (see
+    :func:`_marker`) and no file beyond the marker's ``files`` and ``build_products`` lists.
     First puts back an ``outdir`` that a killed swap left aside (see :func:`_swap`).
     """
     outdir = resolve(outdir)

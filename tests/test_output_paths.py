@@ -305,7 +305,9 @@ def test_a_symlink_loop_as_output_is_one_line_exit_2(tmp_path, capsys, command):
             "sweep": ["sweep", RIGID, "--samples", "1", "-o", str(loop / "r.csv")]}[command]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "loop" in err[0] and "Traceback" not in err[0], err
+    assert len(err) == 1 and "a loop of symbolic links" in err[0], err
+    if command in ("simulate", "sweep"):            # a file option: named
+        assert f": -o: {loop}/" in err[0], err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["loop"]
 
 
