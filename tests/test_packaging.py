@@ -21,4 +21,4 @@ def test_wheel_contains_templates_cli_and_entry_point(tmp_path):
         assert f"generator/templates/c/target/{template}" in names
     assert "cli.py" in names and "generator/checks/reference.py" in names
     (entry,) = [n for n in names if n.endswith("entry_points.txt")]
-    assert "nhoa-gen = cli:main" in zipfile.ZipFile(wheel).read(entry).decode()
+    assert "nhoa-gen = cli:entry" in zipfile.ZipFile(wheel).read(entry).decode()
