@@ -8,7 +8,6 @@ printed kernels and the control terms) and nothing else.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -16,6 +15,7 @@ from typing import Any
 import casadi as ca
 
 from .. import __version__
+from ..output import json_text
 from ..spec.potentials import kind_of
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .backend import C, Backend
@@ -184,5 +184,5 @@ def render(design: Design, precision: str = "double", backend: Backend = C) -> d
         "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
     meta["files"] = sorted([*files, "manifest.json"])
     meta["build_products"] = backend.names(backend.build_products, p)
-    files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    files["manifest.json"] = json_text(meta, sort_keys=True) + "\n"
     return files
