@@ -220,7 +220,7 @@ def test_c_calls_release_the_gil(cases):
         return ctl.lib.rolling_disc_simulate(cast("rolling_disc_real *", x), intervals,
                                              cast("rolling_disc_real *", traj),
                                              cast("rolling_disc_real *", least),
-                                             cast("long *", done))
+                                             cast("rolling_disc_count *", done))
 
     status, partial, traj = watch_simulate(via_cffi, ctl.n, case.spec.target)
     assert status == 0 and not np.isnan(traj).any()

@@ -81,7 +81,7 @@ class C:
         """(status, x after, trajectory rows (sentinel where unwritten), min clearance, completed)"""
         xs, c = self.arr(x), self.scalar()
         traj = np.full((intervals + 1, self.ctl.n), SENTINEL, self.ctl.dtype)
-        done = self.ctl.ffi.new("long *", -99)
+        done = self.ctl.ffi.new(f"{self.ctl.name}_count *", -99)
         status = self.fn("simulate")(self.buf(xs), intervals, self.buf(traj.ravel()), c, done)
         return status, xs.astype(float), traj.astype(float), float(c[0]), int(done[0])
 
@@ -432,12 +432,12 @@ def test_simulate_ok_and_zero_intervals(pkg):
 def test_simulate_bad_argument(pkg):
     name, c = pkg
     x = c.arr(FREE[name])
-    least, done = c.scalar(), c.ctl.ffi.new("long *", -99)
+    least, done = c.scalar(), c.ctl.ffi.new(f"{c.ctl.name}_count *", -99)
     null = c.ctl.ffi.NULL
     assert c.fn("simulate")(null, 3, null, least, done) == BAD_ARGUMENT and done[0] == 0
     done[0] = -99
     assert c.fn("simulate")(c.buf(x), 3, null, null, done) == BAD_ARGUMENT and done[0] == 0
-    xs, cell, d = c.arr(FREE[name]), c.scalar(), c.ctl.ffi.new("long *", -99)
+    xs, cell, d = c.arr(FREE[name]), c.scalar(), c.ctl.ffi.new(f"{c.ctl.name}_count *", -99)
     assert c.fn("simulate")(c.buf(xs), -1, null, cell, d) == BAD_ARGUMENT
     assert d[0] == 0 and cell[0] == SENTINEL and np.array_equal(xs, c.arr(FREE[name]))
     assert c.fn("simulate")(c.buf(xs), 2, null, cell, null) == OK   # completed may be NULL

@@ -17,6 +17,7 @@ import casadi as ca
 import jinja2
 
 from .. import __version__
+from .api import C_API, LENGTHS, Api
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .printer import PRECISIONS, Kernel, Precision, print_kernel
 from ..symbolic.designer import Design, sampling_box
@@ -183,20 +184,23 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
 
 
-def render(design: Design, precision: str = "double") -> dict[str, str]:
-    """The whole package as ``{file name: text}``, byte-for-byte deterministic."""
+def render(design: Design, precision: str = "double", api: Api = C_API) -> dict[str, str]:
+    """The whole package as ``{file name: text}``, byte-for-byte deterministic; ``api`` is the
+    table of :mod:`generator.codegen.api` it declares."""
     prec = PRECISIONS[precision]
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
                              undefined=jinja2.StrictUndefined, autoescape=False,
                              keep_trailing_newline=True)
     env.filters["lit"] = prec.literal
     p = design.name
+    env.filters["expand"] = lambda text: text.format(p=p)   # the table's {p}: the package name
     printed = kernels(design, prec)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
     box = sampling_box(design.spec, design.symbolic)
     context = {"m": meta, "kernels": printed, "controls": control_terms(design),
-               "stage": stage_controls(design, prec), "p": p,
+               "stage": stage_controls(design, prec), "p": p, "api": api,
+               "sizes": {n: f"{p.upper()}_{n}" for n in LENGTHS},
                "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn,
                "box_lo": [prec.literal(float(lo)) for lo, _ in box],
                "box_width": [prec.literal(float(hi - lo)) for lo, hi in box]}

@@ -17,16 +17,15 @@ import cffi
 import numpy as np
 
 from ..codegen import package as codegen
+from ..codegen.api import C_API, Api
 from ..symbolic.designer import Design
 
-STATUS = {
-    0: "ok", 1: "non-finite input", 2: "state outside the free space",
-    3: "F(x) is singular or ill-conditioned", 4: "tau outside [0, eps)",
-    5: "an RK4 substep left the free space", 6: "a computed value is not finite",
-    7: "NULL pointer or negative count",
-}
-OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR, TAU_OUT_OF_RANGE = 0, 1, 2, 3, 4
-STEP_LEFT_FREE_SPACE, NONFINITE_RESULT, BAD_ARGUMENT = 5, 6, 7
+#: ``{code: text}``, as ``<name>_status_string`` returns it; the codes by name below
+STATUS = C_API.texts()
+OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR, TAU_OUT_OF_RANGE, STEP_LEFT_FREE_SPACE, \
+    NONFINITE_RESULT, BAD_ARGUMENT = (C_API.status(name).value for name in (
+        "OK", "NONFINITE_INPUT", "OUTSIDE_FREE_SPACE", "SINGULAR", "TAU_OUT_OF_RANGE",
+        "STEP_LEFT_FREE_SPACE", "NONFINITE_RESULT", "BAD_ARGUMENT"))
 CFLAGS = ["-std=c99", "-O2"]
 
 
@@ -43,28 +42,9 @@ def cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "nhoa-gen"
 
 
-def cdef(name: str, real: str, n: int) -> str:
+def cdef(name: str, real: str, n: int, api: Api = C_API) -> str:
     """The C declarations cffi needs (the header's API, without its macros)."""
-    p = name
-    return f"""
-typedef {real} {p}_real;
-const char *{p}_status_string(int status);
-int {p}_coefficients(const {p}_real *x, {p}_real *a);
-int {p}_control({p}_real tau, const {p}_real *a, {p}_real *u);
-int {p}_potential(const {p}_real *x, {p}_real *P, {p}_real *clearance);
-int {p}_step({p}_real *x, {p}_real *min_clearance);
-int {p}_simulate({p}_real *x, long intervals, {p}_real *trajectory, {p}_real *min_clearance,
-                 long *completed);
-typedef struct {{
-    {p}_real epsilon; {p}_real gamma; int substeps; {p}_real target[{n}]; {p}_real tolerance;
-}} {p}_batch_params;
-typedef struct {{
-    int status; long completed; long first_within; {p}_real x[{n}]; {p}_real distance;
-    {p}_real min_clearance; {p}_real max_control;
-}} {p}_outcome;
-int {p}_simulate_batch(const {p}_real *starts, long count, long intervals,
-                       const {p}_batch_params *params, {p}_outcome *outcomes);
-"""
+    return api.cdef(name, real, n)
 
 
 def build(design: Design, precision: str = "double") -> "Controller":
@@ -188,7 +168,7 @@ class Controller:
         xs = self._vector(x0, self.n, "x0").copy()
         traj = np.zeros((intervals + 1, self.n), self.dtype)
         c = self.ffi.new(f"{self.name}_real *")
-        done = self.ffi.new("long *")
+        done = self.ffi.new(f"{self.name}_count *")
         status = self._fn["simulate"](self._buf(xs), intervals, self._buf(traj.ravel()), c, done)
         return traj[: done[0] + 1].astype(float), float(c[0]), int(done[0]), int(status)
 
@@ -215,10 +195,9 @@ class Controller:
         self._check("simulate_batch", getattr(self.lib, f"{self.name}_simulate_batch")(
             self._buf(xs.ravel()), count, intervals, params, out))
         size = self.ffi.sizeof(f"{self.name}_outcome")
-        long_t = np.int64 if self.ffi.sizeof("long") == 8 else np.int32
-        fields = {"status": (np.intc, 1), "completed": (long_t, 1), "first_within": (long_t, 1),
-                  "x": (self.dtype, self.n), "distance": (self.dtype, 1),
-                  "min_clearance": (self.dtype, 1), "max_control": (self.dtype, 1)}
+        ctypes = {"{p}_real": self.dtype, "{p}_count": np.int32, "int32_t": np.int32}
+        fields = {f.name: (ctypes[f.ctype], self.n if f.length else 1)
+                  for f in next(s for s in C_API.structs if s.name == "outcome").fields}
         dtype = np.dtype({"names": list(fields),
                           "formats": [(t, k) if k > 1 else t for t, k in fields.values()],
                           "offsets": [self.ffi.offsetof(f"{self.name}_outcome", f) for f in fields],

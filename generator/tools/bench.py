@@ -288,8 +288,9 @@ int main(int argc, char **argv)
 {
     const %(p)s_real x0[%(P)s_NX] = { %(x0)s };
     %(p)s_real x[%(P)s_NX], a[%(P)s_NX], clearance, sink = 0;
-    long calls = argc > 1 ? strtol(argv[1], NULL, 10) : 1000, intervals = argc > 2 ?
-        strtol(argv[2], NULL, 10) : 100, completed = 0, c;
+    long calls = argc > 1 ? strtol(argv[1], NULL, 10) : 1000, c;
+    %(p)s_count intervals = argc > 2 ? (%(p)s_count)strtol(argv[2], NULL, 10) : 100;
+    %(p)s_count completed = 0;
     int rounds = argc > 3 ? atoi(argv[3]) : 5, what = argc > 4 ? atoi(argv[4]) : 7, r, i;
     int status[3] = {0, 0, 0};
     double best[3] = {1e300, 1e300, 1e300}, t;
@@ -322,7 +323,7 @@ int main(int argc, char **argv)
            "completed %%ld\nsink %%g\n",
            1e9 * best[0] / (double)calls, 1e9 * best[1] / (double)calls,
            completed ? 1e9 * best[2] / ((double)completed * %(P)s_SUBSTEPS) : 0.0,
-           status[0], status[1], status[2], completed, (double)sink);
+           status[0], status[1], status[2], (long)completed, (double)sink);
     return 0;
 }
 """

@@ -1,0 +1,247 @@
+"""The C API of a generated package as one table: status codes, public types, entry points.
+
+Everything that names a status code or an entry point renders from :data:`C_API`: the header's
+enum, types and prototypes, ``<name>_status_string``, the package README's tables, the fuzz
+harness's allowed codes, the cffi declarations and the Python status mapping of
+:mod:`generator.runtime.bindings`. C types are written with ``{p}`` for the package name.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: the package's array lengths, by the suffix of their macro (``<NAME>_NX``)
+LENGTHS = ("NX", "NU")
+
+
+@dataclass(frozen=True)
+class Status:
+    """A status code: ``<NAME>_<name> = value``, ``text`` is what ``<name>_status_string``
+    returns, ``meaning`` says when it is returned."""
+
+    name: str
+    value: int
+    text: str
+    meaning: str
+
+
+@dataclass(frozen=True)
+class Param:
+    """An argument or a struct field. ``length`` is ``""`` (a value), ``"*"`` (a pointer) or the
+    macro suffix of an array length (``"NX"``)."""
+
+    name: str
+    ctype: str
+    meaning: str
+    length: str = ""
+
+    def declare(self, p: str, sizes: dict[str, str]) -> str:
+        """``ctype name``, ``ctype *name`` or ``ctype name[size]`` with ``sizes[length]``
+        (an array argument of the cffi declarations is a pointer: pass ``{}``)."""
+        ctype = self.ctype.format(p=p)
+        if self.length == "*" or (self.length and self.length not in sizes):
+            return f"{ctype} *{self.name}"
+        if self.length:
+            return f"{ctype} {self.name}[{sizes[self.length]}]"
+        return f"{ctype} {self.name}"
+
+
+@dataclass(frozen=True)
+class Code:
+    """A status an entry point can return, and what it means for the outputs (may be empty)."""
+
+    status: str
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Entry:
+    """An entry point ``<name>_<name>``."""
+
+    name: str
+    summary: str
+    params: tuple[Param, ...]
+    codes: tuple[Code, ...]
+    on_failure: str = ""
+    returns: str = "{p}_status"
+
+    def prototype(self, p: str, sizes: dict[str, str], width: int = 100) -> str:
+        """The declaration, without the final ``;``, wrapped after a comma at ``width``."""
+        returns = self.returns.format(p=p)
+        head = f"{returns}{'' if returns.endswith('*') else ' '}{p}_{self.name}("
+        args = [param.declare(p, sizes) for param in self.params]
+        lines, line = [], head
+        for i, arg in enumerate(args):
+            piece = arg + (", " if i < len(args) - 1 else ")")
+            if len(line) + len(piece.rstrip()) > width and line != head:
+                lines.append(line.rstrip())
+                line = " " * len(head)
+            line += piece
+        return "\n".join([*lines, line])
+
+
+@dataclass(frozen=True)
+class Struct:
+    """A public struct ``typedef struct { ... } <name>_<name>;``."""
+
+    name: str
+    summary: str
+    fields: tuple[Param, ...]
+
+
+@dataclass(frozen=True)
+class Api:
+    """The whole C API."""
+
+    statuses: tuple[Status, ...]
+    count_ctype: str
+    structs: tuple[Struct, ...]
+    entries: tuple[Entry, ...]
+
+    def status(self, name: str) -> Status:
+        return next(s for s in self.statuses if s.name == name)
+
+    def entry(self, name: str) -> Entry:
+        return next(e for e in self.entries if e.name == name)
+
+    def texts(self) -> dict[int, str]:
+        """The Python status mapping: ``{value: text}``."""
+        return {s.value: s.text for s in self.statuses}
+
+    def returned(self, entry: str, without: tuple[str, ...] = ()) -> list[Status]:
+        """The statuses ``entry`` can return, by value, except those named in ``without``."""
+        names = {c.status for c in self.entry(entry).codes} - set(without)
+        return sorted((self.status(n) for n in names), key=lambda s: s.value)
+
+    def codes(self, entry: str, by_name: bool = False) -> str:
+        """The list of what ``entry`` returns, ``0, 1 (x), 2, ...`` (the README's) or
+        ``OK, NONFINITE_INPUT (x), ...`` (the header's)."""
+        notes = {c.status: c.note for c in self.entry(entry).codes}
+        labels = [(s.name if by_name else str(s.value), notes[s.name])
+                  for s in self.returned(entry)]
+        return ", ".join(f"{label} ({note})" if note else label for label, note in labels)
+
+    def cdef(self, p: str, real: str, n: int) -> str:
+        """The declarations cffi needs: the header's types and prototypes, without its macros
+        (array arguments as pointers, array fields of length NX as ``[n]``)."""
+        enum = ",\n".join(f"    {p.upper()}_{s.name} = {s.value}" for s in self.statuses)
+        out = [f"typedef {real} {p}_real;", f"typedef {self.count_ctype} {p}_count;",
+               f"typedef enum {{\n{enum}\n}} {p}_status;"]
+        for struct in self.structs:
+            fields = "".join(f"    {f.declare(p, {'NX': str(n)})};\n" for f in struct.fields)
+            out.append(f"typedef struct {{\n{fields}}} {p}_{struct.name};")
+        out += [e.prototype(p, {}) + ";" for e in self.entries]
+        return "\n".join(out) + "\n"
+
+
+_X = Param("x", "const {p}_real", "the state", "NX")
+_COEFFICIENT_CODES = (
+    Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "x"), Code("OUTSIDE_FREE_SPACE"),
+    Code("SINGULAR"), Code("NONFINITE_RESULT", "F, grad P or a"),
+)
+
+C_API = Api(
+    statuses=(
+        Status("OK", 0, "ok", "success"),
+        Status("NONFINITE_INPUT", 1, "non-finite input", "NaN or Inf in x, a or tau"),
+        Status("OUTSIDE_FREE_SPACE", 2, "state outside the free space", "some beta_j(x) <= 0"),
+        Status("SINGULAR", 3, "F(x) is singular or ill-conditioned",
+               "F(x) singular or ill-conditioned (LU pivot)"),
+        Status("TAU_OUT_OF_RANGE", 4, "tau outside [0, eps)", "tau outside [0, eps)"),
+        Status("STEP_LEFT_FREE_SPACE", 5, "an RK4 substep left the free space",
+               "an RK4 substep state has some beta_j <= 0"),
+        Status("NONFINITE_RESULT", 6, "a computed value is not finite",
+               "F, grad P, a or an RK4 substep came out NaN or Inf"),
+        Status("BAD_ARGUMENT", 7, "NULL pointer or negative count",
+               "NULL pointer, negative count or invalid batch parameter"),
+    ),
+    count_ctype="int32_t",
+    structs=(
+        Struct("batch_params", "The runtime constants of {p}_simulate_batch.", (
+            Param("epsilon", "{p}_real", "sampling interval eps > 0"),
+            Param("gamma", "{p}_real", "gain gamma > 0 of eq. (a)"),
+            Param("substeps", "{p}_count", "RK4 steps per interval, a divisor of SUBSTEPS"),
+            Param("target", "{p}_real", "x*", "NX"),
+            Param("tolerance", "{p}_real", "reached: |x(t_j) - x*| < tolerance"),
+        )),
+        Struct("outcome", "The outcome of one trajectory of {p}_simulate_batch.", (
+            Param("status", "int32_t", "a {p}_status, as {p}_simulate returns it"),
+            Param("completed", "{p}_count", "intervals completed"),
+            Param("first_within", "{p}_count",
+                  "the first j with |x(t_j) - x*| < tolerance, -1 if none"),
+            Param("x", "{p}_real", "the final state (the start of a failing interval)", "NX"),
+            Param("distance", "{p}_real", "|x - x*| at the final state"),
+            Param("min_clearance", "{p}_real", "as {p}_simulate's (NaN for a non-finite start)"),
+            Param("max_control", "{p}_real",
+                  "max |u_i| over the inputs and the RK4 stage times tau = s h / 2, "
+                  "s = 0 .. 2 substeps, of every interval started (up to the failing substep)"),
+        )),
+    ),
+    entries=(
+        Entry("status_string", "A short English description of a status code (\"unknown "
+              "status\" for any other value).",
+              (Param("status", "int", "a {p}_status, or any other value (an outcome's int32_t)"),), (), returns="const char *"),
+        Entry("coefficients", "a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial "
+              "pivoting; call it once per sampling interval with the measured state.",
+              (_X, Param("a", "{p}_real", "out: the coefficients a(x)", "NX")),
+              _COEFFICIENT_CODES, "`a` unchanged"),
+        Entry("control", "The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in "
+              "[0, eps); call it at every actuator tick. NONFINITE_RESULT is not returned: for "
+              "a finite a, u_k sums a_k and a few amplitudes of eq. phi times sqrt|a| or "
+              "cbrt(a), all far below overflow.",
+              (Param("tau", "{p}_real", "time since t_j"),
+               Param("a", "const {p}_real", "from {p}_coefficients", "NX"),
+               Param("u", "{p}_real", "out: the controls", "NU")),
+              (Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "tau or a"),
+               Code("TAU_OUT_OF_RANGE")), "`u` unchanged"),
+        Entry("potential", "The potential P(x) and the clearance min_j beta_j(x) (positive in "
+              "the free space).",
+              (_X, Param("P", "{p}_real", "out: P(x)", "*"),
+               Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
+              (Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "x"),
+               Code("OUTSIDE_FREE_SPACE"), Code("NONFINITE_RESULT", "P or the clearance")),
+              "1, 7: nothing written; 2: `*clearance` set (<= 0, or NaN where a beta_j is NaN), "
+              "`*P` undefined; 6: both set, `*clearance` > 0"),
+        Entry("step", "One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). "
+              "On success x holds x(t_j + eps) and *min_clearance is min_j beta_j over the start "
+              "and every substep state.",
+              (Param("x", "{p}_real", "in: x(t_j), out: x(t_j + eps)", "NX"),
+               Param("min_clearance", "{p}_real", "out: the smallest clearance", "*")),
+              (*_COEFFICIENT_CODES[:5], Code("STEP_LEFT_FREE_SPACE"),
+               Code("NONFINITE_RESULT", "F, grad P or a at x, or an RK4 substep")),
+              "`x` unchanged; `*min_clearance` unchanged, except 5: the clearance of the "
+              "substep that left (<= 0 or NaN)"),
+        Entry("simulate", "`intervals` steps from x. trajectory (may be NULL) receives "
+              "(intervals + 1) * NX values, row j = x(t_j). Stops at the first failing "
+              "interval and returns its status (the codes of {p}_potential at x, then those of "
+              "{p}_step).",
+              (Param("x", "{p}_real", "in: x(0), out: the last state reached", "NX"),
+               Param("intervals", "{p}_count", "intervals to simulate, >= 0"),
+               Param("trajectory", "{p}_real", "out: the rows x(t_j), or NULL", "*"),
+               Param("min_clearance", "{p}_real", "out: the smallest clearance", "*"),
+               Param("completed", "{p}_count", "out: intervals completed, or NULL", "*")),
+              (Code("OK"), Code("BAD_ARGUMENT", "NULL x or min_clearance, intervals < 0"),
+               Code("NONFINITE_INPUT"), Code("OUTSIDE_FREE_SPACE"), Code("SINGULAR"),
+               Code("STEP_LEFT_FREE_SPACE"), Code("NONFINITE_RESULT")),
+              "`x` at the start of the failing interval, `*completed` (if not NULL) the "
+              "intervals done (0 when x itself is rejected), rows written for x and the "
+              "completed intervals only; `*min_clearance` over those and, for 5, the substep "
+              "that left (2 at x: the clearance of x; not written for 1, 6 at x, or 7)"),
+        Entry("simulate_batch", "`count` trajectories of `intervals` intervals from the rows "
+              "of starts (count * NX values), each as {p}_simulate with the constants of "
+              "params. With eps, gamma and substeps equal to EPSILON, GAMMA and SUBSTEPS, "
+              "outcomes[t] holds bit for bit what {p}_simulate gives from row t. OK says that "
+              "the arguments were valid; each outcome carries its own status (a failed one may "
+              "hold NaN).",
+              (Param("starts", "const {p}_real", "count rows of NX states", "*"),
+               Param("count", "{p}_count", "trajectories, >= 0"),
+               Param("intervals", "{p}_count", "intervals per trajectory, >= 0"),
+               Param("params", "const {p}_batch_params", "the runtime constants", "*"),
+               Param("outcomes", "{p}_outcome", "out: count outcomes", "*")),
+              (Code("OK"), Code("NONFINITE_INPUT", "a non-finite target"),
+               Code("BAD_ARGUMENT", "NULL pointer, count or intervals < 0, eps or gamma not "
+                    "positive and finite, tolerance negative or not finite, substeps not a "
+                    "divisor of SUBSTEPS")),
+              "1, 7: no outcome written; 0: each outcome's `status` is what `{p}_simulate` "
+              "returns from that start (a non-finite start: 1 with a NaN `min_clearance`)"),
+    ),
+)
