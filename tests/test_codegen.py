@@ -226,18 +226,29 @@ def test_library_sources_do_no_io_and_no_allocation(rendered, name, precision):
 
 
 # -- 6. the committed packages ------------------------------------------------------------------------
-@pytest.mark.parametrize("name", NAMES)
-def test_committed_package_is_up_to_date(rendered, name):
-    committed = ROOT / "generated" / name
-    hint = f"run `nhoa-gen generate examples/{name}.toml --force` and commit generated/{name}"
+#: generated/<golden>: (example, precision); chained_form's sets and frequencies are chosen
+#: automatically
+GOLDENS = {"rigid_body": ("rigid_body", "double"), "rolling_disc": ("rolling_disc", "double"),
+           "rigid_body_float": ("rigid_body", "float"), "chained_form": ("chained_form", "double")}
+
+
+@pytest.mark.parametrize("golden", GOLDENS)
+def test_committed_package_is_up_to_date(rendered, golden):
+    name, precision = GOLDENS[golden]
+    committed = ROOT / "generated" / golden
+    flag = "" if precision == "double" else f" --precision {precision}"
+    hint = (f"run `python cli.py generate examples/{name}.toml{flag} -o generated/{golden} "
+            f"--force` and commit generated/{golden}")
     assert committed.is_dir(), f"{committed} is missing: {hint}"
-    fresh = {f: text.encode() for f, text in rendered[(name, "double")].items()}
+    files = rendered.get((name, precision)) or codegen.render(
+        generator.design(generator.load_spec(EXAMPLES / f"{name}.toml")), precision)
+    fresh = {f: text.encode() for f, text in files.items()}
     on_disk = read_tree(committed)
     missing = sorted(set(fresh) - set(on_disk))
     extra = sorted(set(on_disk) - set(fresh))
     stale = sorted(f for f in fresh if f in on_disk and on_disk[f] != fresh[f])
     assert not (missing or extra or stale), \
-        f"generated/{name} differs from a fresh render (missing {missing}, extra {extra}, " \
+        f"generated/{golden} differs from a fresh render (missing {missing}, extra {extra}, " \
         f"different {stale}): {hint}"
 
 

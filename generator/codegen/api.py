@@ -184,6 +184,11 @@ C_API = Api(
               "pivoting; call it once per sampling interval with the measured state.",
               (_X, Param("a", "{p}_real", "out: the coefficients a(x)", "NX")),
               _COEFFICIENT_CODES, "`a` unchanged"),
+        Entry("coefficients_with_clearance", "As {p}_coefficients, and the clearance "
+              "min_j beta_j(x) of {p}_potential from the same evaluation of the betas.",
+              (_X, Param("a", "{p}_real", "out: the coefficients a(x)", "NX"),
+               Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
+              _COEFFICIENT_CODES, "`a` and `*clearance` unchanged"),
         Entry("control", "The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in "
               "[0, eps); call it at every actuator tick. NONFINITE_RESULT is not returned: for "
               "a finite a, u_k sums a_k and a few amplitudes of eq. phi times sqrt|a| or "

@@ -25,6 +25,7 @@ from ..symbolic.designer import Design, sampling_box
 TEMPLATES = {
     "{p}.h": "header.h.j2",
     "{p}.c": "controller.c.j2",
+    "{p}_controls.h": "controls.h.j2",
     "{p}_sim.c": "sim.c.j2",
     "main_{p}.c": "main.c.j2",
     "fuzz_{p}.c": "fuzz.c.j2",
@@ -201,6 +202,7 @@ def render(design: Design, precision: str = "double", api: Api = C_API) -> dict[
     context = {"m": meta, "kernels": printed, "controls": control_terms(design),
                "stage": stage_controls(design, prec), "p": p, "api": api,
                "sizes": {n: f"{p.upper()}_{n}" for n in LENGTHS},
+               "omega": 2.0 * math.pi / design.epsilon,   # w of eq. phi, as control_terms's
                "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn,
                "box_lo": [prec.literal(float(lo)) for lo, _ in box],
                "box_width": [prec.literal(float(hi - lo)) for lo, hi in box]}
