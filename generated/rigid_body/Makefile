@@ -23,10 +23,10 @@ OBJ = rigid_body.o rigid_body_sim.o
 
 all: $(LIB) main_rigid_body
 
-rigid_body.o: rigid_body.c rigid_body.h
+rigid_body.o: rigid_body.c rigid_body.h rigid_body_controls.h
 	$(CC) $(CFLAGS) -c rigid_body.c -o $@
 
-rigid_body_sim.o: rigid_body_sim.c rigid_body.h
+rigid_body_sim.o: rigid_body_sim.c rigid_body.h rigid_body_controls.h
 	$(CC) $(CFLAGS) -c rigid_body_sim.c -o $@
 
 $(LIB): $(OBJ)

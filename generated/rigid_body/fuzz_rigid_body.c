@@ -72,12 +72,14 @@ static void require(int holds)
 static real clearance_of(const real x[RIGID_BODY_NX])
 {
     real P, clearance, untouched;
-    int status;
+    rigid_body_status status;
     memset(&clearance, 0xA5, sizeof clearance);
     memcpy(&untouched, &clearance, sizeof clearance);
     status = rigid_body_potential(x, &P, &clearance);
-    require(status == RIGID_BODY_OK || status == RIGID_BODY_NONFINITE_INPUT
-            || status == RIGID_BODY_OUTSIDE_FREE_SPACE || status == RIGID_BODY_NONFINITE_RESULT);
+    require(status == RIGID_BODY_OK
+            || status == RIGID_BODY_NONFINITE_INPUT
+            || status == RIGID_BODY_OUTSIDE_FREE_SPACE
+            || status == RIGID_BODY_NONFINITE_RESULT);
     require((status == RIGID_BODY_NONFINITE_INPUT) == !all_finite(x, RIGID_BODY_NX));
     if (status == RIGID_BODY_NONFINITE_INPUT) {
         require(memcmp(&clearance, &untouched, sizeof clearance) == 0);
@@ -99,12 +101,14 @@ static void check(const real x[RIGID_BODY_NX])
     real a[RIGID_BODY_NX], before[RIGID_BODY_NX];
     const int finite = all_finite(x, RIGID_BODY_NX);
     const real clearance = clearance_of(x);
-    int status;
+    rigid_body_status status;
     memset(a, 0xA5, sizeof a);
     memcpy(before, a, sizeof a);
     status = rigid_body_coefficients(x, a);
-    require(status == RIGID_BODY_OK || status == RIGID_BODY_NONFINITE_INPUT
-            || status == RIGID_BODY_OUTSIDE_FREE_SPACE || status == RIGID_BODY_SINGULAR
+    require(status == RIGID_BODY_OK
+            || status == RIGID_BODY_NONFINITE_INPUT
+            || status == RIGID_BODY_OUTSIDE_FREE_SPACE
+            || status == RIGID_BODY_SINGULAR
             || status == RIGID_BODY_NONFINITE_RESULT);
     require((status == RIGID_BODY_NONFINITE_INPUT) == !finite);
     require(!finite || (status == RIGID_BODY_OUTSIDE_FREE_SPACE) == !(clearance > 0.0));
@@ -122,8 +126,8 @@ static void check(const real x[RIGID_BODY_NX])
 static void check(const real x0[RIGID_BODY_NX])
 {
     real x[RIGID_BODY_NX], a[RIGID_BODY_NX], least, untouched;
-    const int expected = rigid_body_coefficients(x0, a);
-    int status;
+    const rigid_body_status expected = rigid_body_coefficients(x0, a);
+    rigid_body_status status;
     memset(&least, 0xA5, sizeof least);
     memcpy(&untouched, &least, sizeof least);
     memcpy(x, x0, sizeof x);

@@ -14,19 +14,21 @@
 
 int main(int argc, char **argv)
 {
-    const rigid_body_real target[RIGID_BODY_NX] = { 0.0, 0.0, 3.0 };
     rigid_body_real x[RIGID_BODY_NX] = { 0.0, 0.0, -3.0 };
     rigid_body_real min_clearance, P, clearance;
     double distance2 = 0.0;
-    long intervals = argc > 1 ? strtol(argv[1], NULL, 10) : 4000L, completed;
+    const long requested = argc > 1 ? strtol(argv[1], NULL, 10) : 4000L;
+    const rigid_body_count intervals = requested > INT32_MAX ? INT32_MAX
+        : requested < 0 ? -1 : (rigid_body_count)requested;   /* negative: refused */
+    rigid_body_count completed;
     int i;
-    const int status = rigid_body_simulate(x, intervals, NULL, &min_clearance, &completed);
+    const rigid_body_status status = rigid_body_simulate(x, intervals, NULL, &min_clearance, &completed);
     const int known = rigid_body_potential(x, &P, &clearance) == RIGID_BODY_OK;
     for (i = 0; i < RIGID_BODY_NX; ++i) {
-        const double d = (double)x[i] - (double)target[i];
+        const double d = (double)x[i] - (double)rigid_body_target[i];
         distance2 += d * d;
     }
-    printf("rigid_body: %ld of %ld intervals: %s\n", completed, intervals, rigid_body_status_string(status));
+    printf("rigid_body: %ld of %ld intervals: %s\n", (long)completed, (long)intervals, rigid_body_status_string(status));
     printf("x =");
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         printf(" %.17g", (double)x[i]);

@@ -8,6 +8,7 @@
 #include <math.h>
 
 #include "rigid_body.h"
+#include "rigid_body_controls.h"
 
 typedef rigid_body_real real;
 
@@ -205,24 +206,36 @@ static int all_finite(const real *v, int count)
     return 1;
 }
 
+
+const rigid_body_real rigid_body_target[RIGID_BODY_NX] = { 0.0, 0.0, 3.0 };
+
 const char *rigid_body_status_string(int status)
 {
     switch (status) {
-    case RIGID_BODY_OK: return "ok";
-    case RIGID_BODY_NONFINITE_INPUT: return "non-finite input";
-    case RIGID_BODY_OUTSIDE_FREE_SPACE: return "state outside the free space";
-    case RIGID_BODY_SINGULAR: return "F(x) is singular or ill-conditioned";
-    case RIGID_BODY_TAU_OUT_OF_RANGE: return "tau outside [0, eps)";
-    case RIGID_BODY_STEP_LEFT_FREE_SPACE: return "an RK4 substep left the free space";
-    case RIGID_BODY_NONFINITE_RESULT: return "a computed value is not finite";
-    case RIGID_BODY_BAD_ARGUMENT: return "NULL pointer or negative count";
-    default: return "unknown status";
+    case RIGID_BODY_OK:
+        return "ok";
+    case RIGID_BODY_NONFINITE_INPUT:
+        return "non-finite input";
+    case RIGID_BODY_OUTSIDE_FREE_SPACE:
+        return "state outside the free space";
+    case RIGID_BODY_SINGULAR:
+        return "F(x) is singular or ill-conditioned";
+    case RIGID_BODY_TAU_OUT_OF_RANGE:
+        return "tau outside [0, eps)";
+    case RIGID_BODY_STEP_LEFT_FREE_SPACE:
+        return "an RK4 substep left the free space";
+    case RIGID_BODY_NONFINITE_RESULT:
+        return "a computed value is not finite";
+    case RIGID_BODY_BAD_ARGUMENT:
+        return "NULL pointer or negative count";
+    default:
+        return "unknown status";
     }
 }
 
 /* Solve F z = g in place (z overwrites g) by LU with partial pivoting. A pivot below
  * 1e-12 * max |F_ij| means F is singular or too ill-conditioned to trust. */
-static int lu_solve(real F[RIGID_BODY_NX * RIGID_BODY_NX], real g[RIGID_BODY_NX])
+static rigid_body_status lu_solve(real F[RIGID_BODY_NX * RIGID_BODY_NX], real g[RIGID_BODY_NX])
 {
     const int n = RIGID_BODY_NX;
     real scale = 0.0;
@@ -284,18 +297,21 @@ static real min_of(const real *v, int count)
     return smallest;
 }
 
-int rigid_body_coefficients(const real x[RIGID_BODY_NX], real a[RIGID_BODY_NX])
+rigid_body_status rigid_body_coefficients_with_clearance(const real x[RIGID_BODY_NX], real a[RIGID_BODY_NX],
+                                                 real *clearance)
 {
-    real F[RIGID_BODY_NX * RIGID_BODY_NX], g[RIGID_BODY_NX], P[1], beta[RIGID_BODY_NBETA];
-    int i, status;
-    if (!x || !a) {
+    real F[RIGID_BODY_NX * RIGID_BODY_NX], g[RIGID_BODY_NX], P[1], beta[RIGID_BODY_NBETA], smallest;
+    rigid_body_status status;
+    int i;
+    if (!x || !a || !clearance) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
     if (!all_finite(x, RIGID_BODY_NX)) {
         return RIGID_BODY_NONFINITE_INPUT;
     }
     potential(x, P, beta);
-    if (!(min_of(beta, RIGID_BODY_NBETA) > 0.0)) {
+    smallest = min_of(beta, RIGID_BODY_NBETA);
+    if (!(smallest > 0.0)) {
         return RIGID_BODY_OUTSIDE_FREE_SPACE;
     }
     fmatrix(x, F);
@@ -316,12 +332,19 @@ int rigid_body_coefficients(const real x[RIGID_BODY_NX], real a[RIGID_BODY_NX])
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         a[i] = g[i];   /* written only on success */
     }
+    *clearance = smallest;
     return RIGID_BODY_OK;
 }
 
-int rigid_body_control(real tau, const real a[RIGID_BODY_NX], real u[RIGID_BODY_NU])
+rigid_body_status rigid_body_coefficients(const real x[RIGID_BODY_NX], real a[RIGID_BODY_NX])
 {
-    int k;
+    real clearance;
+    return rigid_body_coefficients_with_clearance(x, a, &clearance);
+}
+
+rigid_body_status rigid_body_control(real tau, const real a[RIGID_BODY_NX], real u[RIGID_BODY_NU])
+{
+    real c[1];
     if (!a || !u) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
@@ -331,25 +354,14 @@ int rigid_body_control(real tau, const real a[RIGID_BODY_NX], real u[RIGID_BODY_
     if (!(tau >= 0.0 && tau < RIGID_BODY_EPSILON)) {
         return RIGID_BODY_TAU_OUT_OF_RANGE;
     }
-    for (k = 0; k < RIGID_BODY_NU; ++k) {
-        u[k] = 0.0;
-    }
-    /* S1, input 1: u_1 += a_1 */
-    u[0] += a[0];
-    /* S1, input 2: u_2 += a_2 */
-    u[1] += a[1];
-    {   /* S3 [[f1, f2], f1], K = (1, 3): eps^(-2/3) cbrt(a) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1)) */
-        const real c = 17.160235176888204 * cbrt(a[2]);
-        const real cos1 = cos(12.566370614359172 * tau);   /* cos(2 pi K1 tau / eps) */
-        const real sin2 = sin(37.69911184307752 * tau);   /* sin(2 pi K2 tau / eps) */
-        u[0] += c * cos1;
-        u[1] += c * sin2;
-        u[0] += c * cos1 * sin2;
-    }
+    amplitudes(a, c);
+    controls(a, c,
+             cos(12.566370614359172 * tau),
+             sin(37.69911184307752 * tau), u);
     return RIGID_BODY_OK;
 }
 
-int rigid_body_potential(const real x[RIGID_BODY_NX], real *P, real *clearance)
+rigid_body_status rigid_body_potential(const real x[RIGID_BODY_NX], real *P, real *clearance)
 {
     real beta[RIGID_BODY_NBETA];
     if (!x || !P || !clearance) {

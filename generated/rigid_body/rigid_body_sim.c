@@ -11,6 +11,7 @@
 #include <stddef.h>
 
 #include "rigid_body.h"
+#include "rigid_body_controls.h"
 
 typedef rigid_body_real real;
 
@@ -134,26 +135,16 @@ static real nan_min(real m, real b)
     return (isnan(b) || b < m) ? b : m;
 }
 
-/* The amplitudes of eqs. cont/phi at a = a(x_j), held over the interval. */
-static void amplitudes(const real a[RIGID_BODY_NX], real c[1])
-{
-    /* S3 [[f1, f2], f1], K = (1, 3): c = eps^(-2/3) cbrt(a_3) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1)) */
-    c[0] = 17.160235176888204 * cbrt(a[2]);
-}
-
 /* The controls u^eps of eqs. cont/phi at the stage time tau_s = s H / 2, s = 0 .. PHASES:
  * a held, the amplitudes c from amplitudes(), the sines and cosines from the table. */
-static inline void stage_controls(const real a[RIGID_BODY_NX], const real c[1], int s, real u[RIGID_BODY_NU])
+static inline void stage_controls(const real a[RIGID_BODY_NX], const real c[1], rigid_body_count s, real u[RIGID_BODY_NU])
 {
-    const real cos1 = phase_cos[s % PHASES];   /* cos(2 pi tau_s / eps) */
-    const real sin3 = phase_cos[(3 * s + PHASES - 50) % PHASES];   /* sin(2 pi 3 tau_s / eps) */
-    u[0] = a[0] + c[0] * cos1 + c[0] * cos1 * sin3;
-    u[1] = a[1] + c[0] * sin3;
+    controls(a, c, phase_cos[s % PHASES], phase_cos[(3 * s + PHASES - 50) % PHASES], u);
 }
 
 /* One classic RK4 step of length h in place, with the controls u0, um, u1 at the start, middle
  * and end of the step; OK if x stays finite. The loops over the states are written out. */
-static int rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_BODY_NU], const real um[RIGID_BODY_NU],
+static rigid_body_status rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_BODY_NU], const real um[RIGID_BODY_NU],
                const real u1[RIGID_BODY_NU])
 {
     real k1[RIGID_BODY_NX], k2[RIGID_BODY_NX], k3[RIGID_BODY_NX], k4[RIGID_BODY_NX], y[RIGID_BODY_NX];
@@ -188,7 +179,7 @@ static int rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_BODY_NU], cons
 typedef struct {
     real h, gain;
     real s3_scale;
-    int substeps, stride;
+    rigid_body_count substeps, stride;
 } constants;
 
 static const constants package_constants = {
@@ -212,15 +203,17 @@ static void track_control(const real u[RIGID_BODY_NU], real *largest)
 /* One pi_eps interval with the constants k: a = a(x) held, then k->substeps RK4 steps over
  * [0, eps). As rigid_body_step; *max_control (may be NULL) grows to the largest |u_i| at the stage
  * times used. */
-static int interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearance,
+static rigid_body_status interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearance,
                     real *max_control)
 {
     real a[RIGID_BODY_NX], c[1], y[RIGID_BODY_NX], u0[RIGID_BODY_NU], um[RIGID_BODY_NU], u1[RIGID_BODY_NU];
-    real beta[RIGID_BODY_NBETA], P, smallest;
+    real beta[RIGID_BODY_NBETA], smallest;
     const real h = k->h;
-    const int stride = k->stride;
-    int i, s, status, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    status = rigid_body_coefficients(x, a);
+    const rigid_body_count stride = k->stride;
+    rigid_body_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
+    rigid_body_status status;
+    int i;
+    status = rigid_body_coefficients_with_clearance(x, a, &smallest);   /* eq. a, min_j beta_j(x) */
     if (status != RIGID_BODY_OK) {
         return status;
     }
@@ -232,8 +225,9 @@ static int interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearan
     }
     amplitudes(a, c);
     c[0] *= k->s3_scale;   /* eps^(-2/3) */
-    (void)rigid_body_potential(x, &P, &smallest);   /* > 0: x is in the free space, checked above */
-    for (i = 0; i < RIGID_BODY_NX; ++i) y[i] = x[i];
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        y[i] = x[i];
+    }
     stage_controls(a, c, 0, u0);
     track_control(u0, max_control);
     for (s = 0; s < k->substeps; ++s) {
@@ -257,14 +251,18 @@ static int interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearan
             return RIGID_BODY_STEP_LEFT_FREE_SPACE;
         }
         smallest = clearance < smallest ? clearance : smallest;
-        for (i = 0; i < RIGID_BODY_NU; ++i) u0[i] = u1[i];
+        for (i = 0; i < RIGID_BODY_NU; ++i) {
+            u0[i] = u1[i];
+        }
     }
-    for (i = 0; i < RIGID_BODY_NX; ++i) x[i] = y[i];
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        x[i] = y[i];
+    }
     *min_clearance = smallest;
     return RIGID_BODY_OK;
 }
 
-int rigid_body_step(real x[RIGID_BODY_NX], real *min_clearance)
+rigid_body_status rigid_body_step(real x[RIGID_BODY_NX], real *min_clearance)
 {
     if (!x || !min_clearance) {
         return RIGID_BODY_BAD_ARGUMENT;
@@ -288,7 +286,7 @@ static real squared_distance(const real x[RIGID_BODY_NX], const real target[RIGI
 typedef struct {
     const real *target;
     real tol2;
-    long first_within;
+    rigid_body_count first_within;
     real max_control;
 } watch;
 
@@ -296,12 +294,13 @@ typedef struct {
  * Writes rows 1.. of trajectory (may be NULL), lowers *smallest to each interval's clearance
  * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
  * the first failing status (x at the start of that interval) or OK. w may be NULL. */
-static int run(real x[RIGID_BODY_NX], long intervals, const constants *k, real *trajectory,
-               real *smallest, long *done, watch *w)
+static rigid_body_status run(real x[RIGID_BODY_NX], rigid_body_count intervals, const constants *k,
+                          real *trajectory, real *smallest, rigid_body_count *done, watch *w)
 {
     real clearance;
-    long j;
-    int i, status = RIGID_BODY_OK;
+    rigid_body_count j;
+    rigid_body_status status = RIGID_BODY_OK;
+    int i;
     for (j = 0; j < intervals; ++j) {
         status = interval(x, k, &clearance, w ? &w->max_control : NULL);
         if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
@@ -312,7 +311,9 @@ static int run(real x[RIGID_BODY_NX], long intervals, const constants *k, real *
             break;
         }
         if (trajectory) {
-            for (i = 0; i < RIGID_BODY_NX; ++i) trajectory[(j + 1) * RIGID_BODY_NX + i] = x[i];
+            for (i = 0; i < RIGID_BODY_NX; ++i) {
+                trajectory[(ptrdiff_t)(j + 1) * RIGID_BODY_NX + i] = x[i];
+            }
         }
         if (w && w->first_within < 0 && squared_distance(x, w->target) < w->tol2) {
             w->first_within = j + 1;
@@ -322,12 +323,12 @@ static int run(real x[RIGID_BODY_NX], long intervals, const constants *k, real *
     return status;
 }
 
-int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory, real *min_clearance,
-                    long *completed)
+rigid_body_status rigid_body_simulate(real x[RIGID_BODY_NX], rigid_body_count intervals, real *trajectory,
+                              real *min_clearance, rigid_body_count *completed)
 {
     real P, smallest;
-    long done = 0;
-    int status;
+    rigid_body_count done = 0;
+    rigid_body_status status;
     if (completed) {
         *completed = 0;
     }
@@ -343,7 +344,9 @@ int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory,
     }
     if (trajectory) {
         int i;
-        for (i = 0; i < RIGID_BODY_NX; ++i) trajectory[i] = x[i];
+        for (i = 0; i < RIGID_BODY_NX; ++i) {
+            trajectory[i] = x[i];
+        }
     }
     status = run(x, intervals, &package_constants, trajectory, &smallest, &done, NULL);
     if (completed) {
@@ -355,18 +358,21 @@ int rigid_body_simulate(real x[RIGID_BODY_NX], long intervals, real *trajectory,
 
 /* One trajectory of the batch: rigid_body_simulate from start, without the trajectory, plus the
  * first interval end within the tolerance and the largest control. */
-static void batch_trajectory(const real start[RIGID_BODY_NX], long intervals, const constants *k,
+static void batch_trajectory(const real start[RIGID_BODY_NX], rigid_body_count intervals, const constants *k,
                              const rigid_body_batch_params *params, rigid_body_outcome *out)
 {
     watch w;
     real P, smallest;
-    int i, status;
+    rigid_body_status status;
+    int i;
     w.target = params->target;
     w.tol2 = params->tolerance * params->tolerance;
     w.first_within = -1;
     w.max_control = 0.0;
     out->completed = 0;
-    for (i = 0; i < RIGID_BODY_NX; ++i) out->x[i] = start[i];
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        out->x[i] = start[i];
+    }
     status = rigid_body_potential(out->x, &P, &smallest);
     if (status == RIGID_BODY_NONFINITE_INPUT) {
         smallest = (real)NAN;   /* no clearance at a non-finite start */
@@ -384,12 +390,12 @@ static void batch_trajectory(const real start[RIGID_BODY_NX], long intervals, co
     out->min_clearance = smallest;
 }
 
-int rigid_body_simulate_batch(const real *starts, long count, long intervals,
-                          const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
+rigid_body_status rigid_body_simulate_batch(const real *starts, rigid_body_count count, rigid_body_count intervals,
+                                    const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
 {
     constants k;
     real ratio;
-    long t;
+    rigid_body_count t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
         || !(isfinite(params->epsilon) && params->epsilon > 0.0)
@@ -410,7 +416,7 @@ int rigid_body_simulate_batch(const real *starts, long count, long intervals,
     k.substeps = params->substeps;
     k.stride = RIGID_BODY_SUBSTEPS / params->substeps;
     for (t = 0; t < count; ++t) {
-        batch_trajectory(starts + t * RIGID_BODY_NX, intervals, &k, params, outcomes + t);
+        batch_trajectory(starts + (ptrdiff_t)t * RIGID_BODY_NX, intervals, &k, params, outcomes + t);
     }
     return RIGID_BODY_OK;
 }

@@ -23,10 +23,10 @@ OBJ = rolling_disc.o rolling_disc_sim.o
 
 all: $(LIB) main_rolling_disc
 
-rolling_disc.o: rolling_disc.c rolling_disc.h
+rolling_disc.o: rolling_disc.c rolling_disc.h rolling_disc_controls.h
 	$(CC) $(CFLAGS) -c rolling_disc.c -o $@
 
-rolling_disc_sim.o: rolling_disc_sim.c rolling_disc.h
+rolling_disc_sim.o: rolling_disc_sim.c rolling_disc.h rolling_disc_controls.h
 	$(CC) $(CFLAGS) -c rolling_disc_sim.c -o $@
 
 $(LIB): $(OBJ)

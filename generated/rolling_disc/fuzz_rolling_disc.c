@@ -72,12 +72,14 @@ static void require(int holds)
 static real clearance_of(const real x[ROLLING_DISC_NX])
 {
     real P, clearance, untouched;
-    int status;
+    rolling_disc_status status;
     memset(&clearance, 0xA5, sizeof clearance);
     memcpy(&untouched, &clearance, sizeof clearance);
     status = rolling_disc_potential(x, &P, &clearance);
-    require(status == ROLLING_DISC_OK || status == ROLLING_DISC_NONFINITE_INPUT
-            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE || status == ROLLING_DISC_NONFINITE_RESULT);
+    require(status == ROLLING_DISC_OK
+            || status == ROLLING_DISC_NONFINITE_INPUT
+            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE
+            || status == ROLLING_DISC_NONFINITE_RESULT);
     require((status == ROLLING_DISC_NONFINITE_INPUT) == !all_finite(x, ROLLING_DISC_NX));
     if (status == ROLLING_DISC_NONFINITE_INPUT) {
         require(memcmp(&clearance, &untouched, sizeof clearance) == 0);
@@ -99,12 +101,14 @@ static void check(const real x[ROLLING_DISC_NX])
     real a[ROLLING_DISC_NX], before[ROLLING_DISC_NX];
     const int finite = all_finite(x, ROLLING_DISC_NX);
     const real clearance = clearance_of(x);
-    int status;
+    rolling_disc_status status;
     memset(a, 0xA5, sizeof a);
     memcpy(before, a, sizeof a);
     status = rolling_disc_coefficients(x, a);
-    require(status == ROLLING_DISC_OK || status == ROLLING_DISC_NONFINITE_INPUT
-            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE || status == ROLLING_DISC_SINGULAR
+    require(status == ROLLING_DISC_OK
+            || status == ROLLING_DISC_NONFINITE_INPUT
+            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE
+            || status == ROLLING_DISC_SINGULAR
             || status == ROLLING_DISC_NONFINITE_RESULT);
     require((status == ROLLING_DISC_NONFINITE_INPUT) == !finite);
     require(!finite || (status == ROLLING_DISC_OUTSIDE_FREE_SPACE) == !(clearance > 0.0));
@@ -122,8 +126,8 @@ static void check(const real x[ROLLING_DISC_NX])
 static void check(const real x0[ROLLING_DISC_NX])
 {
     real x[ROLLING_DISC_NX], a[ROLLING_DISC_NX], least, untouched;
-    const int expected = rolling_disc_coefficients(x0, a);
-    int status;
+    const rolling_disc_status expected = rolling_disc_coefficients(x0, a);
+    rolling_disc_status status;
     memset(&least, 0xA5, sizeof least);
     memcpy(&untouched, &least, sizeof least);
     memcpy(x, x0, sizeof x);

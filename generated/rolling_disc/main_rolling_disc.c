@@ -14,19 +14,21 @@
 
 int main(int argc, char **argv)
 {
-    const rolling_disc_real target[ROLLING_DISC_NX] = { 2.5, 1.5, 0.0, 0.7853981633974483 };
     rolling_disc_real x[ROLLING_DISC_NX] = { -2.5, -2.5, 0.0, 0.7853981633974483 };
     rolling_disc_real min_clearance, P, clearance;
     double distance2 = 0.0;
-    long intervals = argc > 1 ? strtol(argv[1], NULL, 10) : 2667L, completed;
+    const long requested = argc > 1 ? strtol(argv[1], NULL, 10) : 2667L;
+    const rolling_disc_count intervals = requested > INT32_MAX ? INT32_MAX
+        : requested < 0 ? -1 : (rolling_disc_count)requested;   /* negative: refused */
+    rolling_disc_count completed;
     int i;
-    const int status = rolling_disc_simulate(x, intervals, NULL, &min_clearance, &completed);
+    const rolling_disc_status status = rolling_disc_simulate(x, intervals, NULL, &min_clearance, &completed);
     const int known = rolling_disc_potential(x, &P, &clearance) == ROLLING_DISC_OK;
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
-        const double d = (double)x[i] - (double)target[i];
+        const double d = (double)x[i] - (double)rolling_disc_target[i];
         distance2 += d * d;
     }
-    printf("rolling_disc: %ld of %ld intervals: %s\n", completed, intervals, rolling_disc_status_string(status));
+    printf("rolling_disc: %ld of %ld intervals: %s\n", (long)completed, (long)intervals, rolling_disc_status_string(status));
     printf("x =");
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         printf(" %.17g", (double)x[i]);

@@ -8,6 +8,7 @@
 #include <math.h>
 
 #include "rolling_disc.h"
+#include "rolling_disc_controls.h"
 
 typedef rolling_disc_real real;
 
@@ -279,30 +280,36 @@ static int all_finite(const real *v, int count)
     return 1;
 }
 
-/* sign(v), 0 at 0: the S2 cosine term of eq. phi carries sign(a). */
-static real sign_of(real v)
-{
-    return v > 0.0 ? 1.0 : (v < 0.0 ? -1.0 : 0.0);
-}
+
+const rolling_disc_real rolling_disc_target[ROLLING_DISC_NX] = { 2.5, 1.5, 0.0, 0.7853981633974483 };
 
 const char *rolling_disc_status_string(int status)
 {
     switch (status) {
-    case ROLLING_DISC_OK: return "ok";
-    case ROLLING_DISC_NONFINITE_INPUT: return "non-finite input";
-    case ROLLING_DISC_OUTSIDE_FREE_SPACE: return "state outside the free space";
-    case ROLLING_DISC_SINGULAR: return "F(x) is singular or ill-conditioned";
-    case ROLLING_DISC_TAU_OUT_OF_RANGE: return "tau outside [0, eps)";
-    case ROLLING_DISC_STEP_LEFT_FREE_SPACE: return "an RK4 substep left the free space";
-    case ROLLING_DISC_NONFINITE_RESULT: return "a computed value is not finite";
-    case ROLLING_DISC_BAD_ARGUMENT: return "NULL pointer or negative count";
-    default: return "unknown status";
+    case ROLLING_DISC_OK:
+        return "ok";
+    case ROLLING_DISC_NONFINITE_INPUT:
+        return "non-finite input";
+    case ROLLING_DISC_OUTSIDE_FREE_SPACE:
+        return "state outside the free space";
+    case ROLLING_DISC_SINGULAR:
+        return "F(x) is singular or ill-conditioned";
+    case ROLLING_DISC_TAU_OUT_OF_RANGE:
+        return "tau outside [0, eps)";
+    case ROLLING_DISC_STEP_LEFT_FREE_SPACE:
+        return "an RK4 substep left the free space";
+    case ROLLING_DISC_NONFINITE_RESULT:
+        return "a computed value is not finite";
+    case ROLLING_DISC_BAD_ARGUMENT:
+        return "NULL pointer or negative count";
+    default:
+        return "unknown status";
     }
 }
 
 /* Solve F z = g in place (z overwrites g) by LU with partial pivoting. A pivot below
  * 1e-12 * max |F_ij| means F is singular or too ill-conditioned to trust. */
-static int lu_solve(real F[ROLLING_DISC_NX * ROLLING_DISC_NX], real g[ROLLING_DISC_NX])
+static rolling_disc_status lu_solve(real F[ROLLING_DISC_NX * ROLLING_DISC_NX], real g[ROLLING_DISC_NX])
 {
     const int n = ROLLING_DISC_NX;
     real scale = 0.0;
@@ -364,18 +371,21 @@ static real min_of(const real *v, int count)
     return smallest;
 }
 
-int rolling_disc_coefficients(const real x[ROLLING_DISC_NX], real a[ROLLING_DISC_NX])
+rolling_disc_status rolling_disc_coefficients_with_clearance(const real x[ROLLING_DISC_NX], real a[ROLLING_DISC_NX],
+                                                 real *clearance)
 {
-    real F[ROLLING_DISC_NX * ROLLING_DISC_NX], g[ROLLING_DISC_NX], P[1], beta[ROLLING_DISC_NBETA];
-    int i, status;
-    if (!x || !a) {
+    real F[ROLLING_DISC_NX * ROLLING_DISC_NX], g[ROLLING_DISC_NX], P[1], beta[ROLLING_DISC_NBETA], smallest;
+    rolling_disc_status status;
+    int i;
+    if (!x || !a || !clearance) {
         return ROLLING_DISC_BAD_ARGUMENT;
     }
     if (!all_finite(x, ROLLING_DISC_NX)) {
         return ROLLING_DISC_NONFINITE_INPUT;
     }
     potential(x, P, beta);
-    if (!(min_of(beta, ROLLING_DISC_NBETA) > 0.0)) {
+    smallest = min_of(beta, ROLLING_DISC_NBETA);
+    if (!(smallest > 0.0)) {
         return ROLLING_DISC_OUTSIDE_FREE_SPACE;
     }
     fmatrix(x, F);
@@ -396,12 +406,19 @@ int rolling_disc_coefficients(const real x[ROLLING_DISC_NX], real a[ROLLING_DISC
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         a[i] = g[i];   /* written only on success */
     }
+    *clearance = smallest;
     return ROLLING_DISC_OK;
 }
 
-int rolling_disc_control(real tau, const real a[ROLLING_DISC_NX], real u[ROLLING_DISC_NU])
+rolling_disc_status rolling_disc_coefficients(const real x[ROLLING_DISC_NX], real a[ROLLING_DISC_NX])
 {
-    int k;
+    real clearance;
+    return rolling_disc_coefficients_with_clearance(x, a, &clearance);
+}
+
+rolling_disc_status rolling_disc_control(real tau, const real a[ROLLING_DISC_NX], real u[ROLLING_DISC_NU])
+{
+    real c[3];
     if (!a || !u) {
         return ROLLING_DISC_BAD_ARGUMENT;
     }
@@ -411,31 +428,16 @@ int rolling_disc_control(real tau, const real a[ROLLING_DISC_NX], real u[ROLLING
     if (!(tau >= 0.0 && tau < ROLLING_DISC_EPSILON)) {
         return ROLLING_DISC_TAU_OUT_OF_RANGE;
     }
-    for (k = 0; k < ROLLING_DISC_NU; ++k) {
-        u[k] = 0.0;
-    }
-    /* S1, input 1: u_1 += a_1 */
-    u[0] += a[0];
-    /* S1, input 2: u_2 += a_2 */
-    u[1] += a[1];
-    {   /* S2 [f1, f2], K = 1: eps^(-1/2) sqrt|a| 2 sqrt(pi K) (sign(a) cos, sin)(2 pi K tau / eps) */
-        const real r = 4.093306831785953 * sqrt(fabs(a[2]));
-        const real phase = 8.377580409572781 * tau;
-        u[0] += r * sign_of(a[2]) * cos(phase);
-        u[1] += r * sin(phase);
-    }
-    {   /* S3 [[f1, f2], f2], K = (3, 7): eps^(-2/3) cbrt(a) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1)) */
-        const real c = 22.393349802949093 * cbrt(a[3]);
-        const real cos1 = cos(25.132741228718345 * tau);   /* cos(2 pi K1 tau / eps) */
-        const real sin2 = sin(58.64306286700947 * tau);   /* sin(2 pi K2 tau / eps) */
-        u[0] += c * cos1;
-        u[1] += c * sin2;
-        u[1] += c * cos1 * sin2;
-    }
+    amplitudes(a, c);
+    controls(a, c,
+             cos(8.377580409572781 * tau),
+             sin(8.377580409572781 * tau),
+             cos(25.132741228718345 * tau),
+             sin(58.64306286700947 * tau), u);
     return ROLLING_DISC_OK;
 }
 
-int rolling_disc_potential(const real x[ROLLING_DISC_NX], real *P, real *clearance)
+rolling_disc_status rolling_disc_potential(const real x[ROLLING_DISC_NX], real *P, real *clearance)
 {
     real beta[ROLLING_DISC_NBETA];
     if (!x || !P || !clearance) {

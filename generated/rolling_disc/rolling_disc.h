@@ -14,6 +14,21 @@
 #ifndef ROLLING_DISC_H
 #define ROLLING_DISC_H
 
+#include <stdint.h>
+
+/* Every status check rests on isfinite() and isnan(), which -ffast-math (-ffinite-math-only)
+ * folds to constants. */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "rolling_disc.h: do not compile with -ffast-math or -ffinite-math-only: they remove the NaN and Inf checks"
+#endif
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define ROLLING_DISC_GENERATOR_VERSION "0.1.0"   /* the nhoa-gen that wrote this package */
+#define ROLLING_DISC_SPEC_SHA256 "a9134c06a3bc6dbb7dfff61f4d2c18075d067c37cdf10ff64d0c6e79ac0b67b4"
+
 #define ROLLING_DISC_NX 4                  /* states */
 #define ROLLING_DISC_NU 2                  /* inputs */
 #define ROLLING_DISC_NBETA 4               /* beta_0 (workspace) and the obstacles */
@@ -23,94 +38,131 @@
 
 typedef double rolling_disc_real;
 
-/* Status codes returned by every function (0 is success). Each function below lists the codes
+/* Counts (intervals, substeps, trajectories, rows) and indices: 32 bits on every target, 0 to
+ * 2147483647, so that the structs below have one layout on a 32-bit core and on a 64-bit host
+ * (long is 32 bits on Cortex-M and 64 on LP64 hosts). */
+typedef int32_t rolling_disc_count;
+
+/* The target x* of the spec, the minimum of P. */
+extern const rolling_disc_real rolling_disc_target[ROLLING_DISC_NX];
+
+/* Status codes returned by the functions below (0 is success). Each function lists the codes
  * it can return; the others cannot occur for it by construction. No function returns OK with a
  * NaN or Inf in its outputs, except rolling_disc_simulate_batch: its OK says that its arguments were
- * valid, and each trajectory's outcome carries its own status (a failed one may hold NaN). */
-enum {
-    ROLLING_DISC_OK = 0,
+ * valid, and each trajectory's outcome carries its own status (a failed one may hold NaN). The
+ * size of an enum follows -fshort-enums (arm-none-eabi-gcc's default), so the structs store a
+ * status as int32_t. */
+typedef enum {
+    ROLLING_DISC_OK = 0,                   /* success */
     ROLLING_DISC_NONFINITE_INPUT = 1,      /* NaN or Inf in x, a or tau */
     ROLLING_DISC_OUTSIDE_FREE_SPACE = 2,   /* some beta_j(x) <= 0 */
     ROLLING_DISC_SINGULAR = 3,             /* F(x) singular or ill-conditioned (LU pivot) */
     ROLLING_DISC_TAU_OUT_OF_RANGE = 4,     /* tau outside [0, eps) */
     ROLLING_DISC_STEP_LEFT_FREE_SPACE = 5, /* an RK4 substep state has some beta_j <= 0 */
     ROLLING_DISC_NONFINITE_RESULT = 6,     /* F, grad P, a or an RK4 substep came out NaN or Inf */
-    ROLLING_DISC_BAD_ARGUMENT = 7          /* NULL pointer or negative count */
-};
+    ROLLING_DISC_BAD_ARGUMENT = 7          /* NULL pointer, negative count or invalid batch parameter */
+} rolling_disc_status;
 
-/* A short English description of a status code. */
-const char *rolling_disc_status_string(int status);
-
-/* a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial pivoting.
- * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR or
- * NONFINITE_RESULT (F, grad P or a not finite). On failure a is left unchanged. */
-int rolling_disc_coefficients(const rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real a[ROLLING_DISC_NX]);
-
-/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps).
- * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (tau or a) or TAU_OUT_OF_RANGE; on failure u is
- * left unchanged. NONFINITE_RESULT is not returned: for finite a, u_k sums a_k and a few
- * amplitudes of eq. phi times sqrt|a| or cbrt(a), all far below overflow. */
-int rolling_disc_control(rolling_disc_real tau, const rolling_disc_real a[ROLLING_DISC_NX], rolling_disc_real u[ROLLING_DISC_NU]);
-
-/* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space).
- * Returns OK, BAD_ARGUMENT, NONFINITE_INPUT (x; nothing written), OUTSIDE_FREE_SPACE (with
- * *clearance set, <= 0 or NaN where some beta_j is NaN, and *P undefined) or NONFINITE_RESULT
- * (both set, *clearance > 0, one of them Inf or NaN). */
-int rolling_disc_potential(const rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real *P, rolling_disc_real *clearance);
-
-/* One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). On success x holds
- * x(t_j + eps); *min_clearance is min_j beta_j over the start and every substep state.
- * Returns OK, BAD_ARGUMENT, the codes of rolling_disc_coefficients at x (NONFINITE_INPUT,
- * OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT), STEP_LEFT_FREE_SPACE (*min_clearance set to
- * that substep's clearance, <= 0 or NaN) or NONFINITE_RESULT (an RK4 substep came out NaN or
- * Inf). On failure x is left unchanged, and so is *min_clearance except for
- * STEP_LEFT_FREE_SPACE. */
-int rolling_disc_step(rolling_disc_real x[ROLLING_DISC_NX], rolling_disc_real *min_clearance);
-
-/* `intervals` steps from x. trajectory (may be NULL) receives (intervals + 1) * NX values,
- * row j = x(t_j). Stops at the first failing interval: returns its status, leaves x at the
- * start of that interval and sets *completed (may be NULL) to the intervals completed (0 when
- * x itself is rejected). *min_clearance covers the completed intervals and, when a substep left
- * the free space, that substep's clearance.
- * Returns OK, BAD_ARGUMENT (NULL x or min_clearance, intervals < 0), the codes of
- * rolling_disc_potential at x (NONFINITE_INPUT, OUTSIDE_FREE_SPACE with *min_clearance = the
- * clearance of x, NONFINITE_RESULT; *min_clearance is not written for the other two) or those of
- * rolling_disc_step. Rows are written only for x and the completed intervals. */
-int rolling_disc_simulate(rolling_disc_real x[ROLLING_DISC_NX], long intervals, rolling_disc_real *trajectory,
-                    rolling_disc_real *min_clearance, long *completed);
-
-/* The runtime constants of rolling_disc_simulate_batch. One compiled package serves a sweep over
- * them: the stage phases s h / 2 of eq. phi are fractions of the period whatever eps is, and a
- * substeps that divides SUBSTEPS reads every (SUBSTEPS / substeps)-th entry of the same table. */
+/* The runtime constants of rolling_disc_simulate_batch. */
 typedef struct {
-    rolling_disc_real epsilon;            /* sampling interval eps > 0 */
-    rolling_disc_real gamma;              /* gain gamma > 0 of eq. (a) */
-    int substeps;                /* RK4 steps per interval, a divisor of ROLLING_DISC_SUBSTEPS */
-    rolling_disc_real target[ROLLING_DISC_NX];      /* x* */
-    rolling_disc_real tolerance;          /* reached: |x(t_j) - x*| < tolerance */
+    rolling_disc_real epsilon;                 /* sampling interval eps > 0 */
+    rolling_disc_real gamma;                   /* gain gamma > 0 of eq. (a) */
+    rolling_disc_count substeps;               /* RK4 steps per interval, a divisor of SUBSTEPS */
+    rolling_disc_real target[ROLLING_DISC_NX]; /* x* */
+    rolling_disc_real tolerance;               /* reached: |x(t_j) - x*| < tolerance */
 } rolling_disc_batch_params;
 
 /* The outcome of one trajectory of rolling_disc_simulate_batch. */
 typedef struct {
-    int status;                  /* as rolling_disc_simulate returns it */
-    long completed;              /* intervals completed */
-    long first_within;           /* the first j with |x(t_j) - x*| < tolerance, -1 if none */
-    rolling_disc_real x[ROLLING_DISC_NX];           /* the final state (the start of a failing interval) */
+    int32_t status;                       /* a rolling_disc_status, as rolling_disc_simulate
+                                             returns it */
+    rolling_disc_count completed;         /* intervals completed */
+    rolling_disc_count first_within;      /* the first j with |x(t_j) - x*| < tolerance, -1 if none */
+    rolling_disc_real x[ROLLING_DISC_NX]; /* the final state (the start of a failing interval) */
     rolling_disc_real distance;           /* |x - x*| at the final state */
-    rolling_disc_real min_clearance;      /* as rolling_disc_simulate's (NaN for a non-finite start) */
-    rolling_disc_real max_control;        /* max |u_i| over the inputs and the RK4 stage times
-                                    tau = s h / 2, s = 0 .. 2 substeps, of every interval
-                                    started (up to the failing substep) */
+    rolling_disc_real min_clearance;      /* as rolling_disc_simulate's (NaN for a non-finite
+                                             start) */
+    rolling_disc_real max_control;        /* max |u_i| over the inputs and the RK4 stage times tau
+                                             = s h / 2, s = 0 .. 2 substeps, of every interval
+                                             started (up to the failing substep) */
 } rolling_disc_outcome;
 
+/* A short English description of a status code ("unknown status" for any other value). */
+const char *rolling_disc_status_string(int status);
+
+/* a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial pivoting; call it once per sampling
+ * interval with the measured state.
+ * Returns OK, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT (F, grad P or
+ * a), BAD_ARGUMENT. On failure: `a` unchanged. */
+rolling_disc_status rolling_disc_coefficients(const rolling_disc_real x[ROLLING_DISC_NX],
+                                              rolling_disc_real a[ROLLING_DISC_NX]);
+
+/* As rolling_disc_coefficients, and the clearance min_j beta_j(x) of rolling_disc_potential
+ * from the same evaluation of the betas.
+ * Returns OK, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT (F, grad P or
+ * a), BAD_ARGUMENT. On failure: `a` and `*clearance` unchanged. */
+rolling_disc_status rolling_disc_coefficients_with_clearance(const rolling_disc_real x[ROLLING_DISC_NX],
+                                                             rolling_disc_real a[ROLLING_DISC_NX],
+                                                             rolling_disc_real *clearance);
+
+/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps); call it at
+ * every actuator tick. NONFINITE_RESULT is not returned: for a finite a, u_k sums a_k and a few
+ * amplitudes of eq. phi times sqrt|a| or cbrt(a), all far below overflow.
+ * Returns OK, NONFINITE_INPUT (tau or a), TAU_OUT_OF_RANGE, BAD_ARGUMENT. On failure: `u`
+ * unchanged. */
+rolling_disc_status rolling_disc_control(rolling_disc_real tau,
+                                         const rolling_disc_real a[ROLLING_DISC_NX],
+                                         rolling_disc_real u[ROLLING_DISC_NU]);
+
+/* The potential P(x) and the clearance min_j beta_j(x) (positive in the free space).
+ * Returns OK, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, NONFINITE_RESULT (P or the clearance),
+ * BAD_ARGUMENT. On failure: 1, 7: nothing written; 2: `*clearance` set (<= 0, or NaN where a
+ * beta_j is NaN), `*P` undefined; 6: both set, `*clearance` > 0. */
+rolling_disc_status rolling_disc_potential(const rolling_disc_real x[ROLLING_DISC_NX],
+                                           rolling_disc_real *P, rolling_disc_real *clearance);
+
+/* One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). On success x holds
+ * x(t_j + eps) and *min_clearance is min_j beta_j over the start and every substep state.
+ * Returns OK, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE,
+ * NONFINITE_RESULT (F, grad P or a at x, or an RK4 substep), BAD_ARGUMENT. On failure: `x`
+ * unchanged; `*min_clearance` unchanged, except 5: the clearance of the substep that left (<= 0
+ * or NaN). */
+rolling_disc_status rolling_disc_step(rolling_disc_real x[ROLLING_DISC_NX],
+                                      rolling_disc_real *min_clearance);
+
+/* `intervals` steps from x. trajectory (may be NULL) receives (intervals + 1) * NX values, row
+ * j = x(t_j). Stops at the first failing interval and returns its status (the codes of
+ * rolling_disc_potential at x, then those of rolling_disc_step).
+ * Returns OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE,
+ * NONFINITE_RESULT, BAD_ARGUMENT (NULL x or min_clearance, intervals < 0). On failure: `x` at
+ * the start of the failing interval, `*completed` (if not NULL) the intervals done (0 when x
+ * itself is rejected), rows written for x and the completed intervals only; `*min_clearance`
+ * over those and, for 5, the substep that left (2 at x: the clearance of x; not written for 1,
+ * 6 at x, or 7). */
+rolling_disc_status rolling_disc_simulate(rolling_disc_real x[ROLLING_DISC_NX],
+                                          rolling_disc_count intervals,
+                                          rolling_disc_real *trajectory,
+                                          rolling_disc_real *min_clearance,
+                                          rolling_disc_count *completed);
+
 /* `count` trajectories of `intervals` intervals from the rows of starts (count * NX values),
- * each as rolling_disc_simulate with the constants of params. With eps, gamma and substeps equal to
- * ROLLING_DISC_EPSILON, ROLLING_DISC_GAMMA and ROLLING_DISC_SUBSTEPS, outcomes[t] holds bit for bit what
- * rolling_disc_simulate gives from row t. Returns BAD_ARGUMENT (and writes nothing) for a NULL pointer,
- * a negative count, eps or gamma not positive and finite, a negative or non-finite tolerance, or
- * a substeps that does not divide ROLLING_DISC_SUBSTEPS, NONFINITE_INPUT for a non-finite target,
- * else OK; the outcome of each trajectory is in its status. */
-int rolling_disc_simulate_batch(const rolling_disc_real *starts, long count, long intervals,
-                          const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes);
+ * each as rolling_disc_simulate with the constants of params. With eps, gamma and substeps
+ * equal to EPSILON, GAMMA and SUBSTEPS, outcomes[t] holds bit for bit what
+ * rolling_disc_simulate gives from row t. OK says that the arguments were valid; each outcome
+ * carries its own status (a failed one may hold NaN).
+ * Returns OK, NONFINITE_INPUT (a non-finite target), BAD_ARGUMENT (NULL pointer, count or
+ * intervals < 0, eps or gamma not positive and finite, tolerance negative or not finite,
+ * substeps not a divisor of SUBSTEPS). On failure: 1, 7: no outcome written; 0: each outcome's
+ * `status` is what `rolling_disc_simulate` returns from that start (a non-finite start: 1 with
+ * a NaN `min_clearance`). */
+rolling_disc_status rolling_disc_simulate_batch(const rolling_disc_real *starts,
+                                                rolling_disc_count count,
+                                                rolling_disc_count intervals,
+                                                const rolling_disc_batch_params *params,
+                                                rolling_disc_outcome *outcomes);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* ROLLING_DISC_H */

@@ -11,6 +11,7 @@
 #include <stddef.h>
 
 #include "rolling_disc.h"
+#include "rolling_disc_controls.h"
 
 typedef rolling_disc_real real;
 
@@ -147,37 +148,16 @@ static real nan_min(real m, real b)
     return (isnan(b) || b < m) ? b : m;
 }
 
-/* sign(v), 0 at 0: the S2 cosine term of eq. phi carries sign(a). */
-static real sign_of(real v)
-{
-    return v > 0.0 ? 1.0 : (v < 0.0 ? -1.0 : 0.0);
-}
-
-/* The amplitudes of eqs. cont/phi at a = a(x_j), held over the interval. */
-static void amplitudes(const real a[ROLLING_DISC_NX], real c[3])
-{
-    /* S2 [f1, f2], K = 1: r = eps^(-1/2) sqrt|a_3| 2 sqrt(pi K), and r sign(a_3) */
-    c[1] = 4.093306831785953 * sqrt(fabs(a[2]));
-    c[0] = c[1] * sign_of(a[2]);
-    /* S3 [[f1, f2], f2], K = (3, 7): c = eps^(-2/3) cbrt(a_4) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1)) */
-    c[2] = 22.393349802949093 * cbrt(a[3]);
-}
-
 /* The controls u^eps of eqs. cont/phi at the stage time tau_s = s H / 2, s = 0 .. PHASES:
  * a held, the amplitudes c from amplitudes(), the sines and cosines from the table. */
-static inline void stage_controls(const real a[ROLLING_DISC_NX], const real c[3], int s, real u[ROLLING_DISC_NU])
+static inline void stage_controls(const real a[ROLLING_DISC_NX], const real c[3], rolling_disc_count s, real u[ROLLING_DISC_NU])
 {
-    const real cos1 = phase_cos[s % PHASES];   /* cos(2 pi tau_s / eps) */
-    const real sin1 = phase_cos[(s + PHASES - 50) % PHASES];   /* sin(2 pi tau_s / eps) */
-    const real cos3 = phase_cos[(3 * s) % PHASES];   /* cos(2 pi 3 tau_s / eps) */
-    const real sin7 = phase_cos[(7 * s + PHASES - 50) % PHASES];   /* sin(2 pi 7 tau_s / eps) */
-    u[0] = a[0] + c[0] * cos1 + c[2] * cos3;
-    u[1] = a[1] + c[1] * sin1 + c[2] * sin7 + c[2] * cos3 * sin7;
+    controls(a, c, phase_cos[s % PHASES], phase_cos[(s + PHASES - 50) % PHASES], phase_cos[(3 * s) % PHASES], phase_cos[(7 * s + PHASES - 50) % PHASES], u);
 }
 
 /* One classic RK4 step of length h in place, with the controls u0, um, u1 at the start, middle
  * and end of the step; OK if x stays finite. The loops over the states are written out. */
-static int rk4(real x[ROLLING_DISC_NX], real h, const real u0[ROLLING_DISC_NU], const real um[ROLLING_DISC_NU],
+static rolling_disc_status rk4(real x[ROLLING_DISC_NX], real h, const real u0[ROLLING_DISC_NU], const real um[ROLLING_DISC_NU],
                const real u1[ROLLING_DISC_NU])
 {
     real k1[ROLLING_DISC_NX], k2[ROLLING_DISC_NX], k3[ROLLING_DISC_NX], k4[ROLLING_DISC_NX], y[ROLLING_DISC_NX];
@@ -218,7 +198,7 @@ typedef struct {
     real h, gain;
     real s2_scale;
     real s3_scale;
-    int substeps, stride;
+    rolling_disc_count substeps, stride;
 } constants;
 
 static const constants package_constants = {
@@ -242,15 +222,17 @@ static void track_control(const real u[ROLLING_DISC_NU], real *largest)
 /* One pi_eps interval with the constants k: a = a(x) held, then k->substeps RK4 steps over
  * [0, eps). As rolling_disc_step; *max_control (may be NULL) grows to the largest |u_i| at the stage
  * times used. */
-static int interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clearance,
+static rolling_disc_status interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clearance,
                     real *max_control)
 {
     real a[ROLLING_DISC_NX], c[3], y[ROLLING_DISC_NX], u0[ROLLING_DISC_NU], um[ROLLING_DISC_NU], u1[ROLLING_DISC_NU];
-    real beta[ROLLING_DISC_NBETA], P, smallest;
+    real beta[ROLLING_DISC_NBETA], smallest;
     const real h = k->h;
-    const int stride = k->stride;
-    int i, s, status, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    status = rolling_disc_coefficients(x, a);
+    const rolling_disc_count stride = k->stride;
+    rolling_disc_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
+    rolling_disc_status status;
+    int i;
+    status = rolling_disc_coefficients_with_clearance(x, a, &smallest);   /* eq. a, min_j beta_j(x) */
     if (status != ROLLING_DISC_OK) {
         return status;
     }
@@ -264,8 +246,9 @@ static int interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clear
     c[0] *= k->s2_scale;   /* eps^(-1/2) */
     c[1] *= k->s2_scale;
     c[2] *= k->s3_scale;   /* eps^(-2/3) */
-    (void)rolling_disc_potential(x, &P, &smallest);   /* > 0: x is in the free space, checked above */
-    for (i = 0; i < ROLLING_DISC_NX; ++i) y[i] = x[i];
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        y[i] = x[i];
+    }
     stage_controls(a, c, 0, u0);
     track_control(u0, max_control);
     for (s = 0; s < k->substeps; ++s) {
@@ -289,14 +272,18 @@ static int interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clear
             return ROLLING_DISC_STEP_LEFT_FREE_SPACE;
         }
         smallest = clearance < smallest ? clearance : smallest;
-        for (i = 0; i < ROLLING_DISC_NU; ++i) u0[i] = u1[i];
+        for (i = 0; i < ROLLING_DISC_NU; ++i) {
+            u0[i] = u1[i];
+        }
     }
-    for (i = 0; i < ROLLING_DISC_NX; ++i) x[i] = y[i];
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        x[i] = y[i];
+    }
     *min_clearance = smallest;
     return ROLLING_DISC_OK;
 }
 
-int rolling_disc_step(real x[ROLLING_DISC_NX], real *min_clearance)
+rolling_disc_status rolling_disc_step(real x[ROLLING_DISC_NX], real *min_clearance)
 {
     if (!x || !min_clearance) {
         return ROLLING_DISC_BAD_ARGUMENT;
@@ -320,7 +307,7 @@ static real squared_distance(const real x[ROLLING_DISC_NX], const real target[RO
 typedef struct {
     const real *target;
     real tol2;
-    long first_within;
+    rolling_disc_count first_within;
     real max_control;
 } watch;
 
@@ -328,12 +315,13 @@ typedef struct {
  * Writes rows 1.. of trajectory (may be NULL), lowers *smallest to each interval's clearance
  * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
  * the first failing status (x at the start of that interval) or OK. w may be NULL. */
-static int run(real x[ROLLING_DISC_NX], long intervals, const constants *k, real *trajectory,
-               real *smallest, long *done, watch *w)
+static rolling_disc_status run(real x[ROLLING_DISC_NX], rolling_disc_count intervals, const constants *k,
+                          real *trajectory, real *smallest, rolling_disc_count *done, watch *w)
 {
     real clearance;
-    long j;
-    int i, status = ROLLING_DISC_OK;
+    rolling_disc_count j;
+    rolling_disc_status status = ROLLING_DISC_OK;
+    int i;
     for (j = 0; j < intervals; ++j) {
         status = interval(x, k, &clearance, w ? &w->max_control : NULL);
         if ((status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE)
@@ -344,7 +332,9 @@ static int run(real x[ROLLING_DISC_NX], long intervals, const constants *k, real
             break;
         }
         if (trajectory) {
-            for (i = 0; i < ROLLING_DISC_NX; ++i) trajectory[(j + 1) * ROLLING_DISC_NX + i] = x[i];
+            for (i = 0; i < ROLLING_DISC_NX; ++i) {
+                trajectory[(ptrdiff_t)(j + 1) * ROLLING_DISC_NX + i] = x[i];
+            }
         }
         if (w && w->first_within < 0 && squared_distance(x, w->target) < w->tol2) {
             w->first_within = j + 1;
@@ -354,12 +344,12 @@ static int run(real x[ROLLING_DISC_NX], long intervals, const constants *k, real
     return status;
 }
 
-int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *trajectory, real *min_clearance,
-                    long *completed)
+rolling_disc_status rolling_disc_simulate(real x[ROLLING_DISC_NX], rolling_disc_count intervals, real *trajectory,
+                              real *min_clearance, rolling_disc_count *completed)
 {
     real P, smallest;
-    long done = 0;
-    int status;
+    rolling_disc_count done = 0;
+    rolling_disc_status status;
     if (completed) {
         *completed = 0;
     }
@@ -375,7 +365,9 @@ int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *traject
     }
     if (trajectory) {
         int i;
-        for (i = 0; i < ROLLING_DISC_NX; ++i) trajectory[i] = x[i];
+        for (i = 0; i < ROLLING_DISC_NX; ++i) {
+            trajectory[i] = x[i];
+        }
     }
     status = run(x, intervals, &package_constants, trajectory, &smallest, &done, NULL);
     if (completed) {
@@ -387,18 +379,21 @@ int rolling_disc_simulate(real x[ROLLING_DISC_NX], long intervals, real *traject
 
 /* One trajectory of the batch: rolling_disc_simulate from start, without the trajectory, plus the
  * first interval end within the tolerance and the largest control. */
-static void batch_trajectory(const real start[ROLLING_DISC_NX], long intervals, const constants *k,
+static void batch_trajectory(const real start[ROLLING_DISC_NX], rolling_disc_count intervals, const constants *k,
                              const rolling_disc_batch_params *params, rolling_disc_outcome *out)
 {
     watch w;
     real P, smallest;
-    int i, status;
+    rolling_disc_status status;
+    int i;
     w.target = params->target;
     w.tol2 = params->tolerance * params->tolerance;
     w.first_within = -1;
     w.max_control = 0.0;
     out->completed = 0;
-    for (i = 0; i < ROLLING_DISC_NX; ++i) out->x[i] = start[i];
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        out->x[i] = start[i];
+    }
     status = rolling_disc_potential(out->x, &P, &smallest);
     if (status == ROLLING_DISC_NONFINITE_INPUT) {
         smallest = (real)NAN;   /* no clearance at a non-finite start */
@@ -416,12 +411,12 @@ static void batch_trajectory(const real start[ROLLING_DISC_NX], long intervals, 
     out->min_clearance = smallest;
 }
 
-int rolling_disc_simulate_batch(const real *starts, long count, long intervals,
-                          const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes)
+rolling_disc_status rolling_disc_simulate_batch(const real *starts, rolling_disc_count count, rolling_disc_count intervals,
+                                    const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes)
 {
     constants k;
     real ratio;
-    long t;
+    rolling_disc_count t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
         || !(isfinite(params->epsilon) && params->epsilon > 0.0)
@@ -443,7 +438,7 @@ int rolling_disc_simulate_batch(const real *starts, long count, long intervals,
     k.substeps = params->substeps;
     k.stride = ROLLING_DISC_SUBSTEPS / params->substeps;
     for (t = 0; t < count; ++t) {
-        batch_trajectory(starts + t * ROLLING_DISC_NX, intervals, &k, params, outcomes + t);
+        batch_trajectory(starts + (ptrdiff_t)t * ROLLING_DISC_NX, intervals, &k, params, outcomes + t);
     }
     return ROLLING_DISC_OK;
 }
