@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import cffi
+import numpy as np
 import pytest
 
 from generator.codegen import package as codegen
@@ -106,18 +107,52 @@ def test_a_cpp_program_links_against_the_package(package, rolling_disc):
         objects.append(str(obj))
     proc = subprocess.run(["g++", "-std=c++11", "-Wall", "-Wextra", "-Werror",
                            str(package / "use.cpp"), *objects, "-lm", "-o",
-                           str(package / "use")], capture_output=True, text=True)
+                           str(package / "use")], capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
-    run = subprocess.run([str(package / "use")], capture_output=True, text=True)
+    run = subprocess.run([str(package / "use")], capture_output=True, text=True, check=False)
     assert run.stdout.split()[-1] == rolling_disc.spec.sha256
 
 
 @pytest.mark.parametrize("flag", ["-ffast-math", "-ffinite-math-only"])
 def test_fast_math_is_refused(package, flag):
     proc = subprocess.run(["gcc", "-std=c99", flag, "-c", str(package / "rolling_disc.c"),
-                           "-o", str(package / "fast.o")], capture_output=True, text=True)
+                           "-o", str(package / "fast.o")], capture_output=True, text=True, check=False)
     assert proc.returncode != 0
     assert "#error" in proc.stderr and "-ffast-math" in proc.stderr
     ok = subprocess.run(["gcc", "-std=c99", "-c", str(package / "rolling_disc.c"),
-                         "-o", str(package / "ok.o")], capture_output=True, text=True)
+                         "-o", str(package / "ok.o")], capture_output=True, text=True, check=False)
     assert ok.returncode == 0, ok.stderr
+
+
+@pytest.fixture(scope="module")
+def disc(rolling_disc):
+    return bindings.build(rolling_disc)
+
+
+def with_clearance(ctl, x, sentinel=12345.0):
+    xs = np.array(x, dtype=ctl.dtype)
+    a = np.full(ctl.n, sentinel, ctl.dtype)
+    c = ctl.ffi.new("rolling_disc_real *", sentinel)
+    status = ctl.lib.rolling_disc_coefficients_with_clearance(
+        ctl.ffi.from_buffer("rolling_disc_real[]", xs), ctl.ffi.from_buffer("rolling_disc_real[]", a),
+        c)
+    return status, a, float(c[0])
+
+
+def test_coefficients_with_clearance_is_coefficients_and_the_potentials_clearance(disc):
+    """Bit for bit what the two separate calls give, at a free state (rolling_disc x0 and one
+    more); nothing written where coefficients fails."""
+    for x in ([-1.0, -1.5, 0.1, 0.2], list(disc.manifest["x0"])):
+        status, a, clearance = with_clearance(disc, x)
+        assert status == bindings.OK
+        assert np.array_equal(a, disc.coefficients(x)) and clearance == disc.potential(x)[1]
+        assert clearance > 0
+    status, a, clearance = with_clearance(disc, [10.0, 10.0, 0.0, 0.0])   # outside beta_0
+    assert status == bindings.OUTSIDE_FREE_SPACE
+    assert np.all(a == 12345.0) and clearance == 12345.0
+    status, a, clearance = with_clearance(disc, [np.nan, 0.0, 0.0, 0.0])
+    assert status == bindings.NONFINITE_INPUT and clearance == 12345.0
+    xs = np.zeros(4)
+    assert disc.lib.rolling_disc_coefficients_with_clearance(
+        disc.ffi.from_buffer("rolling_disc_real[]", xs), disc.ffi.from_buffer("rolling_disc_real[]", xs),
+        disc.ffi.NULL) == bindings.BAD_ARGUMENT

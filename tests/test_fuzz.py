@@ -138,8 +138,8 @@ BREAKS = {   # entry: (file, code, broken code, the seed that must now abort); N
     # the coefficients forget to refuse a non-finite x: NaN reaches the kernels
     "coefficients": ("NAME.c",
                      "    if (!all_finite(x, NAME_NX)) {\n        return NAME_NONFINITE_INPUT;\n"
-                     "    }\n    potential(x, P, beta);\n    if (!(min_of(",
-                     "    potential(x, P, beta);\n    if (!(min_of(", "nan"),
+                     "    }\n    potential(x, P, beta);\n    smallest = min_of(",
+                     "    potential(x, P, beta);\n    smallest = min_of(", "nan"),
     # the step writes x before it reports a substep outside the free space
     "step": ("NAME_sim.c", "            *min_clearance = clearance;\n",
              "            *min_clearance = clearance;\n            x[0] = y[0];\n", "leaving"),

@@ -30,7 +30,7 @@ import numpy as np
 from ..runtime import bindings
 from ..symbolic import freespace
 from ..symbolic import designer as symbolic
-from ..runtime.bindings import STATUS, STEP_LEFT_FREE_SPACE
+from ..runtime.bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
 from ..spec.reader import EPSILON_RANGE, MAX_GAMMA
 from ..symbolic.designer import Design
 
@@ -418,7 +418,7 @@ def records(sweep: Sweep, groups: "Groups | None" = None) -> dict[str, np.ndarra
                 "intervals": np.full(k, p.intervals(sweep.duration))})
     col = {key: np.concatenate([part[key] for part in parts]).astype(
         np.int64 if parts[0][key].dtype == np.int64 else float) for key in parts[0]}
-    reached = (col["status"] == 0) & (col["distance"] < sweep.tolerance)
+    reached = (col["status"] == OK) & (col["distance"] < sweep.tolerance)
     out = {key: col[key] for key in ("sample", "epsilon", "gamma", "substeps")}
     out |= {f"start_{s}": col["start"][:, i] for i, s in enumerate(states)}
     out |= {key: col[key] for key in ("status", "completed", "intervals")}
@@ -447,7 +447,7 @@ class Groups:
         stalled = False
         for job, res in zip(sweep.jobs, sweep.done):
             if res is not None:
-                stalled |= bool(np.any((res["status"] == 0) & (res["distance"] >= sweep.tolerance)))
+                stalled |= bool(np.any((res["status"] == OK) & (res["distance"] >= sweep.tolerance)))
         if not stalled:
             return cls((), sweep.tolerance)
         from ..checks.diagnose import critical_points
@@ -459,7 +459,7 @@ class Groups:
             return "reached"
         if status == STEP_LEFT_FREE_SPACE:
             return "left the free space"
-        if status != 0:
+        if status != OK:
             return f"status {status}: {STATUS.get(status, 'unknown')}"
         for c in self.points:
             if np.linalg.norm(x - np.array(c.x)) < self.tolerance:
