@@ -309,7 +309,7 @@ static real min_of(const real *v, int count)
 }
 
 chained_form_status chained_form_coefficients_with_clearance(const real x[CHAINED_FORM_NX], real a[CHAINED_FORM_NX],
-                                                 real *clearance)
+                                                             real *clearance)
 {
     real F[CHAINED_FORM_NX * CHAINED_FORM_NX], g[CHAINED_FORM_NX], P[1], beta[CHAINED_FORM_NBETA], smallest;
     chained_form_status status;

@@ -28,7 +28,11 @@ static inline void amplitudes(const chained_form_real a[CHAINED_FORM_NX], chaine
 /* The controls u^eps of eqs. cont/phi from a, the amplitudes c of amplitudes() and the factors
  * cosK = cos(2 pi K tau / eps), sinK = sin(2 pi K tau / eps) at the time tau. */
 static inline void controls(const chained_form_real a[CHAINED_FORM_NX], const chained_form_real c[3],
-                            chained_form_real cos2, chained_form_real sin2, chained_form_real cos1, chained_form_real sin5, chained_form_real u[CHAINED_FORM_NU])
+                            chained_form_real cos2,
+                            chained_form_real sin2,
+                            chained_form_real cos1,
+                            chained_form_real sin5,
+                            chained_form_real u[CHAINED_FORM_NU])
 {
     u[0] = a[0] + c[0] * cos2 + c[2] * cos1 + c[2] * cos1 * sin5;
     u[1] = a[1] + c[1] * sin2 + c[2] * sin5;

@@ -144,7 +144,7 @@ static inline void stage_controls(const real a[CHAINED_FORM_NX], const real c[3]
 /* One classic RK4 step of length h in place, with the controls u0, um, u1 at the start, middle
  * and end of the step; OK if x stays finite. The loops over the states are written out. */
 static chained_form_status rk4(real x[CHAINED_FORM_NX], real h, const real u0[CHAINED_FORM_NU], const real um[CHAINED_FORM_NU],
-               const real u1[CHAINED_FORM_NU])
+                               const real u1[CHAINED_FORM_NU])
 {
     real k1[CHAINED_FORM_NX], k2[CHAINED_FORM_NX], k3[CHAINED_FORM_NX], k4[CHAINED_FORM_NX], y[CHAINED_FORM_NX];
     const real half = 0.5 * h;
@@ -209,7 +209,7 @@ static void track_control(const real u[CHAINED_FORM_NU], real *largest)
  * [0, eps). As chained_form_step; *max_control (may be NULL) grows to the largest |u_i| at the stage
  * times used. */
 static chained_form_status interval(real x[CHAINED_FORM_NX], const constants *k, real *min_clearance,
-                    real *max_control)
+                                    real *max_control)
 {
     real a[CHAINED_FORM_NX], c[3], y[CHAINED_FORM_NX], u0[CHAINED_FORM_NU], um[CHAINED_FORM_NU], u1[CHAINED_FORM_NU];
     real beta[CHAINED_FORM_NBETA], smallest;
@@ -301,7 +301,7 @@ typedef struct {
  * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
  * the first failing status (x at the start of that interval) or OK. w may be NULL. */
 static chained_form_status run(real x[CHAINED_FORM_NX], chained_form_count intervals, const constants *k,
-                          real *trajectory, real *smallest, chained_form_count *done, watch *w)
+                               real *trajectory, real *smallest, chained_form_count *done, watch *w)
 {
     real clearance;
     chained_form_count j;
@@ -330,7 +330,7 @@ static chained_form_status run(real x[CHAINED_FORM_NX], chained_form_count inter
 }
 
 chained_form_status chained_form_simulate(real x[CHAINED_FORM_NX], chained_form_count intervals, real *trajectory,
-                              real *min_clearance, chained_form_count *completed)
+                                          real *min_clearance, chained_form_count *completed)
 {
     real P, smallest;
     chained_form_count done = 0;
@@ -389,7 +389,7 @@ static void batch_trajectory(const real start[CHAINED_FORM_NX], chained_form_cou
         }
         status = run(out->x, intervals, k, NULL, &smallest, &out->completed, &w);
     }
-    out->status = status;
+    out->status = (int32_t)status;   /* an enum may be unsigned or short */
     out->first_within = w.first_within;
     out->max_control = w.max_control;
     out->distance = sqrt(squared_distance(out->x, params->target));
@@ -397,7 +397,7 @@ static void batch_trajectory(const real start[CHAINED_FORM_NX], chained_form_cou
 }
 
 chained_form_status chained_form_simulate_batch(const real *starts, chained_form_count count, chained_form_count intervals,
-                                    const chained_form_batch_params *params, chained_form_outcome *outcomes)
+                                                const chained_form_batch_params *params, chained_form_outcome *outcomes)
 {
     constants k;
     real ratio;

@@ -93,6 +93,25 @@ static real clearance_of(const real x[CHAINED_FORM_NX])
 }
 
 #ifndef CHAINED_FORM_FUZZ_STEP
+/* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
+ * clearance of chained_form_potential; a and *clearance untouched on failure. */
+static void check_with_clearance(const real x[CHAINED_FORM_NX], chained_form_status status,
+                                 const real a[CHAINED_FORM_NX], real clearance)
+{
+    real b[CHAINED_FORM_NX], before[CHAINED_FORM_NX], least, untouched;
+    memset(b, 0xA5, sizeof b);
+    memcpy(before, b, sizeof b);
+    memset(&least, 0xA5, sizeof least);
+    memcpy(&untouched, &least, sizeof least);
+    require(chained_form_coefficients_with_clearance(x, b, &least) == status);
+    if (status == CHAINED_FORM_OK) {
+        require(memcmp(b, a, sizeof b) == 0 && least == clearance);
+    } else {
+        require(memcmp(b, before, sizeof b) == 0);
+        require(memcmp(&least, &untouched, sizeof least) == 0);
+    }
+}
+
 /* coefficients: OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR or NONFINITE_RESULT; a finite
  * on OK, untouched otherwise; NONFINITE_INPUT exactly for a non-finite x, OUTSIDE_FREE_SPACE
  * exactly where the clearance is not positive. */
@@ -117,6 +136,7 @@ static void check(const real x[CHAINED_FORM_NX])
     } else {
         require(memcmp(a, before, sizeof a) == 0);
     }
+    check_with_clearance(x, status, a, clearance);
 }
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or

@@ -18,17 +18,22 @@ int main(int argc, char **argv)
     chained_form_real min_clearance, P, clearance;
     double distance2 = 0.0;
     const long requested = argc > 1 ? strtol(argv[1], NULL, 10) : 1000L;
-    const chained_form_count intervals = requested > INT32_MAX ? INT32_MAX
-        : requested < 0 ? -1 : (chained_form_count)requested;   /* negative: refused */
+    const chained_form_count intervals = (chained_form_count)requested;
     chained_form_count completed;
-    int i;
-    const chained_form_status status = chained_form_simulate(x, intervals, NULL, &min_clearance, &completed);
-    const int known = chained_form_potential(x, &P, &clearance) == CHAINED_FORM_OK;
+    chained_form_status status;
+    int i, known;
+    if ((long)intervals != requested) {
+        printf("chained_form: %ld intervals: more than chained_form_count holds\n", requested);
+        return 1;
+    }
+    status = chained_form_simulate(x, intervals, NULL, &min_clearance, &completed);
+    known = chained_form_potential(x, &P, &clearance) == CHAINED_FORM_OK;
     for (i = 0; i < CHAINED_FORM_NX; ++i) {
         const double d = (double)x[i] - (double)chained_form_target[i];
         distance2 += d * d;
     }
-    printf("chained_form: %ld of %ld intervals: %s\n", (long)completed, (long)intervals, chained_form_status_string(status));
+    printf("chained_form: %ld of %ld intervals: %s\n", (long)completed, (long)intervals,
+           chained_form_status_string((int)status));
     printf("x =");
     for (i = 0; i < CHAINED_FORM_NX; ++i) {
         printf(" %.17g", (double)x[i]);

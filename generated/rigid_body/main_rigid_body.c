@@ -18,17 +18,22 @@ int main(int argc, char **argv)
     rigid_body_real min_clearance, P, clearance;
     double distance2 = 0.0;
     const long requested = argc > 1 ? strtol(argv[1], NULL, 10) : 4000L;
-    const rigid_body_count intervals = requested > INT32_MAX ? INT32_MAX
-        : requested < 0 ? -1 : (rigid_body_count)requested;   /* negative: refused */
+    const rigid_body_count intervals = (rigid_body_count)requested;
     rigid_body_count completed;
-    int i;
-    const rigid_body_status status = rigid_body_simulate(x, intervals, NULL, &min_clearance, &completed);
-    const int known = rigid_body_potential(x, &P, &clearance) == RIGID_BODY_OK;
+    rigid_body_status status;
+    int i, known;
+    if ((long)intervals != requested) {
+        printf("rigid_body: %ld intervals: more than rigid_body_count holds\n", requested);
+        return 1;
+    }
+    status = rigid_body_simulate(x, intervals, NULL, &min_clearance, &completed);
+    known = rigid_body_potential(x, &P, &clearance) == RIGID_BODY_OK;
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         const double d = (double)x[i] - (double)rigid_body_target[i];
         distance2 += d * d;
     }
-    printf("rigid_body: %ld of %ld intervals: %s\n", (long)completed, (long)intervals, rigid_body_status_string(status));
+    printf("rigid_body: %ld of %ld intervals: %s\n", (long)completed, (long)intervals,
+           rigid_body_status_string((int)status));
     printf("x =");
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         printf(" %.17g", (double)x[i]);

@@ -298,7 +298,7 @@ static real min_of(const real *v, int count)
 }
 
 rigid_body_status rigid_body_coefficients_with_clearance(const real x[RIGID_BODY_NX], real a[RIGID_BODY_NX],
-                                                 real *clearance)
+                                                         real *clearance)
 {
     real F[RIGID_BODY_NX * RIGID_BODY_NX], g[RIGID_BODY_NX], P[1], beta[RIGID_BODY_NBETA], smallest;
     rigid_body_status status;

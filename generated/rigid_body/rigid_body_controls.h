@@ -19,7 +19,9 @@ static inline void amplitudes(const rigid_body_real a[RIGID_BODY_NX], rigid_body
 /* The controls u^eps of eqs. cont/phi from a, the amplitudes c of amplitudes() and the factors
  * cosK = cos(2 pi K tau / eps), sinK = sin(2 pi K tau / eps) at the time tau. */
 static inline void controls(const rigid_body_real a[RIGID_BODY_NX], const rigid_body_real c[1],
-                            rigid_body_real cos1, rigid_body_real sin3, rigid_body_real u[RIGID_BODY_NU])
+                            rigid_body_real cos1,
+                            rigid_body_real sin3,
+                            rigid_body_real u[RIGID_BODY_NU])
 {
     u[0] = a[0] + c[0] * cos1 + c[0] * cos1 * sin3;
     u[1] = a[1] + c[0] * sin3;

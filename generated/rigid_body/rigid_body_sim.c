@@ -145,7 +145,7 @@ static inline void stage_controls(const real a[RIGID_BODY_NX], const real c[1], 
 /* One classic RK4 step of length h in place, with the controls u0, um, u1 at the start, middle
  * and end of the step; OK if x stays finite. The loops over the states are written out. */
 static rigid_body_status rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_BODY_NU], const real um[RIGID_BODY_NU],
-               const real u1[RIGID_BODY_NU])
+                             const real u1[RIGID_BODY_NU])
 {
     real k1[RIGID_BODY_NX], k2[RIGID_BODY_NX], k3[RIGID_BODY_NX], k4[RIGID_BODY_NX], y[RIGID_BODY_NX];
     const real half = 0.5 * h;
@@ -204,7 +204,7 @@ static void track_control(const real u[RIGID_BODY_NU], real *largest)
  * [0, eps). As rigid_body_step; *max_control (may be NULL) grows to the largest |u_i| at the stage
  * times used. */
 static rigid_body_status interval(real x[RIGID_BODY_NX], const constants *k, real *min_clearance,
-                    real *max_control)
+                                  real *max_control)
 {
     real a[RIGID_BODY_NX], c[1], y[RIGID_BODY_NX], u0[RIGID_BODY_NU], um[RIGID_BODY_NU], u1[RIGID_BODY_NU];
     real beta[RIGID_BODY_NBETA], smallest;
@@ -295,7 +295,7 @@ typedef struct {
  * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
  * the first failing status (x at the start of that interval) or OK. w may be NULL. */
 static rigid_body_status run(real x[RIGID_BODY_NX], rigid_body_count intervals, const constants *k,
-                          real *trajectory, real *smallest, rigid_body_count *done, watch *w)
+                             real *trajectory, real *smallest, rigid_body_count *done, watch *w)
 {
     real clearance;
     rigid_body_count j;
@@ -324,7 +324,7 @@ static rigid_body_status run(real x[RIGID_BODY_NX], rigid_body_count intervals, 
 }
 
 rigid_body_status rigid_body_simulate(real x[RIGID_BODY_NX], rigid_body_count intervals, real *trajectory,
-                              real *min_clearance, rigid_body_count *completed)
+                                      real *min_clearance, rigid_body_count *completed)
 {
     real P, smallest;
     rigid_body_count done = 0;
@@ -383,7 +383,7 @@ static void batch_trajectory(const real start[RIGID_BODY_NX], rigid_body_count i
         }
         status = run(out->x, intervals, k, NULL, &smallest, &out->completed, &w);
     }
-    out->status = status;
+    out->status = (int32_t)status;   /* an enum may be unsigned or short */
     out->first_within = w.first_within;
     out->max_control = w.max_control;
     out->distance = sqrt(squared_distance(out->x, params->target));
@@ -391,7 +391,7 @@ static void batch_trajectory(const real start[RIGID_BODY_NX], rigid_body_count i
 }
 
 rigid_body_status rigid_body_simulate_batch(const real *starts, rigid_body_count count, rigid_body_count intervals,
-                                    const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
+                                            const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
 {
     constants k;
     real ratio;

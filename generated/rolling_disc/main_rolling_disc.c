@@ -18,17 +18,22 @@ int main(int argc, char **argv)
     rolling_disc_real min_clearance, P, clearance;
     double distance2 = 0.0;
     const long requested = argc > 1 ? strtol(argv[1], NULL, 10) : 2667L;
-    const rolling_disc_count intervals = requested > INT32_MAX ? INT32_MAX
-        : requested < 0 ? -1 : (rolling_disc_count)requested;   /* negative: refused */
+    const rolling_disc_count intervals = (rolling_disc_count)requested;
     rolling_disc_count completed;
-    int i;
-    const rolling_disc_status status = rolling_disc_simulate(x, intervals, NULL, &min_clearance, &completed);
-    const int known = rolling_disc_potential(x, &P, &clearance) == ROLLING_DISC_OK;
+    rolling_disc_status status;
+    int i, known;
+    if ((long)intervals != requested) {
+        printf("rolling_disc: %ld intervals: more than rolling_disc_count holds\n", requested);
+        return 1;
+    }
+    status = rolling_disc_simulate(x, intervals, NULL, &min_clearance, &completed);
+    known = rolling_disc_potential(x, &P, &clearance) == ROLLING_DISC_OK;
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         const double d = (double)x[i] - (double)rolling_disc_target[i];
         distance2 += d * d;
     }
-    printf("rolling_disc: %ld of %ld intervals: %s\n", (long)completed, (long)intervals, rolling_disc_status_string(status));
+    printf("rolling_disc: %ld of %ld intervals: %s\n", (long)completed, (long)intervals,
+           rolling_disc_status_string((int)status));
     printf("x =");
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         printf(" %.17g", (double)x[i]);

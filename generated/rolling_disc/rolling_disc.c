@@ -372,7 +372,7 @@ static real min_of(const real *v, int count)
 }
 
 rolling_disc_status rolling_disc_coefficients_with_clearance(const real x[ROLLING_DISC_NX], real a[ROLLING_DISC_NX],
-                                                 real *clearance)
+                                                             real *clearance)
 {
     real F[ROLLING_DISC_NX * ROLLING_DISC_NX], g[ROLLING_DISC_NX], P[1], beta[ROLLING_DISC_NBETA], smallest;
     rolling_disc_status status;

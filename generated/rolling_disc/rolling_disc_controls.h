@@ -28,7 +28,11 @@ static inline void amplitudes(const rolling_disc_real a[ROLLING_DISC_NX], rollin
 /* The controls u^eps of eqs. cont/phi from a, the amplitudes c of amplitudes() and the factors
  * cosK = cos(2 pi K tau / eps), sinK = sin(2 pi K tau / eps) at the time tau. */
 static inline void controls(const rolling_disc_real a[ROLLING_DISC_NX], const rolling_disc_real c[3],
-                            rolling_disc_real cos1, rolling_disc_real sin1, rolling_disc_real cos3, rolling_disc_real sin7, rolling_disc_real u[ROLLING_DISC_NU])
+                            rolling_disc_real cos1,
+                            rolling_disc_real sin1,
+                            rolling_disc_real cos3,
+                            rolling_disc_real sin7,
+                            rolling_disc_real u[ROLLING_DISC_NU])
 {
     u[0] = a[0] + c[0] * cos1 + c[2] * cos3;
     u[1] = a[1] + c[1] * sin1 + c[2] * sin7 + c[2] * cos3 * sin7;

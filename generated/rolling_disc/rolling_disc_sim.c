@@ -158,7 +158,7 @@ static inline void stage_controls(const real a[ROLLING_DISC_NX], const real c[3]
 /* One classic RK4 step of length h in place, with the controls u0, um, u1 at the start, middle
  * and end of the step; OK if x stays finite. The loops over the states are written out. */
 static rolling_disc_status rk4(real x[ROLLING_DISC_NX], real h, const real u0[ROLLING_DISC_NU], const real um[ROLLING_DISC_NU],
-               const real u1[ROLLING_DISC_NU])
+                               const real u1[ROLLING_DISC_NU])
 {
     real k1[ROLLING_DISC_NX], k2[ROLLING_DISC_NX], k3[ROLLING_DISC_NX], k4[ROLLING_DISC_NX], y[ROLLING_DISC_NX];
     const real half = 0.5 * h;
@@ -223,7 +223,7 @@ static void track_control(const real u[ROLLING_DISC_NU], real *largest)
  * [0, eps). As rolling_disc_step; *max_control (may be NULL) grows to the largest |u_i| at the stage
  * times used. */
 static rolling_disc_status interval(real x[ROLLING_DISC_NX], const constants *k, real *min_clearance,
-                    real *max_control)
+                                    real *max_control)
 {
     real a[ROLLING_DISC_NX], c[3], y[ROLLING_DISC_NX], u0[ROLLING_DISC_NU], um[ROLLING_DISC_NU], u1[ROLLING_DISC_NU];
     real beta[ROLLING_DISC_NBETA], smallest;
@@ -316,7 +316,7 @@ typedef struct {
  * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
  * the first failing status (x at the start of that interval) or OK. w may be NULL. */
 static rolling_disc_status run(real x[ROLLING_DISC_NX], rolling_disc_count intervals, const constants *k,
-                          real *trajectory, real *smallest, rolling_disc_count *done, watch *w)
+                               real *trajectory, real *smallest, rolling_disc_count *done, watch *w)
 {
     real clearance;
     rolling_disc_count j;
@@ -345,7 +345,7 @@ static rolling_disc_status run(real x[ROLLING_DISC_NX], rolling_disc_count inter
 }
 
 rolling_disc_status rolling_disc_simulate(real x[ROLLING_DISC_NX], rolling_disc_count intervals, real *trajectory,
-                              real *min_clearance, rolling_disc_count *completed)
+                                          real *min_clearance, rolling_disc_count *completed)
 {
     real P, smallest;
     rolling_disc_count done = 0;
@@ -404,7 +404,7 @@ static void batch_trajectory(const real start[ROLLING_DISC_NX], rolling_disc_cou
         }
         status = run(out->x, intervals, k, NULL, &smallest, &out->completed, &w);
     }
-    out->status = status;
+    out->status = (int32_t)status;   /* an enum may be unsigned or short */
     out->first_within = w.first_within;
     out->max_control = w.max_control;
     out->distance = sqrt(squared_distance(out->x, params->target));
@@ -412,7 +412,7 @@ static void batch_trajectory(const real start[ROLLING_DISC_NX], rolling_disc_cou
 }
 
 rolling_disc_status rolling_disc_simulate_batch(const real *starts, rolling_disc_count count, rolling_disc_count intervals,
-                                    const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes)
+                                                const rolling_disc_batch_params *params, rolling_disc_outcome *outcomes)
 {
     constants k;
     real ratio;
