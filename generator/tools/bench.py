@@ -548,7 +548,7 @@ def bench(design: Design, intervals: int = 200, repeats: int = 5, budget_s: floa
         for fname, text in files.items():
             (pkg / fname).write_text(text)
         ours.extra["source_bytes"] = sum(len(files[f].encode()) for f in
-                                         (f"{p}.h", f"{p}.c", f"{p}_sim.c"))
+                                         (f"{p}.h", f"{p}_controls.h", f"{p}.c", f"{p}_sim.c"))
         objects, ours.extra["compile_s"] = compile_objects([pkg / f"{p}.c", pkg / f"{p}_sim.c"],
                                                            pkg, pkg)
 
