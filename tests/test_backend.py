@@ -20,7 +20,7 @@ def test_render_takes_files_printer_and_products_from_the_backend(rigid_body):
 
     header_only = dataclasses.replace(C, files={"only_{p}.h": "header.h.j2"},
                                       build_products=("lib{p}.a",), printer=printer)
-    files = render(rigid_body, "double", header_only)
+    files = render(rigid_body, "double", backend=header_only)
     assert sorted(files) == ["manifest.json", "only_rigid_body.h"]
     assert files["only_rigid_body.h"] == render(rigid_body, "double")["rigid_body.h"]
     manifest = json.loads(files["manifest.json"])

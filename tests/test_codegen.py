@@ -106,8 +106,8 @@ def test_makefile_build_and_main_match_the_reference(rendered, reference_finals,
 def test_render_is_deterministic_in_process(designs, rendered):
     for (n, p), files in rendered.items():
         assert codegen.render(designs[n], p) == files, (n, p)
-        assert set(files) == {f"{n}.h", f"{n}.c", f"{n}_sim.c", f"main_{n}.c", f"fuzz_{n}.c",
-                              "Makefile", "CMakeLists.txt", "README.md", "manifest.json"}
+        assert set(files) == {f"{n}.h", f"{n}_controls.h", f"{n}.c", f"{n}_sim.c", f"main_{n}.c",
+                              f"fuzz_{n}.c", "Makefile", "CMakeLists.txt", "README.md", "manifest.json"}
 
 
 WRITE_ALL = """
@@ -141,7 +141,7 @@ def test_render_is_deterministic_across_hash_seeds(rendered, tmp_path):
         out, err = proc.communicate(timeout=120)
         assert proc.returncode == 0, f"PYTHONHASHSEED={seed}:\n{out}{err}"
     one, two = read_tree(tmp_path / "1"), read_tree(tmp_path / "2")
-    assert len(one) == 4 * 9         # 4 packages of 9 files
+    assert len(one) == 4 * 10        # 4 packages of 10 files
     assert sorted(one) == sorted(two)
     differ = [f for f in one if one[f] != two[f]]
     assert not differ, f"files differ between PYTHONHASHSEED=1 and 2: {differ}"
@@ -226,18 +226,29 @@ def test_library_sources_do_no_io_and_no_allocation(rendered, name, precision):
 
 
 # -- 6. the committed packages ------------------------------------------------------------------------
-@pytest.mark.parametrize("name", NAMES)
-def test_committed_package_is_up_to_date(rendered, name):
-    committed = ROOT / "generated" / name
-    hint = f"run `nhoa-gen generate examples/{name}.toml --force` and commit generated/{name}"
+#: generated/<golden>: (example, precision); chained_form's sets and frequencies are chosen
+#: automatically
+GOLDENS = {"rigid_body": ("rigid_body", "double"), "rolling_disc": ("rolling_disc", "double"),
+           "rigid_body_float": ("rigid_body", "float"), "chained_form": ("chained_form", "double")}
+
+
+@pytest.mark.parametrize("golden", GOLDENS)
+def test_committed_package_is_up_to_date(rendered, golden):
+    name, precision = GOLDENS[golden]
+    committed = ROOT / "generated" / golden
+    flag = "" if precision == "double" else f" --precision {precision}"
+    hint = (f"run `python cli.py generate examples/{name}.toml{flag} -o generated/{golden} "
+            f"--force` and commit generated/{golden}")
     assert committed.is_dir(), f"{committed} is missing: {hint}"
-    fresh = {f: text.encode() for f, text in rendered[(name, "double")].items()}
+    files = rendered.get((name, precision)) or codegen.render(
+        generator.design(generator.load_spec(EXAMPLES / f"{name}.toml")), precision)
+    fresh = {f: text.encode() for f, text in files.items()}
     on_disk = read_tree(committed)
     missing = sorted(set(fresh) - set(on_disk))
     extra = sorted(set(on_disk) - set(fresh))
     stale = sorted(f for f in fresh if f in on_disk and on_disk[f] != fresh[f])
     assert not (missing or extra or stale), \
-        f"generated/{name} differs from a fresh render (missing {missing}, extra {extra}, " \
+        f"generated/{golden} differs from a fresh render (missing {missing}, extra {extra}, " \
         f"different {stale}): {hint}"
 
 

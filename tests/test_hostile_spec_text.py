@@ -141,15 +141,17 @@ def test_hostile_spec_text_is_refused_or_reaches_no_file_as_code(field, h):
         assert field in ("description", "file name") or not h.strip(" \t\n\r\f\v\\"), (field, h)
         files = read(out)
         assert sorted(files) == sorted(files0)
+        # the spec's sha256 (a string literal of the header) differs with the spec: the same hash
+        sha, sha0 = (json.loads(f["manifest.json"])["spec_sha256"] for f in (files, files0))
         for name, body in files.items():
             if name.endswith((".c", ".h")):
-                assert c_tokens(body) == c_tokens(files0[name]), (name, field, h)
+                assert c_tokens(body.replace(sha, "SHA")) == c_tokens(
+                    files0[name].replace(sha0, "SHA")), (name, field, h)
             elif name in ("Makefile", "CMakeLists.txt"):
                 assert outside_comments(body) == outside_comments(files0[name]), (name, h)
                 assert not any(line.endswith("\\") for line in body.split("\n")), (name, h)
         readme, readme0 = files["README.md"].split("\n"), files0["README.md"].split("\n")
         assert len(readme) == len(readme0), h
-        sha0 = json.loads(files0["manifest.json"])["spec_sha256"]
         carriers = {i for i, line in enumerate(readme0) if any(
             text in line for text in ("A point in the plane", "s.toml", "c \\* y", sha0))}
         assert {i for i, (a, b) in enumerate(zip(readme, readme0)) if a != b} <= carriers

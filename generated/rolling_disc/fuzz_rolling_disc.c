@@ -72,12 +72,14 @@ static void require(int holds)
 static real clearance_of(const real x[ROLLING_DISC_NX])
 {
     real P, clearance, untouched;
-    int status;
+    rolling_disc_status status;
     memset(&clearance, 0xA5, sizeof clearance);
     memcpy(&untouched, &clearance, sizeof clearance);
     status = rolling_disc_potential(x, &P, &clearance);
-    require(status == ROLLING_DISC_OK || status == ROLLING_DISC_NONFINITE_INPUT
-            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE || status == ROLLING_DISC_NONFINITE_RESULT);
+    require(status == ROLLING_DISC_OK
+            || status == ROLLING_DISC_NONFINITE_INPUT
+            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE
+            || status == ROLLING_DISC_NONFINITE_RESULT);
     require((status == ROLLING_DISC_NONFINITE_INPUT) == !all_finite(x, ROLLING_DISC_NX));
     if (status == ROLLING_DISC_NONFINITE_INPUT) {
         require(memcmp(&clearance, &untouched, sizeof clearance) == 0);
@@ -91,6 +93,25 @@ static real clearance_of(const real x[ROLLING_DISC_NX])
 }
 
 #ifndef ROLLING_DISC_FUZZ_STEP
+/* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
+ * clearance of rolling_disc_potential; a and *clearance untouched on failure. */
+static void check_with_clearance(const real x[ROLLING_DISC_NX], rolling_disc_status status,
+                                 const real a[ROLLING_DISC_NX], real clearance)
+{
+    real b[ROLLING_DISC_NX], before[ROLLING_DISC_NX], least, untouched;
+    memset(b, 0xA5, sizeof b);
+    memcpy(before, b, sizeof b);
+    memset(&least, 0xA5, sizeof least);
+    memcpy(&untouched, &least, sizeof least);
+    require(rolling_disc_coefficients_with_clearance(x, b, &least) == status);
+    if (status == ROLLING_DISC_OK) {
+        require(memcmp(b, a, sizeof b) == 0 && least == clearance);
+    } else {
+        require(memcmp(b, before, sizeof b) == 0);
+        require(memcmp(&least, &untouched, sizeof least) == 0);
+    }
+}
+
 /* coefficients: OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR or NONFINITE_RESULT; a finite
  * on OK, untouched otherwise; NONFINITE_INPUT exactly for a non-finite x, OUTSIDE_FREE_SPACE
  * exactly where the clearance is not positive. */
@@ -99,12 +120,14 @@ static void check(const real x[ROLLING_DISC_NX])
     real a[ROLLING_DISC_NX], before[ROLLING_DISC_NX];
     const int finite = all_finite(x, ROLLING_DISC_NX);
     const real clearance = clearance_of(x);
-    int status;
+    rolling_disc_status status;
     memset(a, 0xA5, sizeof a);
     memcpy(before, a, sizeof a);
     status = rolling_disc_coefficients(x, a);
-    require(status == ROLLING_DISC_OK || status == ROLLING_DISC_NONFINITE_INPUT
-            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE || status == ROLLING_DISC_SINGULAR
+    require(status == ROLLING_DISC_OK
+            || status == ROLLING_DISC_NONFINITE_INPUT
+            || status == ROLLING_DISC_OUTSIDE_FREE_SPACE
+            || status == ROLLING_DISC_SINGULAR
             || status == ROLLING_DISC_NONFINITE_RESULT);
     require((status == ROLLING_DISC_NONFINITE_INPUT) == !finite);
     require(!finite || (status == ROLLING_DISC_OUTSIDE_FREE_SPACE) == !(clearance > 0.0));
@@ -113,6 +136,7 @@ static void check(const real x[ROLLING_DISC_NX])
     } else {
         require(memcmp(a, before, sizeof a) == 0);
     }
+    check_with_clearance(x, status, a, clearance);
 }
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or
@@ -122,8 +146,8 @@ static void check(const real x[ROLLING_DISC_NX])
 static void check(const real x0[ROLLING_DISC_NX])
 {
     real x[ROLLING_DISC_NX], a[ROLLING_DISC_NX], least, untouched;
-    const int expected = rolling_disc_coefficients(x0, a);
-    int status;
+    const rolling_disc_status expected = rolling_disc_coefficients(x0, a);
+    rolling_disc_status status;
     memset(&least, 0xA5, sizeof least);
     memcpy(&untouched, &least, sizeof least);
     memcpy(x, x0, sizeof x);

@@ -14,19 +14,26 @@
 
 int main(int argc, char **argv)
 {
-    const rolling_disc_real target[ROLLING_DISC_NX] = { 2.5, 1.5, 0.0, 0.7853981633974483 };
     rolling_disc_real x[ROLLING_DISC_NX] = { -2.5, -2.5, 0.0, 0.7853981633974483 };
     rolling_disc_real min_clearance, P, clearance;
     double distance2 = 0.0;
-    long intervals = argc > 1 ? strtol(argv[1], NULL, 10) : 2667L, completed;
-    int i;
-    const int status = rolling_disc_simulate(x, intervals, NULL, &min_clearance, &completed);
-    const int known = rolling_disc_potential(x, &P, &clearance) == ROLLING_DISC_OK;
+    const long requested = argc > 1 ? strtol(argv[1], NULL, 10) : 2667L;
+    const rolling_disc_count intervals = (rolling_disc_count)requested;
+    rolling_disc_count completed;
+    rolling_disc_status status;
+    int i, known;
+    if ((long)intervals != requested) {
+        printf("rolling_disc: %ld intervals: more than rolling_disc_count holds\n", requested);
+        return 1;
+    }
+    status = rolling_disc_simulate(x, intervals, NULL, &min_clearance, &completed);
+    known = rolling_disc_potential(x, &P, &clearance) == ROLLING_DISC_OK;
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
-        const double d = (double)x[i] - (double)target[i];
+        const double d = (double)x[i] - (double)rolling_disc_target[i];
         distance2 += d * d;
     }
-    printf("rolling_disc: %ld of %ld intervals: %s\n", completed, intervals, rolling_disc_status_string(status));
+    printf("rolling_disc: %ld of %ld intervals: %s\n", (long)completed, (long)intervals,
+           rolling_disc_status_string((int)status));
     printf("x =");
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         printf(" %.17g", (double)x[i]);

@@ -55,6 +55,7 @@ C = Backend(
     files={
         "{p}.h": "header.h.j2",
         "{p}.c": "controller.c.j2",
+        "{p}_controls.h": "controls.h.j2",
         "{p}_sim.c": "sim.c.j2",
         "main_{p}.c": "main.c.j2",
         "fuzz_{p}.c": "fuzz.c.j2",

@@ -17,6 +17,7 @@ import casadi as ca
 from .. import __version__
 from ..output import json_text
 from ..spec.potentials import kind_of
+from .api import C_API, LENGTHS, Api
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .backend import C, Backend
 from .escape import SPEC_TEXT_FIELDS, SpecText
@@ -162,19 +163,24 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
 
 
-def render(design: Design, precision: str = "double", backend: Backend = C) -> dict[str, str]:
+def render(design: Design, precision: str = "double", *, backend: Backend = C,
+           api: Api = C_API) -> dict[str, str]:
     """The whole package as ``{file name: text}``, byte-for-byte deterministic: the backend's
-    files rendered from its templates, kernels printed by its printer."""
+    files rendered from its templates, kernels printed by its printer; ``api`` is the table of
+    :mod:`generator.codegen.api` it declares."""
     prec = backend.precisions[precision]
     env = backend.environment(precision)
     p = design.name
+    env.filters["expand"] = lambda text: text.format(p=p)   # the table's {p}: the package name
     printed = kernels(design, prec, backend)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
     box = sampling_box(design.spec, design.symbolic)
     shown = meta | {key: SpecText(meta[key]) for key in SPEC_TEXT_FIELDS}
     context = {"m": shown, "kernels": printed, "controls": control_terms(design),
-               "stage": stage_controls(design, prec), "p": p,
+               "stage": stage_controls(design, prec), "p": p, "api": api,
+               "sizes": {n: f"{p.upper()}_{n}" for n in LENGTHS},
+               "omega": 2.0 * math.pi / design.epsilon,   # w of eq. phi, as control_terms's
                "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn,
                "box_lo": [prec.literal(float(lo)) for lo, _ in box],
                "box_width": [prec.literal(float(hi - lo)) for lo, hi in box]}
