@@ -74,3 +74,63 @@ def test_a_sign_change_of_det_F_fails_the_rank_check(capsys):
 
 def test_the_paper_examples_keep_the_sign_of_det_F(rigid_body, rolling_disc):
     assert not rigid_body.rank.det_changes_sign and not rolling_disc.rank.det_changes_sign
+
+
+FULLY_ACTUATED = """
+name = "plane"
+[system]
+states = ["x1", "x2"]
+fields = [["1", "0"], ["0", "1"]]
+[brackets]
+S1 = [1, 2]
+S2 = []
+S3 = []
+[navigation]
+target = [0, 0]
+workspace = "9 - x1**2 - x2**2"
+obstacles = ["(x1 - 1)**2 + (x2 - 1)**2 - 0.09"]
+kappa = 2
+[control]
+epsilon = 0.1
+gamma = 0.5
+substeps = 20
+[simulation]
+x0 = X0
+duration = 10
+"""
+
+
+@pytest.mark.parametrize("x0", ["[-2, -1]", "[0, 0]"], ids=["x0", "x0_at_target"])
+def test_an_exact_one_step_map_passes_the_order_check(tmp_path, x0):
+    """x' = u (fully actuated): u = -gamma grad P(x0) held over the interval moves x by exactly
+    -eps gamma grad P(x0), so (x(eps)-x0)/eps has round-off error only (1e-12..1e-10, growing
+    like 1/eps): there is no slope to fit, and the check passes the states as exact."""
+    path = tmp_path / "plane.toml"
+    path.write_text(FULLY_ACTUATED.replace("X0", x0))
+    d = generator.design(generator.load_spec(path))
+    points = V._states(d, 48, 1)
+    x = points[0]
+    exact = x - 0.1 * d.gamma * d.grad_P(x)                   # the closed form of one interval
+    step = generator.build(with_eps(d, 0.1)).step(x)
+    assert np.linalg.norm(step - exact) <= 1e-12 * np.linalg.norm(x)
+    check = V.check_order(d, points, 12)
+    assert check.ok, check.summary
+    assert check.details["exact_states"] == 12 and check.details["slope"] is None
+    assert check.details["max_error"] <= V.ORDER_FLOOR
+    assert "exact" in check.summary and "floor" in check.details["rule"]
+    result = V.verify(d)
+    assert result.ok, [(c.name, c.summary) for c in result.checks if not c.ok]
+    json.loads(json.dumps(result.to_json(), allow_nan=False))
+
+
+def test_a_state_above_the_floor_still_needs_the_slope(rolling_disc):
+    """The floor does not excuse a real O(eps^(1/3)) remainder: the paper's disc still fails."""
+    points = V._states(rolling_disc, 48, 1)
+    check = V.check_order(rolling_disc, points, 12)
+    assert not check.ok and check.details["exact_states"] == 0
+    assert check.details["slope"] < V.ORDER_SLOPE
+
+
+def with_eps(d, eps):
+    from generator.symbolic.designer import with_runtime
+    return with_runtime(d, epsilon=eps, substeps=max(400, d.substeps))

@@ -19,6 +19,7 @@ from ..symbolic.designer import Design, free_samples, sampling_box, with_runtime
 
 ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
 ORDER_SLOPE = 0.25       # median log-log slope required (the theorem's remainder gives 1/3)
+ORDER_FLOOR = 1e-8       # relative error at or below which a state's step counts as exact
 EQUIVALENCE_TOL = 1e-10  # relative, per interval, double precision
 EQUIVALENCE_STATES = 20  # random states whose interval stays in the free space
 SUBSTEP_TOL = 1e-3       # SUBSTEPS vs 2 SUBSTEPS, relative to the interval's displacement
@@ -118,17 +119,35 @@ def check_order(d: Design, points: np.ndarray, count: int) -> Check:
                 errors[i].append(np.nan)
                 continue
             errors[i].append(float(np.linalg.norm(moved - target) / np.linalg.norm(target)))
-    good = [e for e in errors if np.all(np.isfinite(e)) and min(e) > 0][:count]
-    if not good:
+    finite = [e for e in errors if np.all(np.isfinite(e))][:count]
+    if not finite:
         return Check("order", False, "no state kept the free space over one interval at every eps")
+    # An exact one-step map (e.g. a fully actuated system, where u = -gamma F^-1 grad P) leaves
+    # only round-off, which grows like 1/eps and has no slope to fit: a state whose error is at
+    # most ORDER_FLOOR at every eps passes as exact (the remainder the slope measures is
+    # O(eps^(1/3)), orders of magnitude above it at these eps).
+    exact = [e for e in finite if max(e) <= ORDER_FLOOR]
+    good = [e for e in finite if max(e) > ORDER_FLOOR]
+    details: dict[str, Any] = {"eps": list(ORDER_EPS), "states": len(finite),
+                               "exact_states": len(exact), "floor": ORDER_FLOOR,
+                               "rule": "states with relative error <= floor at every eps are "
+                                       "exact and pass; the median slope is over the others"}
+    if not good:
+        worst = max(max(e) for e in exact)
+        return Check("order", True,
+                     f"exact one-step map: relative error of (x(eps)-x0)/eps vs -gamma grad P "
+                     f"at most {worst:.2g} (round-off; floor {ORDER_FLOOR:g}) over eps in "
+                     f"{list(ORDER_EPS)} at {len(exact)} states",
+                     {**details, "slope": None, "slopes": [], "max_error": worst})
     logs = np.log(np.array(ORDER_EPS))
-    slopes = [float(np.polyfit(logs, np.log(e), 1)[0]) for e in good]
+    slopes = [float(np.polyfit(logs, np.log(np.maximum(e, 1e-300)), 1)[0]) for e in good]
     slope = float(np.median(slopes))
     return Check("order", slope >= ORDER_SLOPE,
                  f"relative error of (x(eps)-x0)/eps vs -gamma grad P: median log-log slope "
                  f"{slope:.3f} over eps in {list(ORDER_EPS)} at {len(good)} states "
-                 f"(need >= {ORDER_SLOPE}; Theorem 1: 1/3)",
-                 {"slope": slope, "slopes": slopes, "eps": list(ORDER_EPS), "states": len(good),
+                 f"(need >= {ORDER_SLOPE}; Theorem 1: 1/3)"
+                 + (f"; {len(exact)} more exact to round-off" if exact else ""),
+                 {**details, "slope": slope, "slopes": slopes,
                   "median_error": [float(v) for v in np.median(np.array(good), axis=0)]})
 
 
