@@ -285,3 +285,56 @@ def test_the_status_tables_agree(case):
         c_text = case.c.ffi.string(getattr(case.c.lib, f"{case.name}_status_string")(code))
         assert c_text.decode() == text, (code, enum[code])
         assert getattr(bindings, enum[code]) == code
+
+
+# -- 7. simulate_batch's arguments ----------------------------------------------------------------
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_simulate_batch_refuses_a_target_outside_the_free_space(case, precision):
+    """A finite target far outside (1e200 in double, 1e30 in float: finite, but its squared
+    distance overflows) used to give status OK with distance = inf. The target must be a point
+    where P is defined (in the free space): else BAD_ARGUMENT and no outcome."""
+    ctl = case.c if precision == "double" else case.f
+    x, n = case.points[0], case.design.n
+    good = ctl.simulate_batch([x], 2)
+    assert good["status"][0] == 0 and np.isfinite(good["distance"][0])
+    expected = np.linalg.norm(np.array(good["x"][0], float) - case.spec.target)
+    assert abs(good["distance"][0] - expected) <= 1e-5 * max(expected, 1.0)
+    huge = 1e200 if precision == "double" else 1e30
+    for target in ([huge] * n, [0.0] * (n - 1) + [huge], [0.0] * (n - 1) + [-huge],
+                   list(case.spec.x0[:-1]) + [50.0]):         # outside the workspace
+        with pytest.raises(ControllerError) as info:
+            ctl.simulate_batch([x], 2, target=target)
+        assert info.value.status == bindings.BAD_ARGUMENT, target
+
+
+def test_simulate_batch_refuses_a_target_of_the_wrong_length(case):
+    x, n = case.points[0], case.design.n
+    for target in (list(case.spec.target)[:-1], list(case.spec.target) + [0.0], []):
+        with pytest.raises(ValueError, match=f"target must have {n} entries"):
+            case.c.simulate_batch([x], 2, target=target)
+
+
+@pytest.mark.parametrize("what", ["starts", "target"])
+def test_simulate_batch_refuses_complex_input(case, what):
+    """Complex values were cast to real with a ComplexWarning (the imaginary part dropped)."""
+    import warnings
+
+    x, target = np.array(case.points[0]), np.array(case.spec.target, float)
+    if what == "starts":
+        x = x + np.eye(len(x))[0] * 1j
+    else:
+        target = target + np.eye(len(x))[0] * 1j
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=f"{what} must be real"):
+            case.c.simulate_batch([x], 2, target=target)
+        with pytest.raises(ValueError, match="must be real"):
+            case.c.step(case.points[0] + 1j)
+
+
+def test_simulate_batch_refuses_starts_that_are_not_rows_of_n(case):
+    n = case.design.n
+    with pytest.raises(ValueError, match=f"starts must have {n} columns"):
+        case.c.simulate_batch(np.zeros((2, n + 1)), 2)
+    with pytest.raises(ValueError, match=f"starts must have {n} columns"):
+        case.c.simulate_batch(np.zeros(2 * n), 2)

@@ -142,8 +142,16 @@ class Controller:
         self._fn = {f: getattr(lib, f"{self.name}_{f}") for f in
                     ("coefficients", "control", "potential", "step", "simulate")}
 
+    def _real(self, values: Any, what: str) -> np.ndarray:
+        """``values`` as an array of the package's real type; complex input is refused (a cast
+        would drop the imaginary part with only a warning)."""
+        arr = np.asarray(values)
+        if np.iscomplexobj(arr):
+            raise ValueError(f"{what} must be real, got complex values")
+        return np.array(arr, dtype=self.dtype)
+
     def _vector(self, values: Any, size: int, what: str) -> np.ndarray:
-        arr = np.array(values, dtype=self.dtype).ravel()
+        arr = self._real(values, what).ravel()
         if arr.shape != (size,):
             raise ValueError(f"{what} must have {size} entries, got {arr.size}")
         return arr
@@ -203,13 +211,20 @@ class Controller:
                        target: Any = None, tolerance: float = 0.0) -> dict[str, np.ndarray]:
         """``<name>_simulate_batch`` over the rows of ``starts`` (defaults: the package's eps,
         gamma, substeps and target). Returns arrays keyed by the fields of ``<name>_outcome``."""
-        xs = np.ascontiguousarray(np.asarray(starts, dtype=self.dtype).reshape(-1, self.n))
+        xs = np.ascontiguousarray(self._real(starts, "starts"))
+        if xs.ndim == 1 and xs.size in (0, self.n):      # no start, or a single one
+            xs = xs.reshape(-1, self.n)
+        if xs.ndim != 2 or xs.shape[1] != self.n:
+            raise ValueError(f"starts must have {self.n} columns (one start per row), "
+                             f"got shape {xs.shape}")
+        goal = self._vector(self.manifest["target"] if target is None else target, self.n,
+                            "target")
         count = len(xs)
         params = self.ffi.new(f"{self.name}_batch_params *")
         params.epsilon = self.epsilon if epsilon is None else epsilon
         params.gamma = self.manifest["gamma"] if gamma is None else gamma
         params.substeps = self.manifest["substeps"] if substeps is None else substeps
-        params.target = list(self.manifest["target"] if target is None else target)
+        params.target = goal.tolist()
         params.tolerance = tolerance
         out = self.ffi.new(f"{self.name}_outcome[]", max(count, 1))
         self._check("simulate_batch", getattr(self.lib, f"{self.name}_simulate_batch")(
