@@ -389,6 +389,7 @@ int rigid_body_simulate_batch(const real *starts, long count, long intervals,
 {
     constants k;
     real ratio;
+    real P, clearance;
     long t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
@@ -402,6 +403,11 @@ int rigid_body_simulate_batch(const real *starts, long count, long intervals,
         if (!isfinite(params->target[i])) {
             return RIGID_BODY_NONFINITE_INPUT;
         }
+    }
+    /* The target must lie in the free space with P finite there (so |x - target| cannot
+     * overflow for a free x, and out->distance is finite): a huge target is refused. */
+    if (rigid_body_potential(params->target, &P, &clearance) != RIGID_BODY_OK) {
+        return RIGID_BODY_BAD_ARGUMENT;
     }
     ratio = RIGID_BODY_EPSILON / params->epsilon;
     k.h = params->epsilon / (real)params->substeps;

@@ -421,6 +421,7 @@ int rolling_disc_simulate_batch(const real *starts, long count, long intervals,
 {
     constants k;
     real ratio;
+    real P, clearance;
     long t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
@@ -434,6 +435,11 @@ int rolling_disc_simulate_batch(const real *starts, long count, long intervals,
         if (!isfinite(params->target[i])) {
             return ROLLING_DISC_NONFINITE_INPUT;
         }
+    }
+    /* The target must lie in the free space with P finite there (so |x - target| cannot
+     * overflow for a free x, and out->distance is finite): a huge target is refused. */
+    if (rolling_disc_potential(params->target, &P, &clearance) != ROLLING_DISC_OK) {
+        return ROLLING_DISC_BAD_ARGUMENT;
     }
     ratio = ROLLING_DISC_EPSILON / params->epsilon;
     k.h = params->epsilon / (real)params->substeps;
