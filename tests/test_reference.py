@@ -147,3 +147,44 @@ def test_imports_only_the_plain_side() -> None:
     forbidden = {"casadi", "symbolic", "codegen", "runtime", "tools", "targets"}
     roots = {m.lstrip(".").removeprefix("generator.").split(".")[0] for m in modules}
     assert modules and not roots & forbidden, modules
+
+
+# -- expressions at the reader's nesting limit ----------------------------------------------------
+WORKSPACE = 'workspace = "12.25 - x1**2 - x2**2 - x3**2"'
+
+
+def deepest(make) -> str:
+    """The deepest expression ``make(levels)`` the reader accepts (one level more is refused)."""
+    from generator.spec import expressions
+
+    levels = 1
+    while True:
+        try:
+            expressions.parse(make(levels + 1))
+        except expressions.ExpressionError as exc:
+            assert f"deeper than {expressions.MAX_DEPTH}" in str(exc)
+            return make(levels)
+        levels += 1
+
+
+@pytest.mark.parametrize("make", [
+    lambda k: "12.25 - x1**2 - x2**2 - x3**2 + 0.001*" + "sin(" * k + "x1" + ")" * k,
+    lambda k: "12.25 - x1**2 - x2**2 - x3**2 + 0.001*x1" + "*(1+0.001*x1" * k + ")" * k,
+], ids=["sin", "product"])
+def test_the_reference_handles_the_deepest_expression_the_reader_accepts(tmp_path, make):
+    """sympy's own recursion (free_symbols, diff, the assumptions) overflowed Python's default
+    limit of 1000 frames at about half the reader's depth of 200: verify, run and
+    `simulate --backend reference` died with a RecursionError. At the limit, the reference
+    agrees with the C (CasADi-derived) over one interval, and the recursion limit is restored."""
+    text = RIGID.read_text()
+    assert WORKSPACE in text
+    path = tmp_path / "deep.toml"
+    path.write_text(text.replace(WORKSPACE, f'workspace = "{deepest(make)}"'))
+    d = generator.design(generator.load_spec(path))
+    before = sys.getrecursionlimit()
+    ref = Reference(d)
+    assert sys.getrecursionlimit() == before
+    x0 = d.spec.x0
+    c = generator.build(d).step(x0)
+    r = ref.step(x0)
+    assert np.linalg.norm(c - r) <= 1e-10 * np.linalg.norm(r), (c, r)

@@ -13,6 +13,8 @@ It imports nothing from the CasADi side (no ``casadi``, ``generator.symbolic``, 
 from __future__ import annotations
 
 import math
+import sys
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -132,6 +134,55 @@ def derive(spec: Spec, S1: Sequence[int], S2: Sequence[Index2], S3: Sequence[Ind
     return Derivation(x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=betas)
 
 
+# sympy's algorithms (free_symbols, diff, the assumptions, the printers) recurse once or more
+# per level of an expression: the reader's nesting limit of 200 (expressions.MAX_DEPTH) needs
+# up to about 2,000 Python frames, beyond the default limit of 1,000. The derivation runs on a
+# thread of its own with a large stack, under a raised limit with a 5x margin (measured:
+# 2,000 frames suffice for the deepest products and nested calls the reader accepts).
+RECURSION_LIMIT = 10_000
+STACK_BYTES = 512 * 1024 * 1024      # virtual; the pages a derivation touches are committed
+_deep_lock = threading.Lock()
+_deep_users = 0
+_saved_limit = 0
+
+
+def _run_deep(work: Callable[[], Any]) -> Any:
+    """``work()`` on a thread with a STACK_BYTES stack and the recursion limit at least
+    RECURSION_LIMIT; the previous limit is restored when the last such thread ends (the limit is
+    process-wide, so concurrent derivations share one raise)."""
+    global _deep_users, _saved_limit
+    result: list[Any] = []
+    error: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            result.append(work())
+        except BaseException as exc:          # re-raised on the caller's thread
+            error.append(exc)
+
+    with _deep_lock:
+        if _deep_users == 0:
+            _saved_limit = sys.getrecursionlimit()
+            sys.setrecursionlimit(max(_saved_limit, RECURSION_LIMIT))
+        _deep_users += 1
+        size = threading.stack_size(STACK_BYTES)
+        try:
+            thread = threading.Thread(target=run, name="nhoa-gen-reference", daemon=True)
+            thread.start()
+        finally:
+            threading.stack_size(size)
+    try:
+        thread.join()
+    finally:
+        with _deep_lock:
+            _deep_users -= 1
+            if _deep_users == 0:
+                sys.setrecursionlimit(_saved_limit)
+    if error:
+        raise error[0]
+    return result[0]
+
+
 def _lambdify(args: list[Any], expr: Any) -> Callable[..., Any]:
     return sympy.lambdify(args, expr, modules="math", cse=True)
 
@@ -157,6 +208,11 @@ class Reference:
         if self.substeps < 1:
             raise ValueError("substeps must be at least 1")
 
+        _run_deep(lambda: self._derive(spec, s))
+
+    def _derive(self, spec: Spec, s: Settings) -> None:
+        """The sympy derivation and its numeric functions (deeply recursive: see _run_deep)."""
+        n, m = spec.n, spec.m
         d = derive(spec, s.S1, s.S2, s.S3)
         self.derivation = d
         xs = list(d.x)
