@@ -104,6 +104,12 @@ def parser() -> argparse.ArgumentParser:
                     help="default: float on cortex-m4f, double on cortex-m3")
     tt.add_argument("--json", action="store_true", help="print the result as JSON")
     _sweep_parser(sub)
+
+    cache = sub.add_parser("cache", help="the build cache ($NHOA_GEN_CACHE, default "
+                                         "~/.cache/nhoa-gen): list or clear your entries")
+    cache.add_argument("action", choices=["info", "clear"],
+                       help="info: the entries, their size and the cap; clear: remove them")
+    cache.add_argument("--json", action="store_true", help="print the result as JSON")
     return p
 
 
@@ -162,7 +168,8 @@ def _interrupted() -> int:
 def _command(args: argparse.Namespace) -> int:
     commands = {"check": cmd_check, "generate": cmd_generate, "verify": cmd_verify,
                 "run": cmd_run, "diagnose": cmd_diagnose, "bench": cmd_bench,
-                "target-test": cmd_target_test, "sweep": cmd_sweep, "simulate": cmd_simulate}
+                "target-test": cmd_target_test, "sweep": cmd_sweep, "simulate": cmd_simulate,
+                "cache": cmd_cache}
     return commands[args.command](args)
 
 
@@ -404,6 +411,33 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"{distance:.4g}, P = {d.potential(final):.4g}")
         print(f"  smallest clearance min_j beta_j over all substeps: {traj.min_clearance:.4g}")
     return EXIT_OK if traj.ok else EXIT_FAILED
+
+
+def cmd_cache(args: argparse.Namespace) -> int:
+    from generator.runtime import bindings
+
+    try:
+        root, cap = bindings.cache_dir(), bindings.cache_max_bytes()
+        removed = bindings.clear() if args.action == "clear" else []
+        entries = bindings.entries()
+    except (bindings.CacheError, OSError) as exc:
+        print(f"nhoa-gen: error: cache: {one_line(str(exc))}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    total = sum(e.bytes for e in entries)
+    if args.json:
+        print(json.dumps({"directory": str(root), "max_bytes": cap, "bytes": total,
+                          "removed": removed,
+                          "entries": [{"key": e.key, "bytes": e.bytes, "last_used": e.last_used}
+                                      for e in entries]}, indent=2))
+        return EXIT_OK
+    if args.action == "clear":
+        print(f"removed {len(removed)} entries from {root}")
+    cap_text = f"{cap / 2**20:.0f} MB" if cap else "no cap"
+    print(f"{root}: {len(entries)} entries, {total / 2**20:.1f} MB (cap {cap_text}, "
+          f"NHOA_GEN_CACHE_MAX_MB)")
+    for e in reversed(entries):                     # most recently used first
+        print(f"  {e.key}  {e.bytes / 2**10:.0f} kB")
+    return EXIT_OK
 
 
 def _x0(text: str, spec: Spec) -> tuple[float, ...]:

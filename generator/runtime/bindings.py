@@ -1,22 +1,39 @@
-"""Build a generated package through cffi (API mode) and wrap it as a :class:`Controller`.
+"""Build a generated package with cffi (API mode) and wrap it as a :class:`Controller`.
 
-Builds are cached in ``$NHOA_GEN_CACHE`` (default ``~/.cache/nhoa-gen``), keyed by the
-package's content hash, so a design is compiled once. cffi releases the GIL during C calls.
+Builds are cached in ``$NHOA_GEN_CACHE`` (default ``~/.cache/nhoa-gen``), one directory per
+key: the package's content hash and the interpreter's ABI (:func:`abi_tag`). An entry is used
+only if it and its files are owned by the current user and not writable by group or others (else
+:class:`CacheError`, one line) and its extension module has the SHA-256 recorded when it was
+built (else it is rebuilt). Builds of one key are serialised by a file lock (``fcntl.flock`` on
+``.<key>.lock``); the C is compiled by explicit compiler commands, without changing the working
+directory, so builds on several threads at once are safe. Least recently used entries are
+evicted beyond ``$NHOA_GEN_CACHE_MAX_MB`` (default 200). cffi releases the GIL during C calls.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import hashlib
 import importlib.util
 import json
 import os
+import shlex
 import shutil
+import stat
+import subprocess
+import sys
+import sysconfig
 import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import cffi
 import numpy as np
 
 from ..codegen import package as codegen
+from ..output import OutputError
 from ..symbolic.designer import Design
 
 STATUS = {
@@ -38,9 +55,43 @@ class ControllerError(RuntimeError):
         super().__init__(f"{function}: status {status} ({STATUS.get(status, 'unknown')})")
 
 
+CACHE_MAX_MB = 200        # default size cap of the build cache ($NHOA_GEN_CACHE_MAX_MB)
+MARKER = "built"          # an entry's record: key, module file name, its size and SHA-256
+MARKER_MAX_BYTES = 4096
+
+
+class CacheError(OutputError):
+    """A build cache entry that must not be used (not ours, or writable by others), or a bad
+    cache setting: one line (the command line reports it as an unusable output place, exit 2)."""
+
+
+class BuildError(RuntimeError):
+    """The C compiler failed: one line (the first error the compiler printed)."""
+
+
 def cache_dir() -> Path:
     root = os.environ.get("NHOA_GEN_CACHE")
     return Path(root) if root else Path.home() / ".cache" / "nhoa-gen"
+
+
+def cache_max_bytes() -> int:
+    """The size cap: ``$NHOA_GEN_CACHE_MAX_MB`` megabytes (default CACHE_MAX_MB; 0: no cap)."""
+    text = os.environ.get("NHOA_GEN_CACHE_MAX_MB", "")
+    try:
+        mb = float(text) if text.strip() else float(CACHE_MAX_MB)
+    except ValueError:
+        raise CacheError(f"NHOA_GEN_CACHE_MAX_MB must be a number of megabytes, got {text!r}")
+    if not mb >= 0 or mb == float("inf"):
+        raise CacheError(f"NHOA_GEN_CACHE_MAX_MB must be >= 0 and finite, got {text!r}")
+    return int(mb * 1024 * 1024)
+
+
+def abi_tag() -> str:
+    """What an extension module depends on besides the package: the interpreter's cache tag and
+    a digest of its extension suffix, the cffi version and the compile flags."""
+    ext = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
+    digest = hashlib.sha256(f"{ext}|{cffi.__version__}|{CFLAGS}".encode()).hexdigest()[:8]
+    return f"{sys.implementation.cache_tag}-{digest}"
 
 
 def cdef(name: str, real: str, n: int) -> str:
@@ -76,11 +127,23 @@ def build_package(files: dict[str, str]) -> "Controller":
     """Compile (or reuse the cached build of) a rendered package, ``{file name: text}``."""
     meta = json.loads(files["manifest.json"])
     name, precision = meta["name"], meta["precision"]
-    key = f"{name}-{precision}-{meta['package_sha256'][:16]}"
-    target = cache_dir() / key
-    if not (target / "built").is_file():
-        _compile(files, name, precision, key, target, meta["n"])
-    module = _load(target, _module_name(key))
+    key = f"{name}-{precision}-{meta['package_sha256'][:16]}-{abi_tag()}"
+    root = cache_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    target = root / key
+    with _locked(root, key):
+        _clean_temporary(root, key)
+        module_file = _verified(target, key)
+        if module_file is None:
+            if target.exists() or target.is_symlink():
+                _remove(target)
+            _compile(files, name, precision, key, target, meta["n"])
+            module_file = _verified(target, key)
+            if module_file is None:
+                raise BuildError(f"the build of {key} in {root} failed its own check")
+        os.utime(target / MARKER)                     # last use, for the eviction
+        module = _load(module_file, _module_name(key))
+    evict(keep=key)
     return Controller(module.ffi, module.lib, meta, target / "package")
 
 
@@ -88,41 +151,245 @@ def _module_name(key: str) -> str:
     return "_nhoa_" + key.replace("-", "_")
 
 
+# -- the cache: locks, checks, cleaning ---------------------------------------------------------
+@contextlib.contextmanager
+def _locked(root: Path, key: str, block: bool = True) -> Iterator[bool]:
+    """Hold the lock of ``key`` (``root/.<key>.lock``, fcntl.flock: it excludes other processes
+    and other threads alike). Yields whether it was taken (always, when ``block``)."""
+    try:
+        fd = os.open(root / f".{key}.lock", os.O_RDONLY | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    except OSError as exc:
+        raise CacheError(f"cannot open the lock of {key} in {root}: {exc.strerror}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        yield True
+    finally:
+        os.close(fd)                                  # releases the lock
+
+
+def _check_owned(path: Path, what: str) -> os.stat_result:
+    """lstat ``path``; CacheError unless it is ours and not writable by group or others."""
+    st = os.lstat(path)
+    if st.st_uid != os.geteuid():
+        raise CacheError(f"build cache {what} {path} belongs to uid {st.st_uid}, not to you "
+                         f"(uid {os.geteuid()}): refusing to load it (remove it or set "
+                         f"NHOA_GEN_CACHE)")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise CacheError(f"build cache {what} {path} is writable by group or others (mode "
+                         f"{stat.S_IMODE(st.st_mode):o}): refusing to load it (remove it)")
+    return st
+
+
+def _verified(target: Path, key: str) -> Path | None:
+    """The extension module of the entry ``target`` if the entry is sound; None if it is missing
+    or broken (no marker, a different key, a missing, truncated or altered module): rebuild.
+    CacheError if it is not ours or writable by others."""
+    try:
+        st = _check_owned(target, "entry")
+    except FileNotFoundError:
+        return None
+    if not stat.S_ISDIR(st.st_mode):
+        return None
+    try:
+        marker = target / MARKER
+        mst = _check_owned(marker, "file")
+        if not stat.S_ISREG(mst.st_mode) or mst.st_size > MARKER_MAX_BYTES:
+            return None
+        record = json.loads(marker.read_text())
+        module = target / "build" / str(record["module"])
+        if record["key"] != key or module.parent != target / "build" or "/" in record["module"]:
+            return None
+        _check_owned(module.parent, "directory")
+        sst = _check_owned(module, "file")
+        if not stat.S_ISREG(sst.st_mode) or sst.st_size != record["size"]:
+            return None
+        if _sha256(module) != record["sha256"]:
+            return None
+    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, TypeError):
+        return None
+    return module
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _remove(path: Path) -> None:
+    if path.is_symlink() or not path.is_dir():
+        path.unlink()
+    else:
+        shutil.rmtree(path)
+
+
+def _clean_temporary(root: Path, key: str) -> None:
+    """Remove the temporary build directories (``.<key>.<random>``) that a killed build left:
+    those of ``key`` (whose lock the caller holds) and those whose key's lock is free."""
+    for path in root.iterdir():
+        if not path.name.startswith(".") or path.name.endswith(".lock"):
+            continue
+        owner = path.name[1:].rsplit(".", 1)[0]
+        try:
+            st = os.lstat(path)
+        except FileNotFoundError:
+            continue
+        if st.st_uid != os.geteuid() or not stat.S_ISDIR(st.st_mode):
+            continue
+        if owner == key:
+            shutil.rmtree(path, ignore_errors=True)
+            continue
+        with _locked(root, owner, block=False) as free:
+            if free:
+                shutil.rmtree(path, ignore_errors=True)
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    key: str
+    bytes: int
+    last_used: float        # the marker's mtime (touched on every use)
+
+
+def entries(root: Path | None = None) -> list[CacheEntry]:
+    """The current user's entries of the cache, least recently used first."""
+    root = cache_dir() if root is None else root
+    found = []
+    if not root.is_dir():
+        return []
+    for path in root.iterdir():
+        if path.name.startswith("."):
+            continue
+        try:
+            st = os.lstat(path)
+            if st.st_uid != os.geteuid() or not stat.S_ISDIR(st.st_mode):
+                continue
+            size = sum(f.lstat().st_size for f in path.rglob("*") if not f.is_symlink()
+                       and f.is_file())
+            marker = path / MARKER
+            used = marker.lstat().st_mtime if marker.is_file() else st.st_mtime
+        except OSError:
+            continue
+        found.append(CacheEntry(path.name, size, used))
+    return sorted(found, key=lambda e: (e.last_used, e.key))
+
+
+def evict(keep: str | None = None, limit: int | None = None) -> list[str]:
+    """Remove least recently used entries until the cache is within ``limit`` bytes (default
+    :func:`cache_max_bytes`; 0: no cap); never ``keep`` or an entry being built or loaded.
+    Returns the removed keys."""
+    root = cache_dir()
+    limit = cache_max_bytes() if limit is None else limit
+    current = entries(root)
+    total = sum(e.bytes for e in current)
+    removed = []
+    for entry in current:
+        if limit == 0 or total <= limit:
+            break
+        if entry.key == keep:
+            continue
+        with _locked(root, entry.key, block=False) as free:
+            if free:
+                shutil.rmtree(root / entry.key, ignore_errors=True)
+                total -= entry.bytes
+                removed.append(entry.key)
+    return removed
+
+
+def clear() -> list[str]:
+    """Remove every entry of the current user (and killed builds' leftovers) not in use."""
+    root = cache_dir()
+    removed = []
+    for entry in entries(root):
+        with _locked(root, entry.key, block=False) as free:
+            if free:
+                shutil.rmtree(root / entry.key, ignore_errors=True)
+                removed.append(entry.key)
+    if root.is_dir():
+        for path in root.iterdir():
+            if path.name.startswith(".") and not path.name.endswith(".lock"):
+                owner = path.name[1:].rsplit(".", 1)[0]
+                with _locked(root, owner, block=False) as free:
+                    if free and path.is_dir() and os.lstat(path).st_uid == os.geteuid():
+                        shutil.rmtree(path, ignore_errors=True)
+    return removed
+
+
+# -- compiling ------------------------------------------------------------------------------------
 def _compile(files: dict[str, str], name: str, precision: str, key: str, target: Path,
              n: int) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
+    """Write the package, let cffi emit its C wrapper, compile and link it with explicit paths
+    (no chdir), record the module's hash and rename the whole directory into place."""
     work = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=target.parent))
     try:
-        package = work / "package"
+        package, build = work / "package", work / "build"
         package.mkdir()
+        build.mkdir()
         for fname, text in files.items():
             (package / fname).write_text(text)
+        module_name = _module_name(key)
         ffi = cffi.FFI()
         ffi.cdef(cdef(name, "double" if precision == "double" else "float", n))
-        ffi.set_source(_module_name(key), f'#include "{name}.h"',
-                       sources=[str(package / f"{name}.c"), str(package / f"{name}_sim.c")],
-                       include_dirs=[str(package)], extra_compile_args=CFLAGS,
-                       libraries=["m"])
-        ffi.compile(tmpdir=str(work / "build"), verbose=False)
-        (work / "built").write_text(key + "\n")
+        ffi.set_source(module_name, f'#include "{name}.h"', compiler_verbose=False)
+        wrapper = build / f"{module_name}.c"
+        ffi.emit_c_code(str(wrapper))
+        sources = [wrapper, package / f"{name}.c", package / f"{name}_sim.c"]
+        module = build / (module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
+        _link(_objects(sources, package, build), module)
+        record = {"key": key, "module": module.name, "size": module.stat().st_size,
+                  "sha256": _sha256(module)}
+        (work / MARKER).write_text(json.dumps(record) + "\n")
+        for path in (work, package, build):
+            path.chmod(0o755)
         try:
             os.replace(work, target)
         except OSError:            # another process finished the same build first
-            if not (target / "built").is_file():
+            if _verified(target, key) is None:
                 raise
     finally:
         if work.exists():
             shutil.rmtree(work, ignore_errors=True)
 
 
-def _load(target: Path, module_name: str) -> Any:
-    candidates = sorted((target / "build").glob(module_name + "*.so")) + \
-        sorted((target / "build").glob(module_name + "*.pyd"))
-    if not candidates:
-        raise RuntimeError(f"the build in {target} has no extension module")
-    spec = importlib.util.spec_from_file_location(module_name, candidates[0])
+def _objects(sources: list[Path], package: Path, build: Path) -> list[Path]:
+    cc = shlex.split(sysconfig.get_config_var("CC") or "cc")
+    shared = shlex.split(sysconfig.get_config_var("CCSHARED") or "-fPIC")
+    include = ["-I", sysconfig.get_paths()["include"], "-I", str(package)]
+    objects = []
+    for src in sources:
+        obj = build / (src.stem + ".o")
+        _run([*cc, *CFLAGS, *shared, *include, "-c", str(src), "-o", str(obj)], src.name)
+        objects.append(obj)
+    return objects
+
+
+def _link(objects: list[Path], module: Path) -> None:
+    ldshared = shlex.split(sysconfig.get_config_var("LDSHARED") or "cc -shared")
+    _run([*ldshared, *map(str, objects), "-lm", "-o", str(module)], module.name)
+
+
+def _run(command: list[str], what: str) -> None:
+    """Run a compiler command; BuildError with the compiler's first error line on failure."""
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, errors="replace")
+    except OSError as exc:
+        raise BuildError(f"cannot run the C compiler {command[0]!r}: {exc.strerror}") from None
+    if done.returncode != 0:
+        lines = [ln.strip() for ln in done.stderr.splitlines() if ln.strip()]
+        first = next((ln for ln in lines if "error" in ln.lower()), lines[0] if lines else "")
+        raise BuildError(f"compiling {what} failed (exit {done.returncode}): {first}")
+
+
+def _load(module_file: Path, module_name: str) -> Any:
+    spec = importlib.util.spec_from_file_location(module_name, module_file)
+    assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
     spec.loader.exec_module(module)
     return module
 
