@@ -145,13 +145,32 @@ def test_a_killed_builds_temporary_directory_is_removed(cache, rigid_body):
     d = variant(rigid_body, 3)
     generator.build(d)
     key = entry_of(cache).name
-    mine, free, busy = cache / f".{key}.k1ll3d", cache / ".other-key.x1", cache / ".busy-key.x2"
-    for path in (mine, free, busy):
+    other, busy = "other-double-0123456789abcdef", "busy-float-0123456789abcdef-cpython-311"
+    mine, free, locked = cache / f".{key}.k1ll3d_x", cache / f".{other}.a1b2c3d4", \
+        cache / f".{busy}.e5f6g7h8"
+    for path in (mine, free, locked):
         (path / "build").mkdir(parents=True)
-    with bindings._locked(cache, "busy-key") as held:
+    with bindings._locked(cache, busy) as held:
         assert held
         generator.build(d)
-    assert not mine.exists() and not free.exists() and busy.exists()
+    assert not mine.exists() and not free.exists() and locked.exists()
+
+
+def test_nothing_but_nhoa_gens_own_entries_is_touched(cache, rigid_body, monkeypatch, capsys):
+    """NHOA_GEN_CACHE may point at a directory with other things in it: builds, the eviction
+    and `cache clear` touch only names of entries and of temporary build directories."""
+    cache.mkdir(parents=True)
+    keep = [cache / "notes", cache / ".git", cache / ".config.d", cache / "rigid_body-double-x"]
+    for path in keep:
+        (path / "sub").mkdir(parents=True)
+        (path / "sub" / "file").write_text("mine")
+    monkeypatch.setenv("NHOA_GEN_CACHE_MAX_MB", "0.000001")        # evict all it may
+    generator.build(variant(rigid_body, 11))
+    generator.build(variant(rigid_body, 12))
+    assert len(bindings.entries()) == 1                 # the one just built stays
+    assert cli.main(["cache", "clear"]) == 0
+    assert bindings.entries() == []
+    assert all((path / "sub" / "file").read_text() == "mine" for path in keep)
 
 
 # -- the key -----------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ import hashlib
 import importlib.util
 import json
 import os
+import re
 import shlex
 import shutil
 import stat
@@ -58,6 +59,12 @@ class ControllerError(RuntimeError):
 CACHE_MAX_MB = 200        # default size cap of the build cache ($NHOA_GEN_CACHE_MAX_MB)
 MARKER = "built"          # an entry's record: key, module file name, its size and SHA-256
 MARKER_MAX_BYTES = 4096
+# What nhoa-gen puts in the cache: entries (<name>-<precision>-<hash>[-<abi tag>]) and the
+# temporary directories of builds (.<key>.<8 random characters>, tempfile.mkdtemp); nothing else
+# in the directory is listed, cleaned or evicted.
+_KEY = r"[A-Za-z_][A-Za-z0-9_]*-(?:double|float)-[0-9a-f]{16}(?:-[A-Za-z0-9_]+)*"
+ENTRY_NAME = re.compile(_KEY)
+TEMPORARY_NAME = re.compile(rf"\.({_KEY})\.[a-z0-9_]{{8}}")
 
 
 class CacheError(OutputError):
@@ -233,9 +240,10 @@ def _clean_temporary(root: Path, key: str) -> None:
     """Remove the temporary build directories (``.<key>.<random>``) that a killed build left:
     those of ``key`` (whose lock the caller holds) and those whose key's lock is free."""
     for path in root.iterdir():
-        if not path.name.startswith(".") or path.name.endswith(".lock"):
+        match = TEMPORARY_NAME.fullmatch(path.name)
+        if not match:
             continue
-        owner = path.name[1:].rsplit(".", 1)[0]
+        owner = match.group(1)
         try:
             st = os.lstat(path)
         except FileNotFoundError:
@@ -264,7 +272,7 @@ def entries(root: Path | None = None) -> list[CacheEntry]:
     if not root.is_dir():
         return []
     for path in root.iterdir():
-        if path.name.startswith("."):
+        if not ENTRY_NAME.fullmatch(path.name):
             continue
         try:
             st = os.lstat(path)
@@ -313,10 +321,11 @@ def clear() -> list[str]:
                 removed.append(entry.key)
     if root.is_dir():
         for path in root.iterdir():
-            if path.name.startswith(".") and not path.name.endswith(".lock"):
-                owner = path.name[1:].rsplit(".", 1)[0]
-                with _locked(root, owner, block=False) as free:
-                    if free and path.is_dir() and os.lstat(path).st_uid == os.geteuid():
+            match = TEMPORARY_NAME.fullmatch(path.name)
+            if match:
+                with _locked(root, match.group(1), block=False) as free:
+                    st = os.lstat(path)
+                    if free and stat.S_ISDIR(st.st_mode) and st.st_uid == os.geteuid():
                         shutil.rmtree(path, ignore_errors=True)
     return removed
 
