@@ -76,6 +76,20 @@ def test_an_entry_writable_by_group_or_others_is_refused(cache, rigid_body, wher
     assert "\n" not in str(info.value) and "writable by group or others" in str(info.value)
 
 
+def test_an_entry_built_under_a_permissive_umask_is_usable(cache, rigid_body):
+    """With umask 002 (common for user-private groups) the compiler's output would be group
+    writable, and the entry refused on its next use: the build sets its own modes."""
+    d = variant(rigid_body, 13)
+    old = os.umask(0o002)
+    try:
+        generator.build(d)
+    finally:
+        os.umask(old)
+    entry = entry_of(cache)
+    assert all(not p.stat().st_mode & 0o022 for p in [entry, *entry.rglob("*")])
+    assert np.all(np.isfinite(generator.build(d).step(d.spec.x0)))
+
+
 def test_the_cli_refuses_a_writable_entry_in_one_line(tmp_path):
     env = {**os.environ, "NHOA_GEN_CACHE": str(tmp_path / "cache")}
     run = [sys.executable, "cli.py", "simulate", str(RIGID), "--duration", "1"]

@@ -136,7 +136,7 @@ def build_package(files: dict[str, str]) -> "Controller":
     name, precision = meta["name"], meta["precision"]
     key = f"{name}-{precision}-{meta['package_sha256'][:16]}-{abi_tag()}"
     root = cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
+    root.mkdir(mode=0o700, parents=True, exist_ok=True)
     target = root / key
     with _locked(root, key):
         _clean_temporary(root, key)
@@ -354,8 +354,9 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
         record = {"key": key, "module": module.name, "size": module.stat().st_size,
                   "sha256": _sha256(module)}
         (work / MARKER).write_text(json.dumps(record) + "\n")
-        for path in (work, package, build):
-            path.chmod(0o755)
+        for path in work.rglob("*"):              # whatever the umask: writable by us only
+            path.chmod(0o755 if path.is_dir() or path == module else 0o644)
+        work.chmod(0o755)
         try:
             os.replace(work, target)
         except OSError:            # another process finished the same build first
