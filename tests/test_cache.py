@@ -290,3 +290,16 @@ def test_concurrent_builds_succeed_and_never_move_the_working_directory(cache, r
     for d, p, ctl in zip(designs, precisions, results):
         x = d.spec.x0
         assert np.array_equal(ctl.step(x), generator.build(d, p).step(x))
+
+
+def test_a_compile_error_is_one_line_and_leaves_nothing(cache, rigid_body):
+    from generator.codegen import package as codegen
+
+    files = codegen.render(variant(rigid_body, 14), "double")
+    files["rigid_body.c"] += "\n#error planted failure\n"
+    with pytest.raises(bindings.BuildError) as info:
+        bindings.build_package(files)
+    message = str(info.value)
+    assert "\n" not in message and "planted failure" in message
+    assert "rigid_body.c" in message and str(cache) not in message
+    assert [p.name for p in cache.iterdir() if not p.name.endswith(".lock")] == []

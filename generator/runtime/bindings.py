@@ -393,6 +393,8 @@ def _run(command: list[str], what: str) -> None:
     if done.returncode != 0:
         lines = [ln.strip() for ln in done.stderr.splitlines() if ln.strip()]
         first = next((ln for ln in lines if "error" in ln.lower()), lines[0] if lines else "")
+        work = Path(command[-1]).parent.parent           # paths relative to the package
+        first = first.replace(f"{work}{os.sep}", "")
         raise BuildError(f"compiling {what} failed (exit {done.returncode}): {first}")
 
 
