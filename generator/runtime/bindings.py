@@ -350,7 +350,10 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
         ffi.emit_c_code(str(wrapper))
         sources = [wrapper, package / f"{name}.c", package / f"{name}_sim.c"]
         module = build / (module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
-        _link(_objects(sources, package, build), module)
+        objects = _objects(sources, package, build)
+        _link(objects, module)
+        for obj in objects:                       # only the module is needed from here on
+            obj.unlink()
         record = {"key": key, "module": module.name, "size": module.stat().st_size,
                   "sha256": _sha256(module)}
         (work / MARKER).write_text(json.dumps(record) + "\n")
