@@ -19,7 +19,9 @@ try:                                    # importing CasADi takes a moment: Ctrl-
 
     import generator
     from generator.spec import expressions
+    from generator.targets import TARGETS
     from generator.output import OutputError
+    from generator.runtime.bindings import BuildError
     from generator.spec.reader import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
                                 outside_free_space)
 except KeyboardInterrupt:
@@ -96,12 +98,15 @@ def parser() -> argparse.ArgumentParser:
                        help="skip the callgrind instruction counts")
     bench.add_argument("--json", action="store_true", help="print the result as JSON")
 
-    tt = sub.add_parser("target-test", help="cross-compile for a Cortex-M, run under QEMU, "
-                                            "compare with the host and report code size")
+    tt = sub.add_parser("target-test", help="cross-compile for an embedded target, run it in "
+                                            "its emulator, compare with the host and report "
+                                            "code size")
     tt.add_argument("spec", help="spec file (TOML)")
-    tt.add_argument("--target", choices=["cortex-m4f", "cortex-m3"], required=True)
+    tt.add_argument("--target", choices=list(TARGETS), required=True,
+                    help="; ".join(f"{t.name}: {t.description}" for t in TARGETS.values()))
     tt.add_argument("--precision", choices=["double", "float"],
-                    help="default: float on cortex-m4f, double on cortex-m3")
+                    help="default: " + ", ".join(f"{t.precision} on {t.name}"
+                                                 for t in TARGETS.values()))
     tt.add_argument("--json", action="store_true", help="print the result as JSON")
     _sweep_parser(sub)
 
@@ -138,6 +143,9 @@ def _main(argv: Sequence[str] | None) -> int:
     except (UsageError, OutputError) as exc:     # an argument: named after the spec file
         print(f"nhoa-gen: error: {args.spec}: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BuildError as exc:           # the C compiler failed: our bug or the toolchain's
+        print(f"nhoa-gen: error: {one_line(str(exc))}", file=sys.stderr)
+        return EXIT_FAILED
     except BrokenPipeError:             # stdout closed early (| head): not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
@@ -179,14 +187,10 @@ def _design(path: str) -> Any:
 
 # -- check --------------------------------------------------------------------------------------
 def cmd_check(args: argparse.Namespace) -> int:
-    from generator.symbolic import resonance
-
     d = _design(args.spec)
-    exact = resonance.check(d.m, d.S1, d.S2, d.S3, d.K2, d.K3)
+    exact = d.resonance
     report = {
-        "name": d.name, "n": d.n, "m": d.m,
-        "S1": list(d.S1), "S2": [list(p) for p in d.S2], "S3": [list(t) for t in d.S3],
-        "frequencies": {"S2": list(d.K2), "S3": [list(k) for k in d.K3]},
+        "name": d.name, "n": d.n, "m": d.m, **d.columns.to_json(),
         "rank_ok": d.rank.ok, "min_singular_value": d.rank.min_singular_value,
         "alpha": d.rank.alpha, "samples": d.rank.samples,
         "box": [list(b) for b in d.rank.box], "resonance": exact.to_json(),
@@ -328,15 +332,17 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 # -- target-test --------------------------------------------------------------------------------
 def cmd_target_test(args: argparse.Namespace) -> int:
-    from generator.targets import runner as targets
+    from generator import targets
+    from generator.targets.runner import target_test
+    from generator.targets.toolchain import require_toolchain
 
     try:
-        targets.require_toolchain()
+        require_toolchain(TARGETS[args.target])
     except targets.ToolchainError as exc:
         raise UsageError(f"target-test: {exc}") from None
     d = _design(args.spec)
     try:
-        result = targets.target_test(d, args.target, args.precision)
+        result = target_test(d, args.target, args.precision)
     except (targets.TargetError, targets.TargetBuildError) as exc:
         print(f"nhoa-gen: target-test: {exc}", file=sys.stderr)
         return EXIT_FAILED

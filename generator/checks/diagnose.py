@@ -30,6 +30,7 @@ from typing import Any, Sequence
 import casadi as ca
 import numpy as np
 
+from ..spec.potentials import kind_of
 from ..symbolic.designer import Design, build_symbolic, with_runtime
 
 #: critical points: converged when |grad P| <= GRAD_TOL * (median |grad P| over the free space)
@@ -302,7 +303,7 @@ def _critical_points(ev: _Evaluator, samples: int, seed: int,
     P = P[np.argsort(P, kind="stable")]
     near = ev.boundary_distance(found) <= BOUNDARY_TOL * ev.diag if len(found) else \
         np.zeros(0, bool)
-    if ev.design.spec.potential is None:
+    if kind_of(ev.design.spec).navigation_function:
         near |= 1.0 - P <= FLAT_TOL
     artifacts = int(np.count_nonzero(near))
     return [_critical_point(ev, x) for x in _dedup(ev, found[~near])], artifacts
@@ -460,8 +461,9 @@ def _gradient_flow(ev: _Evaluator, x0: Sequence[float] | None, t_max: float | No
 def with_kappa(design: Design, kappa: float) -> Design:
     """The design with the navigation function's kappa changed (the rank check is unaffected)."""
     spec = dataclasses.replace(design.spec, kappa=float(kappa))
-    return dataclasses.replace(design, spec=spec,
-                               symbolic=build_symbolic(spec, design.K2, design.K3))
+    sym = design.symbolic
+    return dataclasses.replace(design, spec=spec, symbolic=build_symbolic(
+        spec, sym.geometry, design.columns, sym.F))
 
 
 def kappa_scan(design: Design, kappas: Sequence[float] = (1, 2, 3, 4, 6, 8),
@@ -470,8 +472,8 @@ def kappa_scan(design: Design, kappas: Sequence[float] = (1, 2, 3, 4, 6, 8),
     besides the target, P(x0), |grad P(x0)|, where the ideal flow from x0 ends (by ``t_max``),
     and ``flat_fraction``, the share of free-space samples where 1 - P < 1e-8 (P numerically
     flat: tiny gradients, tiny controls)."""
-    if design.spec.potential is not None:
-        raise ValueError("kappa_scan needs the navigation function (the spec sets a potential)")
+    if not kind_of(design.spec).navigation_function:
+        raise ValueError("kappa_scan needs a navigation function (the spec sets another potential)")
     rows = []
     for kappa in kappas:
         start = time.perf_counter()
@@ -508,10 +510,13 @@ def _coefficients(design: Design, X: np.ndarray) -> np.ndarray:
 
 def _frequencies(design: Design) -> list[dict]:
     w = 2.0 * math.pi / design.epsilon
-    out = [{"term": f"S2 {list(p)}", "K": K, "rad_s": K * w} for p, K in zip(design.S2, design.K2)]
-    for t, (K1, K2) in zip(design.S3, design.K3):
-        out += [{"term": f"S3 {list(t)} cos", "K": K1, "rad_s": K1 * w},
-                {"term": f"S3 {list(t)} sin", "K": K2, "rad_s": K2 * w}]
+    out = []
+    for kind, inputs, K, _ in design.columns:
+        if kind == "S2":
+            out.append({"term": f"S2 {list(inputs)}", "K": K[0], "rad_s": K[0] * w})
+        elif kind == "S3":
+            out += [{"term": f"S3 {list(inputs)} cos", "K": K[0], "rad_s": K[0] * w},
+                    {"term": f"S3 {list(inputs)} sin", "K": K[1], "rad_s": K[1] * w}]
     return out
 
 
@@ -519,18 +524,17 @@ def effort_bound(design: Design, a: np.ndarray) -> np.ndarray:
     """The first line of eq. ``est_u``: a bound on max_t sum_i |u_i| for coefficients ``a``
     ``(N, n)`` held over an interval."""
     a = np.atleast_2d(np.abs(a))
-    eps, col = design.epsilon, 0
+    eps = design.epsilon
     total = np.zeros(len(a))
-    for _ in design.S1:
-        total += a[:, col]
-        col += 1
-    for K in design.K2:
-        total += 4.0 * np.sqrt(math.pi * K * a[:, col] / eps)
-        col += 1
-    for K1, K2 in design.K3:
-        total += 6.0 * np.cbrt(2.0 * math.pi ** 2 / eps ** 2) * np.cbrt(abs(K2 ** 2 - K1 ** 2)
-                                                                       * a[:, col])
-        col += 1
+    for kind, _, K, col in design.columns:
+        if kind == "S1":
+            total += a[:, col]
+        elif kind == "S2":
+            total += 4.0 * np.sqrt(math.pi * K[0] * a[:, col] / eps)
+        else:
+            K1, K2 = K
+            total += 6.0 * np.cbrt(2.0 * math.pi ** 2 / eps ** 2) * np.cbrt(abs(K2 ** 2 - K1 ** 2)
+                                                                           * a[:, col])
     return total
 
 
@@ -542,7 +546,7 @@ def control_effort(design: Design, trajectory_x: np.ndarray, tau_points: int | N
     X = np.atleast_2d(np.asarray(trajectory_x, float))
     eps, m = design.epsilon, design.m
     freqs = _frequencies(design)
-    k_top = max([f["K"] for f in freqs] + [K1 + K2 for K1, K2 in design.K3] + [1])
+    k_top = max([f["K"] for f in freqs] + [K1 + K2 for K1, K2 in design.columns.K3] + [1])
     T = tau_points or max(256, 64 * k_top)
     taus = np.arange(T) * (eps / T)
     A = _coefficients(design, X)
@@ -573,7 +577,8 @@ def control_effort(design: Design, trajectory_x: np.ndarray, tau_points: int | N
         "max_frequency_rad_s": top["rad_s"] if top else 0.0,
         "max_frequency_term": top["term"] if top else None,
         "max_frequency_hz": (top["rad_s"] / (2 * math.pi)) if top else 0.0,
-        "product_frequency_rad_s": max([(K1 + K2) * w for K1, K2 in design.K3], default=0.0),
+        "product_frequency_rad_s": max([(K1 + K2) * w for K1, K2 in design.columns.K3],
+                                       default=0.0),
         "frequencies": freqs,
     }
 
@@ -791,7 +796,7 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
     cps, artifacts = _critical_points(ev, samples, seed, [flow.end])
     timings["critical_points"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    kappa = (kappa_scan(design, kappas, samples, seed) if design.spec.potential is None
+    kappa = (kappa_scan(design, kappas, samples, seed) if kind_of(design.spec).navigation_function
              else None)
     timings["kappa"] = time.perf_counter() - clock
     clock = time.perf_counter()

@@ -7,8 +7,9 @@ ERRATA.md), the potential (eq. ``p_nav`` or the spec's own) and its gradient, th
 integrates one pi_eps interval with a fixed-step classic RK4.
 
 It imports nothing from the CasADi side (no ``casadi``, ``generator.symbolic``, ``lie``,
-``potential``, ``controls`` or ``design``): only :mod:`generator.spec` and
-:mod:`generator.expressions`, so that agreement with the design is evidence, not an echo.
+``controls`` or ``design``): only :mod:`generator.spec` (the potential kinds' sympy formulas of
+:mod:`generator.spec.potentials` among it) and :mod:`generator.spec.expressions`, so that
+agreement with the design is evidence, not an echo.
 """
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ import numpy as np
 import sympy
 
 from ..spec import expressions
-from ..spec.reader import Spec
+from ..spec.potentials import Inputs, kind_of
+from ..spec.reader import Safeguard, Spec
 
 Index2 = tuple[int, int]
 Index3 = tuple[int, int, int]
@@ -70,10 +72,14 @@ class Settings:
 
     @classmethod
     def of(cls, design: Any) -> "Settings":
-        """Copy the plain values out of a design (nothing else of it is kept)."""
-        return cls(spec=design.spec, S1=tuple(design.S1), S2=tuple(map(tuple, design.S2)),
-                   S3=tuple(map(tuple, design.S3)), K2=tuple(int(k) for k in design.K2),
-                   K3=tuple((int(k1), int(k2)) for k1, k2 in design.K3),
+        """Copy the plain values out of a design (nothing else of it is kept): its ``columns``
+        (``generator.symbolic.columns.Columns``, read as plain ints) and runtime constants."""
+        if isinstance(design, Settings):
+            return design
+        c = design.columns
+        return cls(spec=design.spec, S1=tuple(c.S1), S2=tuple(map(tuple, c.S2)),
+                   S3=tuple(map(tuple, c.S3)), K2=tuple(int(k) for k in c.K2),
+                   K3=tuple((int(k1), int(k2)) for k1, k2 in c.K3),
                    epsilon=float(design.epsilon), gamma=float(design.gamma),
                    substeps=int(design.substeps))
 
@@ -92,14 +98,6 @@ def fmatrix_columns(fields: Sequence[sympy.Matrix], x: sympy.Matrix, S1: Sequenc
     cols += [bracket(bracket(fields[l1 - 1], fields[l2 - 1], x), fields[l3 - 1], x)
              for l1, l2, l3 in S3]
     return cols
-
-
-def navigation(x: sympy.Matrix, target: Sequence[float], betas: Sequence[sympy.Expr],
-               kappa: float) -> sympy.Expr:
-    """Eq. ``p_nav`` with general kappa: ``P = d2 / (d2^kappa + prod_j beta_j)^(1/kappa)``."""
-    k = _exact(kappa)
-    d2 = sum(((xi - _exact(ti)) ** 2 for xi, ti in zip(x, target)), sympy.Integer(0))
-    return d2 / (d2 ** k + sympy.Mul(*betas)) ** (1 / k)
 
 
 @dataclass(frozen=True)
@@ -128,7 +126,7 @@ def derive(spec: Spec, S1: Sequence[int], S2: Sequence[Index2], S3: Sequence[Ind
 
     fields = tuple(sympy.Matrix([expr(e) for e in f]) for f in spec.fields)
     betas = tuple(expr(b) for b in spec.betas)
-    P = expr(spec.potential) if spec.potential else navigation(x, spec.target, betas, spec.kappa)
+    P = kind_of(spec).sympy(spec, Inputs(x=x, betas=betas, expr=expr, number=_exact))
     grad_P = sympy.Matrix([sympy.diff(P, xi) for xi in x])
     F = sympy.Matrix.hstack(*fmatrix_columns(fields, x, S1, S2, S3))
     return Derivation(x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=betas)
@@ -192,7 +190,7 @@ class Reference:
     """Numeric F, grad P, a(x), the controls and the pi_eps integration, from sympy."""
 
     def __init__(self, design: Any, substeps: int | None = None) -> None:
-        s = Settings.of(design)
+        s = design if isinstance(design, Settings) else Settings.of(design)
         spec = s.spec
         n, m = spec.n, spec.m
         if len(s.S1) + len(s.S2) + len(s.S3) != n:
@@ -251,19 +249,32 @@ class Reference:
         """min_j beta_j(x): positive inside the free space."""
         return float(np.min(self._betas(_vec(x))))      # NaN propagates: never "free"
 
-    def coefficients(self, x: Any) -> np.ndarray:
-        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``); order S1, S2, S3."""
-        return -self.gamma * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
+    def coefficients(self, x: Any, gamma: float | None = None,
+                     rule: str = "inverse") -> np.ndarray:
+        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``; rule ``inverse``) or
+        ``-gamma F(x)^T grad P(x)`` (rule ``transpose``); order S1, S2, S3. Rule ``s1`` keeps
+        the transpose's S1 entries ``-gamma f_i . grad P`` and zeroes the others: first-order
+        descent along the S1 fields, no oscillation. gamma defaults to the design's."""
+        g = self.gamma if gamma is None else gamma
+        if rule == "inverse":
+            return -g * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
+        if rule not in ("transpose", "s1"):
+            raise ValueError(f"unknown coefficient rule {rule!r}")
+        a = -g * (self.fmatrix(x).T @ self.grad_P(x))
+        if rule == "s1":
+            a[len(self.S1):] = 0.0
+        return a
 
     # -- controls ------------------------------------------------------------------------------
-    def controls(self, taus: Any, a: Any) -> np.ndarray:
+    def controls(self, taus: Any, a: Any, epsilon: float | None = None) -> np.ndarray:
         """The controls of eqs. ``cont``/``phi`` at the times ``taus`` (shape ``(T, m)``).
 
-        ``tau = t - t_j`` in ``[0, eps)``, ``w = 2 pi / eps``, a held over the interval.
+        ``tau = t - t_j`` in ``[0, eps)``, ``w = 2 pi / eps``, a held over the interval; eps
+        defaults to the design's.
         """
         tau = np.atleast_1d(np.asarray(taus, dtype=float))
         a = np.asarray(a, dtype=float)
-        eps = self.epsilon
+        eps = self.epsilon if epsilon is None else epsilon
         w = 2.0 * math.pi / eps
         u = np.zeros((tau.size, self.m))
         col = 0
@@ -311,12 +322,25 @@ class Reference:
             out[j + 1] = self.step(out[j])
         return out
 
-    def _integrate(self, x0: Any, track: bool) -> tuple[np.ndarray, float]:
+    def stage_times(self, epsilon: float) -> np.ndarray:
+        """The RK4 stage times ``tau_s = s h / 2``, ``s = 0 .. 2 substeps``, h = eps / substeps."""
+        return np.arange(2 * self.substeps + 1) * (epsilon / self.substeps / 2.0)
+
+    def interval(self, x: Any, epsilon: float, gamma: float, rule: str = "inverse"
+                 ) -> tuple[np.ndarray, float]:
+        """One interval with the given eps and gamma (a from ``coefficients(x, gamma, rule)``):
+        the end state and the least clearance over the start and every substep state."""
+        return self._integrate(x, True, epsilon, self.coefficients(x, gamma, rule))
+
+    def _integrate(self, x0: Any, track: bool, epsilon: float | None = None,
+                   a: Any = None) -> tuple[np.ndarray, float]:
         x = np.array(x0, dtype=float)
         N = self.substeps
-        h = self.epsilon / N
+        eps = self.epsilon if epsilon is None else epsilon
+        h = eps / N
         # Stage times tau_k, tau_k + h/2, tau_k + h on the grid of half steps.
-        U = self.controls(np.arange(2 * N + 1) * (h / 2.0), self.coefficients(x)).tolist()
+        coeffs = self.coefficients(x) if a is None else a
+        U = self.controls(self.stage_times(eps), coeffs, eps).tolist()
         f = self._xdot
         least = self.clearance(x) if track else math.inf
         for k in range(N):
@@ -330,6 +354,137 @@ class Reference:
                 c = self.clearance(x)
                 least = c if not c >= least else least      # keeps a NaN once it appears
         return x, least
+
+
+# -- the safe step (issue 14): an independent statement of the rule ------------------------------
+P_ROUNDOFF = 64.0 * 2.0 ** -52
+"""The relative round-off allowed on ``P(end) <= P(start)``: 64 ulps of double precision."""
+
+
+@dataclass(frozen=True)
+class SafeState:
+    """What the caller keeps between intervals: the current lambda and the acceptance streak."""
+
+    lam: float
+    streak: int = 0
+
+
+@dataclass(frozen=True)
+class SafeResult:
+    """One safe step: the state after it (x unchanged when held), the new SafeState, the
+    decision (``accepted``, ``descent``: the S1 descent at the floor, or ``held``: no safe step
+    at the floor), the eps and gamma of the applied interval (the last tried when held), the
+    attempts integrated, and u_max's interval doublings and gain halvings."""
+
+    x: np.ndarray
+    state: SafeState
+    decision: str
+    epsilon: float
+    gamma: float
+    attempts: int
+    doublings: int
+    halvings: int
+
+
+def safe_attempt(ref: Reference, x: Any, epsilon: float, gamma: float, margin: float,
+                 coefficients: str = "inverse") -> tuple[bool, np.ndarray]:
+    """Whether the predicted interval from x is safe: every RK4 substep state finite and with
+    clearance ``> 0`` and ``>= margin * clearance(x)``, and ``P(end) <= P(x) (1 + P_ROUNDOFF)``
+    (rule ``s1``: ``P(end) < P(x)``, so that a descent always moves)."""
+    end, least = ref.interval(x, epsilon, gamma, coefficients)
+    c0 = ref.clearance(x)
+    if not (least > 0.0 and least >= margin * c0 and np.all(np.isfinite(end))):
+        return False, end
+    p0, p1 = ref.potential(x), ref.potential(end)
+    return bool(p1 < p0 if coefficients == "s1" else p1 <= p0 + P_ROUNDOFF * abs(p0)), end
+
+
+def _bounded(ref: Reference, x: Any, epsilon: float, gamma: float, u_max: float,
+             lam_floor: float, coefficients: str) -> tuple[float, float | None, int, int]:
+    """The interval within u_max: while some |u_i| at the stage times exceeds u_max, first
+    double eps up to the design's at constant eps * gamma (shorter intervals have larger
+    amplitudes), then halve gamma; gamma is None if that takes eps * gamma below the floor.
+    Returns (eps, gamma, doublings, halvings)."""
+    def peak(eps: float, g: float) -> float:
+        a = ref.coefficients(x, g, coefficients)
+        return float(np.max(np.abs(ref.controls(ref.stage_times(eps), a, eps))))
+
+    doublings = halvings = 0
+    while epsilon < ref.epsilon and peak(epsilon, gamma) > u_max:
+        epsilon, gamma, doublings = min(2.0 * epsilon, ref.epsilon), 0.5 * gamma, doublings + 1
+    while peak(epsilon, gamma) > u_max:
+        gamma, halvings = 0.5 * gamma, halvings + 1
+        if epsilon * gamma < lam_floor:
+            return epsilon, None, doublings, halvings
+    return epsilon, gamma, doublings, halvings
+
+
+def _lambda_split(ref: Reference, lam: float, mode: str) -> tuple[float, float]:
+    """(eps, gamma) with eps gamma = lambda: mode ``eps`` keeps gamma, ``gain`` keeps eps."""
+    return (lam / ref.gamma, ref.gamma) if mode == "eps" else (ref.epsilon, lam / ref.epsilon)
+
+
+def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
+              coefficients: str = "inverse") -> SafeResult:
+    """The safe step of one sampling interval from x (issue 14, section 1).
+
+    lambda_max = eps * gamma of the design, lambda_floor = lambda_max 2^-floor. From
+    ``state.lam``: eps and gamma from :func:`_lambda_split`, bounded by u_max (:func:`_bounded`),
+    then :func:`safe_attempt` with the coefficient rule. A rejected attempt halves lambda (the
+    streak restarts). An accepted one extends the streak; at ``regrowth`` in a row lambda doubles, up
+    to lambda_max, and the streak restarts. Below the floor, with ``near_boundary = "s1"``, the
+    first-order descent (rule ``s1``) is tried from lambda_max down to the floor and the first
+    safe one applied (decision ``descent``); else the step is ``held``: x unchanged. Both leave
+    lambda at the floor.
+    """
+    if params.mode not in ("eps", "gain"):
+        raise ValueError(f"safeguard mode {params.mode!r} has no safe step (off: plain step)")
+    lam_max = ref.epsilon * ref.gamma
+    lam_floor = lam_max * 2.0 ** -params.floor
+    if not lam_floor <= state.lam <= lam_max or state.streak < 0:
+        raise ValueError(f"lambda {state.lam:g} outside [{lam_floor:g}, {lam_max:g}] or a "
+                         f"negative streak {state.streak}")
+    x = np.asarray(x, dtype=float)
+    attempts = doublings = halvings = 0
+
+    def attempt(lam: float, rule: str) -> tuple[bool | None, np.ndarray, float, float]:
+        """(safe, end, eps, gamma); safe is None when u_max needs a gain below the floor."""
+        nonlocal attempts, doublings, halvings
+        eps, gamma = _lambda_split(ref, lam, params.mode)
+        bounded: float | None = gamma
+        if not math.isinf(params.u_max):
+            eps, bounded, d, k = _bounded(ref, x, eps, gamma, params.u_max, lam_floor, rule)
+            doublings, halvings = doublings + d, halvings + k
+        if bounded is None:
+            return None, x, eps, gamma
+        attempts += 1
+        ok, end = safe_attempt(ref, x, eps, bounded, params.margin, rule)
+        return ok, end, eps, bounded
+
+    lam = state.lam
+    while lam >= lam_floor:
+        ok, end, eps, gamma = attempt(lam, coefficients)
+        if ok:
+            streak = state.streak + 1 if attempts == 1 else 1
+            grown = streak >= params.regrowth
+            return SafeResult(end, SafeState(min(2.0 * lam, lam_max) if grown else lam,
+                                             0 if grown else streak),
+                              "accepted", eps, gamma, attempts, doublings, halvings)
+        if ok is None:
+            break
+        lam *= 0.5
+    if params.near_boundary == "s1":
+        lam = lam_max
+        while lam >= lam_floor:
+            ok, end, eps, gamma = attempt(lam, "s1")
+            if ok:
+                return SafeResult(end, SafeState(lam_floor, 0), "descent", eps, gamma, attempts,
+                                  doublings, halvings)
+            if ok is None:
+                break
+            lam *= 0.5
+    return SafeResult(x.copy(), SafeState(lam_floor, 0), "held", eps, gamma, attempts,
+                      doublings, halvings)
 
 
 def _vec(x: Any) -> list[float]:

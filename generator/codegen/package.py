@@ -14,34 +14,16 @@ from pathlib import Path
 from typing import Any
 
 import casadi as ca
-import jinja2
 
 from .. import __version__
+from ..spec.potentials import kind_of
 from ..symbolic.controls import s2_amplitude, s3_amplitude
-from .printer import PRECISIONS, Kernel, Precision, print_kernel
+from .backend import C, Backend
+from .escape import SPEC_TEXT_FIELDS, SpecText
+from .printer import PRECISIONS, Kernel, Precision
 from ..symbolic.designer import Design, sampling_box
 
-TEMPLATES = {
-    "{p}.h": "header.h.j2",
-    "{p}.c": "controller.c.j2",
-    "{p}_sim.c": "sim.c.j2",
-    "main_{p}.c": "main.c.j2",
-    "fuzz_{p}.c": "fuzz.c.j2",
-    "Makefile": "Makefile.j2",
-    "CMakeLists.txt": "CMakeLists.txt.j2",
-    "README.md": "README.md.j2",
-}
-
-
-def template_dir() -> Path:
-    """The C backend's templates: ``templates/c/`` of an installed nhoa-gen's package data, else
-    of the checkout."""
-    here = Path(__file__).resolve().parents[1]
-    installed = here / "templates"
-    return (installed if installed.is_dir() else here.parent / "templates") / "c"
-
-
-def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
+def kernels(design: Design, prec: Precision, backend: Backend = C) -> dict[str, Kernel]:
     """The printed SX kernels: F (row-major), grad P, (P, betas), the betas alone (the
     integrator's clearance) and the dynamics."""
     sym = design.symbolic
@@ -52,6 +34,7 @@ def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
     def fun(name: str, ins: list[ca.SX], outs: list[ca.SX]) -> ca.Function:
         return ca.Function(name, ins, [ca.cse(ca.densify(o)) for o in outs])
 
+    print_kernel = backend.printer
     return {
         "fmatrix": print_kernel("fmatrix", fun("fmatrix", [x], [ca.vec(F.T)]), ["x"], ["F"], prec),
         "grad_P": print_kernel("grad_P", fun("grad_P", [x], [grad]), ["x"], ["g"], prec),
@@ -65,23 +48,18 @@ def kernels(design: Design, prec: Precision) -> dict[str, Kernel]:
 
 def manifest(design: Design, precision: str) -> dict[str, Any]:
     """The serialized design: what the package implements, from which spec, by which tools."""
-    spec = design.spec
-    columns = [f"f{i}" for i in design.S1]
-    columns += [f"[f{j1}, f{j2}]" for j1, j2 in design.S2]
-    columns += [f"[[f{a}, f{b}], f{c}]" for a, b, c in design.S3]
-    potential = (f"the custom potential {spec.potential}" if spec.potential else
-                 f"the navigation function of eq. p_nav with kappa = {spec.kappa:g}")
-    ks = [*design.K2, *(k for pair in design.K3 for k in (pair[0], pair[1], sum(pair)))]
+    spec, cols = design.spec, design.columns
+    ks = [*cols.K2, *(k for pair in cols.K3 for k in (pair[0], pair[1], sum(pair)))]
     return {
         "nhoa_gen": __version__, "name": design.name, "description": spec.description,
         "spec_file": Path(spec.path).name, "spec_sha256": spec.sha256,
         "precision": precision, "tool": {"nhoa_gen": __version__, "casadi": ca.__version__},
         "n": design.n, "m": design.m, "states": list(spec.states), "nbeta": len(spec.betas),
-        "S1": list(design.S1), "S2": [list(p) for p in design.S2],
-        "S3": [list(t) for t in design.S3],
-        "K2": list(design.K2), "K3": [list(k) for k in design.K3], "columns": columns,
+        "S1": list(cols.S1), "S2": [list(p) for p in cols.S2], "S3": [list(t) for t in cols.S3],
+        "K2": list(cols.K2), "K3": [list(k) for k in cols.K3],
+        "columns": [e.label for e in cols],
         "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
-        "kappa": spec.kappa, "potential_kind": potential,
+        "kappa": spec.kappa, "potential_kind": kind_of(spec).describe(spec),
         "target": list(spec.target), "x0": list(spec.x0),
         "intervals": max(1, round(spec.duration / design.epsilon)),
         "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),
@@ -93,20 +71,19 @@ def control_terms(design: Design) -> dict[str, list[dict[str, Any]]]:
     """The terms of eqs. cont/phi with their amplitudes and angular frequencies (0-based)."""
     eps = design.epsilon
     w = 2.0 * math.pi / eps
-    col = 0
     out: dict[str, list[dict[str, Any]]] = {"S1": [], "S2": [], "S3": []}
-    for i in design.S1:
-        out["S1"].append({"input": i - 1, "col": col, "label": str(i)})
-        col += 1
-    for (j1, j2), K in zip(design.S2, design.K2):
-        out["S2"].append({"j1": j1 - 1, "j2": j2 - 1, "col": col, "K": K, "freq": K * w,
-                          "amp": s2_amplitude(eps, K)})
-        col += 1
-    for (l1, l2, l3), (K1, K2) in zip(design.S3, design.K3):
-        out["S3"].append({"l1": l1 - 1, "l2": l2 - 1, "l3": l3 - 1, "col": col, "K1": K1,
-                          "K2": K2, "freq1": K1 * w, "freq2": K2 * w,
-                          "amp": s3_amplitude(eps, K1, K2)})
-        col += 1
+    for kind, inputs, K, col in design.columns:
+        if kind == "S1":
+            out["S1"].append({"input": inputs[0] - 1, "col": col, "label": str(inputs[0])})
+        elif kind == "S2":
+            (j1, j2), (k,) = inputs, K
+            out["S2"].append({"j1": j1 - 1, "j2": j2 - 1, "col": col, "K": k, "freq": k * w,
+                              "amp": s2_amplitude(eps, k)})
+        else:
+            (l1, l2, l3), (K1, K2) = inputs, K
+            out["S3"].append({"l1": l1 - 1, "l2": l2 - 1, "l3": l3 - 1, "col": col, "K1": K1,
+                              "K2": K2, "freq1": K1 * w, "freq2": K2 * w,
+                              "amp": s3_amplitude(eps, K1, K2)})
     return out
 
 
@@ -128,7 +105,7 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
     import numpy as np
 
     phases = 2 * design.substeps
-    trigonometric = bool(design.S2 or design.S3)
+    trigonometric = design.columns.oscillating
     with mpmath.workdps(40):
         def table(fn: Any) -> list[str]:
             out: list[str] = []
@@ -157,55 +134,55 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
                             "table": "phase_sin" if kind == "sin" and sin_table else "phase_cos"})
         return name
 
-    col = slot = 0
-    for i in design.S1:
-        terms[i - 1].append(f"a[{col}]")
-        col += 1
-    for (j1, j2), K in zip(design.S2, design.K2):   # c[slot] = r sign(a), c[slot + 1] = r
-        amplitudes.append({"kind": "S2", "slot": slot, "col": col, "K": K, "j1": j1, "j2": j2,
-                           "amp": s2_amplitude(design.epsilon, K)})
-        terms[j1 - 1].append(f"c[{slot}] * {factor('cos', K)}")
-        terms[j2 - 1].append(f"c[{slot + 1}] * {factor('sin', K)}")
-        col, slot = col + 1, slot + 2
-    for (l1, l2, l3), (K1, K2) in zip(design.S3, design.K3):   # c[slot] = c
-        amplitudes.append({"kind": "S3", "slot": slot, "col": col, "K1": K1, "K2": K2,
-                           "l1": l1, "l2": l2, "l3": l3,
-                           "amp": s3_amplitude(design.epsilon, K1, K2)})
-        cos1, sin2 = factor("cos", K1), factor("sin", K2)
-        terms[l1 - 1].append(f"c[{slot}] * {cos1}")
-        terms[l2 - 1].append(f"c[{slot}] * {sin2}")
-        terms[l3 - 1].append(f"c[{slot}] * {cos1} * {sin2}")
-        col, slot = col + 1, slot + 1
+    slot = 0
+    for kind, inputs, K, col in design.columns:
+        if kind == "S1":
+            terms[inputs[0] - 1].append(f"a[{col}]")
+        elif kind == "S2":                            # c[slot] = r sign(a), c[slot + 1] = r
+            (j1, j2), (k,) = inputs, K
+            amplitudes.append({"kind": "S2", "slot": slot, "col": col, "K": k, "j1": j1,
+                               "j2": j2, "amp": s2_amplitude(design.epsilon, k)})
+            terms[j1 - 1].append(f"c[{slot}] * {factor('cos', k)}")
+            terms[j2 - 1].append(f"c[{slot + 1}] * {factor('sin', k)}")
+            slot += 2
+        else:                                         # c[slot] = c
+            (l1, l2, l3), (K1, K2) = inputs, K
+            amplitudes.append({"kind": "S3", "slot": slot, "col": col, "K1": K1, "K2": K2,
+                               "l1": l1, "l2": l2, "l3": l3,
+                               "amp": s3_amplitude(design.epsilon, K1, K2)})
+            cos1, sin2 = factor("cos", K1), factor("sin", K2)
+            terms[l1 - 1].append(f"c[{slot}] * {cos1}")
+            terms[l2 - 1].append(f"c[{slot}] * {sin2}")
+            terms[l3 - 1].append(f"c[{slot}] * {cos1} * {sin2}")
+            slot += 1
     return {"phases": phases, "cos_table": cos_table, "sin_table": sin_table,
             "quarter": phases // 4 if sin_table is None else None,
             "factors": factors, "amplitudes": amplitudes, "slots": slot,
-            "uses_a": bool(design.S1),
+            "uses_a": bool(design.columns.S1),
             "inputs": [" + ".join(t) if t else prec.literal(0.0) for t in terms]}
 
 
-def render(design: Design, precision: str = "double") -> dict[str, str]:
-    """The whole package as ``{file name: text}``, byte-for-byte deterministic."""
-    prec = PRECISIONS[precision]
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_dir())),
-                             undefined=jinja2.StrictUndefined, autoescape=False,
-                             keep_trailing_newline=True)
-    env.filters["lit"] = prec.literal
+def render(design: Design, precision: str = "double", backend: Backend = C) -> dict[str, str]:
+    """The whole package as ``{file name: text}``, byte-for-byte deterministic: the backend's
+    files rendered from its templates, kernels printed by its printer."""
+    prec = backend.precisions[precision]
+    env = backend.environment(precision)
     p = design.name
-    printed = kernels(design, prec)
+    printed = kernels(design, prec, backend)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
     box = sampling_box(design.spec, design.symbolic)
-    context = {"m": meta, "kernels": printed, "controls": control_terms(design),
+    shown = meta | {key: SpecText(meta[key]) for key in SPEC_TEXT_FIELDS}
+    context = {"m": shown, "kernels": printed, "controls": control_terms(design),
                "stage": stage_controls(design, prec), "p": p,
                "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn,
                "box_lo": [prec.literal(float(lo)) for lo, _ in box],
                "box_width": [prec.literal(float(hi - lo)) for lo, hi in box]}
     files = {out.format(p=p): env.get_template(tpl).render(context)
-             for out, tpl in TEMPLATES.items()}
+             for out, tpl in backend.files.items()}
     meta["package_sha256"] = hashlib.sha256(
         "".join(f"{name}\0{files[name]}\0" for name in sorted(files)).encode()).hexdigest()
     meta["files"] = sorted([*files, "manifest.json"])
-    meta["build_products"] = [f"{p}.o", f"{p}_sim.o", f"lib{p}.a", f"main_{p}",   # the Makefile's
-                              f"fuzz_{p}_coefficients", f"fuzz_{p}_step"]
+    meta["build_products"] = backend.names(backend.build_products, p)
     files["manifest.json"] = json.dumps(meta, indent=2, sort_keys=True) + "\n"
     return files

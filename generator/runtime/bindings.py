@@ -25,7 +25,6 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -46,6 +45,11 @@ STATUS = {
 OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR, TAU_OUT_OF_RANGE = 0, 1, 2, 3, 4
 STEP_LEFT_FREE_SPACE, NONFINITE_RESULT, BAD_ARGUMENT = 5, 6, 7
 CFLAGS = ["-std=c99", "-O2"]
+
+
+class BuildError(RuntimeError):
+    """The C compiler or cffi could not build a package: one line (the CLI's exit code 1; for
+    a compiler, its first error line)."""
 
 
 class ControllerError(RuntimeError):
@@ -70,10 +74,6 @@ TEMPORARY_NAME = re.compile(rf"\.({_KEY})\.[a-z0-9_]{{8}}")
 class CacheError(OutputError):
     """A build cache entry that must not be used (not ours, or writable by others), or a bad
     cache setting: one line (the command line reports it as an unusable output place, exit 2)."""
-
-
-class BuildError(RuntimeError):
-    """The C compiler failed: one line (the first error the compiler printed)."""
 
 
 def cache_dir() -> Path:
@@ -344,14 +344,18 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
             (package / fname).write_text(text)
         module_name = _module_name(key)
         ffi = cffi.FFI()
-        ffi.cdef(cdef(name, "double" if precision == "double" else "float", n))
-        ffi.set_source(module_name, f'#include "{name}.h"', compiler_verbose=False)
-        wrapper = build / f"{module_name}.c"
-        ffi.emit_c_code(str(wrapper))
-        sources = [wrapper, package / f"{name}.c", package / f"{name}_sim.c"]
-        module = build / (module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
-        objects = _objects(sources, package, build)
-        _link(objects, module)
+        try:
+            ffi.cdef(cdef(name, "double" if precision == "double" else "float", n))
+            ffi.set_source(module_name, f'#include "{name}.h"', compiler_verbose=False)
+            wrapper = build / f"{module_name}.c"
+            ffi.emit_c_code(str(wrapper))
+            sources = [wrapper, package / f"{name}.c", package / f"{name}_sim.c"]
+            module = build / (module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
+            objects = _objects(sources, package, build)
+            _link(objects, module)
+        except (cffi.VerificationError, cffi.CDefError, BuildError) as exc:
+            message = " ".join(str(exc).split())
+            raise BuildError(f"cannot build the {name} package ({precision}): {message}") from None
         for obj in objects:                       # only the module is needed from here on
             obj.unlink()
         record = {"key": key, "module": module.name, "size": module.stat().st_size,

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import expressions
+from . import expressions, potentials
 from .expressions import ExpressionError
+from .potentials import Potential
 
 MAX_STATES = 32
 MAX_INPUTS = 32
@@ -40,6 +41,44 @@ C_HEADERS = frozenset("""assert complex ctype errno fenv float inttypes iso646 l
 # arm-none-eabi-gcc's newlib), plus a few common POSIX ones: shadowed the same way.
 SYSTEM_HEADERS = frozenset("""alloca dirent dlfcn endian fcntl features malloc newlib poll
     pthread sched semaphore strings syslimits termios unistd Python""".split())
+# <NAME>_OK, <NAME>_EPSILON, <NAME>_H, ...: the package's macros and enum constants are the
+# upper-case name and a suffix. Upper-case names whose macros the system headers already define
+# (read off `gcc -dM -E` of Python.h and the C headers the package uses, and off newlib's):
+# <unistd.h>'s F_OK R_OK W_OK X_OK, <float.h>'s DBL/FLT/LDBL_EPSILON, and Python's namespace
+# (Python.h reserves the prefix Py: PYMACCONFIG_H, PYCTYPE_H, PY_RELEASE_LEVEL_GAMMA, ...; and
+# pyconfig.h defines HAVE_<X>_H).
+MACRO_CLASHES = frozenset({"F", "R", "W", "X", "DBL", "FLT", "LDBL"})
+MACRO_CLASH_PREFIXES = ("PY", "HAVE_")
+
+
+SAFEGUARDS = ("eps", "gain", "off")
+NEAR_BOUNDARY = ("s1", "hold")
+COEFFICIENTS = ("inverse", "transpose")
+MAX_FLOOR = 60                   # lambda_max 2^-60: far below any sampling rate a device has
+MAX_REGROWTH = 1_000_000
+
+
+@dataclass(frozen=True)
+class Safeguard:
+    """The safe step's settings (``[control]``; issue 14, section 1).
+
+    ``mode``: ``eps`` shrinks lambda = eps gamma through eps (shorter intervals), ``gain``
+    through gamma (same interval), ``off`` is the paper's plain controller. ``floor``: lambda
+    stops at ``eps gamma 2^-floor``; at the floor an unsafe interval is not applied (the state
+    holds). ``regrowth``: lambda doubles after that many accepted intervals in a row, never above
+    eps gamma. ``margin``: every substep's clearance must stay at least that fraction of the
+    start's. ``u_max``: every |u_i| at most u_max (inf: none), by lengthening a shortened
+    interval at the same lambda, then halving its gain.
+    ``near_boundary``: at the floor, ``s1`` tries a first-order descent along the S1 fields (no
+    oscillation) before holding; ``hold`` holds at once.
+    """
+
+    mode: str = "eps"
+    floor: int = 10
+    regrowth: int = 4
+    margin: float = 0.0
+    u_max: float = math.inf
+    near_boundary: str = "s1"
 
 
 class SpecError(Exception):
@@ -77,13 +116,15 @@ class Spec:
     workspace: str                               # beta_0(x) >= 0 inside the workspace
     obstacles: tuple[str, ...]                   # beta_j(x) > 0 outside obstacle j
     kappa: float
-    potential: str | None                        # custom potential instead of eq. p_nav
+    potential: Potential                         # its kind (generator.spec.potentials), values
     bounds: tuple[tuple[float, float], ...] | None
     epsilon: float
     gamma: float
     substeps: int
     x0: tuple[float, ...]
     duration: float
+    coefficients: str = "inverse"                # a = -gamma F^-1 grad P, or F^T: "transpose"
+    safeguard: Safeguard = Safeguard()
 
     @property
     def n(self) -> int:
@@ -114,8 +155,9 @@ _TOP = {"name", "description", "parameters", "system", "brackets", "navigation",
 _KEYS = {
     "system": {"states", "fields"},
     "brackets": {"S1", "S2", "S3"},
-    "navigation": {"target", "workspace", "obstacles", "kappa", "potential", "bounds"},
-    "control": {"epsilon", "gamma", "substeps"},
+    "navigation": {"target", "workspace", "obstacles", "kappa", "bounds"},  # + potentials.keys()
+    "control": {"epsilon", "gamma", "substeps", "coefficients", "safeguard", "floor", "regrowth",
+                "margin", "u_max", "near_boundary"},
     "simulation": {"x0", "duration"},
 }
 
@@ -123,6 +165,9 @@ _KEYS = {
 def load_spec(path: str | Path) -> Spec:
     """Read and validate a spec file; raises :class:`SpecError` on any problem."""
     path_str = str(path)
+    if not Path(path).name.isprintable():    # it is printed into every generated file's banner
+        raise SpecError(path_str, "", "the file name has a non-printable character (a line "
+                                      "break, a control or format character); rename the file")
     try:
         with open(path, "rb") as file:
             raw = file.read(MAX_SPEC_BYTES + 1)
@@ -157,7 +202,8 @@ class _Reader:
         self.known_keys(doc, _TOP, "")
         for table, keys in _KEYS.items():
             if table in doc:
-                self.known_keys(self.table(doc, table, required=False), keys, table + ".")
+                allowed = keys | potentials.keys() if table == "navigation" else keys
+                self.known_keys(self.table(doc, table, required=False), allowed, table + ".")
         name = self.c_name(self.require(doc, "name", "name"), "name")
         description = doc.get("description", "")
         if not isinstance(description, str):
@@ -183,9 +229,7 @@ class _Reader:
                                     "navigation.workspace", names)
         obstacles = self.obstacles(nav, names)
         kappa = self.positive(nav.get("kappa", 2), "navigation.kappa")
-        potential = None
-        if "potential" in nav:
-            potential = self.expression(nav["potential"], "navigation.potential", names)
+        potential = potentials.read(self, nav, names)
         bounds = self.bounds(nav, n, parameters) if "bounds" in nav else None
 
         control = self.table(doc, "control")
@@ -198,6 +242,9 @@ class _Reader:
         if gamma > MAX_GAMMA:
             raise self.fail("control.gamma", f"{gamma:g} exceeds the limit {MAX_GAMMA:g}")
         substeps = self.integer(control.get("substeps", 100), "control.substeps", 1, MAX_SUBSTEPS)
+        coefficients = self.choice(control.get("coefficients", "inverse"), "control.coefficients",
+                                   COEFFICIENTS)
+        safeguard = self.safeguard(control)
 
         sim = self.table(doc, "simulation")
         x0 = self.vector(self.require(sim, "x0", "simulation.x0"), "simulation.x0", n,
@@ -221,7 +268,8 @@ class _Reader:
             S1=S1, S2=S2, S3=S3, K2=K2, K3=K3,
             target=target, workspace=workspace, obstacles=obstacles, kappa=kappa,
             potential=potential, bounds=bounds, epsilon=epsilon, gamma=gamma,
-            substeps=substeps, x0=x0, duration=duration)
+            substeps=substeps, x0=x0, duration=duration, coefficients=coefficients,
+            safeguard=safeguard)
 
     # -- structure --------------------------------------------------------------------------
     def known_keys(self, table: dict[str, Any], allowed: set[str], prefix: str) -> None:
@@ -269,6 +317,12 @@ class _Reader:
             kind = "C standard" if value in C_HEADERS else "system"
             raise self.fail(field, f"{value!r} names a {kind} header ({value}.h would "
                                    f"shadow <{value}.h>)")
+        upper = value.upper()
+        if upper in MACRO_CLASHES or upper.startswith(MACRO_CLASH_PREFIXES):
+            raise self.fail(field, f"{value!r} clashes with system macros: the package "
+                                   f"defines {upper}_OK, {upper}_EPSILON, {upper}_H, ..., and "
+                                   f"<unistd.h> (F/R/W/X_OK), <float.h> (DBL/FLT/LDBL_EPSILON) "
+                                   f"or Python.h (PY*, HAVE_*) define such names")
         if len(value) > MAX_NAME:
             raise self.fail(field, f"is {len(value)} characters long (limit {MAX_NAME})")
         return value
@@ -290,6 +344,12 @@ class _Reader:
         if number <= 0:
             raise self.fail(field, f"must be positive, got {number:g}")
         return number
+
+    def choice(self, value: Any, field: str, allowed: tuple[str, ...]) -> str:
+        if not isinstance(value, str) or value not in allowed:
+            shown = repr(value) if isinstance(value, str) else _kind(value)
+            raise self.fail(field, f"must be one of {', '.join(map(repr, allowed))}, got {shown}")
+        return value
 
     def integer(self, value: Any, field: str, lo: int, hi: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -323,6 +383,24 @@ class _Reader:
         return value
 
     # -- sections ---------------------------------------------------------------------------
+    def safeguard(self, control: dict[str, Any]) -> Safeguard:
+        """The safe step's keys of ``[control]``, defaults from :class:`Safeguard`."""
+        d = Safeguard()
+        mode = self.choice(control.get("safeguard", d.mode), "control.safeguard", SAFEGUARDS)
+        floor = self.integer(control.get("floor", d.floor), "control.floor", 0, MAX_FLOOR)
+        regrowth = self.integer(control.get("regrowth", d.regrowth), "control.regrowth", 1,
+                                MAX_REGROWTH)
+        margin = self.number(control.get("margin", d.margin), "control.margin")
+        if not 0.0 <= margin < 1.0:
+            raise self.fail("control.margin", f"must be in [0, 1), got {margin:g}")
+        u_max = d.u_max
+        if "u_max" in control:
+            u_max = self.positive(control["u_max"], "control.u_max")
+        near = self.choice(control.get("near_boundary", d.near_boundary), "control.near_boundary",
+                           NEAR_BOUNDARY)
+        return Safeguard(mode=mode, floor=floor, regrowth=regrowth, margin=margin, u_max=u_max,
+                         near_boundary=near)
+
     def parameters(self, table: dict[str, Any] | None) -> dict[str, float]:
         values: dict[str, float] = {}
         if len(table or {}) > MAX_PARAMETERS:
