@@ -152,9 +152,10 @@ chained_form_status chained_form_simulate(chained_form_real x[CHAINED_FORM_NX],
  * carries its own status (a failed one may hold NaN).
  * Returns OK, NONFINITE_INPUT (a non-finite target), BAD_ARGUMENT (NULL pointer, count or
  * intervals < 0, eps or gamma not positive and finite, tolerance negative or not finite,
- * substeps not a divisor of SUBSTEPS). On failure: 1, 7: no outcome written; 0: each outcome's
- * `status` is what `chained_form_simulate` returns from that start (a non-finite start: 1 with
- * a NaN `min_clearance`). */
+ * substeps not a divisor of SUBSTEPS, a target outside the free space or where P is not
+ * finite). On failure: 1, 7: no outcome written; 0: each outcome's `status` is what
+ * `chained_form_simulate` returns from that start (a non-finite start: 1 with a NaN
+ * `min_clearance`). */
 chained_form_status chained_form_simulate_batch(const chained_form_real *starts,
                                                 chained_form_count count,
                                                 chained_form_count intervals,

@@ -401,6 +401,7 @@ chained_form_status chained_form_simulate_batch(const real *starts, chained_form
 {
     constants k;
     real ratio;
+    real P, clearance;
     chained_form_count t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
@@ -414,6 +415,11 @@ chained_form_status chained_form_simulate_batch(const real *starts, chained_form
         if (!isfinite(params->target[i])) {
             return CHAINED_FORM_NONFINITE_INPUT;
         }
+    }
+    /* The target must lie in the free space with P finite there (so |x - target| cannot
+     * overflow for a free x, and out->distance is finite): a huge target is refused. */
+    if (chained_form_potential(params->target, &P, &clearance) != CHAINED_FORM_OK) {
+        return CHAINED_FORM_BAD_ARGUMENT;
     }
     ratio = CHAINED_FORM_EPSILON / params->epsilon;
     k.h = params->epsilon / (real)params->substeps;

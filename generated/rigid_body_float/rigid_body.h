@@ -146,9 +146,10 @@ rigid_body_status rigid_body_simulate(rigid_body_real x[RIGID_BODY_NX], rigid_bo
  * failed one may hold NaN).
  * Returns OK, NONFINITE_INPUT (a non-finite target), BAD_ARGUMENT (NULL pointer, count or
  * intervals < 0, eps or gamma not positive and finite, tolerance negative or not finite,
- * substeps not a divisor of SUBSTEPS). On failure: 1, 7: no outcome written; 0: each outcome's
- * `status` is what `rigid_body_simulate` returns from that start (a non-finite start: 1 with a
- * NaN `min_clearance`). */
+ * substeps not a divisor of SUBSTEPS, a target outside the free space or where P is not
+ * finite). On failure: 1, 7: no outcome written; 0: each outcome's `status` is what
+ * `rigid_body_simulate` returns from that start (a non-finite start: 1 with a NaN
+ * `min_clearance`). */
 rigid_body_status rigid_body_simulate_batch(const rigid_body_real *starts, rigid_body_count count,
                                             rigid_body_count intervals,
                                             const rigid_body_batch_params *params,

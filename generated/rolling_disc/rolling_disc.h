@@ -152,9 +152,10 @@ rolling_disc_status rolling_disc_simulate(rolling_disc_real x[ROLLING_DISC_NX],
  * carries its own status (a failed one may hold NaN).
  * Returns OK, NONFINITE_INPUT (a non-finite target), BAD_ARGUMENT (NULL pointer, count or
  * intervals < 0, eps or gamma not positive and finite, tolerance negative or not finite,
- * substeps not a divisor of SUBSTEPS). On failure: 1, 7: no outcome written; 0: each outcome's
- * `status` is what `rolling_disc_simulate` returns from that start (a non-finite start: 1 with
- * a NaN `min_clearance`). */
+ * substeps not a divisor of SUBSTEPS, a target outside the free space or where P is not
+ * finite). On failure: 1, 7: no outcome written; 0: each outcome's `status` is what
+ * `rolling_disc_simulate` returns from that start (a non-finite start: 1 with a NaN
+ * `min_clearance`). */
 rolling_disc_status rolling_disc_simulate_batch(const rolling_disc_real *starts,
                                                 rolling_disc_count count,
                                                 rolling_disc_count intervals,

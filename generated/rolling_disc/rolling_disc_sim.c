@@ -416,6 +416,7 @@ rolling_disc_status rolling_disc_simulate_batch(const real *starts, rolling_disc
 {
     constants k;
     real ratio;
+    real P, clearance;
     rolling_disc_count t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
@@ -429,6 +430,11 @@ rolling_disc_status rolling_disc_simulate_batch(const real *starts, rolling_disc
         if (!isfinite(params->target[i])) {
             return ROLLING_DISC_NONFINITE_INPUT;
         }
+    }
+    /* The target must lie in the free space with P finite there (so |x - target| cannot
+     * overflow for a free x, and out->distance is finite): a huge target is refused. */
+    if (rolling_disc_potential(params->target, &P, &clearance) != ROLLING_DISC_OK) {
+        return ROLLING_DISC_BAD_ARGUMENT;
     }
     ratio = ROLLING_DISC_EPSILON / params->epsilon;
     k.h = params->epsilon / (real)params->substeps;

@@ -245,7 +245,8 @@ C_API = Api(
               (Code("OK"), Code("NONFINITE_INPUT", "a non-finite target"),
                Code("BAD_ARGUMENT", "NULL pointer, count or intervals < 0, eps or gamma not "
                     "positive and finite, tolerance negative or not finite, substeps not a "
-                    "divisor of SUBSTEPS")),
+                    "divisor of SUBSTEPS, a target outside the free space or where P is not "
+                    "finite")),
               "1, 7: no outcome written; 0: each outcome's `status` is what `{p}_simulate` "
               "returns from that start (a non-finite start: 1 with a NaN `min_clearance`)"),
     ),
