@@ -176,12 +176,12 @@ def _signature(shapes: tuple[Shape, ...]) -> tuple[tuple[int, Fraction], ...]:
             o[1] += im * c
     scale = Fraction(1, 2 ** sum(sh[0] for sh in shapes))
     out: PiNum = {}
-    for q, (re, im) in acc.items():     # z^q = (-i/2)^q pi^-q
+    for q, (c_re, c_im) in acc.items():     # z^q = (-i/2)^q pi^-q
         for _ in range(q):
-            re, im = im / 2, -re / 2
-        assert im == 0, "iterated integral of real shapes must be real"
-        if re:
-            out[q] = re * scale
+            c_re, c_im = c_im / 2, -c_re / 2
+        assert c_im == 0, "iterated integral of real shapes must be real"
+        if c_re:
+            out[q] = c_re * scale
     return tuple(sorted(out.items()))
 
 
@@ -217,7 +217,7 @@ def _log_signature(shapes: tuple[Shape, ...]) -> tuple[tuple[int, Fraction], ...
 
 
 # ------------------------------------------------------------------------ Hall basis (deg<=3)
-Bracket = tuple  # i | (i, j) | ((i, j), k), 1-based inputs
+Bracket = int | tuple  # i | (i, j) | ((i, j), k), 1-based inputs
 
 
 def _expand(b) -> dict[Word, int]:
@@ -239,7 +239,7 @@ def _basis(m: int, k: int) -> list:
     pairs = [(i, j) for i in range(1, m + 1) for j in range(i + 1, m + 1)]
     if k == 2:
         return pairs
-    return [((i, j), l) for (i, j) in pairs for l in range(i, m + 1)]
+    return [((i, j), h) for (i, j) in pairs for h in range(i, m + 1)]
 
 
 def _decompose(tensor: dict[Word, PiNum], m: int, k: int) -> list[tuple[Bracket, PiNum]]:
@@ -371,10 +371,10 @@ def order_table(below: Optional[Fraction] = REMAINDER) -> list[tuple[tuple[str, 
     With the alphas of eq. ``cont`` and ``below = 4/3``: S1, S2, S3 (k = 1); S2-S2 (1),
     S2-S3 (5/6), S3-S3 (2/3); S2-S3-S3 (7/6), S3-S3-S3 (1). S1 letters never enter a
     combination of k >= 2 below 4/3 (S1-S3 is exactly 4/3), and k >= 4 is impossible."""
-    out = []
+    out: list[tuple[tuple[str, ...], Fraction]] = []
     for k in range(1, MAX_DEGREE + 1):
         for kinds in combinations_with_replacement(sorted(ALPHA), k):
-            order = k - sum(ALPHA[x] for x in kinds)
+            order = k - sum((ALPHA[x] for x in kinds), Fraction(0))
             if below is None or order < below:
                 out.append((kinds, order))
     return out
@@ -400,7 +400,7 @@ def _may_be_nonzero(letters: Sequence[_Letter]) -> bool:
     With ``Y`` the oscillating primitives, ``S_ab = area(a, b)`` and ``S_abc = T_abc +
     area(a, b) Y_c(0) - Y_a(0) area(b, c)``, where ``T_abc`` needs exponents with
     ``nu_a + nu_b + nu_c = 0`` and an area needs ``nu_a + nu_b = 0`` (same |frequency|)."""
-    if not PREFILTER or any(0 in l.freqs for l in letters):
+    if not PREFILTER or any(0 in x.freqs for x in letters):
         return True
     if len(letters) == 1:
         return False
@@ -446,12 +446,12 @@ def _analyse(m: int, members: tuple[tuple[_Entry, int], ...]) -> tuple[_Part, ..
         for letters in product(*(members[j][0].letters for j in arrangement)):
             if not _may_be_nonzero(letters):
                 continue
-            value = _log_signature(tuple(l.shape for l in letters))
+            value = _log_signature(tuple(x.shape for x in letters))
             if not value:
                 continue
-            parity = tuple(sum(l.signed for l, j in zip(letters, arrangement) if j == s) % 2
+            parity = tuple(sum(x.signed for x, j in zip(letters, arrangement) if j == s) % 2
                            for s in s2)
-            word = tuple(l.input for l in letters)
+            word = tuple(x.input for x in letters)
             tensor = tensors.setdefault(parity, {})
             tensor[word] = _add(tensor.get(word, {}), dict(value))
     wanted = (1,) if members[0][0].kind == "S2" else ()
@@ -626,8 +626,8 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
     subsystem stays one of the whole system). Once it has analysed ``budget`` prefixes (many
     free entries) it falls back to a greedy choice, entry by entry: just as safe, not always
     the smallest. The budget counts work, not time: the choice does not depend on the machine."""
-    S2 = [tuple(p) for p in S2]
-    S3 = [tuple(t) for t in S3]
+    S2 = [tuple(p) for p in S2]  # type: ignore[misc]  # tuple() forgets the pair's length
+    S3 = [tuple(t) for t in S3]  # type: ignore[misc]  # and the triple's
     K2g = list(K2_given) if K2_given is not None else [None] * len(S2)
     K3g = [None if k is None else tuple(k) for k in K3_given] if K3_given is not None \
         else [None] * len(S3)
@@ -635,7 +635,8 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
         raise ValueError("K2_given/K3_given must be aligned with S2/S3")
     f2 = [e for e, K in enumerate(K2g) if K is not None]
     f3 = [q for q, K in enumerate(K3g) if K is not None]
-    sub = ([S2[e] for e in f2], [K2g[e] for e in f2], [S3[q] for q in f3], [K3g[q] for q in f3])
+    sub: tuple[list, list, list, list] = (
+        [S2[e] for e in f2], [K2g[e] for e in f2], [S3[q] for q in f3], [K3g[q] for q in f3])
     baseline = len(assumption1(*sub))   # given frequencies may break it; free ones add nothing
 
     def literal_ok(k2: list, k3: list, s2: list, s3: list) -> bool:
@@ -653,9 +654,11 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
         s2, k2, s3, k3 = (list(x) for x in sub)
         for (kind, i), v in zip(free, values):
             if kind == "S2":
-                s2.append(S2[i]), k2.append(v)
+                s2.append(S2[i])
+                k2.append(v)
             else:
-                s3.append(S3[i]), k3.append(v)
+                s3.append(S3[i])
+                k3.append(v)
         return s2, k2, s3, k3
 
     def valid(values: tuple) -> bool:
@@ -711,8 +714,8 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
     for found in searched():
         if found is None:
             continue
-        K2 = list(K2g)
-        K3 = list(K3g)
+        K2: list = list(K2g)
+        K3: list = list(K3g)
         for (kind, i), v in zip(free, found):
             (K2 if kind == "S2" else K3)[i] = v
         if len(assumption1(S2, K2, S3, K3)) != baseline or \
