@@ -217,7 +217,8 @@ class _Search:
         self.first = _spread(self.screen, FIRST)
         self.max_sets, self.budget, self.tested = max_sets, max_sets, 0
         self.note = ""
-        self.best_rank, self.best_set = -1, ()
+        self.best_rank = -1
+        self.best_set: tuple[int, ...] = ()
 
     def run(self) -> Choice:
         self._pool_spans()
@@ -425,6 +426,7 @@ class _Search:
 
     def _sign_change(self, cols: tuple[int, ...]) -> tuple[float, ...]:
         """Bisect det F between the closest two sampled points where its sign differs."""
+        assert self.fun is not None, "a set was found, so there are columns to evaluate"
         det = np.linalg.det(self._matrices(np.array([cols]), None)[0])
         pos, neg = self.points[det > 0], self.points[det < 0]
         d = (pos ** 2).sum(1)[:, None] + (neg ** 2).sum(1)[None, :] - 2.0 * pos @ neg.T
