@@ -367,7 +367,7 @@ def _integrate(ev: _Evaluator, X0: np.ndarray, gamma: float, t_max: float, gtol:
             t += h
             _, g_new, c_new = ev.grad(x_new)
             X[idx], K1[idx] = x_new, -gamma * g_new
-            for r, i in enumerate(idx):
+            for r, i in enumerate(idx.tolist()):
                 T[i] = t
                 if not c_new[r] > 0:
                     status[i] = "left the free space"
@@ -378,10 +378,10 @@ def _integrate(ev: _Evaluator, X0: np.ndarray, gamma: float, t_max: float, gtol:
         else:
             h *= max(0.2, 0.9 * en ** -0.2) if np.isfinite(en) else 0.2
             if h < 1e-14 * max(t, 1.0):
-                for i in idx:
+                for i in idx.tolist():
                     status[i] = "step size underflow"
                 break
-    for i in np.flatnonzero(act):
+    for i in np.flatnonzero(act).tolist():
         status[i] = "t_max reached"
         T[i] = t
     return X, T, status
@@ -640,8 +640,8 @@ def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
             "max_intervals": max_intervals,
             "note": f"each eps simulated min(duration/eps, {max_intervals}) intervals from x0 "
                     f"with the generated C (double); 'decreasing' means P(x_(j+1)) <= P(x_j) "
-                    f"up to {ROUNDOFF:g} max(|P|, P(x0)) for every interval and the run stayed in the "
-                    f"free space"}
+                    f"up to {ROUNDOFF:g} max(|P|, P(x0)) for every interval and the run stayed "
+                    f"in the free space"}
 
 
 # -- everything -----------------------------------------------------------------------------------
