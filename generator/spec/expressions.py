@@ -222,6 +222,7 @@ def evaluate(expr: Expression, env: Mapping[str, Any], backend: Backend) -> Any:
 
 def _eval(node: ast.AST, env: Mapping[str, Any], backend: Backend) -> Any:
     if isinstance(node, ast.Constant):
+        assert isinstance(node.value, (int, float)), "parse admits only int and float literals"
         return backend.number(node.value)
     if isinstance(node, ast.Name):
         return env[node.id] if node.id in env else backend.constants[node.id]
