@@ -54,7 +54,9 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
     return {
         "nhoa_gen": __version__, "name": design.name, "description": spec.description,
         "spec_file": Path(spec.path).name, "spec_sha256": spec.sha256,
-        "precision": precision, "tool": {"nhoa_gen": __version__, "casadi": ca.__version__},
+        "precision": precision,
+        "tool": {"nhoa_gen": __version__,
+                 "casadi": ca.__version__},  # type: ignore[attr-defined]  # not in casadi's stubs
         "n": design.n, "m": design.m, "states": list(spec.states), "nbeta": len(spec.betas),
         "S1": list(cols.S1), "S2": [list(p) for p in cols.S2], "S3": [list(t) for t in cols.S3],
         "K2": list(cols.K2), "K3": [list(k) for k in cols.K3],
