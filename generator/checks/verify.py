@@ -106,7 +106,9 @@ def check_frequencies(d: Design) -> Check:
 
 
 def check_order(d: Design, points: np.ndarray, count: int) -> Check:
-    """The one-step property on the C controller: ``x(eps) - x0 = -eps gamma grad P + O(eps^(4/3))``."""
+    """The one-step property on the C controller.
+
+    ``x(eps) - x0 = -eps gamma grad P + O(eps^(4/3))``."""
     errors: list[list[float]] = [[] for _ in points]
     for eps in ORDER_EPS:
         ctl = build(with_runtime(d, epsilon=eps, substeps=max(400, d.substeps)))
@@ -183,12 +185,12 @@ def check_substeps(d: Design, controller: Controller, points: np.ndarray) -> Che
     rels = []
     for x, y, z in zip(points, _steps(controller, points), _steps(fine, points)):
         if y is not None and z is not None:
-            rels.append(float(np.linalg.norm(y - z) / max(np.linalg.norm(z - x), 1e-300)))
+            rels.append(float(np.linalg.norm(y - z) / max(float(np.linalg.norm(z - x)), 1e-300)))
     worst = max(rels, default=float("nan"))
     ok = bool(rels) and worst <= SUBSTEP_TOL
     return Check("substeps", ok,
-                 f"{d.substeps} vs {2 * d.substeps} RK4 substeps: max difference {worst:.2g} of the "
-                 f"interval's displacement at {len(rels)} states (tolerance {SUBSTEP_TOL:g})",
+                 f"{d.substeps} vs {2 * d.substeps} RK4 substeps: max difference {worst:.2g} of "
+                 f"the interval's displacement at {len(rels)} states (tolerance {SUBSTEP_TOL:g})",
                  {"substeps": d.substeps, "max_rel_diff": worst, "states": len(rels),
                   "tolerance": SUBSTEP_TOL})
 
