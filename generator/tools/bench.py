@@ -259,8 +259,8 @@ def build_casadi_codegen(fun: ca.Function, design: Design, workdir: Path,
 def _load(build: Path, name: str) -> Any:
     candidates = sorted(build.glob(name + "*.so")) + sorted(build.glob(name + "*.pyd"))
     spec = importlib.util.spec_from_file_location(name, candidates[0])
+    assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
     spec.loader.exec_module(module)
     return module
 
@@ -368,7 +368,7 @@ def count_package(design: Design, files: dict[str, str] | None = None
         proc = subprocess.run([valgrind, "--tool=callgrind", "--callgrind-out-file=/dev/null",
                                str(binary), str(calls), "1", "1", str(what)],
                               capture_output=True, text=True, check=True)
-        return int([l for l in proc.stderr.splitlines() if "Collected" in l][-1].split()[-1])
+        return int([s for s in proc.stderr.splitlines() if "Collected" in s][-1].split()[-1])
 
     with tempfile.TemporaryDirectory(prefix="nhoa-count-") as tmp:
         binary = _timing_binary(design, files, Path(tmp))
@@ -388,7 +388,7 @@ def instructions(binary: Path, short: int, long: int, substeps: int) -> float | 
     for count in (short, long):
         proc = subprocess.run([valgrind, "--tool=callgrind", "--callgrind-out-file=/dev/null",
                                str(binary), str(count)], capture_output=True, text=True)
-        line = [l for l in proc.stderr.splitlines() if "Collected" in l]
+        line = [s for s in proc.stderr.splitlines() if "Collected" in s]
         if not line:
             return None
         totals.append(int(line[-1].split()[-1]))
@@ -477,7 +477,7 @@ def scipy_run(design: Design, x0: np.ndarray, intervals: int) -> Run | None:
     return run
 
 
-# -- the whole bench --------------------------------------------------------------------------------
+# -- the whole bench ------------------------------------------------------------------------------
 def machine() -> str:
     """An lscpu-style line: CPU model, logical CPUs, OS, compiler, Python."""
     model = platform.processor() or platform.machine()
@@ -495,7 +495,7 @@ def machine() -> str:
         cc = compiler()
     return (f"{model}, {os.cpu_count()} logical CPUs, {platform.system()} "
             f"{platform.release()}, {cc}, Python {platform.python_version()}, "
-            f"CasADi {ca.__version__}")
+            f"CasADi {ca.__version__}")  # type: ignore[attr-defined]  # not in casadi's stubs
 
 
 def bench(design: Design, intervals: int = 200, repeats: int = 5, budget_s: float = 3.0,
@@ -586,7 +586,7 @@ def report(design: Design, intervals: int, results: dict[str, Result], ops: floa
         }
         if name != "ours" and r.final_x is not None:
             diff = float(np.linalg.norm(np.array(r.final_x) - reference_x)
-                         / max(np.linalg.norm(reference_x), 1e-300))
+                         / max(float(np.linalg.norm(reference_x)), 1e-300))
             entry["rel_diff_to_ours"] = diff
             entry["tolerance"] = TOLERANCE[name]
             entry["agrees"] = bool(diff <= TOLERANCE[name] and r.intervals == intervals)
