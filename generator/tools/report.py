@@ -90,7 +90,8 @@ def _obstacle_surfaces(d: Design, draws: int = 6000, seed: int = 0) -> list[np.n
 def _obstacle_contours(d: Design, ax: Any, grid: int = 300) -> None:
     """beta_j = 0 in the plane of the first two states, the others at the target's values."""
     box = np.array(d.rank.box)
-    g1, g2 = np.meshgrid(np.linspace(*box[0], grid), np.linspace(*box[1], grid))
+    g1, g2 = np.meshgrid(np.linspace(box[0, 0], box[0, 1], grid),
+                         np.linspace(box[1, 0], box[1, 1], grid))
     pts = np.tile(np.array(d.spec.target, dtype=float), (grid * grid, 1))
     pts[:, 0], pts[:, 1] = g1.ravel(), g2.ravel()
     values = np.array(d.symbolic.betas_fun.map(len(pts))(pts.T), dtype=float)
@@ -107,6 +108,10 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
     final = traj.x[-1]
     distance = math.dist(final, spec.target)
     reached = distance < 1e-3 * max(1.0, float(np.linalg.norm(spec.target)))
+    stayed = ("the trajectory stayed in the free space" if traj.min_clearance > 0
+              else "it LEFT the free space")
+    origin = ("from the spec" if spec.has_brackets
+              else "chosen automatically where the spec left them out")
     lines = [
         f"# {d.name}: nhoa-gen report", "",
         md_text(spec.description), "",
@@ -116,12 +121,12 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         f"the target is {distance:.4g} (P = {d.potential(final):.4g}).",
         f"- Run status: {traj.status}.",
         f"- Smallest clearance min_j beta_j over every RK4 substep: {traj.min_clearance:.4g}"
-        f"{' (the trajectory stayed in the free space)' if traj.min_clearance > 0 else ' (it LEFT the free space)'}.",
+        f" ({stayed}).",
         "",
         "## Design", "",
         f"- n = {d.n} states ({', '.join(spec.states)}), m = {d.m} inputs",
         f"- S1 = {list(c.S1)}, S2 = {[list(p) for p in c.S2]}, S3 = {[list(t) for t in c.S3]}"
-        f" ({'from the spec' if spec.has_brackets else 'chosen automatically where the spec left them out'})",
+        f" ({origin})",
         f"- frequencies: S2 K = {list(c.K2)}, S3 (K1, K2) = {[list(k) for k in c.K3]}",
         f"- eps = {d.epsilon:g}, gamma = {d.gamma:g}, {d.substeps} RK4 substeps per interval",
         f"- potential: {md_text(kind_of(spec).describe(spec))}",
