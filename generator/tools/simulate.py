@@ -125,7 +125,8 @@ def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
     min_clearance, done, status = math.inf, 0, OK
     size = max(1, -(-intervals // chunks))
     while done < intervals and status == OK:
-        x, clearance, completed, status = controller.run(pieces[-1][-1], min(size, intervals - done))
+        x, clearance, completed, status = controller.run(pieces[-1][-1],
+                                                         min(size, intervals - done))
         pieces.append(x[1:])
         min_clearance = least(min_clearance, clearance)
         done += completed

@@ -448,7 +448,8 @@ class Groups:
         stalled = False
         for job, res in zip(sweep.jobs, sweep.done):
             if res is not None:
-                stalled |= bool(np.any((res["status"] == OK) & (res["distance"] >= sweep.tolerance)))
+                stalled |= bool(np.any((res["status"] == OK)
+                                       & (res["distance"] >= sweep.tolerance)))
         if not stalled:
             return cls((), sweep.tolerance)
         from ..checks.diagnose import critical_points
