@@ -21,7 +21,7 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -32,7 +32,7 @@ class OutputError(Exception):
     """The output directory cannot be written as asked."""
 
 
-def write(files: dict[str, str | bytes], outdir: Path, force: bool = False,
+def write(files: Mapping[str, str | bytes], outdir: Path, force: bool = False,
           marker: str = "manifest.json") -> Path:
     """Write ``files`` (names may have sub-directories) into ``outdir``, never half-written.
 
