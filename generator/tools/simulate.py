@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Callable, Protocol
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..symbolic.designer import Design
 
@@ -82,7 +83,7 @@ class Trajectory:
         return self.status == "ok"
 
 
-def simulate(design: Design, stepper: Stepper, x0: np.ndarray, intervals: int) -> Trajectory:
+def simulate(design: Design, stepper: Stepper, x0: ArrayLike, intervals: int) -> Trajectory:
     """Run up to ``intervals`` pi_eps intervals; stop at the first one that fails."""
     xs = [np.asarray(x0, dtype=float)]
     min_clearance = design.clearance(xs[0])
@@ -113,7 +114,7 @@ def simulate(design: Design, stepper: Stepper, x0: np.ndarray, intervals: int) -
                       requested=intervals, status=status, wall_s=wall)
 
 
-def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
+def simulate_compiled(design: Design, controller: "Controller", x0: ArrayLike,
                       intervals: int, progress: Callable[[int, int], None] | None = None,
                       chunks: int = 50) -> Trajectory:
     """The run inside the generated C (``<name>_simulate``), in ``chunks`` calls so that
