@@ -15,7 +15,7 @@ try:                                    # importing CasADi takes a moment: Ctrl-
     import signal
     import threading
     from pathlib import Path
-    from typing import Any, Sequence
+    from typing import Any, NoReturn, Sequence
 
     import generator
     from generator.spec import expressions
@@ -37,7 +37,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit code 2
+    def error(self, message: str) -> NoReturn:  # one line, exit code 2
         print(f"nhoa-gen: error: {message}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
 
@@ -83,7 +83,8 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("-o", "--output", help="output directory (default: generated/<name>)")
     gen.add_argument("--precision", choices=["double", "float"], default="double")
     gen.add_argument("--force", action="store_true",
-                     help="write into an existing directory that nhoa-gen did not write (deletes nothing)")
+                     help="write into an existing directory that nhoa-gen did not write "
+                          "(deletes nothing)")
 
     bench = sub.add_parser("bench", help="time the generated simulator against CasADi (its VM "
                                          "and its code generator), the reference and scipy")
@@ -227,7 +228,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         if report["chosen"]:
             print(f"  chosen automatically: {', '.join(report['chosen'])}")
         print(f"  rank condition holds at {d.rank.samples} free-space samples: smallest singular "
-              f"value of F {d.rank.min_singular_value:.4g}, alpha = max ||F^-1|| = {d.rank.alpha:.4g}")
+              f"value of F {d.rank.min_singular_value:.4g}, "
+              f"alpha = max ||F^-1|| = {d.rank.alpha:.4g}")
         worst = exact.worst_order
         print(f"  exact frequency check: {'ok' if exact.ok else 'HARMFUL RESONANCE'}"
               + (f" (smallest unintended order eps^({worst}))" if worst is not None else ""))
@@ -296,7 +298,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                "run.json": "everything above as JSON"}
     files["report.md"] = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings))
     files["figure.png"] = report.figure_png(d, traj)
-    summary = {"nhoa_gen": generator.__version__, "name": d.name,
+    summary: dict[str, Any] = {"nhoa_gen": generator.__version__, "name": d.name,
                "verify": checks.to_json(), "diagnosis": diagnosis.to_json(),
                "result": _result(d, traj)}
     summary["files"] = sorted([*files, "run.json"])
@@ -436,7 +438,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(json_text(result))
     else:
         print(f"{d.name}: {traj.intervals} of {traj.requested} intervals (t = "
-              f"{traj.t[-1]:g}) with the {args.backend} backend in {traj.wall_s:.2f} s: {traj.status}",
+              f"{traj.t[-1]:g}) with the {args.backend} backend in {traj.wall_s:.2f} s: "
+              f"{traj.status}",
               file=say)
         print(f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
               f"{distance:.4g}, P = {d.potential(final):.4g}", file=say)
