@@ -26,6 +26,8 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0) -> "Design":
 
 
 def build(design: "Design", precision: str = "double") -> "Controller":
-    """Generate and compile the C controller of a design (see :func:`generator.runtime.bindings.build`)."""
+    """Generate and compile the C controller of a design.
+
+    See :func:`generator.runtime.bindings.build`."""
     from .runtime.bindings import build as _build
     return _build(design, precision)
