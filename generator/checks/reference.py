@@ -307,7 +307,7 @@ class Reference:
 
     # -- integration -------------------------------------------------------------------------------
     def step(self, x: Any) -> np.ndarray:
-        """One pi_eps interval: a held at a(x), classic RK4 with ``substeps`` steps of eps/substeps."""
+        """One pi_eps interval: a held at a(x), classic RK4, ``substeps`` steps of eps/substeps."""
         return self._integrate(x, track=False)[0]
 
     def step_with_clearance(self, x: Any) -> tuple[np.ndarray, float]:
@@ -431,8 +431,8 @@ def safe_step(ref: Reference, x: Any, state: SafeState, params: Safeguard,
     lambda_max = eps * gamma of the design, lambda_floor = lambda_max 2^-floor. From
     ``state.lam``: eps and gamma from :func:`_lambda_split`, bounded by u_max (:func:`_bounded`),
     then :func:`safe_attempt` with the coefficient rule. A rejected attempt halves lambda (the
-    streak restarts). An accepted one extends the streak; at ``regrowth`` in a row lambda doubles, up
-    to lambda_max, and the streak restarts. Below the floor, with ``near_boundary = "s1"``, the
+    streak restarts). An accepted one extends the streak; at ``regrowth`` in a row lambda doubles,
+    up to lambda_max, and the streak restarts. Below the floor, with ``near_boundary = "s1"``, the
     first-order descent (rule ``s1``) is tried from lambda_max down to the floor and the first
     safe one applied (decision ``descent``); else the step is ``held``: x unchanged. Both leave
     lambda at the floor.
