@@ -179,7 +179,8 @@ C_API = Api(
     entries=(
         Entry("status_string", "A short English description of a status code (\"unknown "
               "status\" for any other value).",
-              (Param("status", "int", "a {p}_status, or any other value (an outcome's int32_t)"),), (), returns="const char *"),
+              (Param("status", "int", "a {p}_status, or any other value (an outcome's int32_t)"),),
+              (), returns="const char *"),
         Entry("coefficients", "a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial "
               "pivoting; call it once per sampling interval with the measured state.",
               (_X, Param("a", "{p}_real", "out: the coefficients a(x)", "NX")),
