@@ -91,7 +91,7 @@ def print_kernel(name: str, fun: ca.Function, inputs: list[str], outputs: list[s
         ops += 1
         consts.pop(out[0], None)
         lines.append(f"w[{out[0]}] = {expr};")
-    unread = [f"(void){arg};" for arg in inputs if not any(f"= {arg}[" in l for l in lines)]
+    unread = [f"(void){arg};" for arg in inputs if not any(f"= {arg}[" in s for s in lines)]
     work = fun.sz_w() if any("w[" in line for line in lines) else 0
     return Kernel(name=name, lines=tuple(unread + lines), work=work, ops=ops)
 
