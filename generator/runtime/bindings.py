@@ -456,7 +456,8 @@ class Controller:
         return self.step_with_clearance(x)[0]
 
     def run(self, x0: Any, intervals: int) -> tuple[np.ndarray, float, int, int]:
-        """``<name>_simulate``: (trajectory rows completed + 1, min clearance, completed, status)."""
+        """``<name>_simulate``: (trajectory rows completed + 1, min clearance, completed,
+        status)."""
         if intervals < 0:
             raise ValueError("intervals must be >= 0")
         xs = self._vector(x0, self.n, "x0").copy()
