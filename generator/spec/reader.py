@@ -419,7 +419,8 @@ class _Reader:
     def states(self, system: dict[str, Any]) -> tuple[str, ...]:
         states = self.array(self.require(system, "states", "system.states"), "system.states")
         if not 2 <= len(states) <= MAX_STATES:
-            raise self.fail("system.states", f"must list 2 to {MAX_STATES} states, has {len(states)}")
+            raise self.fail("system.states",
+                            f"must list 2 to {MAX_STATES} states, has {len(states)}")
         for i, name in enumerate(states):
             self.name_ok(name, f"system.states[{i}]")
             if name in states[:i]:
@@ -436,7 +437,8 @@ class _Reader:
         for i, field in enumerate(fields):
             path = f"system.fields[{i}]"
             items = self.array(field, path, n)
-            out.append(tuple(self.expression(e, f"{path}[{k}]", names) for k, e in enumerate(items)))
+            out.append(tuple(self.expression(e, f"{path}[{k}]", names)
+                             for k, e in enumerate(items)))
         return tuple(out)
 
     def index(self, value: Any, field: str, m: int) -> int:
@@ -457,7 +459,8 @@ class _Reader:
         for i, entry in enumerate(self.array(table.get("S2", []), "brackets.S2")):
             pair, K = self.entry(entry, f"brackets.S2[{i}]", "pair", 2, m)
             if pair[0] == pair[1]:
-                raise self.fail(f"brackets.S2[{i}]", f"[f{pair[0]}, f{pair[1]}] is identically zero")
+                raise self.fail(f"brackets.S2[{i}]",
+                                f"[f{pair[0]}, f{pair[1]}] is identically zero")
             S2.append(pair)
             K2.append(None if K is None else self.integer(K, f"brackets.S2[{i}].K", 1, 10_000))
         S3, K3 = [], []
@@ -472,7 +475,8 @@ class _Reader:
                 raise self.fail(f"brackets.{what}", "lists a bracket twice")
         total = len(S1) + len(S2) + len(S3)
         if total > n or (total != n and {"S1", "S2", "S3"} <= set(table)):
-            raise self.fail("brackets", f"|S1|+|S2|+|S3| = {total} but the system has n = {n} states")
+            raise self.fail("brackets",
+                            f"|S1|+|S2|+|S3| = {total} but the system has n = {n} states")
         return S1, tuple(S2), tuple(K2), tuple(S3), tuple(K3)
 
     def entry(self, entry: Any, field: str, key: str, size: int, m: int
@@ -507,7 +511,8 @@ class _Reader:
         for i, row in enumerate(self.array(nav["bounds"], "navigation.bounds", n)):
             lo, hi = self.vector(row, f"navigation.bounds[{i}]", 2, parameters)
             if not lo < hi:
-                raise self.fail(f"navigation.bounds[{i}]", f"lower bound {lo:g} is not below {hi:g}")
+                raise self.fail(f"navigation.bounds[{i}]",
+                                f"lower bound {lo:g} is not below {hi:g}")
             out.append((lo, hi))
         return tuple(out)
 
