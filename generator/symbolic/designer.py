@@ -170,7 +170,8 @@ def design(spec: Spec, samples: int = 2000, seed: int = 0, columns: Columns | No
         raise SpecError(
             spec.path, "brackets",
             f"F(x) is singular at x = {_fmt(rank.worst_point)} (smallest singular value "
-            f"{rank.min_singular_value:.3g}): the chosen fields and brackets do not span R^{spec.n}")
+            f"{rank.min_singular_value:.3g}): the chosen fields and brackets do not span "
+            f"R^{spec.n}")
     if columns is None:
         columns = _frequencies(spec, S1, S2, S3)
     report = resonance.check(columns)
