@@ -116,7 +116,8 @@ def test_a_cpp_program_links_against_the_package(package, rolling_disc):
 @pytest.mark.parametrize("flag", ["-ffast-math", "-ffinite-math-only"])
 def test_fast_math_is_refused(package, flag):
     proc = subprocess.run(["gcc", "-std=c99", flag, "-c", str(package / "rolling_disc.c"),
-                           "-o", str(package / "fast.o")], capture_output=True, text=True, check=False)
+                           "-o", str(package / "fast.o")],
+                          capture_output=True, text=True, check=False)
     assert proc.returncode != 0
     assert "#error" in proc.stderr and "-ffast-math" in proc.stderr
     ok = subprocess.run(["gcc", "-std=c99", "-c", str(package / "rolling_disc.c"),
@@ -134,8 +135,8 @@ def with_clearance(ctl, x, sentinel=12345.0):
     a = np.full(ctl.n, sentinel, ctl.dtype)
     c = ctl.ffi.new("rolling_disc_real *", sentinel)
     status = ctl.lib.rolling_disc_coefficients_with_clearance(
-        ctl.ffi.from_buffer("rolling_disc_real[]", xs), ctl.ffi.from_buffer("rolling_disc_real[]", a),
-        c)
+        ctl.ffi.from_buffer("rolling_disc_real[]", xs),
+        ctl.ffi.from_buffer("rolling_disc_real[]", a), c)
     return status, a, float(c[0])
 
 
@@ -154,5 +155,5 @@ def test_coefficients_with_clearance_is_coefficients_and_the_potentials_clearanc
     assert status == bindings.NONFINITE_INPUT and clearance == 12345.0
     xs = np.zeros(4)
     assert disc.lib.rolling_disc_coefficients_with_clearance(
-        disc.ffi.from_buffer("rolling_disc_real[]", xs), disc.ffi.from_buffer("rolling_disc_real[]", xs),
-        disc.ffi.NULL) == bindings.BAD_ARGUMENT
+        disc.ffi.from_buffer("rolling_disc_real[]", xs),
+        disc.ffi.from_buffer("rolling_disc_real[]", xs), disc.ffi.NULL) == bindings.BAD_ARGUMENT
