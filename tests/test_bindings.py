@@ -109,7 +109,7 @@ def test_states_that_leave_in_one_interval_are_refused(case, precision):
         assert info.value.status == STEP_LEFT_FREE_SPACE, (x, info.value)
 
 
-# -- 2. coefficients and controls --------------------------------------------------------------------
+# -- 2. coefficients and controls ------------------------------------------------------------------
 def test_coefficients_and_potential_match_the_reference(case):
     worst_a = worst_p = 0.0
     for x in case.points:
@@ -134,7 +134,7 @@ def test_controls_match_the_reference(case):
     assert worst <= TOL_EXACT, worst
 
 
-# -- 3. trajectories ---------------------------------------------------------------------------------
+# -- 3. trajectories -------------------------------------------------------------------------------
 def test_trajectory_from_x0_matches_the_reference(case):
     expected = case.ref.simulate(case.spec.x0, 100)
     got = case.c.simulate(case.spec.x0, 100)
