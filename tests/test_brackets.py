@@ -12,7 +12,8 @@ import pytest
 import generator
 from generator.spec import expressions
 from generator.symbolic import designer as symbolic
-from generator.symbolic.brackets import SINGULAR, BracketError, Choice, candidates, choose, given_sets
+from generator.symbolic.brackets import (SINGULAR, BracketError, Choice, candidates, choose,
+                                         given_sets)
 from generator.symbolic.columns import index_sets
 from generator.symbolic.lie import bracket, fmatrix
 
