@@ -187,7 +187,7 @@ def test_nothing_but_nhoa_gens_own_entries_is_touched(cache, rigid_body, monkeyp
     assert all((path / "sub" / "file").read_text() == "mine" for path in keep)
 
 
-# -- the key -----------------------------------------------------------------------------------------
+# -- the key ---------------------------------------------------------------------------------------
 def test_the_key_names_the_interpreters_abi(cache, rigid_body, monkeypatch):
     d = variant(rigid_body, 4)
     generator.build(d)
@@ -195,11 +195,12 @@ def test_the_key_names_the_interpreters_abi(cache, rigid_body, monkeypatch):
     assert sys.implementation.cache_tag in tag and entry_of(cache).name.endswith(tag)
     real = bindings.sysconfig.get_config_var
     monkeypatch.setattr(bindings.sysconfig, "get_config_var",
-                        lambda name: ".cpython-399-other.so" if name == "EXT_SUFFIX" else real(name))
+                        lambda name: (".cpython-399-other.so" if name == "EXT_SUFFIX"
+                                      else real(name)))
     assert bindings.abi_tag() != tag
 
 
-# -- the size cap and `cache info|clear` ------------------------------------------------------------
+# -- the size cap and `cache info|clear` -----------------------------------------------------------
 def test_least_recently_used_entries_are_evicted_beyond_the_cap(cache, rigid_body, monkeypatch):
     a, b, c = (variant(rigid_body, k) for k in (5, 6, 7))
     generator.build(a)
@@ -247,7 +248,7 @@ def test_a_bad_cap_is_one_line(cache, monkeypatch, capsys):
     assert err.count("\n") == 1 and "NHOA_GEN_CACHE_MAX_MB" in err
 
 
-# -- threads ----------------------------------------------------------------------------------------
+# -- threads ---------------------------------------------------------------------------------------
 def test_concurrent_builds_succeed_and_never_move_the_working_directory(cache, rigid_body,
                                                                         rolling_disc):
     """Four threads build at once (two of them the same new design, the others different ones):
