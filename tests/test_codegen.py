@@ -73,7 +73,7 @@ def test_compiles_without_a_single_warning(packages, name, precision, cc, tmp_pa
             f"{cc} {' '.join(STRICT + extra)} -c {src} ({precision}):\n{proc.stderr}"
 
 
-# -- 2. the Makefile and the example binary ---------------------------------------------------------
+# -- 2. the Makefile and the example binary --------------------------------------------------------
 def final_x(stdout: str) -> np.ndarray:
     lines = [line for line in stdout.splitlines() if line.startswith("x =")]
     assert len(lines) == 1, stdout
@@ -102,12 +102,13 @@ def test_makefile_build_and_main_match_the_reference(rendered, reference_finals,
     assert err <= MAIN_TOL[precision], (name, precision, err, x, expected)
 
 
-# -- 3. determinism ---------------------------------------------------------------------------------
+# -- 3. determinism --------------------------------------------------------------------------------
 def test_render_is_deterministic_in_process(designs, rendered):
     for (n, p), files in rendered.items():
         assert codegen.render(designs[n], p) == files, (n, p)
         assert set(files) == {f"{n}.h", f"{n}_controls.h", f"{n}.c", f"{n}_sim.c", f"main_{n}.c",
-                              f"fuzz_{n}.c", "Makefile", "CMakeLists.txt", "README.md", "manifest.json"}
+                              f"fuzz_{n}.c", "Makefile", "CMakeLists.txt", "README.md",
+                              "manifest.json"}
 
 
 WRITE_ALL = """
@@ -125,7 +126,8 @@ for name in {names!r}:
 
 
 def read_tree(root: Path) -> dict[str, bytes]:
-    return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*")) if f.is_file()}
+    return {str(f.relative_to(root)): f.read_bytes()
+            for f in sorted(root.rglob("*")) if f.is_file()}
 
 
 def test_render_is_deterministic_across_hash_seeds(rendered, tmp_path):
@@ -133,7 +135,8 @@ def test_render_is_deterministic_across_hash_seeds(rendered, tmp_path):
     procs = {}
     for seed in ("1", "2"):
         env = dict(os.environ, PYTHONHASHSEED=seed,
-                   PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+                   PYTHONPATH=os.pathsep.join(
+                       filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
         procs[seed] = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / seed)],
                                        cwd=ROOT, env=env, stdout=subprocess.PIPE,
                                        stderr=subprocess.PIPE, text=True)
@@ -150,7 +153,7 @@ def test_render_is_deterministic_across_hash_seeds(rendered, tmp_path):
     assert one == here, [f for f in here if one.get(f) != here[f]]
 
 
-# -- 4. float purity --------------------------------------------------------------------------------
+# -- 4. float purity -------------------------------------------------------------------------------
 DOUBLE_MATH = re.compile(r"\b(sin|cos|tan|sqrt|cbrt|exp|log|pow|fabs|fmin|fmax|atan2|asin|acos|"
                          r"atan|sinh|cosh|tanh)\(")
 # A floating literal (1.5, 1., .5, 1e-06, 2.5e+3), not part of an identifier or array index,
@@ -168,7 +171,8 @@ def test_float_package_is_single_precision_throughout(rendered, name):
         assert not UNSUFFIXED.findall(code), (src, UNSUFFIXED.findall(code)[:10])
     assert re.search(r"\b(sinf|cosf|sqrtf)\(", strip_code(files[f"{name}.c"]))
     assert re.search(r"\d\.\d*f\b", strip_code(files[f"{name}_sim.c"]))
-    header_literals = [v for v in DEFINE_LITERAL.findall(files[f"{name}.h"]) if "." in v or "e" in v]
+    header_literals = [v for v in DEFINE_LITERAL.findall(files[f"{name}.h"])
+                       if "." in v or "e" in v]
     assert header_literals and all(v.endswith("f") for v in header_literals), header_literals
     # the same regexes do find the double package's double literals and calls
     double = strip_code(rendered[(name, "double")][f"{name}.c"])
@@ -189,7 +193,7 @@ def test_float_package_assembly_has_no_double_conversions(packages, name):
         assert not doubles, (src, doubles)
 
 
-# -- 5. library hygiene -------------------------------------------------------------------------------
+# -- 5. library hygiene ----------------------------------------------------------------------------
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("opt", ["-O0", "-O2"])
@@ -225,7 +229,7 @@ def test_library_sources_do_no_io_and_no_allocation(rendered, name, precision):
             assert not re.search(bad, code), (src, bad)
 
 
-# -- 6. the committed packages ------------------------------------------------------------------------
+# -- 6. the committed packages ---------------------------------------------------------------------
 #: generated/<golden>: (example, precision); chained_form's sets and frequencies are chosen
 #: automatically
 GOLDENS = {"rigid_body": ("rigid_body", "double"), "rolling_disc": ("rolling_disc", "double"),
@@ -252,7 +256,7 @@ def test_committed_package_is_up_to_date(rendered, golden):
         f"different {stale}): {hint}"
 
 
-# -- 7. banner and manifest ---------------------------------------------------------------------------
+# -- 7. banner and manifest ------------------------------------------------------------------------
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("name", NAMES)
 def test_banner_and_manifest(designs, rendered, name, precision):
@@ -286,7 +290,7 @@ def test_banner_and_manifest(designs, rendered, name, precision):
     assert other["package_sha256"] != m["package_sha256"]
 
 
-# -- 8. the writer ------------------------------------------------------------------------------------
+# -- 8. the writer ---------------------------------------------------------------------------------
 def test_write_refuses_a_foreign_directory_and_leaves_it_alone(rendered, tmp_path):
     files = rendered[("rigid_body", "double")]
     target = tmp_path / "mine"
@@ -343,7 +347,7 @@ def test_write_replaces_its_own_output_without_force(rendered, tmp_path):
     assert read_tree(empty) == read_tree(target)
 
 
-# -- 9. CMake ---------------------------------------------------------------------------------------
+# -- 9. CMake --------------------------------------------------------------------------------------
 @pytest.mark.skipif(not shutil.which("cmake"), reason="cmake not installed")
 @pytest.mark.parametrize("name", NAMES)
 def test_cmake_build(packages, name, tmp_path):
