@@ -1,4 +1,5 @@
-"""The CasADi design against the sympy reference oracle, and both against ERRATA.md's closed forms."""
+"""The CasADi design against the sympy reference oracle, and both against ERRATA.md's closed
+forms."""
 from __future__ import annotations
 
 import dataclasses
@@ -152,7 +153,8 @@ def test_rolling_disc_coefficients_closed_form(disc: Case) -> None:
 @pytest.mark.parametrize("changes", [
     {"kappa": 1.5},
     {"kappa": 3.0},
-    {"potential": Potential("custom", {"potential": "q*(x1 - 1)**2 + sin(x2)*x3 + abs(x1*x2)^1.5/3"}),
+    {"potential": Potential("custom",
+                            {"potential": "q*(x1 - 1)**2 + sin(x2)*x3 + abs(x1*x2)^1.5/3"}),
      "parameters": {"q": 0.3}},
 ], ids=["kappa=1.5", "kappa=3", "custom"])
 def test_other_potentials_agree(rigid: Case, changes: dict) -> None:
