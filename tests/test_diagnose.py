@@ -1,5 +1,5 @@
-"""generator.checks.diagnose: critical points, the ideal gradient flow, the kappa scan, the control effort
-against eq. est_u and the largest eps for which P decreases.
+"""generator.checks.diagnose: critical points, the ideal gradient flow, the kappa scan, the control
+effort against eq. est_u and the largest eps for which P decreases.
 
 The planted spec (tests/data/planted.toml) has a custom potential whose critical points are known
 in closed form; the paper's examples are checked against independent evaluations (the float
