@@ -79,7 +79,8 @@ def test_backends_see_the_same_tree():
 
 @pytest.mark.parametrize("text, degree", [
     ("(x**64)**64", "4096"), ("x**(10**8)", "1e+08"), ("x**8*x**64*x**64*x**64*x**64", "264"),
-    ("(x*y)**60*x**60*y**60*x**20", "260"), ("sin(x**16)**17", "272"), ("(x**2 + 1)**(2**7)", "256"),
+    ("(x*y)**60*x**60*y**60*x**20", "260"), ("sin(x**16)**17", "272"),
+    ("(x**2 + 1)**(2**7)", "256"),
 ])
 def test_degree_cap_catches_powers_the_literal_check_misses(text, degree):
     if degree == "256":                                       # exactly at the limit: allowed
