@@ -20,7 +20,6 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-import pytest
 from hypothesis import HealthCheck, Phase, event, given, settings, strategies as st
 
 import cli
@@ -64,7 +63,8 @@ FIELDS = {
     "parameters": lambda h: ('c = "1/2"', f'{toml_str("c" + h)} = "1/2"'),
     "file name": None,
 }
-C_TOKEN = re.compile(r"""[A-Za-z_]\w*|\.?\d(?:[eEpP][+-]|[\w.])*|"(?:\\.|[^"\\\n])*"|'(?:\\.|[^'\\\n])*'|"""
+C_TOKEN = re.compile(r"""[A-Za-z_]\w*|\.?\d(?:[eEpP][+-]|[\w.])*|"""
+                     r""""(?:\\.|[^"\\\n])*"|'(?:\\.|[^'\\\n])*'|"""
                      r"""->|\+\+|--|<<=?|>>=?|[<>=!]=|&&|\|\||##|[-+*/%&|^]=|\.\.\.|\S""")
 TRIGRAPHS = {"=": "#", "(": "[", "/": "\\", ")": "]", "'": "^", "<": "{", "!": "|", ">": "}",
              "-": "~"}
