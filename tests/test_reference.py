@@ -1,4 +1,5 @@
-"""Properties of the sympy reference oracle on its own: the one-step property, integration, imports."""
+"""Properties of the sympy reference oracle on its own: the one-step property, integration,
+imports."""
 from __future__ import annotations
 
 import ast
