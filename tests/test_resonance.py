@@ -1,4 +1,5 @@
-"""The exact resonance check (generator/symbolic/resonance.py) against ERRATA.md and a nilpotent flow.
+"""The exact resonance check (generator/symbolic/resonance.py) against ERRATA.md and a nilpotent
+flow.
 
 Systems: rolling disc m=2, S1=(1,2), S2=((1,2),), S3=((1,2,2),); rigid body m=2, S1=(1,2),
 S2=(), S3=((1,2,1),). Brackets are written in the module's Hall basis ([fi, fj], i < j;
@@ -250,7 +251,8 @@ def test_choose_keeps_given_frequencies() -> None:
     assert assumption1((), (), DISC["S3"], given)
     K2, K3 = r.choose(**DISC, K3_given=given)
     assert K3 == given and disc(K2[0], given[0]).ok
-    assert len(assumption1(DISC["S2"], K2, DISC["S3"], K3)) == len(assumption1((), (), DISC["S3"], given))
+    assert (len(assumption1(DISC["S2"], K2, DISC["S3"], K3))
+            == len(assumption1((), (), DISC["S3"], given)))
     with pytest.raises(ValueError, match="no frequencies"):
         r.choose(**DISC, bound=3)
 
