@@ -236,7 +236,8 @@ def test_the_input_graph_cap_names_the_field(tmp_path, monkeypatch):
     from generator.symbolic import designer as symbolic
     monkeypatch.setattr(symbolic, "MAX_INPUT_NODES", 30)
     path = tmp_path / "big.toml"
-    path.write_text(BASE.replace('"x1**2"]', '"' + "+".join(f"sin({k}*x1)" for k in range(20)) + '"]'))
+    many = "+".join(f"sin({k}*x1)" for k in range(20))
+    path.write_text(BASE.replace('"x1**2"]', '"' + many + '"]'))
     with pytest.raises(generator.SpecError, match=r"system\.fields: the expressions make a "
                                                    r"symbolic graph of \d+ nodes \(limit 30\)"):
         generator.design(generator.load_spec(path))
@@ -335,7 +336,7 @@ def test_loading_a_spec_opens_only_that_file_and_imports_nothing(tmp_path, monke
     path = tmp_path / "spec.toml"
     path.write_text('include = "' + str(other) + '"\n' + text)
     opened = []
-    real_open, real_io_open = builtins.open, io.open
+    real_open = builtins.open
 
     def spy(file, *args, **kwargs):
         opened.append(str(file))
