@@ -90,7 +90,8 @@ EXPRESSION_FIELDS = [
 ]
 
 
-@pytest.mark.parametrize("field, old, new", EXPRESSION_FIELDS, ids=[f[0] for f in EXPRESSION_FIELDS])
+@pytest.mark.parametrize("field, old, new", EXPRESSION_FIELDS,
+                         ids=[f[0] for f in EXPRESSION_FIELDS])
 def test_a_hash_in_any_expression_is_refused(tmp_path, capsys, field, old, new):
     assert SMALL.count(old) == 1
     code, err, out = run_cli(tmp_path, capsys, SMALL.replace(old, new))
