@@ -78,7 +78,8 @@ class C:
         return self.fn("step")(self.buf(xs), c), xs.astype(float), float(c[0])
 
     def simulate(self, x: Any, intervals: int) -> tuple[int, np.ndarray, np.ndarray, float, int]:
-        """(status, x after, trajectory rows (sentinel where unwritten), min clearance, completed)"""
+        """(status, x after, trajectory rows (sentinel where unwritten), min clearance,
+        completed)"""
         xs, c = self.arr(x), self.scalar()
         traj = np.full((intervals + 1, self.ctl.n), SENTINEL, self.ctl.dtype)
         done = self.ctl.ffi.new(f"{self.ctl.name}_count *", -99)
@@ -262,7 +263,7 @@ def test_control_bad_argument(pkg):
     assert np.all(u == SENTINEL)
 
 
-# -- potential: OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, NONFINITE_RESULT, BAD_ARGUMENT -------------
+# -- potential: OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, NONFINITE_RESULT, BAD_ARGUMENT ------------
 def test_potential_ok(pkg, refs):
     name, c = pkg
     status, P, clearance = c.potential(FREE[name])
@@ -490,7 +491,8 @@ def test_simulate_failure_after_completed_intervals(paper, rigid_body):
     assert c.potential(after)[2] > 0 and c.step(after)[0] == STEP_LEFT_FREE_SPACE
     assert c.step(traj[done - 1])[1].tolist() == after.tolist()
     rows, least2, done2, status2 = c.ctl.run(rigid_body.spec.x0, 4000)   # the bindings agree
-    assert (status2, done2, least2) == (status, done, least) and np.array_equal(rows, traj[:done + 1])
+    assert (status2, done2, least2) == (status, done, least)
+    assert np.array_equal(rows, traj[:done + 1])
 
 
 # -- simulate_batch: OK with a status per outcome, NONFINITE_INPUT (target), BAD_ARGUMENT --------
