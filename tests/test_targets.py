@@ -74,7 +74,7 @@ def results(designs, helpers):
     return get
 
 
-# -- 1. on-target numerical equivalence --------------------------------------------------------------
+# -- 1. on-target numerical equivalence ------------------------------------------------------------
 @pytest.mark.parametrize("target", TARGET_NAMES)
 @pytest.mark.parametrize("name", NAMES)
 def test_target_matches_host_and_reference(results, name, target):
@@ -147,7 +147,7 @@ def test_cli_target_test_without_toolchain(monkeypatch, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
-# -- 2. size and stack report -------------------------------------------------------------------------
+# -- 2. size and stack report ----------------------------------------------------------------------
 @pytest.mark.parametrize("target", TARGET_NAMES)
 @pytest.mark.parametrize("name", NAMES)
 def test_sizes_are_plausible(results, name, target):
@@ -179,7 +179,7 @@ def test_soft_float_double_costs_more_than_the_fpu(results, name):
     assert "sinf" in m4f.imports and "sin" in m3.imports
 
 
-# -- 3. the ARM objects' symbols ------------------------------------------------------------------------
+# -- 3. the ARM objects' symbols -------------------------------------------------------------------
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("target", TARGET_NAMES)
 @pytest.mark.parametrize("name", NAMES)
@@ -226,7 +226,7 @@ def test_the_start_up_and_linker_script_take_the_target_description(designs):
     assert "// qemu-x -M mps2-an511:" in files["startup.c"]
 
 
-# -- 4. a crash on the target fails the run -----------------------------------------------------------
+# -- 4. a crash on the target fails the run --------------------------------------------------------
 def test_a_fault_on_the_target_ends_the_run_with_the_fault_code(designs, helpers, tmp_path):
     """The M4F harness built without the FPU enable: the first float instruction faults
     (UsageFault NOCP, escalated to HardFault), the handler prints it and exits with
@@ -249,7 +249,7 @@ def test_a_fault_on_the_target_ends_the_run_with_the_fault_code(designs, helpers
     assert int(match.group(2), 16) & (1 << 19)           # UFSR.NOCP: no coprocessor
 
 
-# -- 5. cppcheck ---------------------------------------------------------------------------------------
+# -- 5. cppcheck -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("name", NAMES)
 def test_cppcheck_finds_nothing_in_the_generated_c(designs, name, precision, tmp_path):
@@ -266,7 +266,7 @@ def test_cppcheck_finds_nothing_in_the_generated_c(designs, name, precision, tmp
         "\n".join(findings)
 
 
-# -- 6. valgrind and the sanitizers ----------------------------------------------------------------------
+# -- 6. valgrind and the sanitizers ----------------------------------------------------------------
 @pytest.fixture(scope="module")
 def packages(designs, tmp_path_factory):
     root = tmp_path_factory.mktemp("analysis")
@@ -317,7 +317,7 @@ def test_main_is_clean_under_address_and_undefined_behaviour_sanitizers(packages
             assert proc.returncode == 0 and "100 of 100 intervals: ok" in proc.stdout
 
 
-# -- 7. the generated README ------------------------------------------------------------------------------
+# -- 7. the generated README -----------------------------------------------------------------------
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_readme_has_the_microcontroller_section(designs, precision):
     text = codegen.render(designs["rolling_disc"], precision)["README.md"]
