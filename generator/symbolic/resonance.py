@@ -464,7 +464,7 @@ def _analyse(m: int, members: tuple[tuple[_Entry, int], ...]) -> tuple[_Part, ..
             t = _expand(target)
             lead = min(t)
             lam = {q: c / t[lead] for q, c in tensor.get(lead, {}).items()}
-            scaled = lam
+            scaled = lam    # a target is one entry of 1, 2 or 3 letters: exact_power is not None
             for e, n in members:
                 scaled = _mul(scaled, e.exact_power(n))  # type: ignore[arg-type]
             for w, c in t.items():
@@ -489,7 +489,7 @@ def _group_terms(m: int, entries: Sequence[tuple[str, _Entry]], group: tuple[int
         par = dict(zip(s2, part.parity))
         monomial = " ".join(e.monomial(n, par.get(j, 0)) for j, (e, n) in enumerate(members))
         if part.target is not None:
-            value = _float(part.scaled)  # type: ignore[arg-type]
+            value = _float(part.scaled)  # type: ignore[arg-type]  # set whenever target is
             if part.scaled:
                 terms.append(Term(labels, kinds, order, bracket_str(part.target), value, True,
                                   monomial))
@@ -642,7 +642,7 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
     def literal_ok(k2: list, k3: list, s2: list, s3: list) -> bool:
         return _literal_ok(k2, k3) if not baseline else len(assumption1(s2, k2, s3, k3)) == baseline
 
-    rep = check(Columns.of(m, S1, sub[0], sub[2], sub[1], sub[3]))  # type: ignore[arg-type]
+    rep = check(Columns.of(m, S1, sub[0], sub[2], sub[1], sub[3]))
     if not rep.ok:
         raise ValueError("the given frequencies resonate: " + "; ".join(
             [t.describe() for t in rep.harmful] + list(rep.problems)))
@@ -719,8 +719,8 @@ def choose(m: int, S1: Sequence[int], S2: Sequence[tuple[int, int]],
         for (kind, i), v in zip(free, found):
             (K2 if kind == "S2" else K3)[i] = v
         if len(assumption1(S2, K2, S3, K3)) != baseline or \
-                not check(Columns.of(m, S1, S2, S3, K2, K3)).ok:  # type: ignore[arg-type]
+                not check(Columns.of(m, S1, S2, S3, K2, K3)).ok:
             raise AssertionError(f"pruned search accepted {K2}, {K3}")  # pragma: no cover
-        return tuple(K2), tuple(tuple(p) for p in K3)  # type: ignore[arg-type]
+        return tuple(K2), tuple(tuple(p) for p in K3)
     raise ValueError(f"no frequencies with maximum <= {bound} pass Assumption 1 and the exact "
                      f"resonance check for S2={S2}, S3={S3} (given K2={K2g}, K3={K3g})")
