@@ -188,7 +188,7 @@ def choose(fields: Sequence[ca.SX], x: ca.SX, points: np.ndarray, n: int,
 def given_sets(spec) -> Given:
     """A spec's S1, S2, S3 where its ``[brackets]`` lists them, None where it does not."""
     return tuple(getattr(spec, k) if k in spec.given else None
-                 for k in ("S1", "S2", "S3"))   # type: ignore[return-value]
+                 for k in ("S1", "S2", "S3"))   # type: ignore[return-value]  # tuple() of 3
 
 
 # -- the search -----------------------------------------------------------------------------
@@ -388,7 +388,7 @@ class _Search:
             kind, index = self.labels[c]
             chosen[kind].append(index[0] if kind == 0 else index)
         return tuple(self.given[k] if self.given[k] is not None else tuple(chosen[k])
-                     for k in range(3))   # type: ignore[return-value]
+                     for k in range(3))   # type: ignore[return-value]  # tuple() of 3
 
     def _choice(self, cols: tuple[int, ...]) -> Choice:
         sigma, _ = self._sigma(np.array([cols]), None)
