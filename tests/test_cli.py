@@ -32,7 +32,7 @@ def test_check_reports_the_assumption_1_violation_of_the_rigid_body(capsys):
     out = capsys.readouterr().out
     assert "S3 = [[1, 2, 1]]" in out
     assert "warning: Assumption 1 does not hold literally: K1121 + K1121 = K4121" in out
-    assert "exact frequency check: ok" in out          # ERRATA: harmless, all on input 1
+    assert "exact frequency check: ok" in out          # harmless: docs/paper-notes.md#rigid-body
 
 
 def test_check_flags_the_resonance_of_the_paper_disc(capsys):

@@ -1,4 +1,5 @@
-"""The CasADi design against the sympy reference oracle, and both against ERRATA.md's closed forms."""
+"""The CasADi design against the sympy reference oracle, and both against the closed
+forms of docs/paper-notes.md#how-each-correction-was-checked."""
 from __future__ import annotations
 
 import dataclasses
@@ -102,15 +103,15 @@ def test_controls_vectorised_match_scalar(case: Case) -> None:
         np.testing.assert_array_equal(row, case.ref.control(tau, a))
 
 
-# -- closed forms of ERRATA.md --------------------------------------------------------------
+# -- closed forms (docs/paper-notes.md) ----------------------------------------------------------
 def rigid_F(x: np.ndarray) -> np.ndarray:
-    """ERRATA typo 3: columns f1, f2, [[f1, f2], f1] = (0, 0, -2)."""
+    """docs/paper-notes.md#example-rigid-body: columns f1, f2, [[f1, f2], f1] = (0, 0, -2)."""
     x1, x2, _ = x
     return np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-x2 ** 2, x1 ** 2, -2.0]])
 
 
 def disc_F(x: np.ndarray) -> np.ndarray:
-    """ERRATA typo 5: columns f1, f2, [f1, f2], [[f1, f2], f2]."""
+    """docs/paper-notes.md#example-rolling-disc: columns f1, f2, [f1, f2], [[f1, f2], f2]."""
     s, c = np.sin(x[2]), np.cos(x[2])
     cols = [(c, s, 0.0, 1.0), (0.0, 0.0, 1.0, 0.0), (s, -c, 0.0, 0.0), (-c, -s, 0.0, 0.0)]
     return np.array(cols).T

@@ -66,7 +66,8 @@ def disc() -> Design:
 
 @pytest.fixture(scope="module")
 def disc_slopes(disc: Design) -> dict[int, np.ndarray]:
-    """Slopes of the disc with the paper's K12 = 1 (resonant, ERRATA.md) and with K12 = 2."""
+    """Slopes of the disc with the paper's K12 = 1 (resonant,
+    docs/paper-notes.md#rolling-disc) and with K12 = 2."""
     assert disc.columns.K2 == (1,) and disc.columns.K3 == ((3, 7),)
     return {1: one_step_slopes(disc), 2: one_step_slopes(disc, K2=(2,))}
 

@@ -1,4 +1,5 @@
-"""The exact resonance check (generator/symbolic/resonance.py) against ERRATA.md and a nilpotent flow.
+"""The exact resonance check (generator/symbolic/resonance.py) against the facts of
+docs/paper-notes.md#resonances and a nilpotent flow.
 
 Systems: rolling disc m=2, S1=(1,2), S2=((1,2),), S3=((1,2,2),); rigid body m=2, S1=(1,2),
 S2=(), S3=((1,2,1),). Brackets are written in the module's Hall basis ([fi, fj], i < j;
@@ -86,7 +87,7 @@ def test_prefilter_is_sound(monkeypatch: pytest.MonkeyPatch) -> None:
     assert reports[True] == reports[False]
 
 
-# ------------------------------------------------------------------- ERRATA facts, the papers
+# ----------------------------------------------- the paper's examples (docs/paper-notes.md)
 def test_disc_paper_frequencies_resonate_at_7_6() -> None:
     assert assumption1(DISC["S2"], (1,), DISC["S3"], ((3, 7),)) == []   # literally fine
     rep = disc(1, (3, 7))

@@ -44,7 +44,7 @@ def test_the_paper_disc_resonates_and_K12_2_does_not(rolling_disc):
     points = V._states(fixed, 48, 1)
     slope_fixed = V.check_order(fixed, points, 12).details["slope"]
     slope_paper = V.check_order(rolling_disc, points, 12).details["slope"]
-    assert slope_fixed >= V.ORDER_SLOPE > slope_paper       # ERRATA: about 0.32 against 0.19
+    assert slope_fixed >= V.ORDER_SLOPE > slope_paper       # docs/paper-notes.md#rolling-disc
 
 
 def test_the_rigid_body_leaves_the_free_space_at_the_papers_eps(rigid_body):

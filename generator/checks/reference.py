@@ -1,10 +1,11 @@
 """The independent oracle: the controller derived again with sympy and evaluated with numpy.
 
 This module re-derives everything from the paper's general formulas and a :class:`Spec`:
-the vector fields, F(x) (eq. ``fmatrix``, bracket ``[f, g] = (dg/dx) f - (df/dx) g`` as in
-ERRATA.md), the potential (eq. ``p_nav`` or the spec's own) and its gradient, the coefficients
-(eq. ``a``) and the oscillating controls (eqs. ``cont``/``phi``, ERRATA typo 1 applied), and
-integrates one pi_eps interval with a fixed-step classic RK4.
+the vector fields, F(x) (eq. ``fmatrix``, bracket ``[f, g] = (dg/dx) f - (df/dx) g``,
+see docs/paper-notes.md#bracket-convention), the potential (eq. ``p_nav`` or the spec's own)
+and its gradient, the coefficients (eq. ``a``) and the oscillating controls (eqs.
+``cont``/``phi``, docs/paper-notes.md#eq-phi), and integrates one pi_eps interval with a
+fixed-step classic RK4.
 
 It imports nothing from the CasADi side (no ``casadi``, ``generator.symbolic``, ``lie``,
 ``controls`` or ``design``): only :mod:`generator.spec` (the potential kinds' sympy formulas of
@@ -86,7 +87,8 @@ class Settings:
 
 # -- symbolic derivation (sympy) --------------------------------------------------------------
 def bracket(f: sympy.Matrix, g: sympy.Matrix, x: sympy.Matrix) -> sympy.Matrix:
-    """The Lie bracket ``[f, g] = (dg/dx) f - (df/dx) g`` (ERRATA.md, Conventions)."""
+    """The Lie bracket ``[f, g] = (dg/dx) f - (df/dx) g``
+    (docs/paper-notes.md#bracket-convention)."""
     return g.jacobian(x) * f - f.jacobian(x) * g
 
 
@@ -287,7 +289,8 @@ class Reference:
             u[:, j2 - 1] += amp * np.sin(K * w * tau)
             col += 1
         for (l1, l2, l3), (K1, K2) in zip(self.S3, self.K3):
-            # 2 cbrt(2 pi^2 K3 K4) with K3 = K1 + K2, K4 = K2 - K1; delta_{k l1} (typo 1).
+            # 2 cbrt(2 pi^2 K3 K4) with K3 = K1 + K2, K4 = K2 - K1; delta_{k l1}
+            # (docs/paper-notes.md#eq-phi).
             c = (eps ** (-2.0 / 3.0) * float(np.cbrt(a[col]))
                  * 2.0 * float(np.cbrt(2.0 * math.pi ** 2 * (K1 + K2) * (K2 - K1))))
             cos1, sin2 = np.cos(K1 * w * tau), np.sin(K2 * w * tau)

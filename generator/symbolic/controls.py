@@ -8,7 +8,7 @@ With ``w = 2 pi / eps`` and the coefficients ``a`` ordered as the columns of F (
 - S3 entry (l1,l2,l3): with ``c = eps^(-2/3) cbrt(a) 2 cbrt(2 pi^2 (K1 + K2)(K2 - K1))``,
                        ``u_l1 += c cos(K1 w tau)``, ``u_l2 += c sin(K2 w tau)``,
                        ``u_l3 += c cos(K1 w tau) sin(K2 w tau)``
-  (the paper's ``delta_{k l3_1}`` is ``delta_{k l1}``, ERRATA.md typo 1).
+  (the paper's ``delta_{k l3_1}`` is ``delta_{k l1}``, docs/paper-notes.md#eq-phi).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Lie brackets and the matrix F(x) of eq. ``fmatrix``, in CasADi SX.
 
-Convention (ERRATA.md): ``[f, g] = (dg/dx) f - (df/dx) g``.
+Convention (docs/paper-notes.md#bracket-convention): ``[f, g] = (dg/dx) f - (df/dx) g``.
 """
 from __future__ import annotations
 

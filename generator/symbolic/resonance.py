@@ -494,7 +494,7 @@ def _group_terms(m: int, entries: Sequence[tuple[str, _Entry]], group: tuple[int
                 terms.append(Term(labels, kinds, order, bracket_str(part.target), value, True,
                                   monomial))
             if part.scaled != {0: Fraction(1)}:
-                # eq. a needs exactly +1 (the descent sign of ERRATA.md): report the excess too
+                # eq. a needs exactly +1 (docs/paper-notes.md#descent-sign): report the excess too
                 problems.append(f"{kinds} ({', '.join(labels)}): the intended "
                                 f"{bracket_str(part.target)} has coefficient {value:.6g}, "
                                 f"eq. a needs 1")
