@@ -4,7 +4,10 @@ Theorem 1 promises convergence to the critical points of P for eps small enough,
 target. This module finds out what that means for a given spec:
 
 - :func:`critical_points`: every critical point of P found in the free space (multi-start
-  damped Newton on grad P = 0), classified by the Hessian's eigenvalues;
+  damped Newton on grad P = 0, re-seeded with the ends of closed-loop runs), classified by the
+  Hessian's eigenvalues;
+- :func:`escape_chains`: for each spurious minimum, waypoints just past the saddles between it
+  and the target, checked leg by leg with the ideal flow;
 - :func:`gradient_flow`: where the ideal flow ``x' = -gamma grad P(x)`` from x0 ends (the
   dynamics the controls approximate, eq. ``x_volt``), and, when it ends at a saddle, where
   slightly perturbed starts go;
@@ -54,6 +57,15 @@ PERTURBATION = 1e-6
 ROUNDOFF = 1e-12
 #: intervals simulated per eps at most in :func:`largest_decreasing_eps`
 MAX_INTERVALS = 20_000
+#: Newton is re-seeded with the ends of this many closed-loop runs from free-space starts ...
+SEED_RUNS = 256
+#: ... of this many intervals each ...
+SEED_INTERVALS = 400
+#: ... at the spec's eps divided by this (a shorter interval leaves the free space less often) ...
+SEED_EPS_DIVISOR = 16
+#: ... and the spec's gamma times each of these: a flat P (a navigation function at large kappa,
+#: |grad P| 1e5 times smaller at kappa 6 than at 2 on the disc) barely moves at the spec's gain
+SEED_GAINS = (1.0, 1e2, 1e4)
 
 KINDS = ("minimum", "saddle", "maximum", "degenerate")
 
@@ -273,21 +285,47 @@ def _dedup(ev: _Evaluator, X: np.ndarray) -> list[np.ndarray]:
 
 
 def critical_points(design: Design, samples: int = 400, seed: int = 0,
-                    extra_starts: Sequence[Sequence[float]] | None = None) -> list[CriticalPoint]:
+                    extra_starts: Sequence[Sequence[float]] | None = None,
+                    runs: int = SEED_RUNS) -> list[CriticalPoint]:
     """The critical points of P found in the free space, sorted by P.
 
-    Multi-start damped Newton from a space-filling sample of the free space, x0, the target and
-    the end of the ideal gradient flow from x0 (or ``extra_starts`` instead of that flow end);
-    converged to |grad P| <= 1e-10 times the median |grad P| over the free space, de-duplicated
+    Multi-start damped Newton from a space-filling sample of the free space, x0, the target,
+    the end of the ideal gradient flow from x0 (or ``extra_starts`` instead of that flow end)
+    and the ends of ``runs`` closed-loop runs (:func:`run_ends`; 0: none); converged to |grad P| <= 1e-10 times the median |grad P| over the free space, de-duplicated
     to 1e-6 of the box diagonal, and classified by the Hessian's eigenvalues. Points Newton
     finds on the boundary (within 1e-6 of the box diagonal, or, for a navigation function,
     with 1 - P <= 1e-13) are not critical points of the interior and are left out."""
     ev = _Evaluator(design, seed=seed)
-    return _critical_points(ev, samples, seed, extra_starts)[0]
+    return _critical_points(ev, samples, seed, extra_starts, runs)[0]
+
+
+def run_ends(design: Design, runs: int = SEED_RUNS, intervals: int = SEED_INTERVALS,
+             seed: int = 0) -> np.ndarray:
+    """Where the compiled closed loop (``<name>_simulate_batch``) ends from ``runs`` free-space
+    starts (:func:`generator.tools.sweep.sample_starts`), ``intervals`` intervals at eps / 16,
+    once per gain of :data:`SEED_GAINS`: the ends of the runs that stayed in the free space.
+    Runs that stall do so at the minima of P, which Newton from a space-filling sample can miss
+    (their basins for Newton are small where P is flat). Deterministic from ``seed``."""
+    from .. import build
+    from ..runtime.bindings import OK
+    from ..spec.reader import EPSILON_RANGE, MAX_GAMMA
+    from ..tools.sweep import sample_starts
+
+    if runs <= 0:
+        return np.zeros((0, design.n))
+    ctl = build(design)
+    starts = sample_starts(design, runs, seed)
+    eps = max(design.epsilon / SEED_EPS_DIVISOR, EPSILON_RANGE[0])
+    ends = []
+    for gain in SEED_GAINS:
+        out = ctl.simulate_batch(starts, intervals, epsilon=eps,
+                                 gamma=min(design.gamma * gain, MAX_GAMMA))
+        ends.append(out["x"][(out["status"] == OK) & np.all(np.isfinite(out["x"]), axis=1)])
+    return np.vstack(ends)
 
 
 def _critical_points(ev: _Evaluator, samples: int, seed: int,
-                     extra_starts: Sequence[Sequence[float]] | None
+                     extra_starts: Sequence[Sequence[float]] | None, runs: int = SEED_RUNS
                      ) -> tuple[list[CriticalPoint], int]:
     """The critical points, and how many starts converged onto the boundary (set aside)."""
     if extra_starts is None:
@@ -296,6 +334,7 @@ def _critical_points(ev: _Evaluator, samples: int, seed: int,
         extra_starts = [end[0]]
     starts = [free_sample(ev, samples, seed), ev.x0[None, :], ev.target[None, :]]
     starts += [np.asarray(s, float)[None, :] for s in extra_starts]
+    starts.append(run_ends(ev.design, runs, seed=seed))
     X, ok = _newton(ev, np.vstack(starts), GRAD_TOL * ev.gscale)
     found = X[ok]
     P = ev.grad(found)[0] if len(found) else np.zeros(0)
@@ -500,6 +539,194 @@ def kappa_scan(design: Design, kappas: Sequence[float] = (1, 2, 3, 4, 6, 8),
     return rows
 
 
+# -- escape chains --------------------------------------------------------------------------------
+#: how far the escape's first look past a saddle goes: this share of the distance from the saddle
+#: to the critical point the unstable direction leads to (then halved, :data:`ESCAPE_TRIES` times)
+ESCAPE_REACH = 0.25
+ESCAPE_TRIES = 4
+#: the two exits of a saddle are probed by the ideal flow from this times the box diagonal away
+EXIT_OFFSET = 1e-3
+#: a leg reaches its waypoint when the ideal flow ends within this times the box diagonal of it
+LEG_TOL = 1e-3
+
+
+def with_target(design: Design, target: Sequence[float] | np.ndarray) -> Design:
+    """The design with another target x* (P, its gradient and the coefficients change; the
+    rank check and the index sets do not)."""
+    spec = dataclasses.replace(design.spec, target=tuple(float(v) for v in target))
+    sym = design.symbolic
+    return dataclasses.replace(design, spec=spec, symbolic=build_symbolic(
+        spec, sym.geometry, design.columns, sym.F))
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One leg of an escape: the ideal flow of P with ``waypoint`` as its target, from ``start``
+    (a spurious minimum, or the previous waypoint), ends at ``end``."""
+
+    start: tuple[float, ...]
+    waypoint: tuple[float, ...]
+    saddle: tuple[float, ...] | None     # the saddle the waypoint lies past; None: the target
+    end: tuple[float, ...]
+    time: float
+    reaches: bool
+
+    def to_json(self) -> dict[str, Any]:
+        return {"start": list(self.start), "waypoint": list(self.waypoint),
+                "saddle": None if self.saddle is None else list(self.saddle),
+                "end": list(self.end), "time": self.time, "reaches": self.reaches}
+
+
+@dataclass(frozen=True)
+class Escape:
+    """An escape chain from a spurious minimum of P: waypoints just past the saddles between it
+    and the target, each checked by the ideal flow (``legs``, the last one to the target)."""
+
+    minimum: tuple[float, ...]
+    waypoints: tuple[tuple[float, ...], ...]      # the target not included
+    legs: tuple[Leg, ...]
+    reason: str = ""                              # why there is no (checked) chain
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.legs) and all(leg.reaches for leg in self.legs)
+
+    def describe(self) -> str:
+        """One line: the chain, or why there is none."""
+        where = f"from the spurious minimum at {_fmt(self.minimum)}"
+        if not self.waypoints:
+            return f"no escape {where}: {self.reason}"
+        chain = " -> ".join(_fmt(w) for w in self.waypoints) + " -> the target"
+        checked = ("the ideal flow reaches every waypoint and then the target" if self.ok else
+                   "NOT confirmed: the ideal flow misses a waypoint")
+        return f"escape {where}: {chain} ({checked})"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"minimum": list(self.minimum), "waypoints": [list(w) for w in self.waypoints],
+                "ok": self.ok, "legs": [leg.to_json() for leg in self.legs],
+                "reason": self.reason}
+
+
+def _unstable(c: CriticalPoint, ev: _Evaluator) -> np.ndarray | None:
+    """The unstable direction of an index-1 saddle (unit eigenvector of its one negative
+    Hessian eigenvalue); None for other saddles."""
+    _, _, H, _ = ev.full(np.array(c.x)[None, :])
+    lam, vec = np.linalg.eigh(0.5 * (H[0] + H[0].T))
+    if np.count_nonzero(lam < 0) != 1:
+        return None
+    return np.asarray(vec[:, int(np.argmin(lam))], float)
+
+
+def _flow_to(ev: _Evaluator, starts: np.ndarray) -> list[tuple[np.ndarray, str, float]]:
+    """The ideal flow of ``ev``'s P from each start: (polished end, kind, time)."""
+    X, T, status = _integrate(ev, starts, ev.design.gamma, _default_t_max(ev.design),
+                              FLOW_TOL * ev.gscale)
+    return [(*_end_of_flow(ev, X[i], status[i])[:2], float(T[i])) for i in range(len(starts))]
+
+
+def _match(x: np.ndarray, nodes: list[np.ndarray], tol: float) -> int | None:
+    for i, y in enumerate(nodes):
+        if np.linalg.norm(x - y) <= tol:
+            return i
+    return None
+
+
+def escape_chains(design: Design, points: Sequence[CriticalPoint] | None = None,
+                  seed: int = 0) -> list[Escape]:
+    """For each spurious minimum of P (of ``points``, default :func:`critical_points`) an escape
+    chain through the index-1 saddles next to it.
+
+    The saddles' two exits are probed with the ideal flow from ``saddle +- 1e-3 diag v`` (v the
+    unstable direction): an exit leads to the target, to a minimum or elsewhere, which links
+    the minima and the target into a graph. The shortest path from a minimum to the target gives
+    the saddles to pass; past each, the waypoint ``w = saddle + t v`` on the side leading on,
+    with t a quarter of the way to the next critical point, halved until the checks hold: w is
+    in the free space, the ideal flow of P from w goes on (not back), and the ideal flow of P
+    with w as its target goes from the previous point (the minimum, then the previous waypoint)
+    to within 1e-3 diag of w. The last leg is the flow of P from the last waypoint."""
+    ev = _Evaluator(design, seed=seed)
+    cps = list(points) if points is not None else _critical_points(ev, 400, seed, None)[0]
+    tol = LEG_TOL * ev.diag
+    minima = [c for c in cps if c.kind == "minimum" and not c.is_target]
+    nodes = [ev.target] + [np.array(c.x) for c in minima]         # 0: the target
+    # edges: node -> (next node, saddle, direction towards the next node)
+    edges: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = {i: [] for i in range(len(nodes))}
+    saddles = [(np.array(c.x), v) for c in cps if c.kind == "saddle"
+               for v in [_unstable(c, ev)] if v is not None]
+    if saddles and minima:
+        probes = np.vstack([s + sign * EXIT_OFFSET * ev.diag * v
+                            for s, v in saddles for sign in (1.0, -1.0)])
+        ends = _flow_to(ev, probes)
+        for k, (s, v) in enumerate(saddles):
+            plus = _match(ends[2 * k][0], nodes, tol) if ends[2 * k][1] == "minimum" else None
+            minus = _match(ends[2 * k + 1][0], nodes, tol) \
+                if ends[2 * k + 1][1] == "minimum" else None
+            if plus is not None and minus is not None and plus != minus:
+                edges[minus].append((plus, s, v))
+                edges[plus].append((minus, s, -v))
+    return [_escape(ev, design, nodes, edges, i, tol) for i in range(1, len(nodes))]
+
+
+def _escape(ev: _Evaluator, design: Design, nodes: list[np.ndarray],
+            edges: dict[int, list[tuple[int, np.ndarray, np.ndarray]]], start: int,
+            tol: float) -> Escape:
+    minimum = tuple(float(v) for v in nodes[start])
+    path = _shortest_path(edges, start)
+    if path is None:
+        return Escape(minimum, (), (), "no chain of index-1 saddles links it to the target")
+    legs: list[Leg] = []
+    previous = nodes[start]
+    for node, s, v in path:
+        leg = None
+        reach = ESCAPE_REACH * float(np.linalg.norm(nodes[node] - s))
+        for _ in range(ESCAPE_TRIES):
+            w = s + reach * v
+            reach /= 2
+            on = _flow_to(ev, w[None, :])[0]
+            if not ev.grad(w[None, :])[2][0] > 0 or on[1] != "minimum" or \
+                    np.linalg.norm(on[0] - nodes[node]) > tol:
+                continue
+            end, _, t = _flow_to(_Evaluator(with_target(design, w)), previous[None, :])[0]
+            leg = Leg(tuple(float(x) for x in previous), tuple(float(x) for x in w),
+                      tuple(float(x) for x in s), tuple(float(x) for x in end), t,
+                      bool(np.linalg.norm(end - w) <= tol))
+            if leg.reaches:
+                break
+        if leg is None:
+            return Escape(minimum, (), tuple(legs), f"no waypoint past the saddle at {_fmt(s.tolist())} "
+                          f"leads on to the next critical point")
+        legs.append(leg)
+        previous = np.array(leg.waypoint)
+    end, _, t = _flow_to(ev, previous[None, :])[0]
+    legs.append(Leg(tuple(float(x) for x in previous), tuple(float(x) for x in ev.target), None,
+                    tuple(float(x) for x in end), t, bool(np.linalg.norm(end - ev.target) <= tol)))
+    return Escape(minimum, tuple(leg.waypoint for leg in legs[:-1]), tuple(legs))
+
+
+def _shortest_path(edges: dict[int, list[tuple[int, np.ndarray, np.ndarray]]], start: int
+                   ) -> list[tuple[int, np.ndarray, np.ndarray]] | None:
+    """Breadth first from ``start`` to node 0 (the target): the (node, saddle, direction) hops."""
+    came: dict[int, tuple[int, np.ndarray, np.ndarray] | None] = {start: None}
+    queue = [start]
+    while queue:
+        here = queue.pop(0)
+        if here == 0:
+            break
+        for there, s, v in edges[here]:
+            if there not in came:
+                came[there] = (here, s, v)
+                queue.append(there)
+    if 0 not in came:
+        return None
+    hops: list[tuple[int, np.ndarray, np.ndarray]] = []
+    node = 0
+    while (back := came[node]) is not None:
+        here, s, v = back
+        hops.append((node, s, v))
+        node = here
+    return hops[::-1]
+
+
 # -- control effort -------------------------------------------------------------------------------
 def _coefficients(design: Design, X: np.ndarray) -> np.ndarray:
     sym, N, n = design.symbolic, len(X), design.n
@@ -647,8 +874,9 @@ def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
 # -- everything -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Diagnosis:
-    """The critical points of P, the ideal flow from x0, the kappa scan (navigation functions
-    only), the control effort and the largest eps for which P decreased."""
+    """The critical points of P, the escape chains from its spurious minima, the ideal flow from
+    x0, the kappa scan (navigation functions only), the control effort and the largest eps for
+    which P decreased."""
 
     critical_points: list[CriticalPoint]
     flow: Flow
@@ -659,17 +887,20 @@ class Diagnosis:
     epsilon: float = float("nan")
     boundary_artifacts: int = 0
     timings: dict = field(default_factory=dict)
+    escapes: list[Escape] = field(default_factory=list)
 
     def to_json(self) -> dict:
         return {"name": self.name, "epsilon": self.epsilon,
                 "boundary_artifacts": self.boundary_artifacts,
                 "critical_points": [c.to_json() for c in self.critical_points],
+                "escapes": [e.to_json() for e in self.escapes],
                 "flow": self.flow.to_json(), "kappa": self.kappa, "effort": self.effort,
                 "eps": self.eps, "timings": self.timings}
 
     def summary(self) -> list[str]:
         """The findings in plain words, one sentence per line."""
-        return (self._point_lines() + self._flow_lines() + self._kappa_lines()
+        return (self._point_lines() + [e.describe() for e in self.escapes]
+                + self._flow_lines() + self._kappa_lines()
                 + self._effort_lines() + self._eps_lines())
 
     def headlines(self) -> list[str]:
@@ -796,6 +1027,9 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
     cps, artifacts = _critical_points(ev, samples, seed, [flow.end])
     timings["critical_points"] = time.perf_counter() - clock
     clock = time.perf_counter()
+    escapes = escape_chains(design, cps, seed)
+    timings["escapes"] = time.perf_counter() - clock
+    clock = time.perf_counter()
     kappa = (kappa_scan(design, kappas, samples, seed) if kind_of(design.spec).navigation_function
              else None)
     timings["kappa"] = time.perf_counter() - clock
@@ -812,4 +1046,4 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
     timings["effort"] = time.perf_counter() - clock
     return Diagnosis(critical_points=cps, flow=flow, kappa=kappa, effort=effort, eps=eps,
                      name=design.name, epsilon=design.epsilon, boundary_artifacts=artifacts,
-                     timings=timings)
+                     timings=timings, escapes=escapes)

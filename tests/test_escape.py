@@ -1,0 +1,108 @@
+"""Issue 14, section 2 (design side): diagnose's minima re-seeded from closed-loop runs, the escape
+chains through the saddles, the [navigation] waypoints of the spec and the waypoint runner.
+
+Expected values come from the issue (the disc's minima at kappa 6, found and checked by hand:
+every Hessian eigenvalue positive) and from the hand-placed escape chain that worked there."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from generator.checks import diagnose as dg
+
+# the disc at kappa 6: true minima that Newton from a space-filling sample alone does not find
+KAPPA6_MINIMA = [(0.180, 1.062, 0.0, 0.704), (0.348, 2.298, 0.0, 0.592)]
+
+
+def _near(points, x, tol):
+    return [c for c in points if np.linalg.norm(np.array(c.x) - np.array(x)) <= tol]
+
+
+@pytest.fixture(scope="module")
+def disc6(rolling_disc):
+    return dg.with_kappa(rolling_disc, 6)
+
+
+def test_kappa6_minima_found(disc6):
+    cps = dg.critical_points(disc6)
+    for x in KAPPA6_MINIMA:
+        hits = _near(cps, x, 2e-3)
+        assert len(hits) == 1, (x, [(c.kind, c.x) for c in cps])
+        assert hits[0].kind == "minimum" and not hits[0].is_target
+        assert all(v > 0 for v in hits[0].eigenvalues)
+
+
+def test_kappa_scan_reports_kappa6_minima(rolling_disc):
+    row, = dg.kappa_scan(rolling_disc, kappas=(6,))
+    found = [m["x"] for m in row["spurious_minima"]]
+    for x in KAPPA6_MINIMA:
+        assert any(np.linalg.norm(np.array(f) - np.array(x)) <= 2e-3 for f in found), found
+
+
+# -- escape chains --------------------------------------------------------------------------------
+# the issue's hand-placed chain that took the disc (with the safe step) from 27 % to 99.9 %
+HAND_LAST = (1.2, 2.6)
+
+
+def _reference_flow(design, target, start, t_end, h=0.25):
+    """x' = -gamma grad P(x) of the sympy reference with another target, fixed-step RK4:
+    independent of diagnose's CasADi evaluation and adaptive integrator."""
+    from generator.checks.reference import Reference
+
+    ref = Reference(dg.with_target(design, target))
+    g = design.gamma
+    x = np.array(start, float)
+    for _ in range(int(round(t_end / h))):
+        k1 = -g * ref.grad_P(x)
+        k2 = -g * ref.grad_P(x + h / 2 * k1)
+        k3 = -g * ref.grad_P(x + h / 2 * k2)
+        k4 = -g * ref.grad_P(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if ref.clearance(x) <= 0:
+            break
+    return x
+
+
+@pytest.fixture(scope="module")
+def disc_escapes(rolling_disc):
+    cps = dg.critical_points(rolling_disc)
+    return cps, dg.escape_chains(rolling_disc, cps)
+
+
+def test_every_spurious_minimum_of_the_disc_has_a_checked_chain(disc_escapes):
+    cps, escapes = disc_escapes
+    minima = [c for c in cps if c.kind == "minimum" and not c.is_target]
+    assert len(minima) == 2
+    assert sorted(e.minimum for e in escapes) == sorted(c.x for c in minima)
+    for e in escapes:
+        assert e.ok and e.waypoints, e.describe()
+        # each waypoint lies past a saddle, next to it, and the chain ends near the issue's (1.2, 2.6)
+        for leg in e.legs[:-1]:
+            assert np.linalg.norm(np.array(leg.waypoint) - np.array(leg.saddle)) < 1.0
+        assert np.linalg.norm(np.array(e.waypoints[-1][:2]) - HAND_LAST) < 0.5
+
+
+def test_chain_legs_hold_in_the_reference_flow(rolling_disc, disc_escapes):
+    """Every leg, replayed in the sympy reference's flow: it ends at its waypoint (the minimum
+    of P with that target), and the waypoint's own flow towards the real target does not fall
+    back into the minimum the chain escapes."""
+    _, escapes = disc_escapes
+    for e in escapes:
+        for leg in e.legs:
+            end = _reference_flow(rolling_disc, leg.waypoint, leg.start, 1.5 * leg.time + 50)
+            assert np.linalg.norm(end - np.array(leg.waypoint)) < 1e-2, (e.describe(), end)
+        back = _reference_flow(rolling_disc, rolling_disc.spec.target, e.waypoints[0], 300)
+        assert np.linalg.norm(back - np.array(e.minimum)) > 0.5
+
+
+def test_diagnosis_reports_escapes(rolling_disc, disc_escapes):
+    _, escapes = disc_escapes
+    d = dg.diagnose(rolling_disc, kappas=(), grid=(0.75,), duration=30)
+    lines = [line for line in d.summary() if line.startswith("escape from")]
+    assert len(lines) == 2 and all(line.endswith("then the target)") for line in lines), lines
+    js = json.loads(json.dumps(d.to_json()))["escapes"]
+    assert [j["ok"] for j in js] == [True, True]
+    assert sorted(map(tuple, (j["waypoints"][0] for j in js))) == \
+        sorted(e.waypoints[0] for e in escapes)
