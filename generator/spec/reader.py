@@ -81,6 +81,35 @@ class Safeguard:
     near_boundary: str = "s1"
 
 
+MAX_WAYPOINTS = 64
+MAX_STALL_WINDOW = 1_000_000
+
+
+@dataclass(frozen=True)
+class Waypoints:
+    """Escape waypoints and the rule that switches between them (``[navigation]``; issue 14,
+    section 2).
+
+    A run heads for the target. When it stalls (P, with the current goal as its target, fell by
+    less than ``stall_decrease`` times its value over the last ``stall_window`` intervals) away
+    from the target, it follows the chain: each waypoint in turn becomes the goal, until the
+    state is within ``tolerance`` (Euclidean, in state units) of it or stalls again, then the
+    target. ``points``: the chain (empty: none); ``auto``: the chains ``diagnose`` computes
+    instead, the one of the spurious minimum nearest the stalled state.
+    """
+
+    points: tuple[tuple[float, ...], ...] = ()
+    auto: bool = False
+    tolerance: float = 0.1
+    stall_window: int = 50
+    stall_decrease: float = 1e-6
+
+    @property
+    def any(self) -> bool:
+        """Waypoints are given (a chain, or ``"auto"``)."""
+        return self.auto or bool(self.points)
+
+
 class SpecError(Exception):
     """Bad input in a spec file: names the file, the field and what is wrong, on one line."""
 
@@ -125,6 +154,7 @@ class Spec:
     duration: float
     coefficients: str = "inverse"                # a = -gamma F^-1 grad P, or F^T: "transpose"
     safeguard: Safeguard = Safeguard()
+    waypoints: Waypoints = Waypoints()
 
     @property
     def n(self) -> int:
@@ -155,7 +185,8 @@ _TOP = {"name", "description", "parameters", "system", "brackets", "navigation",
 _KEYS = {
     "system": {"states", "fields"},
     "brackets": {"S1", "S2", "S3"},
-    "navigation": {"target", "workspace", "obstacles", "kappa", "bounds"},  # + potentials.keys()
+    "navigation": {"target", "workspace", "obstacles", "kappa", "bounds", "waypoints",
+                   "waypoint_tolerance", "stall_window", "stall_decrease"},  # + potentials.keys()
     "control": {"epsilon", "gamma", "substeps", "coefficients", "safeguard", "floor", "regrowth",
                 "margin", "u_max", "near_boundary"},
     "simulation": {"x0", "duration"},
@@ -261,6 +292,7 @@ class _Reader:
             for field, point in (("simulation.x0", x0), ("navigation.target", target)):
                 if any(not lo <= v <= hi for v, (lo, hi) in zip(point, bounds)):
                     raise self.fail("navigation.bounds", f"do not contain {field} = {list(point)}")
+        waypoints = self.waypoints(nav, states, parameters, betas, bounds)
         return Spec(
             path=self.path, sha256=sha256, name=name, description=description,
             parameters=parameters, states=states, fields=fields,
@@ -269,7 +301,7 @@ class _Reader:
             target=target, workspace=workspace, obstacles=obstacles, kappa=kappa,
             potential=potential, bounds=bounds, epsilon=epsilon, gamma=gamma,
             substeps=substeps, x0=x0, duration=duration, coefficients=coefficients,
-            safeguard=safeguard)
+            safeguard=safeguard, waypoints=waypoints)
 
     # -- structure --------------------------------------------------------------------------
     def known_keys(self, table: dict[str, Any], allowed: set[str], prefix: str) -> None:
@@ -400,6 +432,44 @@ class _Reader:
                            NEAR_BOUNDARY)
         return Safeguard(mode=mode, floor=floor, regrowth=regrowth, margin=margin, u_max=u_max,
                          near_boundary=near)
+
+    def waypoints(self, nav: dict[str, Any], states: tuple[str, ...],
+                  parameters: dict[str, float], betas: tuple[str, ...],
+                  bounds: tuple[tuple[float, float], ...] | None) -> Waypoints:
+        """``navigation.waypoints`` (an array of states inside the free space, or ``"auto"``)
+        and the switching rule's keys, defaults from :class:`Waypoints`."""
+        d = Waypoints()
+        value = nav.get("waypoints", [])
+        auto = value == "auto"
+        points: list[tuple[float, ...]] = []
+        if not auto:
+            if isinstance(value, str):
+                raise self.fail("navigation.waypoints", f"must be an array of states or "
+                                                        f"\"auto\", got {value!r}")
+            items = self.array(value, "navigation.waypoints")
+            if "waypoints" in nav and not items:
+                raise self.fail("navigation.waypoints", "is empty: list at least one state, "
+                                                        "write \"auto\", or leave the key out")
+            if len(items) > MAX_WAYPOINTS:
+                raise self.fail("navigation.waypoints", f"more than {MAX_WAYPOINTS} waypoints")
+            for i, item in enumerate(items):
+                field = f"navigation.waypoints[{i}]"
+                point = self.vector(item, field, len(states), parameters)
+                self.inside(point, field, states, parameters, betas)
+                if bounds is not None and any(not lo <= v <= hi
+                                              for v, (lo, hi) in zip(point, bounds)):
+                    raise self.fail(field, f"{list(point)} is outside navigation.bounds")
+                points.append(point)
+        tolerance = self.positive(nav.get("waypoint_tolerance", d.tolerance),
+                                  "navigation.waypoint_tolerance")
+        window = self.integer(nav.get("stall_window", d.stall_window), "navigation.stall_window",
+                              1, MAX_STALL_WINDOW)
+        decrease = self.number(nav.get("stall_decrease", d.stall_decrease),
+                               "navigation.stall_decrease")
+        if not 0.0 <= decrease < 1.0:
+            raise self.fail("navigation.stall_decrease", f"must be in [0, 1), got {decrease:g}")
+        return Waypoints(points=tuple(points), auto=auto, tolerance=tolerance,
+                         stall_window=window, stall_decrease=decrease)
 
     def parameters(self, table: dict[str, Any] | None) -> dict[str, float]:
         values: dict[str, float] = {}
