@@ -78,10 +78,17 @@ def test_every_spurious_minimum_of_the_disc_has_a_checked_chain(disc_escapes):
     assert sorted(e.minimum for e in escapes) == sorted(c.x for c in minima)
     for e in escapes:
         assert e.ok and e.waypoints, e.describe()
-        # each waypoint lies past a saddle, next to it, and the chain ends near the issue's (1.2, 2.6)
+        # each waypoint lies past a saddle, next to it; the chain ends near the issue's (1.2, 2.6)
         for leg in e.legs[:-1]:
             assert np.linalg.norm(np.array(leg.waypoint) - np.array(leg.saddle)) < 1.0
         assert np.linalg.norm(np.array(e.waypoints[-1][:2]) - HAND_LAST) < 0.5
+
+
+def test_escape_near_picks_the_minimum_a_run_ended_at(disc_escapes):
+    _, escapes = disc_escapes
+    for e in escapes:
+        assert dg.escape_near(escapes, np.array(e.minimum) + 0.01, 0.05) is e
+    assert dg.escape_near(escapes, (2.5, 1.5, 0.0, 0.78), 0.05) is None
 
 
 def test_chain_legs_hold_in_the_reference_flow(rolling_disc, disc_escapes):
@@ -106,3 +113,83 @@ def test_diagnosis_reports_escapes(rolling_disc, disc_escapes):
     assert [j["ok"] for j in js] == [True, True]
     assert sorted(map(tuple, (j["waypoints"][0] for j in js))) == \
         sorted(e.waypoints[0] for e in escapes)
+
+
+# -- the waypoint runner --------------------------------------------------------------------------
+from generator.spec.reader import Waypoints  # noqa: E402
+from generator.tools import waypoints as wp  # noqa: E402
+
+
+class Trap:
+    """A toy stepper in the plane: each interval moves a tenth of the way to the target, except
+    towards the final target from inside the trap x1 < 0, where it does not move at all."""
+
+    def __init__(self, final, wall=None, dt=1.0):
+        self.final, self.wall, self.dt, self.calls = np.array(final), wall, dt, []
+
+    def step_towards(self, x, target):
+        t = np.array(target, float)
+        self.calls.append(tuple(target))
+        stuck = np.allclose(t, self.final) and x[0] < 0
+        y = x if stuck else x + 0.1 * (t - x)
+        free = self.wall is None or y[1] < self.wall
+        return wp.Step(x=y, time=self.dt, held=False, P=float(np.sum((y - t) ** 2)), free=free)
+
+
+RULE = Waypoints(tolerance=0.05, stall_window=5, stall_decrease=1e-3)
+
+
+def test_a_stalled_run_follows_the_chain_then_reaches_the_target():
+    chain = wp.Chains(fixed=((1.0, 2.0), (3.0, 3.0)))
+    o = wp.follow(Trap((4.0, 0.0)), (-1.0, 0.0), (4.0, 0.0), chain, RULE, 1.0, 1000, 1e-3)
+    assert o.outcome == "reached" and o.escapes == 1
+    assert o.goals == [(4.0, 0.0), (1.0, 2.0), (3.0, 3.0), (4.0, 0.0)]
+    assert np.allclose(o.first_stall, (-1.0, 0.0)) and o.first_stall_time == RULE.stall_window + 1
+
+
+def test_without_a_chain_a_stalled_run_stops_and_escapes_are_bounded():
+    o = wp.follow(Trap((4.0, 0.0)), (-1.0, 0.0), (4.0, 0.0), wp.Chains(), RULE, 1.0, 1000, 1e-3)
+    assert (o.outcome, o.escapes, o.intervals) == ("stalled", 0, RULE.stall_window + 1)
+    back = wp.Chains(fixed=((-2.0, 0.0),))      # leads back into the trap every time
+    o = wp.follow(Trap((4.0, 0.0)), (-1.0, 0.0), (4.0, 0.0), back, RULE, 1.0, 10_000, 1e-3,
+                  max_escapes=3)
+    assert (o.outcome, o.escapes) == ("stalled", 3)
+
+
+def test_the_stall_window_is_time_not_intervals():
+    """Intervals a tenth as long (a safe step's shortened ones) stall after the same time."""
+    o = wp.follow(Trap((4.0, 0.0), dt=0.125), (-1.0, 0.0), (4.0, 0.0), wp.Chains(), RULE, 1.0,
+                  1000, 1e-3)
+    assert o.outcome == "stalled" and o.intervals == 8 * RULE.stall_window + 1
+
+
+def test_leaving_the_free_space_and_timeout_are_told_apart():
+    o = wp.follow(Trap((4.0, 0.0), wall=1.5), (1.0, 0.0), (4.0, 0.0),
+                  wp.Chains(fixed=((1.0, 2.0),)), RULE, 1.0, 1000, 1e-3)
+    assert o.outcome == "reached"               # no stall: the chain is never used
+    o = wp.follow(Trap((4.0, 0.0), wall=1.5), (-1.0, 0.0), (4.0, 0.0),
+                  wp.Chains(fixed=((1.0, 2.0),)), RULE, 1.0, 1000, 1e-3)
+    assert o.outcome == "left the free space"
+    o = wp.follow(Trap((4.0, 0.0)), (1.0, 0.0), (4.0, 0.0), wp.Chains(), RULE, 1.0, 5, 1e-3)
+    assert (o.outcome, o.intervals) == ("timeout", 5)
+
+
+def test_the_disc_escapes_its_spurious_minima_with_the_safe_step(rolling_disc, disc_escapes):
+    """From each spurious minimum (a state where the safe step stalls), the auto chain takes the
+    reference's safe step to the target within the disc's protocol time, in the free space."""
+    _, escapes = disc_escapes
+    chains = wp.Chains(by_minimum=tuple((e.minimum, e.waypoints) for e in escapes))
+    stepper = wp.ReferenceStepper(rolling_disc)
+    target = rolling_disc.spec.target
+    rule = rolling_disc.spec.waypoints
+    for e in escapes:
+        start = np.array(e.minimum) + 1e-3
+        stepper.reset()
+        eps = rolling_disc.epsilon
+        stuck = wp.follow(stepper, start, target, wp.Chains(), rule, eps, 300, 0.05)
+        assert stuck.outcome == "stalled"
+        assert np.linalg.norm(stuck.x - np.array(e.minimum)) < 0.05
+        stepper.reset()
+        o = wp.follow(stepper, start, target, chains, rule, eps, 300, 0.05)
+        assert o.outcome == "reached" and o.escapes == 1, (o.outcome, o.x)
+        assert o.goals == [tuple(target), *e.waypoints, tuple(target)]

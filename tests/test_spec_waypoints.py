@@ -25,7 +25,7 @@ def _spec(tmp_path, keys: str):
 def test_defaults_when_the_keys_are_absent():
     w = generator.load_spec(EXAMPLES / "rolling_disc.toml").waypoints
     assert w == Waypoints(points=(), auto=False, tolerance=0.1, stall_window=50,
-                          stall_decrease=1e-6)
+                          stall_decrease=1e-3)
     assert not w.any
 
 

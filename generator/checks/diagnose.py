@@ -291,8 +291,9 @@ def critical_points(design: Design, samples: int = 400, seed: int = 0,
 
     Multi-start damped Newton from a space-filling sample of the free space, x0, the target,
     the end of the ideal gradient flow from x0 (or ``extra_starts`` instead of that flow end)
-    and the ends of ``runs`` closed-loop runs (:func:`run_ends`; 0: none); converged to |grad P| <= 1e-10 times the median |grad P| over the free space, de-duplicated
-    to 1e-6 of the box diagonal, and classified by the Hessian's eigenvalues. Points Newton
+    and the ends of ``runs`` closed-loop runs (:func:`run_ends`; 0: none); converged to
+    |grad P| <= 1e-10 times the median |grad P| over the free space, de-duplicated to 1e-6 of
+    the box diagonal, and classified by the Hessian's eigenvalues. Points Newton
     finds on the boundary (within 1e-6 of the box diagonal, or, for a navigation function,
     with 1 - P <= 1e-13) are not critical points of the interior and are left out."""
     ev = _Evaluator(design, seed=seed)
@@ -607,6 +608,15 @@ class Escape:
                 "reason": self.reason}
 
 
+def escape_near(escapes: Sequence[Escape], x: Sequence[float], tolerance: float
+                ) -> Escape | None:
+    """The escape of the spurious minimum within ``tolerance`` of x (the nearest), if any: what
+    a run that ended at x could follow (``describe()`` says it in one line)."""
+    near = [(float(np.linalg.norm(np.subtract(e.minimum, x))), i) for i, e in enumerate(escapes)]
+    near = [(d, i) for d, i in near if d <= tolerance]
+    return escapes[min(near)[1]] if near else None
+
+
 def _unstable(c: CriticalPoint, ev: _Evaluator) -> np.ndarray | None:
     """The unstable direction of an index-1 saddle (unit eigenvector of its one negative
     Hessian eigenvalue); None for other saddles."""
@@ -693,8 +703,8 @@ def _escape(ev: _Evaluator, design: Design, nodes: list[np.ndarray],
             if leg.reaches:
                 break
         if leg is None:
-            return Escape(minimum, (), tuple(legs), f"no waypoint past the saddle at {_fmt(s.tolist())} "
-                          f"leads on to the next critical point")
+            return Escape(minimum, (), tuple(legs), f"no waypoint past the saddle at "
+                          f"{_fmt(s.tolist())} leads on to the next critical point")
         legs.append(leg)
         previous = np.array(leg.waypoint)
     end, _, t = _flow_to(ev, previous[None, :])[0]

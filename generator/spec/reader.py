@@ -91,18 +91,20 @@ class Waypoints:
     section 2).
 
     A run heads for the target. When it stalls (P, with the current goal as its target, fell by
-    less than ``stall_decrease`` times its value over the last ``stall_window`` intervals) away
-    from the target, it follows the chain: each waypoint in turn becomes the goal, until the
-    state is within ``tolerance`` (Euclidean, in state units) of it or stalls again, then the
-    target. ``points``: the chain (empty: none); ``auto``: the chains ``diagnose`` computes
-    instead, the one of the spurious minimum nearest the stalled state.
+    less than ``stall_decrease`` times its value over the last ``stall_window`` sampling
+    intervals of the spec's eps, counted as time: the safe step's shorter intervals count for
+    the time they take) away from the target, it follows the chain: each waypoint in turn
+    becomes the goal, until the state is within ``tolerance`` (Euclidean, in state units) of
+    it or stalls again, then the target. ``points``: the chain (empty: none); ``auto``: the
+    chains ``diagnose`` computes instead, the one of the spurious minimum nearest the stalled
+    state.
     """
 
     points: tuple[tuple[float, ...], ...] = ()
     auto: bool = False
     tolerance: float = 0.1
     stall_window: int = 50
-    stall_decrease: float = 1e-6
+    stall_decrease: float = 1e-3
 
     @property
     def any(self) -> bool:

@@ -1,0 +1,214 @@
+"""Escape waypoints (issue 14, section 2): a run that stalls at a spurious minimum of P follows a
+chain of waypoints, each the target of the same controller in turn, then the target again.
+
+The controller is reached through one interface, :class:`Stepper` (``step_towards(x, target)``:
+one sampling interval towards any target), so the runner does not depend on how the target gets
+into the controller. :class:`ReferenceStepper` implements it with the safe step of the sympy
+reference (:func:`generator.checks.reference.safe_step`), on a design rebuilt per target
+(:func:`generator.checks.diagnose.with_target`): slow, but the rule itself. The generated C takes
+over once the target is a runtime input of its kernels.
+
+The switching rule is the spec's (:class:`generator.spec.reader.Waypoints`): a waypoint is
+passed within ``tolerance``; a run stalls when P, with its current goal as the target, fell by
+less than ``stall_decrease`` times its value over the last ``stall_window`` sampling intervals of
+the spec's eps, as time (the safe step's shortened intervals count for the time they take).
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Protocol, Sequence
+
+import numpy as np
+
+from ..checks import diagnose
+from ..checks.reference import Reference, SafeState, safe_step
+from ..spec.reader import Waypoints
+from ..symbolic.designer import Design
+
+Point = tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Step:
+    """One interval towards a target: the state after it, the time it took (a held interval
+    takes its time too), whether no safe step existed (state held), P with that target at the
+    new state, and whether the state is still in the free space."""
+
+    x: np.ndarray
+    time: float
+    held: bool
+    P: float
+    free: bool = True
+
+
+class Stepper(Protocol):
+    """One sampling interval of the controller towards ``target`` (any free-space state)."""
+
+    def step_towards(self, x: np.ndarray, target: Sequence[float]) -> Step: ...
+
+
+class ReferenceStepper:
+    """The safe step of the sympy reference with the spec's safeguard and coefficient rule,
+    on the design rebuilt per target (one :class:`Reference` per target, kept). One caller-owned
+    safe-step state (lambda, streak) for the one system, kept across target switches."""
+
+    def __init__(self, design: Design) -> None:
+        spec = design.spec
+        if spec.safeguard.mode == "off":
+            raise ValueError("the waypoint runner needs the safe step (control.safeguard is off)")
+        self.design = design
+        self.guard = spec.safeguard
+        self.coefficients = spec.coefficients
+        self.state = SafeState(design.epsilon * design.gamma)
+        self._refs: dict[Point, Reference] = {}
+
+    def reference(self, target: Sequence[float]) -> Reference:
+        key = tuple(float(v) for v in target)
+        if key not in self._refs:
+            self._refs[key] = Reference(diagnose.with_target(self.design, key))
+        return self._refs[key]
+
+    def reset(self) -> None:
+        """A new run: lambda back to eps gamma, no streak."""
+        self.state = SafeState(self.design.epsilon * self.design.gamma)
+
+    def step_towards(self, x: np.ndarray, target: Sequence[float]) -> Step:
+        ref = self.reference(target)
+        r = safe_step(ref, x, self.state, self.guard, self.coefficients)
+        self.state = r.state
+        held = r.decision == "held"
+        return Step(x=r.x, time=r.epsilon, held=held, P=ref.potential(r.x),
+                    free=ref.clearance(r.x) > 0)
+
+
+@dataclass(frozen=True)
+class Chains:
+    """The chains a stalled run may follow: one fixed chain (the spec's waypoints), or one per
+    spurious minimum (``"auto"``: :func:`generator.checks.diagnose.escape_chains`), the one of
+    the minimum nearest the stalled state."""
+
+    fixed: tuple[Point, ...] = ()
+    by_minimum: tuple[tuple[Point, tuple[Point, ...]], ...] = ()
+
+    def for_state(self, x: np.ndarray) -> tuple[Point, ...]:
+        if self.fixed or not self.by_minimum:
+            return self.fixed
+        _, chain = min(self.by_minimum, key=lambda mc: float(np.linalg.norm(x - np.array(mc[0]))))
+        return chain
+
+    @classmethod
+    def of(cls, design: Design, rule: Waypoints | None = None) -> "Chains":
+        """The spec's waypoints, or the checked chains of ``diagnose`` when they are ``auto``."""
+        rule = rule or design.spec.waypoints
+        if not rule.auto:
+            return cls(fixed=rule.points)
+        return cls(by_minimum=tuple((e.minimum, e.waypoints)
+                                    for e in diagnose.escape_chains(design) if e.ok))
+
+
+@dataclass
+class Outcome:
+    """How one run ended: ``reached`` (within the tolerance of the target), ``stalled`` (at
+    a state that is not the target, no chain left to follow), ``left the free space`` or
+    ``timeout``; the time, the intervals, the escapes begun, and where it first stalled."""
+
+    outcome: str
+    x: np.ndarray
+    time: float
+    intervals: int
+    escapes: int
+    first_stall: np.ndarray | None = None
+    first_stall_time: float = math.nan
+    goals: list[Point] = field(default_factory=list)
+
+
+def follow(stepper: Stepper, x0: Sequence[float], target: Sequence[float], chains: Chains,
+           rule: Waypoints, epsilon: float, duration: float, tolerance: float,
+           max_escapes: int = 3, max_intervals: int = 1_000_000) -> Outcome:
+    """Run from x0 towards the target for ``duration`` (time, not intervals), escaping through
+    ``chains`` when stalled away from the target, at most ``max_escapes`` times. The stall
+    window is ``rule.stall_window * epsilon`` of time."""
+    x = np.array(x0, dtype=float)
+    goal: Point = tuple(float(v) for v in target)
+    final = goal
+    queue: list[Point] = []
+    window = rule.stall_window * epsilon
+    history: deque[tuple[float, float]] = deque()        # (t, P) since the goal was set
+    t, escapes, goals = 0.0, 0, [goal]
+    first: np.ndarray | None = None
+    first_t = math.nan
+    for j in range(1, max_intervals + 1):
+        step = stepper.step_towards(x, goal)
+        x, t = step.x, t + step.time
+        if not step.free:
+            return Outcome("left the free space", x, t, j, escapes, first, first_t, goals)
+        if np.linalg.norm(x - np.array(final)) < tolerance:
+            return Outcome("reached", x, t, j, escapes, first, first_t, goals)
+        if t >= duration:
+            break
+        passed = goal != final and np.linalg.norm(x - np.array(goal)) <= rule.tolerance
+        history.append((t, step.P))
+        while len(history) > 1 and history[1][0] <= t - window:
+            history.popleft()                # history[0]: the last (t, P) a window ago
+        p_old = history[0][1]
+        stalled = t - history[0][0] >= window and \
+            p_old - step.P <= rule.stall_decrease * abs(p_old)
+        if not (passed or stalled):
+            continue
+        if goal == final:            # stalled on the way to the target
+            if first is None:
+                first, first_t = x.copy(), t
+            chain = chains.for_state(x)
+            if escapes >= max_escapes or not chain:
+                return Outcome("stalled", x, t, j, escapes, first, first_t, goals)
+            escapes += 1
+            queue = list(chain)
+        goal = queue.pop(0) if queue else final
+        goals.append(goal)
+        history.clear()
+    return Outcome("timeout", x, t, j, escapes, first, first_t, goals)
+
+
+def measure(design: Design, starts: np.ndarray, duration: float, tolerance: float,
+            chains: Chains | None = None, rule: Waypoints | None = None,
+            max_escapes: int = 3, budget_s: float = math.inf) -> dict[str, Any]:
+    """Runs from each start with the reference's safe step: the outcome with the chain, and
+    without it (the same run up to its first stall: without a chain a stalled run ends there).
+    Stops after ``budget_s`` of wall time (the starts done are reported)."""
+    rule = rule or design.spec.waypoints
+    chains = chains if chains is not None else Chains.of(design, rule)
+    stepper = ReferenceStepper(design)
+    target = design.spec.target
+    rows = []
+    clock = time.perf_counter()
+    for x0 in starts:
+        if time.perf_counter() - clock > budget_s:
+            break
+        stepper.reset()
+        o = follow(stepper, x0, target, chains, rule, design.epsilon, duration, tolerance,
+                   max_escapes)
+        without = o.outcome if o.first_stall is None else "stalled"
+        rows.append({"start": [float(v) for v in x0], "with": o.outcome, "without": without,
+                     "time": o.time, "intervals": o.intervals, "escapes": o.escapes,
+                     "first_stall": None if o.first_stall is None else o.first_stall.tolist(),
+                     "first_stall_time": o.first_stall_time,
+                     "final": o.x.tolist()})
+    count = len(rows)
+
+    def share(key: str, what: str) -> float:
+        return sum(r[key] == what for r in rows) / count if count else math.nan
+
+    return {"runs": count, "wall_s": time.perf_counter() - clock, "duration": duration,
+            "tolerance": tolerance,
+            "reached_with": share("with", "reached"),
+            "reached_without": share("without", "reached"),
+            "left_with": share("with", "left the free space"),
+            "left_without": share("without", "left the free space"),
+            "stalled_with": share("with", "stalled"), "timeout_with": share("with", "timeout"),
+            "chains": {"fixed": [list(p) for p in chains.fixed],
+                       "by_minimum": [{"minimum": list(m), "waypoints": [list(w) for w in c]}
+                                      for m, c in chains.by_minimum]},
+            "rows": rows}
