@@ -108,9 +108,12 @@ def test_diagnosis_reports_escapes(rolling_disc, disc_escapes):
     _, escapes = disc_escapes
     d = dg.diagnose(rolling_disc, kappas=(), grid=(0.75,), duration=30)
     lines = [line for line in d.summary() if line.startswith("escape from")]
-    assert len(lines) == 2 and all(line.endswith("then the target)") for line in lines), lines
+    assert len(lines) == 2 and all("reaches every waypoint and then the target" in line and
+                                   line.endswith("from 4 of 4 starts next to the minimum)")
+                                   for line in lines), lines
     js = json.loads(json.dumps(d.to_json()))["escapes"]
     assert [j["ok"] for j in js] == [True, True]
+    assert [j["trials"] for j in js] == [{"reached": 4, "runs": 4}] * 2
     assert sorted(map(tuple, (j["waypoints"][0] for j in js))) == \
         sorted(e.waypoints[0] for e in escapes)
 

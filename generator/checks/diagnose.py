@@ -587,6 +587,8 @@ class Escape:
     waypoints: tuple[tuple[float, ...], ...]      # the target not included
     legs: tuple[Leg, ...]
     reason: str = ""                              # why there is no (checked) chain
+    #: the safe step's closed loop from starts next to the minimum: (reached the target, runs)
+    trials: tuple[int, int] | None = None
 
     @property
     def ok(self) -> bool:
@@ -600,12 +602,17 @@ class Escape:
         chain = " -> ".join(_fmt(w) for w in self.waypoints) + " -> the target"
         checked = ("the ideal flow reaches every waypoint and then the target" if self.ok else
                    "NOT confirmed: the ideal flow misses a waypoint")
+        if self.trials is not None:
+            checked += (f"; the safe step follows it to the target from {self.trials[0]} of "
+                        f"{self.trials[1]} starts next to the minimum")
         return f"escape {where}: {chain} ({checked})"
 
     def to_json(self) -> dict[str, Any]:
         return {"minimum": list(self.minimum), "waypoints": [list(w) for w in self.waypoints],
                 "ok": self.ok, "legs": [leg.to_json() for leg in self.legs],
-                "reason": self.reason}
+                "reason": self.reason,
+                "trials": None if self.trials is None else
+                {"reached": self.trials[0], "runs": self.trials[1]}}
 
 
 def escape_near(escapes: Sequence[Escape], x: Sequence[float], tolerance: float
@@ -1025,9 +1032,11 @@ def _fmt(v: Sequence[float], digits: int = 4) -> str:
 def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: int = 400,
              kappas: Sequence[float] = (1, 2, 3, 4, 6, 8), grid: Sequence[float] | None = None,
              duration: float | None = None, max_intervals: int = MAX_INTERVALS,
-             seed: int = 0) -> Diagnosis:
+             seed: int = 0, trials: int = 4) -> Diagnosis:
     """Everything above for one design. Without ``trajectory_x`` the control effort is taken over
-    the simulated run at the spec's eps (which is then added to ``grid``)."""
+    the simulated run at the spec's eps (which is then added to ``grid``). Each checked escape
+    is also tried in the closed loop, ``trials`` runs of the safe step from next to its minimum
+    (:func:`generator.tools.waypoints.trial`; not with ``safeguard = "off"``)."""
     timings: dict[str, float] = {}
     clock = time.perf_counter()
     ev = _Evaluator(design, seed=seed)
@@ -1038,6 +1047,10 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
     timings["critical_points"] = time.perf_counter() - clock
     clock = time.perf_counter()
     escapes = escape_chains(design, cps, seed)
+    if trials > 0 and design.spec.safeguard.mode != "off":
+        from ..tools.waypoints import trial
+        escapes = [dataclasses.replace(e, trials=trial(design, e, trials, seed)) if e.ok else e
+                   for e in escapes]
     timings["escapes"] = time.perf_counter() - clock
     clock = time.perf_counter()
     kappa = (kappa_scan(design, kappas, samples, seed) if kind_of(design.spec).navigation_function

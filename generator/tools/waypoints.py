@@ -172,6 +172,31 @@ def follow(stepper: Stepper, x0: Sequence[float], target: Sequence[float], chain
     return Outcome("timeout", x, t, j, escapes, first, first_t, goals)
 
 
+def trial(design: Design, escape: diagnose.Escape, runs: int = 4, seed: int = 0,
+          duration: float | None = None, tolerance: float | None = None) -> tuple[int, int]:
+    """The escape in the closed loop: ``runs`` runs of the safe step from free-space starts
+    1e-3 box diagonals from its minimum (random directions from ``seed``), for the spec's
+    duration, with its waypoints and the spec's switching rule. Returns (reached, runs), reached
+    meaning within ``tolerance`` (default: the sweep's, 1 % of the box diagonal) of the target."""
+    from .sweep import default_tolerance
+
+    box = np.array(design.rank.box, dtype=float)
+    radius = 1e-3 * float(np.linalg.norm(box[:, 1] - box[:, 0]))
+    rng = np.random.default_rng(seed)
+    stepper = ReferenceStepper(design)
+    tol = default_tolerance(design) if tolerance is None else tolerance
+    chains = Chains(fixed=escape.waypoints)
+    reached = 0
+    for _ in range(runs):
+        u = rng.standard_normal(design.n)
+        x0 = np.array(escape.minimum) + radius * u / np.linalg.norm(u)
+        stepper.reset()
+        o = follow(stepper, x0, design.spec.target, chains, design.spec.waypoints,
+                   design.epsilon, duration or design.spec.duration, tol)
+        reached += o.outcome == "reached"
+    return reached, runs
+
+
 def measure(design: Design, starts: np.ndarray, duration: float, tolerance: float,
             chains: Chains | None = None, rule: Waypoints | None = None,
             max_escapes: int = 3, budget_s: float = math.inf) -> dict[str, Any]:
