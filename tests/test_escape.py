@@ -196,3 +196,48 @@ def test_the_disc_escapes_its_spurious_minima_with_the_safe_step(rolling_disc, d
         o = wp.follow(stepper, start, target, chains, rule, eps, 300, 0.05)
         assert o.outcome == "reached" and o.escapes == 1, (o.outcome, o.x)
         assert o.goals == [tuple(target), *e.waypoints, tuple(target)]
+
+
+def test_the_hand_placed_chain_checked_like_the_computed_ones(rolling_disc, disc_escapes):
+    """The issue's hand-placed chain (0.3, 1.3) -> (0.5, 2.3) -> (1.2, 2.6), x3 = 0, x4 = pi/4,
+    that worked from both minima in the closed loop. From (-0.46, -0.16) every leg arrives; from
+    (-0.84, 1.63) the first leg stalls short of (0.3, 1.3) (checked in the reference's flow: a
+    minimum of P with that target), and the chain goes on from there to the target. A chain
+    whose waypoint lies in the minimum's own basin does not lead to the target."""
+    _, escapes = disc_escapes
+    q = np.pi / 4
+    hand = [(0.3, 1.3, 0.0, q), (0.5, 2.3, 0.0, q), (1.2, 2.6, 0.0, q)]
+    by_x1 = sorted(escapes, key=lambda e: e.minimum[0])
+    upper, lower = by_x1[0], by_x1[1]            # (-0.84, 1.63) and (-0.46, -0.16)
+    checked = dg.check_chain(rolling_disc, lower.minimum, hand)
+    assert checked.ok, checked.describe()
+    assert [leg.waypoint for leg in checked.legs] == [*hand, rolling_disc.spec.target]
+    checked = dg.check_chain(rolling_disc, upper.minimum, hand)
+    assert [leg.reaches for leg in checked.legs] == [False, True, True, True]
+    stall = checked.legs[0].end
+    assert np.linalg.norm(np.array(stall) - hand[0]) > 0.3
+    end = _reference_flow(rolling_disc, hand[0], upper.minimum, 1.5 * checked.legs[0].time + 50)
+    assert np.linalg.norm(end - np.array(stall)) < 1e-2
+    assert "misses the waypoint" in checked.describe()
+    for e in escapes:
+        back = dg.check_chain(rolling_disc, e.minimum, [np.array(e.minimum) + 0.05])
+        assert back.legs[0].reaches and not back.legs[1].reaches and not back.ok
+
+
+def test_diagnose_checks_the_spec_waypoints(tmp_path):
+    import generator
+    from conftest import EXAMPLES
+
+    text = (EXAMPLES / "rolling_disc.toml").read_text().replace(
+        "kappa = 2 ", 'waypoints = [[0.3, 1.3, 0, "pi/4"], [0.5, 2.3, 0, "pi/4"], '
+                      '[1.2, 2.6, 0, "pi/4"]]\nkappa = 2 ', 1)
+    path = tmp_path / "disc.toml"
+    path.write_text(text)
+    d = generator.design(generator.load_spec(path))
+    diag = dg.diagnose(d, kappas=(), grid=(0.75,), duration=30, trials=0)
+    lines = [line for line in diag.summary() if line.startswith("navigation.waypoints: ")]
+    assert len(lines) == 2
+    js = diag.to_json()["given_chain"]
+    assert sorted(len(j["legs"]) for j in js) == [4, 4]
+    assert sorted(j["ok"] for j in js) == [False, True]      # see the hand-placed chain's test
+    assert all(j["trials"] is None for j in diag.to_json()["escapes"])

@@ -567,7 +567,8 @@ class Leg:
 
     start: tuple[float, ...]
     waypoint: tuple[float, ...]
-    saddle: tuple[float, ...] | None     # the saddle the waypoint lies past; None: the target
+    saddle: tuple[float, ...] | None     # the saddle the waypoint lies past (None: the target,
+                                         # or a given chain's waypoint)
     end: tuple[float, ...]
     time: float
     reaches: bool
@@ -600,8 +601,14 @@ class Escape:
         if not self.waypoints:
             return f"no escape {where}: {self.reason}"
         chain = " -> ".join(_fmt(w) for w in self.waypoints) + " -> the target"
-        checked = ("the ideal flow reaches every waypoint and then the target" if self.ok else
-                   "NOT confirmed: the ideal flow misses a waypoint")
+        missed = [leg for leg in self.legs[:-1] if not leg.reaches]
+        if self.ok:
+            checked = "the ideal flow reaches every waypoint and then the target"
+        elif self.legs and self.legs[-1].reaches:
+            checked = (f"the ideal flow misses the waypoint {_fmt(missed[0].waypoint)}, stalling "
+                       f"at {_fmt(missed[0].end)}; from there on the chain reaches the target")
+        else:
+            checked = "NOT confirmed: the ideal flow does not reach the target along the chain"
         if self.trials is not None:
             checked += (f"; the safe step follows it to the target from {self.trials[0]} of "
                         f"{self.trials[1]} starts next to the minimum")
@@ -703,10 +710,7 @@ def _escape(ev: _Evaluator, design: Design, nodes: list[np.ndarray],
             if not ev.grad(w[None, :])[2][0] > 0 or on[1] != "minimum" or \
                     np.linalg.norm(on[0] - nodes[node]) > tol:
                 continue
-            end, _, t = _flow_to(_Evaluator(with_target(design, w)), previous[None, :])[0]
-            leg = Leg(tuple(float(x) for x in previous), tuple(float(x) for x in w),
-                      tuple(float(x) for x in s), tuple(float(x) for x in end), t,
-                      bool(np.linalg.norm(end - w) <= tol))
+            leg = _leg(_Evaluator(with_target(design, w)), previous, s, tol)
             if leg.reaches:
                 break
         if leg is None:
@@ -714,10 +718,34 @@ def _escape(ev: _Evaluator, design: Design, nodes: list[np.ndarray],
                           f"{_fmt(s.tolist())} leads on to the next critical point")
         legs.append(leg)
         previous = np.array(leg.waypoint)
-    end, _, t = _flow_to(ev, previous[None, :])[0]
-    legs.append(Leg(tuple(float(x) for x in previous), tuple(float(x) for x in ev.target), None,
-                    tuple(float(x) for x in end), t, bool(np.linalg.norm(end - ev.target) <= tol)))
+    legs.append(_leg(ev, previous, None, tol))
     return Escape(minimum, tuple(leg.waypoint for leg in legs[:-1]), tuple(legs))
+
+
+def _leg(ev: _Evaluator, start: np.ndarray, saddle: np.ndarray | None, tol: float) -> Leg:
+    """The ideal flow of ``ev``'s P (its target: the leg's waypoint) from ``start``."""
+    end, _, t = _flow_to(ev, np.asarray(start, float)[None, :])[0]
+    return Leg(tuple(float(x) for x in start), tuple(float(x) for x in ev.target),
+               None if saddle is None else tuple(float(x) for x in saddle),
+               tuple(float(x) for x in end), t, bool(np.linalg.norm(end - ev.target) <= tol))
+
+
+def check_chain(design: Design, start: Sequence[float], waypoints: Sequence[Sequence[float]],
+                seed: int = 0) -> Escape:
+    """A given chain (the spec's waypoints, or one placed by hand) checked like the computed
+    ones: the ideal flow from ``start`` to each waypoint in turn, then to the target. A leg that
+    misses its waypoint (the flow stalls elsewhere) is followed, as a run's stall rule does, by
+    the next leg from where it stalled."""
+    ev = _Evaluator(design, seed=seed)
+    tol = LEG_TOL * ev.diag
+    legs: list[Leg] = []
+    previous = np.asarray(start, float)
+    for w in waypoints:
+        legs.append(_leg(_Evaluator(with_target(design, w), seed=seed), previous, None, tol))
+        previous = np.array(legs[-1].end)
+    legs.append(_leg(ev, previous, None, tol))
+    return Escape(tuple(float(v) for v in start),
+                  tuple(tuple(float(v) for v in w) for w in waypoints), tuple(legs))
 
 
 def _shortest_path(edges: dict[int, list[tuple[int, np.ndarray, np.ndarray]]], start: int
@@ -905,18 +933,21 @@ class Diagnosis:
     boundary_artifacts: int = 0
     timings: dict = field(default_factory=dict)
     escapes: list[Escape] = field(default_factory=list)
+    given_chain: list[Escape] = field(default_factory=list)   # the spec's waypoints, checked
 
     def to_json(self) -> dict:
         return {"name": self.name, "epsilon": self.epsilon,
                 "boundary_artifacts": self.boundary_artifacts,
                 "critical_points": [c.to_json() for c in self.critical_points],
                 "escapes": [e.to_json() for e in self.escapes],
+                "given_chain": [e.to_json() for e in self.given_chain],
                 "flow": self.flow.to_json(), "kappa": self.kappa, "effort": self.effort,
                 "eps": self.eps, "timings": self.timings}
 
     def summary(self) -> list[str]:
         """The findings in plain words, one sentence per line."""
         return (self._point_lines() + [e.describe() for e in self.escapes]
+                + ["navigation.waypoints: " + e.describe() for e in self.given_chain]
                 + self._flow_lines() + self._kappa_lines()
                 + self._effort_lines() + self._eps_lines())
 
@@ -1051,6 +1082,8 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
         from ..tools.waypoints import trial
         escapes = [dataclasses.replace(e, trials=trial(design, e, trials, seed)) if e.ok else e
                    for e in escapes]
+    given = [check_chain(design, c.x, design.spec.waypoints.points, seed) for c in cps
+             if c.kind == "minimum" and not c.is_target] if design.spec.waypoints.points else []
     timings["escapes"] = time.perf_counter() - clock
     clock = time.perf_counter()
     kappa = (kappa_scan(design, kappas, samples, seed) if kind_of(design.spec).navigation_function
@@ -1069,4 +1102,4 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
     timings["effort"] = time.perf_counter() - clock
     return Diagnosis(critical_points=cps, flow=flow, kappa=kappa, effort=effort, eps=eps,
                      name=design.name, epsilon=design.epsilon, boundary_artifacts=artifacts,
-                     timings=timings, escapes=escapes)
+                     timings=timings, escapes=escapes, given_chain=given)
