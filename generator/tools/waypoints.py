@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..checks import diagnose
 from ..checks.reference import Reference, SafeState, safe_step
@@ -125,7 +126,7 @@ class Outcome:
     goals: list[Point] = field(default_factory=list)
 
 
-def follow(stepper: Stepper, x0: Sequence[float], target: Sequence[float], chains: Chains,
+def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Chains,
            rule: Waypoints, epsilon: float, duration: float, tolerance: float,
            max_escapes: int = 3, max_intervals: int = 1_000_000) -> Outcome:
     """Run from x0 towards the target for ``duration`` (time, not intervals), escaping through
