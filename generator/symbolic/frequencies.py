@@ -2,7 +2,8 @@
 
 Assumption 1 is sufficient, not necessary (docs/paper-notes.md#resonances): the rigid
 body's K = (1, 3) breaks it harmlessly and the disc's K12 = 1 resonates with (3, 7) although it
-holds. It is reported as a warning; :mod:`generator.symbolic.resonance` decides exactly and chooses the frequencies.
+holds. It is reported as a warning; :mod:`generator.symbolic.resonance` decides exactly and
+chooses the frequencies.
 """
 from __future__ import annotations
 
