@@ -122,7 +122,8 @@ def test_coefficients_and_potential_match_the_reference(case):
 
 def test_controls_match_the_reference(case):
     eps = case.design.epsilon
-    taus = [0.0, eps / 7, 0.25 * eps, eps / 3, 0.5 * eps, 0.77 * eps, float(np.nextafter(eps, 0))]
+    taus = [0.0, eps / 7, 0.25 * eps, eps / 3, 0.5 * eps, 0.77 * eps, float(np.nextafter(eps, 0)),
+            eps]
     rng = np.random.default_rng(5)
     worst = 0.0
     for x in case.points[:40]:

@@ -212,7 +212,8 @@ def test_control_ok_on_the_whole_interval(pkg):
     eps = c.ctl.dtype(c.ctl.epsilon)
     a = [0.3, -0.2, 0.1, 0.05][: c.ctl.n]
     last = float(np.nextafter(eps, c.ctl.dtype(0)))
-    for tau in (0.0, -0.0, 5e-324 if c.ctl.dtype == np.float64 else 1e-45, 0.5 * float(eps), last):
+    for tau in (0.0, -0.0, 5e-324 if c.ctl.dtype == np.float64 else 1e-45, 0.5 * float(eps), last,
+                float(eps)):        # the closed interval: an RK4 model's last stage is at eps
         status, u = c.control(tau, a)
         assert status == OK and np.all(np.isfinite(u)) and not np.any(u == SENTINEL), tau
 
@@ -247,7 +248,7 @@ def test_control_tau_out_of_range(pkg):
     eps = c.ctl.dtype(c.ctl.epsilon)
     a = [0.3, -0.2, 0.1, 0.05][: c.ctl.n]
     tiny = 5e-324 if c.ctl.dtype == np.float64 else 1e-45
-    for tau in (-tiny, -0.1, float(eps), float(np.nextafter(eps, c.ctl.dtype(1e9))), 2 * float(eps),
+    for tau in (-tiny, -0.1, float(np.nextafter(eps, c.ctl.dtype(1e9))), 2 * float(eps),
                 1e300 if c.ctl.dtype == np.float64 else 1e38):
         status, u = c.control(tau, a)
         assert status == TAU_OUT_OF_RANGE and np.all(u == SENTINEL), tau

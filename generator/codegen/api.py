@@ -146,7 +146,7 @@ C_API = Api(
         Status("OUTSIDE_FREE_SPACE", 2, "state outside the free space", "some beta_j(x) <= 0"),
         Status("SINGULAR", 3, "F(x) is singular or ill-conditioned",
                "F(x) singular or ill-conditioned (LU pivot)"),
-        Status("TAU_OUT_OF_RANGE", 4, "tau outside [0, eps)", "tau outside [0, eps)"),
+        Status("TAU_OUT_OF_RANGE", 4, "tau outside [0, eps]", "tau outside [0, eps]"),
         Status("STEP_LEFT_FREE_SPACE", 5, "an RK4 substep left the free space",
                "an RK4 substep state has some beta_j <= 0"),
         Status("NONFINITE_RESULT", 6, "a computed value is not finite",
@@ -190,7 +190,9 @@ C_API = Api(
                Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
               _COEFFICIENT_CODES, "`a` and `*clearance` unchanged"),
         Entry("control", "The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in "
-              "[0, eps); call it at every actuator tick. NONFINITE_RESULT is not returned: for "
+              "[0, eps], the closed interval (an RK4 model of the plant evaluates its last stage "
+              "at tau = eps, where u equals u at tau = 0); call it at every actuator tick. "
+              "NONFINITE_RESULT is not returned: for "
               "a finite a, u_k sums a_k and a few amplitudes of eq. phi times sqrt|a| or "
               "cbrt(a), all far below overflow.",
               (Param("tau", "{p}_real", "time since t_j"),
