@@ -207,7 +207,8 @@ def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> 
     lets it write into a directory it may not replace (file by file, deleting nothing).
 
     It may replace a directory that is new, empty, or holds a valid ``marker`` of ours (see
-    :func:`_marker`) and no file beyond the marker's ``files`` and ``build_products`` lists.
+    :func:`_marker`) and no file beyond the marker's ``files`` and ``build_products`` lists (a
+    build product ending in ``/`` is a directory: everything under it is a build product).
     First puts back an ``outdir`` that a killed swap left aside (see :func:`_swap`).
     """
     outdir = resolve(outdir)
@@ -221,9 +222,11 @@ def check_writable(outdir: Path, force: bool, marker: str = "manifest.json") -> 
         problem = f"exists and was not written by nhoa-gen (no {marker} of ours)"
     else:
         present = _entries(outdir)
-        known = set(content["files"]) | set(content.get("build_products", ()))
+        products = content.get("build_products", [])
+        trees = tuple(name for name in products if name.endswith("/"))   # whole directories
+        known = set(content["files"]) | {name.rstrip("/") for name in products}
         known |= {parent.as_posix() for name in known for parent in Path(name).parents}
-        extra = sorted(present - known)
+        extra = sorted(name for name in present - known if not name.startswith(trees))
         if not extra:
             return False
         problem = (f"holds files nhoa-gen did not write ({', '.join(extra[:3])}"

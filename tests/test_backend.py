@@ -30,8 +30,12 @@ def test_render_takes_files_printer_and_products_from_the_backend(rigid_body):
 
 
 def test_the_c_backend_lists_what_its_makefile_builds(rigid_body):
+    """Every file product is a Makefile target; the one directory, build/, is CMake's."""
     files = render(rigid_body, "double")
     makefile = files["Makefile"]
     assert sorted(files) == sorted([*C.names(C.files, "rigid_body"), "manifest.json"])
-    for product in C.names(C.build_products, "rigid_body"):
-        assert product in makefile, product
+    products = C.names(C.build_products, "rigid_body")
+    for product in products:
+        assert product.endswith("/") or product in makefile, product
+    assert [p for p in products if p.endswith("/")] == ["build/"]
+    assert "cmake -S . -B build" in files["CMakeLists.txt"]

@@ -191,7 +191,8 @@ def test_make_clean_deletes_no_fuzz_dir_but_the_default(previous, tmp_path, fuzz
     corpus = tmp_path / "corpus"
     corpus.mkdir()
     (corpus / "seed").write_bytes(b"my corpus")
-    products = json.loads((previous / "manifest.json").read_text())["build_products"]
+    products = [name for name in json.loads((previous / "manifest.json").read_text())
+                ["build_products"] if not name.endswith("/")]     # build/ is CMake's, not make's
     for name in products:
         (previous / name).write_bytes(b"built")
     (previous / "fuzz-out" / "step").mkdir(parents=True)

@@ -25,6 +25,7 @@ class Backend:
     files: Mapping[str, str]                # output file ("{p}" is the spec's name) -> template
     library: tuple[str, ...]                # the controller's own sources, as in ``files``
     build_products: tuple[str, ...]         # what the package's own build writes beside it
+    #                                         (a name ending in / is a whole directory)
     precisions: Mapping[str, Precision]     # the number types it prints
     printer: Printer                        # an SX Function as a kernel in this language
 
@@ -65,5 +66,6 @@ C = Backend(
     },
     library=("{p}.c", "{p}_sim.c"),
     build_products=("{p}.o", "{p}_sim.o", "lib{p}.a", "main_{p}",      # the Makefile's
-                    "fuzz_{p}_coefficients", "fuzz_{p}_step"),
+                    "fuzz_{p}_coefficients", "fuzz_{p}_step",
+                    "build/"),                      # a CMake binary directory (cmake -B build)
     precisions=PRECISIONS, printer=print_kernel)
