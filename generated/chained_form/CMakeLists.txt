@@ -2,18 +2,47 @@
 # Spec: chained_form.toml (sha256 4413e96c189dd3d517f66769da47795c446569fa65d9d275b2c038331ded74a6)
 # System: chained_form, n = 4 states, m = 2 inputs, double precision.
 # Kernel operations: fmatrix 0, grad_P 83, potential 59, betas 24, dynamics 2.
-cmake_minimum_required(VERSION 3.10)
-project(chained_form C)
+#
+# Standalone:        cmake -S . -B build && cmake --build build   (libchained_form.a, main_chained_form)
+#                    cmake --install build --prefix PREFIX         (then find_package(chained_form))
+# In a project:      add_subdirectory(path/to/chained_form)
+#                    target_link_libraries(app PRIVATE chained_form::chained_form)
+# After install:     find_package(chained_form REQUIRED)
+#                    target_link_libraries(app PRIVATE chained_form::chained_form)
+# A build/ directory inside this package is a build product: nhoa-gen generate replaces it
+# with the package.
+cmake_minimum_required(VERSION 3.21)   # PROJECT_IS_TOP_LEVEL
+project(chained_form LANGUAGES C)
 
-set(CMAKE_C_STANDARD 99)
-set(CMAKE_C_STANDARD_REQUIRED ON)
+include(GNUInstallDirs)
+
+option(CHAINED_FORM_BUILD_EXAMPLE "Build the example program main_chained_form" ${PROJECT_IS_TOP_LEVEL})
+option(CHAINED_FORM_INSTALL "Install libchained_form.a, chained_form.h and chained_formConfig.cmake" ${PROJECT_IS_TOP_LEVEL})
 
 add_library(chained_form STATIC chained_form.c chained_form_sim.c)
-target_include_directories(chained_form PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-find_library(MATH_LIBRARY m)
-if(MATH_LIBRARY)
-  target_link_libraries(chained_form PUBLIC ${MATH_LIBRARY})
+add_library(chained_form::chained_form ALIAS chained_form)
+# -std=c99, not gnu99: strict C99 implies -ffp-contract=off (no fused multiply-adds), as verified.
+set_target_properties(chained_form PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
+target_include_directories(chained_form PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+find_library(CHAINED_FORM_MATH_LIBRARY m)
+if(CHAINED_FORM_MATH_LIBRARY)
+  target_link_libraries(chained_form PUBLIC m)
 endif()
 
-add_executable(main_chained_form main_chained_form.c)
-target_link_libraries(main_chained_form PRIVATE chained_form)
+if(CHAINED_FORM_BUILD_EXAMPLE)
+  add_executable(main_chained_form main_chained_form.c)
+  set_target_properties(main_chained_form PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON
+                        C_EXTENSIONS OFF)
+  target_link_libraries(main_chained_form PRIVATE chained_form)
+endif()
+
+if(CHAINED_FORM_INSTALL)
+  install(TARGETS chained_form EXPORT chained_formTargets
+          ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+          INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(FILES chained_form.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(EXPORT chained_formTargets FILE chained_formConfig.cmake NAMESPACE chained_form::
+          DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/chained_form)
+endif()

@@ -232,7 +232,7 @@ const char *chained_form_status_string(int status)
     case CHAINED_FORM_SINGULAR:
         return "F(x) is singular or ill-conditioned";
     case CHAINED_FORM_TAU_OUT_OF_RANGE:
-        return "tau outside [0, eps)";
+        return "tau outside [0, eps]";
     case CHAINED_FORM_STEP_LEFT_FREE_SPACE:
         return "an RK4 substep left the free space";
     case CHAINED_FORM_NONFINITE_RESULT:
@@ -362,7 +362,7 @@ chained_form_status chained_form_control(real tau, const real a[CHAINED_FORM_NX]
     if (!isfinite(tau) || !all_finite(a, CHAINED_FORM_NX)) {
         return CHAINED_FORM_NONFINITE_INPUT;
     }
-    if (!(tau >= 0.0 && tau < CHAINED_FORM_EPSILON)) {
+    if (!(tau >= 0.0 && tau <= CHAINED_FORM_EPSILON)) {   /* [0, eps]: RK4's last stage */
         return CHAINED_FORM_TAU_OUT_OF_RANGE;
     }
     amplitudes(a, c);

@@ -221,7 +221,7 @@ const char *rigid_body_status_string(int status)
     case RIGID_BODY_SINGULAR:
         return "F(x) is singular or ill-conditioned";
     case RIGID_BODY_TAU_OUT_OF_RANGE:
-        return "tau outside [0, eps)";
+        return "tau outside [0, eps]";
     case RIGID_BODY_STEP_LEFT_FREE_SPACE:
         return "an RK4 substep left the free space";
     case RIGID_BODY_NONFINITE_RESULT:
@@ -351,7 +351,7 @@ rigid_body_status rigid_body_control(real tau, const real a[RIGID_BODY_NX], real
     if (!isfinite(tau) || !all_finite(a, RIGID_BODY_NX)) {
         return RIGID_BODY_NONFINITE_INPUT;
     }
-    if (!(tau >= 0.0 && tau < RIGID_BODY_EPSILON)) {
+    if (!(tau >= 0.0 && tau <= RIGID_BODY_EPSILON)) {   /* [0, eps]: RK4's last stage */
         return RIGID_BODY_TAU_OUT_OF_RANGE;
     }
     amplitudes(a, c);

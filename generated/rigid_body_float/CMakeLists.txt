@@ -2,18 +2,47 @@
 # Spec: rigid_body.toml (sha256 3da214178d27599c9bc7d099f39959ddce629100859ca07d4f099fe1a3f97d4e)
 # System: rigid_body, n = 3 states, m = 2 inputs, float precision.
 # Kernel operations: fmatrix 3, grad_P 81, potential 56, betas 23, dynamics 5.
-cmake_minimum_required(VERSION 3.10)
-project(rigid_body C)
+#
+# Standalone:        cmake -S . -B build && cmake --build build   (librigid_body.a, main_rigid_body)
+#                    cmake --install build --prefix PREFIX         (then find_package(rigid_body))
+# In a project:      add_subdirectory(path/to/rigid_body)
+#                    target_link_libraries(app PRIVATE rigid_body::rigid_body)
+# After install:     find_package(rigid_body REQUIRED)
+#                    target_link_libraries(app PRIVATE rigid_body::rigid_body)
+# A build/ directory inside this package is a build product: nhoa-gen generate replaces it
+# with the package.
+cmake_minimum_required(VERSION 3.21)   # PROJECT_IS_TOP_LEVEL
+project(rigid_body LANGUAGES C)
 
-set(CMAKE_C_STANDARD 99)
-set(CMAKE_C_STANDARD_REQUIRED ON)
+include(GNUInstallDirs)
+
+option(RIGID_BODY_BUILD_EXAMPLE "Build the example program main_rigid_body" ${PROJECT_IS_TOP_LEVEL})
+option(RIGID_BODY_INSTALL "Install librigid_body.a, rigid_body.h and rigid_bodyConfig.cmake" ${PROJECT_IS_TOP_LEVEL})
 
 add_library(rigid_body STATIC rigid_body.c rigid_body_sim.c)
-target_include_directories(rigid_body PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-find_library(MATH_LIBRARY m)
-if(MATH_LIBRARY)
-  target_link_libraries(rigid_body PUBLIC ${MATH_LIBRARY})
+add_library(rigid_body::rigid_body ALIAS rigid_body)
+# -std=c99, not gnu99: strict C99 implies -ffp-contract=off (no fused multiply-adds), as verified.
+set_target_properties(rigid_body PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
+target_include_directories(rigid_body PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+find_library(RIGID_BODY_MATH_LIBRARY m)
+if(RIGID_BODY_MATH_LIBRARY)
+  target_link_libraries(rigid_body PUBLIC m)
 endif()
 
-add_executable(main_rigid_body main_rigid_body.c)
-target_link_libraries(main_rigid_body PRIVATE rigid_body)
+if(RIGID_BODY_BUILD_EXAMPLE)
+  add_executable(main_rigid_body main_rigid_body.c)
+  set_target_properties(main_rigid_body PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON
+                        C_EXTENSIONS OFF)
+  target_link_libraries(main_rigid_body PRIVATE rigid_body)
+endif()
+
+if(RIGID_BODY_INSTALL)
+  install(TARGETS rigid_body EXPORT rigid_bodyTargets
+          ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+          INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(FILES rigid_body.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(EXPORT rigid_bodyTargets FILE rigid_bodyConfig.cmake NAMESPACE rigid_body::
+          DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/rigid_body)
+endif()

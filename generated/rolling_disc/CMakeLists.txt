@@ -2,18 +2,47 @@
 # Spec: rolling_disc.toml (sha256 a9134c06a3bc6dbb7dfff61f4d2c18075d067c37cdf10ff64d0c6e79ac0b67b4)
 # System: rolling_disc, n = 4 states, m = 2 inputs, double precision.
 # Kernel operations: fmatrix 4, grad_P 113, potential 88, betas 36, dynamics 4.
-cmake_minimum_required(VERSION 3.10)
-project(rolling_disc C)
+#
+# Standalone:        cmake -S . -B build && cmake --build build   (librolling_disc.a, main_rolling_disc)
+#                    cmake --install build --prefix PREFIX         (then find_package(rolling_disc))
+# In a project:      add_subdirectory(path/to/rolling_disc)
+#                    target_link_libraries(app PRIVATE rolling_disc::rolling_disc)
+# After install:     find_package(rolling_disc REQUIRED)
+#                    target_link_libraries(app PRIVATE rolling_disc::rolling_disc)
+# A build/ directory inside this package is a build product: nhoa-gen generate replaces it
+# with the package.
+cmake_minimum_required(VERSION 3.21)   # PROJECT_IS_TOP_LEVEL
+project(rolling_disc LANGUAGES C)
 
-set(CMAKE_C_STANDARD 99)
-set(CMAKE_C_STANDARD_REQUIRED ON)
+include(GNUInstallDirs)
+
+option(ROLLING_DISC_BUILD_EXAMPLE "Build the example program main_rolling_disc" ${PROJECT_IS_TOP_LEVEL})
+option(ROLLING_DISC_INSTALL "Install librolling_disc.a, rolling_disc.h and rolling_discConfig.cmake" ${PROJECT_IS_TOP_LEVEL})
 
 add_library(rolling_disc STATIC rolling_disc.c rolling_disc_sim.c)
-target_include_directories(rolling_disc PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-find_library(MATH_LIBRARY m)
-if(MATH_LIBRARY)
-  target_link_libraries(rolling_disc PUBLIC ${MATH_LIBRARY})
+add_library(rolling_disc::rolling_disc ALIAS rolling_disc)
+# -std=c99, not gnu99: strict C99 implies -ffp-contract=off (no fused multiply-adds), as verified.
+set_target_properties(rolling_disc PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
+target_include_directories(rolling_disc PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+find_library(ROLLING_DISC_MATH_LIBRARY m)
+if(ROLLING_DISC_MATH_LIBRARY)
+  target_link_libraries(rolling_disc PUBLIC m)
 endif()
 
-add_executable(main_rolling_disc main_rolling_disc.c)
-target_link_libraries(main_rolling_disc PRIVATE rolling_disc)
+if(ROLLING_DISC_BUILD_EXAMPLE)
+  add_executable(main_rolling_disc main_rolling_disc.c)
+  set_target_properties(main_rolling_disc PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON
+                        C_EXTENSIONS OFF)
+  target_link_libraries(main_rolling_disc PRIVATE rolling_disc)
+endif()
+
+if(ROLLING_DISC_INSTALL)
+  install(TARGETS rolling_disc EXPORT rolling_discTargets
+          ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+          INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(FILES rolling_disc.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(EXPORT rolling_discTargets FILE rolling_discConfig.cmake NAMESPACE rolling_disc::
+          DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/rolling_disc)
+endif()

@@ -295,7 +295,7 @@ const char *rolling_disc_status_string(int status)
     case ROLLING_DISC_SINGULAR:
         return "F(x) is singular or ill-conditioned";
     case ROLLING_DISC_TAU_OUT_OF_RANGE:
-        return "tau outside [0, eps)";
+        return "tau outside [0, eps]";
     case ROLLING_DISC_STEP_LEFT_FREE_SPACE:
         return "an RK4 substep left the free space";
     case ROLLING_DISC_NONFINITE_RESULT:
@@ -425,7 +425,7 @@ rolling_disc_status rolling_disc_control(real tau, const real a[ROLLING_DISC_NX]
     if (!isfinite(tau) || !all_finite(a, ROLLING_DISC_NX)) {
         return ROLLING_DISC_NONFINITE_INPUT;
     }
-    if (!(tau >= 0.0 && tau < ROLLING_DISC_EPSILON)) {
+    if (!(tau >= 0.0 && tau <= ROLLING_DISC_EPSILON)) {   /* [0, eps]: RK4's last stage */
         return ROLLING_DISC_TAU_OUT_OF_RANGE;
     }
     amplitudes(a, c);

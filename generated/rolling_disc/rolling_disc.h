@@ -8,7 +8,7 @@
 // sampled on the partition pi_eps: a is computed at t_j = j * eps and held on [t_j, t_j + eps).
 //
 // Real-time use: call rolling_disc_coefficients() once per sampling interval with the measured
-// state, then rolling_disc_control() at every actuator tick with tau = t - t_j in [0, eps).
+// state, then rolling_disc_control() at every actuator tick with tau = t - t_j in [0, eps].
 // All functions are re-entrant (no mutable global or static state; the only static data are
 // read-only tables) and allocate nothing.
 #ifndef ROLLING_DISC_H
@@ -57,7 +57,7 @@ typedef enum {
     ROLLING_DISC_NONFINITE_INPUT = 1,      /* NaN or Inf in x, a or tau */
     ROLLING_DISC_OUTSIDE_FREE_SPACE = 2,   /* some beta_j(x) <= 0 */
     ROLLING_DISC_SINGULAR = 3,             /* F(x) singular or ill-conditioned (LU pivot) */
-    ROLLING_DISC_TAU_OUT_OF_RANGE = 4,     /* tau outside [0, eps) */
+    ROLLING_DISC_TAU_OUT_OF_RANGE = 4,     /* tau outside [0, eps] */
     ROLLING_DISC_STEP_LEFT_FREE_SPACE = 5, /* an RK4 substep state has some beta_j <= 0 */
     ROLLING_DISC_NONFINITE_RESULT = 6,     /* F, grad P, a or an RK4 substep came out NaN or Inf */
     ROLLING_DISC_BAD_ARGUMENT = 7          /* NULL pointer, negative count or invalid batch parameter */
@@ -105,9 +105,11 @@ rolling_disc_status rolling_disc_coefficients_with_clearance(const rolling_disc_
                                                              rolling_disc_real a[ROLLING_DISC_NX],
                                                              rolling_disc_real *clearance);
 
-/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps); call it at
- * every actuator tick. NONFINITE_RESULT is not returned: for a finite a, u_k sums a_k and a few
- * amplitudes of eq. phi times sqrt|a| or cbrt(a), all far below overflow.
+/* The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in [0, eps], the closed
+ * interval (an RK4 model of the plant evaluates its last stage at tau = eps, where u equals u
+ * at tau = 0); call it at every actuator tick. NONFINITE_RESULT is not returned: for a finite
+ * a, u_k sums a_k and a few amplitudes of eq. phi times sqrt|a| or cbrt(a), all far below
+ * overflow.
  * Returns OK, NONFINITE_INPUT (tau or a), TAU_OUT_OF_RANGE, BAD_ARGUMENT. On failure: `u`
  * unchanged. */
 rolling_disc_status rolling_disc_control(rolling_disc_real tau,
