@@ -77,6 +77,10 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("-o", "--output", help="output directory (default: out/<name>)")
     run.add_argument("--force", action="store_true",
                      help="write into an existing directory that nhoa-gen did not write")
+    run.add_argument("--plot-states", help="two or three states of the figure, e.g. x,y "
+                                           "(default: the states the obstacles depend on)")
+    run.add_argument("--animate", action="store_true",
+                     help="also write trajectory.gif, the trajectory drawn point by point")
 
     gen = sub.add_parser("generate", help="write the standalone C package of a spec")
     gen.add_argument("spec", help="spec file (TOML)")
@@ -277,6 +281,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     spec = generator.load_spec(args.spec)
     outdir = Path(args.output) if args.output else Path("out") / spec.name
+    try:
+        states = None if args.plot_states is None else report.state_indices(
+            [s.strip() for s in args.plot_states.split(",")], spec.states)
+    except ValueError as exc:
+        raise UsageError(f"--plot-states: {exc}") from None
     output.check_writable(outdir, args.force, marker="run.json")
     d = generator.design(spec)
     print(f"{d.name}: design ok (rank condition at {d.rank.samples} samples, alpha = "
@@ -292,10 +301,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     files["trajectory.csv"] = trajectory_csv(d, traj)
     listing = {"c/": "the generated C package (see c/README.md)",
                "trajectory.csv": "t, states, distance, P, clearance at every sample",
-               "figure.png": "trajectory, distance to the target, ln(1 + prod beta)",
+               "figure.png": "trajectory (with the critical points of P), distance to the "
+                             "target, ln(1 + prod beta)",
                "run.json": "everything above as JSON"}
+    if args.animate:
+        listing["trajectory.gif"] = "the trajectory drawn point by point"
     files["report.md"] = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings))
-    files["figure.png"] = report.figure_png(d, traj)
+    files["figure.png"] = report.figure_png(d, traj, states, diagnosis.critical_points)
+    if args.animate:
+        files["trajectory.gif"] = report.animation_gif(d, traj, states,
+                                                            diagnosis.critical_points)
     summary = {"nhoa_gen": generator.__version__, "name": d.name,
                "verify": checks.to_json(), "diagnosis": diagnosis.to_json(),
                "result": _result(d, traj)}

@@ -1,84 +1,171 @@
 """The report of ``nhoa-gen run``: ``report.md`` in plain words and ``figure.png``.
 
-The figure is the paper's: the trajectory (3D for n = 3, else its projection on the first two
-states) with the obstacles, ``|x(t) - x*|`` on a log scale, and ``ln(1 + prod_j beta_j(x(t)))``.
+The figure is the paper's: the trajectory on two or three states (equal axes) with the
+obstacles and the critical points of P, ``|x(t) - x*|`` on a log scale, and
+``ln(1 + prod_j beta_j(x(t)))``; optionally a GIF of the trajectory. Figures are built with
+matplotlib's object API (``Figure`` + ``FigureCanvasAgg``): never ``pyplot``, never
+``matplotlib.use``, so a notebook's backend stays as its user set it.
 """
 from __future__ import annotations
 
 import io
 import math
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from .simulate import Trajectory
+from ..checks.diagnose import CriticalPoint
 from ..codegen.escape import md_text
 from ..spec.potentials import kind_of
 from ..symbolic.designer import Design
 
 
-def figure_png(d: Design, traj: Trajectory) -> bytes:
-    """The three panels of the paper's figures, as PNG bytes."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+#: how critical points of P other than the target are marked (diagnose's kinds)
+#: (colours outside the C0..C9 cycle, which the obstacles use)
+CRITICAL_MARKERS = {"saddle": ("x", "magenta", "saddle of P"),
+                    "minimum": ("v", "saddlebrown", "spurious minimum of P"),
+                    "maximum": ("^", "olive", "maximum of P"),
+                    "degenerate": ("d", "dimgray", "degenerate critical point of P")}
+STOPPED_MARKER = ("X", "black")         # where a run that failed stopped
 
+
+def state_indices(names: Sequence[str], states: Sequence[str]) -> tuple[int, ...]:
+    """The indices of two or three distinct state ``names`` (a ValueError says which are
+    valid)."""
+    if len(names) not in (2, 3) or len(set(names)) != len(names) \
+            or any(n not in states for n in names):
+        raise ValueError(f"expected two or three distinct of {', '.join(states)}, "
+                         f"got {','.join(names)}")
+    return tuple(list(states).index(n) for n in names)
+
+
+def plot_states(d: Design) -> tuple[int, ...]:
+    """The states a figure shows by default: those the obstacles depend on when they are two
+    or three (a planar unicycle's x, y), else the first three (two for n = 2, one for n = 1)."""
+    sym = d.symbolic
+    used = [i for i in range(d.n)
+            if any(ca.depends_on(sym.betas[j], sym.x[i]) for j in range(1, sym.betas.numel()))]
+    if len(used) in (2, 3):
+        return tuple(used)
+    return tuple(range(min(d.n, 3)))
+
+
+def figure(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
+           critical_points: Sequence[CriticalPoint] = ()) -> Figure:
+    """The paper's three panels as a :class:`matplotlib.figure.Figure` (the object API: the
+    pyplot state and the user's backend are left alone): the trajectory on ``states`` (see
+    :func:`plot_states`; 3D for three) with equal axes, the obstacles (sliced through the target
+    in the other states), the critical points of P other than the target and, for a run that
+    stopped, the point where it stopped; ``|x(t) - x*|`` on a log scale; and
+    ``ln(1 + prod_j beta_j(x(t)))``."""
+    states = tuple(plot_states(d) if states is None else states)
     x = traj.x
-    target = np.array(d.spec.target)
     betas = np.array(d.symbolic.betas_fun.map(len(x))(x.T), dtype=float)     # (N+1 betas, k)
-    fig = plt.figure(figsize=(7, 11))
-    if d.n == 3:
-        ax = fig.add_subplot(3, 1, 1, projection="3d")
-        for j, pts in enumerate(_obstacle_surfaces(d)):
-            if len(pts):
-                ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1, alpha=0.15,
-                           color=f"C{j + 1}", label=f"obstacle {j + 1}")
-        ax.plot(x[:, 0], x[:, 1], x[:, 2], color="C0", lw=0.8, label="x(t_j)")
-        ax.scatter(*x[0], color="k", marker="o", label="x0")
-        ax.scatter(*target, color="r", marker="*", s=80, label="target")
-        ax.set_zlabel(d.spec.states[2])
-    else:
-        ax = fig.add_subplot(3, 1, 1)
-        _obstacle_contours(d, ax)
-        ax.plot(x[:, 0], x[:, 1], color="C0", lw=0.8, label="x(t_j)")
-        ax.plot(*x[0, :2], "ko", label="x0")
-        ax.plot(*target[:2], "r*", ms=12, label="target")
-        ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel(d.spec.states[0])
-    ax.set_ylabel(d.spec.states[1])
+    fig = Figure(figsize=(9, 13), layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(3, 1, height_ratios=(2.2, 1, 1))
+    ax = fig.add_subplot(grid[0], projection="3d" if len(states) == 3 else None)
+    trajectory_axes(d, ax, x, states, critical_points)
+    if not traj.ok:
+        marker, color = STOPPED_MARKER
+        ax.plot(*[[x[-1, i]] for i in states], marker, color=color, ms=11, ls="",
+                label="where the run stopped")
     ax.set_title(f"{d.name}: trajectory ({traj.status})", fontsize=9)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
 
-    ax = fig.add_subplot(3, 1, 2)
-    ax.semilogy(traj.t, np.maximum(np.linalg.norm(x - target, axis=1), 1e-300))
+    ax = fig.add_subplot(grid[1])
+    ax.semilogy(traj.t, np.maximum(np.linalg.norm(x - np.array(d.spec.target), axis=1), 1e-300))
     ax.set_xlabel("t")
     ax.set_ylabel("|x(t) - x*|")
     ax.grid(True, which="both", alpha=0.3)
 
-    ax = fig.add_subplot(3, 1, 3)
+    ax = fig.add_subplot(grid[2])
     ax.plot(traj.t, np.log1p(np.maximum(np.prod(betas, axis=0), -1 + 1e-300)))
     ax.set_xlabel("t")
     ax.set_ylabel("ln(1 + prod_j beta_j(x(t)))")
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
+    return fig
+
+
+def figure_png(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
+               critical_points: Sequence[CriticalPoint] = ()) -> bytes:
+    """:func:`figure` as PNG bytes."""
+    return png(figure(d, traj, states, critical_points))
+
+
+def png(fig: Figure, dpi: int = 110) -> bytes:
+    """A figure as PNG bytes, without a timestamp or software tag (reproducible)."""
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, metadata={"Software": None})
-    plt.close(fig)
+    fig.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None}, bbox_inches="tight")
     return buffer.getvalue()
 
 
-def _obstacle_surfaces(d: Design, draws: int = 6000, seed: int = 0) -> list[np.ndarray]:
-    """Points on each obstacle's surface beta_j = 0 (j >= 1), by Newton projection of samples."""
+def trajectory_axes(d: Design, ax: Any, x: np.ndarray, states: Sequence[int],
+                    critical_points: Sequence[CriticalPoint] = ()) -> Any:
+    """The obstacles, the trajectory ``x`` (rows), x0, the target and the critical points on
+    ``ax`` (3D when ``states`` are three), with equal axes; returns the trajectory's line."""
+    names, target = d.spec.states, np.array(d.spec.target, dtype=float)
+    states = list(states)
+    if len(states) == 3:
+        shown = [x[:, states]]
+        for j, pts in enumerate(obstacle_surfaces(d, states)):
+            if len(pts):
+                ax.scatter(*pts[:, states].T, s=1, alpha=0.15, color=f"C{j + 1}")
+                ax.plot([], [], [], "o", color=f"C{j + 1}", label=f"obstacle {j + 1}")
+                shown.append(pts[:, states])
+    else:
+        obstacle_contours(d, ax, states)
+    line, = ax.plot(*x[:, states].T, color="C0", lw=0.8, label="x(t_j)")
+    ax.plot(*[[v] for v in x[0, states]], "ko", ls="", label="x0")
+    ax.plot(*[[v] for v in target[states]], "r*", ms=12, ls="", label="target")
+    for kind, (marker, color, label) in CRITICAL_MARKERS.items():
+        pts = np.array([c.x for c in critical_points if c.kind == kind and not c.is_target])
+        if len(pts):
+            ax.plot(*pts[:, states].T, marker, color=color, ms=9, ls="",
+                    label=f"{label} ({len(pts)})")
+    ax.set_xlabel(names[states[0]])
+    ax.set_ylabel(names[states[1]])
+    if len(states) == 3:
+        ax.set_zlabel(names[states[2]])
+        _equal_3d(ax, np.vstack(shown))
+    else:
+        ax.set_aspect("equal", adjustable="datalim")
+    return line
+
+
+def _equal_3d(ax: Any, pts: np.ndarray) -> None:
+    """A cube around ``pts`` in a cubic box: a sphere is drawn as a sphere."""
+    lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
+    centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, 1e-9)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+
+
+def obstacle_surfaces(d: Design, states: Sequence[int], draws: int = 6000,
+                      seed: int = 0) -> list[np.ndarray]:
+    """Points on each obstacle's surface beta_j = 0 (j >= 1) in the space of ``states``, the
+    other states at the target's values: Newton projection of samples along those states."""
     sym = d.symbolic
     box = np.array(d.rank.box)
+    mask = ca.DM([1.0 if i in states else 0.0 for i in range(d.n)])
     rng = np.random.default_rng(seed)
     out = []
     for j in range(1, sym.betas.numel()):
         beta = sym.betas[j]
-        step = ca.Function("project", [sym.x], [sym.x - beta * ca.gradient(beta, sym.x)
-                                                / ca.sumsqr(ca.gradient(beta, sym.x))])
-        pts = box[:, 0] + (box[:, 1] - box[:, 0]) * rng.random((draws, d.n))
+        grad = ca.gradient(beta, sym.x) * mask
+        step = ca.Function("project", [sym.x], [sym.x - beta * grad / ca.sumsqr(grad)])
+        pts = np.tile(np.array(d.spec.target, dtype=float), (draws, 1))
+        for i in states:
+            pts[:, i] = box[i, 0] + (box[i, 1] - box[i, 0]) * rng.random(draws)
         for _ in range(8):
             pts = np.array(step.map(draws)(pts.T), dtype=float).T
         values = np.array(sym.betas_fun.map(draws)(pts.T), dtype=float)
@@ -87,17 +174,61 @@ def _obstacle_surfaces(d: Design, draws: int = 6000, seed: int = 0) -> list[np.n
     return out
 
 
-def _obstacle_contours(d: Design, ax: Any, grid: int = 300) -> None:
-    """beta_j = 0 in the plane of the first two states, the others at the target's values."""
+def obstacle_contours(d: Design, ax: Any, states: Sequence[int], grid: int = 300,
+                      color: str | None = None) -> None:
+    """beta_j = 0 in the plane of two ``states``, the others at the target's values; each in
+    its own colour, or all in ``color`` (the workspace dashed)."""
     box = np.array(d.rank.box)
-    g1, g2 = np.meshgrid(np.linspace(*box[0], grid), np.linspace(*box[1], grid))
+    i, k = states[0], states[1]
+    g1, g2 = np.meshgrid(np.linspace(box[i, 0], box[i, 1], grid),
+                         np.linspace(box[k, 0], box[k, 1], grid))
     pts = np.tile(np.array(d.spec.target, dtype=float), (grid * grid, 1))
-    pts[:, 0], pts[:, 1] = g1.ravel(), g2.ravel()
+    pts[:, i], pts[:, k] = g1.ravel(), g2.ravel()
     values = np.array(d.symbolic.betas_fun.map(len(pts))(pts.T), dtype=float)
     for j, v in enumerate(values):
-        ax.contour(g1, g2, v.reshape(grid, grid), levels=[0.0], colors=[f"C{j + 1}"],
-                   linewidths=1.0 if j else 1.5)
-        ax.plot([], [], color=f"C{j + 1}", label="workspace" if j == 0 else f"obstacle {j}")
+        if not np.nanmin(v) < 0 < np.nanmax(v):
+            continue
+        style = "--" if color and j == 0 else "-"
+        ax.contour(g1, g2, v.reshape(grid, grid), levels=[0.0], colors=[color or f"C{j + 1}"],
+                   linewidths=1.0 if j else 1.5, linestyles=style)
+        label = "workspace" if j == 0 else "obstacles" if color else f"obstacle {j}"
+        if not color or j <= 1:
+            ax.plot([], [], style, color=color or f"C{j + 1}", label=label)
+
+
+def animation_gif(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
+                  critical_points: Sequence[CriticalPoint] = (), frames: int = 80,
+                  fps: int = 15) -> bytes:
+    """The trajectory drawn point by point as a GIF (matplotlib's pillow writer), over the
+    obstacles, x0, the target and the critical points: ``frames`` frames evenly spaced in t_j,
+    the current state marked."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    states = tuple(plot_states(d) if states is None else states)
+    fig = Figure(figsize=(5, 5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1, projection="3d" if len(states) == 3 else None)
+    line = trajectory_axes(d, ax, traj.x, states, critical_points)
+    head: Any = ax.plot(*[[v] for v in traj.x[0, list(states)]], "o", color="C0", ms=7)[0]
+    title = ax.set_title("", fontsize=9)
+    rows = np.unique(np.linspace(0, len(traj.x) - 1, max(2, frames)).round().astype(int))
+
+    def draw(k: int) -> list[Any]:
+        shown = traj.x[: rows[k] + 1][:, list(states)].T
+        if len(states) == 3:
+            line.set_data_3d(*shown)
+            head.set_data_3d(*shown[:, -1:])
+        else:
+            line.set_data(*shown)
+            head.set_data(*shown[:, -1:])
+        title.set_text(f"{d.name}: t = {traj.t[rows[k]]:.4g}")
+        return [line, head, title]
+
+    movie = FuncAnimation(fig, draw, frames=len(rows), blit=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "trajectory.gif"
+        movie.save(str(path), writer=PillowWriter(fps=fps), dpi=70)
+        return path.read_bytes()
 
 
 def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: dict[str, str],

@@ -578,24 +578,38 @@ OTHER_COLORS = ("C1", "C0", "C4", "C5", "C6", "C8", "C9")
 
 def figure_png(sweep: Sweep, rec: dict[str, np.ndarray], states: tuple[int, int] = (0, 1),
                max_panels: int = 12) -> bytes:
-    """The starts projected on two states, coloured by outcome, one panel per grid point."""
-    import io
+    """:func:`figure` as PNG bytes."""
+    from . import report
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    return report.png(figure(sweep, rec, states, max_panels))
+
+
+def figure(sweep: Sweep, rec: dict[str, np.ndarray], states: tuple[int, int] = (0, 1),
+           max_panels: int = 12) -> Any:
+    """The starts projected on two states, coloured by outcome, over the obstacles (sliced
+    through the target in the other states), one panel per grid point, equal axes. Built with
+    matplotlib's object API: the user's backend and pyplot are left alone."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from . import report
 
     names = sweep.design.spec.states
     pts = sweep.points[:max_panels]
     cols = min(3, len(pts))
     rows = math.ceil(len(pts) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 5.4 * rows), squeeze=False)
+    fig = Figure(figsize=(4.5 * cols, 5.4 * rows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False)
     labels = sorted(set(rec["outcome"]), key=lambda s: (s != "reached", s))
     others = iter(OTHER_COLORS * len(labels))
     colors = {lab: OUTCOME_COLORS.get(lab) or next(others) for lab in labels}
     i, j = states
     target = sweep.design.spec.target
     for ax, p in zip(axes.flat, pts):
+        if i != j:
+            report.obstacle_contours(sweep.design, ax, (i, j), color="0.3")
+            ax.set_aspect("equal", adjustable="datalim")
         mask = (rec["epsilon"] == p.epsilon) & (rec["gamma"] == p.gamma) & \
             (rec["substeps"] == p.substeps)
         for lab in labels:
@@ -615,8 +629,4 @@ def figure_png(sweep: Sweep, rec: dict[str, np.ndarray], states: tuple[int, int]
                  f"duration {sweep.duration:g}, starts by outcome"
                  + (f" (first {max_panels} grid points)" if len(sweep.points) > max_panels
                     else ""), fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return buf.getvalue()
+    return fig
