@@ -275,7 +275,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from generator import output
     from generator.codegen import package as codegen
     from generator.checks import diagnose
-    from generator.tools import report
+    from generator.tools import html, report
     from generator.tools.simulate import simulate_compiled, trajectory_csv
     from generator.checks.verify import verify
 
@@ -304,10 +304,13 @@ def cmd_run(args: argparse.Namespace) -> int:
                "figure.png": "trajectory (with the critical points of P), distance to the "
                              "target, ln(1 + prod beta)",
                "run.json": "everything above as JSON"}
+    listing["report.html"] = "this report as one page, with a 3D view to rotate"
     if args.animate:
         listing["trajectory.gif"] = "the trajectory drawn point by point"
-    files["report.md"] = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings))
-    files["figure.png"] = report.figure_png(d, traj, states, diagnosis.critical_points)
+    text = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings))
+    figure = report.figure_png(d, traj, states, diagnosis.critical_points)
+    files["report.md"], files["figure.png"] = text, figure
+    files["report.html"] = html.page(d, traj, text, figure, states, diagnosis.critical_points)
     if args.animate:
         files["trajectory.gif"] = report.animation_gif(d, traj, states,
                                                             diagnosis.critical_points)

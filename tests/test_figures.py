@@ -139,6 +139,8 @@ def test_run_plot_states_and_animate(tmp_path, capsys):
     assert (out / "trajectory.gif").read_bytes()[:4] == b"GIF8"
     assert "trajectory.gif" in json.loads((out / "run.json").read_text())["files"]
     assert "`trajectory.gif`" in (out / "report.md").read_text()
+    page = (out / "report.html").read_text()
+    assert page.startswith("<!DOCTYPE html>") and 'id="view3d"' in page
 
 
 def test_run_refuses_bad_plot_states_before_any_work(tmp_path, capsys):
