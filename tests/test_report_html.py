@@ -1,6 +1,6 @@
 """report.html: one self-contained page (no network), report.md's tables, the figure, and the
-3D view's data and script. The script runs under node against a stub canvas (a drag rotates the
-view); the real browser test (chromium + playwright) is not here yet."""
+3D view's data and script. The script also runs under node against a stub canvas (a drag
+rotates the view); tests/test_report_browser.py loads the page in chromium."""
 from __future__ import annotations
 
 import base64

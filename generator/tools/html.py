@@ -36,7 +36,10 @@ def page(d: Design, traj: Trajectory, markdown: str, figure_png: bytes,
     image = base64.b64encode(figure_png).decode("ascii")
     return (_HEAD.replace("%TITLE%", html.escape(f"{d.name}: nhoa-gen report"))
             + _body(markdown)
-            + '<h2>3D view</h2>\n<p>Drag to rotate.</p>\n'
+            + '<h2>3D view</h2>\n<p>Drag to rotate. Blue: x(t_j); small black square: x0; '
+              'red: the target; magenta: critical points of P other than the target; large '
+              'black square: where a failed run stopped; dots: the obstacles\' surfaces '
+              '(sliced through the target in the other states).</p>\n'
             + '<canvas id="view3d" width="640" height="560" data-yaw="0" data-pitch="0">'
               '</canvas>\n'
             + f'<h2>Figure</h2>\n<img alt="the run\'s figure" src="data:image/png;base64,{image}">\n'
