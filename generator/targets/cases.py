@@ -18,7 +18,7 @@ SEED = 23
 #: A state is used only if its reference interval keeps min_j beta_j above this, so that
 #: rounding cannot decide whether the target's interval leaves the free space.
 CLEARANCE_MARGIN = 1e-3
-#: tau / eps of the controls evaluated at each state (and the largest tau below eps).
+#: tau / eps of the controls evaluated at each state (and tau = eps, the interval's end).
 TAU_FRACTIONS = (0.0, 1 / 7, 0.25, 1 / 3, 0.5, 0.77)
 
 
@@ -64,7 +64,7 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
     eps = design.epsilon
     dtype = np.float32 if precision == "float" else np.float64
     eps_c = dtype(eps)
-    last = np.nextafter(eps_c, dtype(0))      # the largest tau the C accepts
+    last = eps_c                              # the largest tau the C accepts: [0, eps]
     taus = rounded([*(f * eps for f in TAU_FRACTIONS), float(last)], precision)
 
     hst: dict[str, list[Any]] = {q: [] for q in ("coefficients", "control", "potential", "step")}
@@ -91,12 +91,14 @@ def probes(design: Design, precision: str, host: Any, x: np.ndarray, a: np.ndarr
     from ..runtime.bindings import ControllerError
 
     n = design.n
+    dtype = np.float32 if precision == "float" else np.float64
     nan = [math.nan] + list(x[1:])
     inf_a = [math.inf] + list(a[1:])
     out: list[dict[str, Any]] = [
         {"label": "coefficients(NaN x)", "call": "coefficients", "x": nan},
         {"label": "control(tau = NaN)", "call": "control", "tau": math.nan, "a": list(a)},
-        {"label": "control(tau = eps)", "call": "control", "tau": eps, "a": list(a)},
+        {"label": "control(tau past eps)", "call": "control", "a": list(a),
+         "tau": float(np.nextafter(dtype(eps), dtype(math.inf)))},   # [0, eps] is accepted
         {"label": "control(tau < 0)", "call": "control", "tau": -eps / 4, "a": list(a)},
         {"label": "control(a = Inf)", "call": "control", "tau": 0.0, "a": inf_a},
     ]

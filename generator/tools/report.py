@@ -48,7 +48,7 @@ def state_indices(names: Sequence[str], states: Sequence[str]) -> tuple[int, ...
 
 def plot_states(d: Design) -> tuple[int, ...]:
     """The states a figure shows by default: those the obstacles depend on when they are two
-    or three (a planar unicycle's x, y), else the first three (two for n = 2, one for n = 1)."""
+    or three (a planar unicycle's x, y), else the first three (both for n = 2)."""
     sym = d.symbolic
     used = [i for i in range(d.n)
             if any(ca.depends_on(sym.betas[j], sym.x[i]) for j in range(1, sym.betas.numel()))]
