@@ -268,57 +268,12 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 # -- run ----------------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
-    from generator import output
-    from generator.codegen import package as codegen
-    from generator.checks import diagnose
-    from generator.tools import report
-    from generator.tools.simulate import simulate_compiled, trajectory_csv
-    from generator.checks.verify import verify
-
     spec = generator.load_spec(args.spec)
     outdir = Path(args.output) if args.output else Path("out") / spec.name
-    output.check_writable(outdir, args.force, marker="run.json")
-    d = generator.design(spec)
-    print(f"{d.name}: design ok (rank condition at {d.rank.samples} samples, alpha = "
-          f"{d.rank.alpha:.3g}); verifying ...")
-    checks = verify(d)
-    for c in checks.checks:
-        print(f"  {'pass' if c.ok else 'FAIL'}  {c.name:<12} {c.summary}")
-    package = codegen.render(d)
-    intervals = spec.intervals()
-    traj = simulate_compiled(d, generator.build(d), spec.x0, intervals, progress=_progress)
-    diagnosis = diagnose.diagnose(d, traj.x)
-    files: dict[str, str | bytes] = {f"c/{name}": text for name, text in package.items()}
-    files["trajectory.csv"] = trajectory_csv(d, traj)
-    listing = {"c/": "the generated C package (see c/README.md)",
-               "trajectory.csv": "t, states, distance, P, clearance at every sample",
-               "figure.png": "trajectory, distance to the target, ln(1 + prod beta)",
-               "run.json": "everything above as JSON"}
-    files["report.md"] = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings))
-    files["figure.png"] = report.figure_png(d, traj)
-    summary = {"nhoa_gen": generator.__version__, "name": d.name,
-               "verify": checks.to_json(), "diagnosis": diagnosis.to_json(),
-               "result": _result(d, traj)}
-    summary["files"] = sorted([*files, "run.json"])
-    files["run.json"] = json_text(summary) + "\n"
-    written = output.write(files, outdir, force=args.force, marker="run.json")
-    res = summary["result"]
-    print(f"  simulated {traj.intervals} of {intervals} intervals in {traj.wall_s:.2f} s: "
-          f"{traj.status}")
-    print(f"  final distance to the target {res['final_distance']:.4g}, min clearance "
-          f"{res['min_clearance']:.4g}")
-    for line in diagnosis.headlines():
-        print(f"  {line}")
-    print(f"  report: {written / 'report.md'}")
-    return EXIT_OK if checks.ok and traj.ok else EXIT_FAILED
-
-
-def _result(d: Any, traj: Any) -> dict[str, Any]:
-    final = traj.x[-1]
-    return {"backend": traj.backend, "final_x": [float(v) for v in final],
-            "final_distance": float(math.dist(final, d.spec.target)),
-            "min_clearance": traj.min_clearance, "intervals": traj.intervals,
-            "wall_s": traj.wall_s, "status": traj.status}
+    result = generator.run(spec, outdir, force=args.force, progress=_progress, say=print)
+    for line in result.summary():
+        print(line)
+    return EXIT_OK if result.ok else EXIT_FAILED
 
 
 def _progress(done: int, total: int) -> None:
@@ -429,7 +384,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.output:
         from generator.tools.simulate import trajectory_csv
         output.write_file(args.output if args.output == "-" else out, trajectory_csv(d, traj))
-    result = _result(d, traj) | {"backend": args.backend}
+    from generator.pipeline import trajectory_json
+    result = trajectory_json(d, traj) | {"backend": args.backend}
     final, distance = traj.x[-1], result["final_distance"]
     say = sys.stderr if args.output == "-" else sys.stdout      # stdout holds the CSV
     if args.json:

@@ -30,7 +30,7 @@ def test_verify_json_has_every_check(capsys):
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["ok"] is True
     assert set(out["checks"]) == {"rank", "frequencies", "order", "equivalence", "substeps",
-                                  "monotone"}
+                                  "monotone", "reaches"}
     assert all("ok" in c for c in out["checks"].values())
     assert "slope" in out["checks"]["order"]
     assert out["checks"]["equivalence"]["max_rel_err"] <= V.EQUIVALENCE_TOL
@@ -96,7 +96,7 @@ gamma = 0.5
 substeps = 20
 [simulation]
 x0 = X0
-duration = 10
+duration = 50                  # long enough to reach the target (verify's "reaches")
 """
 
 

@@ -2,8 +2,8 @@
 
 Each check returns a :class:`Check` with its own ``ok`` and figures: the rank condition, the
 exact frequency (resonance) analysis, the one-step property on the compiled C controller, C
-against the reference per interval, RK4 substep convergence, and P decreasing over every
-interval from x0 at the spec's eps (Step 3 of the proof).
+against the reference per interval, RK4 substep convergence, P decreasing over every
+interval from x0 at the spec's eps (Step 3 of the proof), and that run reaching the target.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from ..runtime.bindings import STATUS, Controller, ControllerError, build
 from .diagnose import ROUNDOFF, decrease_flags
 from .reference import Reference
 from ..symbolic.designer import Design, free_samples, sampling_box, with_runtime
+from ..tools.sweep import default_tolerance
 
 ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
 ORDER_SLOPE = 0.25       # median log-log slope required (the theorem's remainder gives 1/3)
@@ -49,19 +50,25 @@ class Verification:
     def to_json(self) -> dict[str, Any]:
         return {"ok": self.ok, "checks": {c.name: c.to_json() for c in self.checks}}
 
+    def summary(self) -> list[str]:
+        """One line per check: pass or FAIL, its name and its summary."""
+        return [f"{'pass' if c.ok else 'FAIL'}  {c.name:<12} {c.summary}" for c in self.checks]
+
 
 def verify(d: Design, states: int = 12, seed: int = 1) -> Verification:
     """Run every check on a design (compiling the C controller as needed)."""
     controller = build(d)
     points = _states(d, 4 * states, seed)
     staying = _staying(controller, _states(d, 400, seed + 1), EQUIVALENCE_STATES)
+    run = controller.run(d.spec.x0, d.spec.intervals())
     return Verification(checks=(
         check_rank(d),
         check_frequencies(d),
         check_order(d, points, states),
         check_equivalence(d, controller, staying),
         check_substeps(d, controller, staying),
-        check_monotone(d, controller),
+        check_monotone(d, controller, run),
+        check_reaches(d, controller, run),
     ))
 
 
@@ -193,10 +200,14 @@ def check_substeps(d: Design, controller: Controller, points: np.ndarray) -> Che
                   "tolerance": SUBSTEP_TOL})
 
 
-def check_monotone(d: Design, controller: Controller) -> Check:
-    """P decreases over every interval of the simulation from x0 (Step 3 of the proof)."""
+Run = tuple[np.ndarray, float, int, int]   # Controller.run: states, clearance, completed, status
+
+
+def check_monotone(d: Design, controller: Controller, run: Run | None = None) -> Check:
+    """P decreases over every interval of the simulation from x0 (Step 3 of the proof);
+    ``run``: that simulation, if done already."""
     intervals = d.spec.intervals()
-    traj, clearance, completed, status = controller.run(d.spec.x0, intervals)
+    traj, clearance, completed, status = run or controller.run(d.spec.x0, intervals)
     P = np.array(d.symbolic.P_fun.map(len(traj))(traj.T), dtype=float).ravel()
     flags = decrease_flags(P)
     first = flags["first_increase"]
@@ -214,3 +225,22 @@ def check_monotone(d: Design, controller: Controller) -> Check:
     return Check("monotone", ok, summary,
                  {"intervals": intervals, "completed": completed, "status": status,
                   **flags, "min_clearance": clearance})
+
+
+def check_reaches(d: Design, controller: Controller, run: Run | None = None) -> Check:
+    """The simulation from x0 ends within the reach tolerance (1 % of the sampling box's
+    diagonal, as ``sweep``) of the target, inside the free space."""
+    intervals = d.spec.intervals()
+    traj, clearance, completed, status = run or controller.run(d.spec.x0, intervals)
+    tolerance = default_tolerance(d)
+    distance = float(np.linalg.norm(traj[-1] - np.array(d.spec.target)))
+    ok = status == 0 and distance < tolerance
+    if status != 0:
+        summary = (f"the simulation from x0 stopped in interval {completed}: "
+                   f"{STATUS.get(status, status)}, {distance:.4g} from the target")
+    else:
+        summary = (f"after {intervals} intervals from x0 the state is {distance:.4g} from the "
+                   f"target (need < {tolerance:.3g}, 1 % of the sampling box's diagonal)")
+    return Check("reaches", ok, summary,
+                 {"intervals": intervals, "completed": completed, "status": status,
+                  "final_distance": distance, "tolerance": tolerance})

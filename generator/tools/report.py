@@ -101,22 +101,33 @@ def _obstacle_contours(d: Design, ax: Any, grid: int = 300) -> None:
 
 
 def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: dict[str, str],
-             warnings: list[str]) -> str:
-    """``report.md``: the design, the checks, the diagnosis and the result in plain words."""
+             warnings: list[str], *, outcome: Any, plain: Trajectory | None = None) -> str:
+    """``report.md``: the design, the checks, the diagnosis and the result in plain words.
+    ``outcome``: how the run ended (:class:`generator.pipeline.Outcome`); ``plain``: the
+    paper's plain controller from the same x0, shown beside the safeguarded run."""
     spec, c = d.spec, d.columns
     final = traj.x[-1]
-    distance = math.dist(final, spec.target)
-    reached = distance < 1e-3 * max(1.0, float(np.linalg.norm(spec.target)))
     lines = [
         f"# {d.name}: nhoa-gen report", "",
         md_text(spec.description), "",
         "## Result", "",
-        f"- {'The target was reached' if reached else 'The target was NOT reached'}: after "
-        f"{traj.intervals} of {traj.requested} intervals (t = {traj.t[-1]:g}) the distance to "
-        f"the target is {distance:.4g} (P = {d.potential(final):.4g}).",
+        f"- {'The target was reached' if outcome.reached else 'The target was NOT reached'}: "
+        f"after {traj.intervals} of {traj.requested} intervals (t = {traj.t[-1]:g}) the distance "
+        f"to the target is {outcome.final_distance:.4g} (tolerance {outcome.tolerance:.3g}, "
+        f"P = {d.potential(final):.4g}).",
+        f"- Outcome: {outcome.kind}: {md_text(outcome.message)}."
+        + (f" Try {md_text(outcome.advice)}." if outcome.advice else ""),
         f"- Run status: {traj.status}.",
         f"- Smallest clearance min_j beta_j over every RK4 substep: {traj.min_clearance:.4g}"
         f"{' (the trajectory stayed in the free space)' if traj.min_clearance > 0 else ' (it LEFT the free space)'}.",
+    ]
+    if plain is not None:
+        lines.append(
+            f"- The paper's plain controller (safeguard off) from the same x0: {plain.status}; "
+            f"{plain.intervals} of {plain.requested} intervals, distance to the target "
+            f"{math.dist(plain.x[-1], spec.target):.4g}, smallest clearance "
+            f"{plain.min_clearance:.4g}.")
+    lines += [
         "",
         "## Design", "",
         f"- n = {d.n} states ({', '.join(spec.states)}), m = {d.m} inputs",

@@ -1,0 +1,225 @@
+"""``generator.run``, the main job as one library call: design, verify, generate, build,
+simulate, diagnose and report; and how a run ended (:class:`Outcome`), in words a user can act on.
+
+Every command's result (:class:`RunResult`, :class:`Outcome`, the verification, the diagnosis)
+offers the same two methods: ``to_json()`` (strict-JSON-safe data, through
+:func:`generator.output.json_text`) and ``summary()`` (the findings as lines of text).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+from .spec.potentials import kind_of
+from .spec.reader import Spec, load_spec
+from .symbolic.designer import Design
+
+REACHED, LEFT, SPURIOUS, STALLED, TIMEOUT, ERROR = (
+    "reached", "left the free space", "spurious minimum", "stalled", "timeout", "error")
+STALL_WINDOW = 0.25      # the last quarter of the run: no progress of P there is a stall
+
+
+class Result(Protocol):
+    """What every command's result offers."""
+
+    def to_json(self) -> dict[str, Any]: ...
+
+    def summary(self) -> list[str]: ...
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a simulated run ended: ``kind`` (one of ``reached``, ``left the free space``,
+    ``spurious minimum``, ``saddle``, ``maximum``, ``degenerate``, ``stalled``, ``timeout``,
+    ``error``), what happened and what to try."""
+
+    kind: str
+    message: str
+    advice: str
+    final_distance: float
+    tolerance: float
+
+    @property
+    def reached(self) -> bool:
+        return self.kind == REACHED
+
+    def to_json(self) -> dict[str, Any]:
+        return {"outcome": self.kind, "reached": self.reached, "message": self.message,
+                "advice": self.advice, "final_distance": self.final_distance,
+                "tolerance": self.tolerance}
+
+    def summary(self) -> list[str]:
+        return [self.message + "."] + ([f"try: {self.advice}."] if self.advice else [])
+
+
+def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
+            tolerance: float | None = None) -> Outcome:
+    """Classify the end of ``traj`` (a :class:`generator.tools.simulate.Trajectory`): reached
+    (within ``tolerance`` of the target, default 1 % of the sampling box's diagonal as in
+    ``sweep``), left the free space, at a critical point of P other than the target (from
+    ``diagnose``, within the tolerance), stalled (no progress of P over the last quarter of the
+    run) or timed out (P still decreasing)."""
+    from .checks.diagnose import ROUNDOFF
+    from .tools.sweep import default_tolerance
+
+    tol = default_tolerance(design) if tolerance is None else tolerance
+    final = np.asarray(traj.x[-1], dtype=float)
+    distance = float(np.linalg.norm(final - np.array(design.spec.target)))
+    far = f"{distance:.4g} from the target"
+
+    def made(kind: str, message: str, advice: str) -> Outcome:
+        return Outcome(kind, message, advice, distance, tol)
+
+    if not traj.ok:
+        if traj.status.startswith(LEFT):
+            return made(LEFT, f"the run {traj.status}", "a smaller control.epsilon or "
+                        "control.gamma, or the safe step (control.safeguard = \"eps\")")
+        return made(ERROR, f"the run stopped: {traj.status}", "")
+    if distance < tol:
+        return made(REACHED, f"the run reached the target: {far} (tolerance {tol:.3g}) at "
+                             f"t = {traj.t[-1]:g}", "")
+    near = [c for c in critical_points if not c.is_target
+            and np.linalg.norm(final - np.array(c.x)) < tol]
+    if near:
+        c = min(near, key=lambda c: float(np.linalg.norm(final - np.array(c.x))))
+        kind = SPURIOUS if c.kind == "minimum" else c.kind
+        knob = ("navigation.kappa" if kind_of(design.spec).navigation_function
+                else "navigation.potential")
+        advice = (f"another start (simulation.x0), another {knob} or obstacle shape; "
+                  "`nhoa-gen diagnose` lists every critical point of P"
+                  if c.kind == "minimum" else
+                  "a longer simulation.duration or a slightly different simulation.x0: the run "
+                  "lingers where the flow of P is slow")
+        return made(kind, f"the run ends at a {kind} at {point_text(c.x)} (P = {c.P:.4g}), "
+                          f"{far}", advice)
+    P = np.array(design.symbolic.P_fun.map(len(traj.x))(traj.x.T), dtype=float).ravel()
+    start = min(len(P) - 1, int((1 - STALL_WINDOW) * (len(P) - 1)))
+    scale = ROUNDOFF * max(abs(float(P[0])), abs(float(P[start])), 1e-300)
+    if not float(P[-1]) < float(P[start]) - scale:
+        return made(STALLED, f"the run stalled at {point_text(final)} (P = {P[-1]:.4g}), {far}: "
+                             f"no progress of P over its last {len(P) - 1 - start} intervals, "
+                             f"and no critical point of P that diagnose found is there",
+                    "a smaller control.epsilon; `nhoa-gen diagnose` searches the critical points")
+    return made(TIMEOUT, f"the run was still on its way at t = {traj.t[-1]:g}: {far}, P still "
+                         f"decreasing (to {P[-1]:.4g})", "a longer simulation.duration")
+
+
+def point_text(x: Sequence[float]) -> str:
+    """``[1, 0.25, 0]``: 4 significant digits, round-off below 1e-9 shown as 0."""
+    return "[" + ", ".join(f"{v if abs(v) > 1e-9 else 0.0:.4g}" for v in x) + "]"
+
+
+def trajectory_json(design: Design, traj: Any) -> dict[str, Any]:
+    """The figures of a simulated run that ``run.json`` and ``simulate --json`` show."""
+    final = traj.x[-1]
+    return {"backend": traj.backend, "final_x": [float(v) for v in final],
+            "final_distance": float(math.dist(final, design.spec.target)),
+            "min_clearance": traj.min_clearance, "intervals": traj.intervals,
+            "wall_s": traj.wall_s, "status": traj.status}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything ``run`` produced: the checks, the trajectory (and the paper's plain
+    controller's, when the spec's safeguard is on), the diagnosis, how the run ended, and the
+    report's files (name -> content), written to ``directory`` if one was given."""
+
+    design: Design
+    checks: Any                          # generator.checks.verify.Verification
+    trajectory: Any                      # generator.tools.simulate.Trajectory
+    plain: Any | None                    # the same run with control.safeguard = "off"
+    diagnosis: Any                       # generator.checks.diagnose.Diagnosis
+    outcome: Outcome
+    files: dict[str, str | bytes]
+    directory: Path | None = None
+
+    @property
+    def ok(self) -> bool:
+        """Every check passed, the run reached the target and never left the free space."""
+        return bool(self.checks.ok) and self.outcome.reached
+
+    def to_json(self) -> dict[str, Any]:
+        from . import __version__
+
+        plain = None
+        if self.plain is not None:
+            plain = trajectory_json(self.design, self.plain)
+        return {"nhoa_gen": __version__, "name": self.design.name, "ok": self.ok,
+                "verify": self.checks.to_json(), "diagnosis": self.diagnosis.to_json(),
+                "result": trajectory_json(self.design, self.trajectory) | self.outcome.to_json(),
+                "plain": plain, "files": sorted({*self.files, "run.json"})}
+
+    def summary(self) -> list[str]:
+        traj = self.trajectory
+        lines = [f"{self.design.name}: {sum(c.ok for c in self.checks.checks)} of "
+                 f"{len(self.checks.checks)} checks pass; simulated {traj.intervals} of "
+                 f"{traj.requested} intervals in {traj.wall_s:.2f} s: {traj.status}",
+                 f"  final distance to the target {self.outcome.final_distance:.4g}, min "
+                 f"clearance {traj.min_clearance:.4g}"]
+        if self.plain is not None:
+            lines.append(f"  the paper's plain controller (safeguard off): {self.plain.status}")
+        lines += [f"  {line}" for line in self.outcome.summary()]
+        lines += [f"  {line}" for line in self.diagnosis.headlines()]
+        if self.directory is not None:
+            lines.append(f"  report: {self.directory / 'report.md'}")
+        return lines
+
+
+LISTING = {"c/": "the generated C package (see c/README.md)",
+           "trajectory.csv": "t, states, distance, P, clearance at every sample",
+           "figure.png": "trajectory, distance to the target, ln(1 + prod beta)",
+           "run.json": "everything above as JSON"}
+
+
+def run(spec_or_path: Spec | str | Path, output: str | Path | None = None, *,
+        force: bool = False, progress: Callable[[int, int], None] | None = None,
+        say: Callable[[str], None] | None = None) -> RunResult:
+    """The main job on a spec (or a spec file): design, verify, generate the C package, build
+    and simulate it from x0 (and the plain controller beside it when the safeguard is on),
+    diagnose, and make the report. With ``output`` the files are written there (refused before
+    any work if nhoa-gen may not replace the directory, unless ``force``). ``progress(done,
+    total)`` follows the simulation, ``say(line)`` the stages."""
+    from . import build, output as out
+    from .checks import diagnose
+    from .checks.verify import verify
+    from .codegen import package as codegen
+    from .symbolic.designer import design as _design, with_runtime
+    from .tools import report
+    from .tools.simulate import simulate_compiled, trajectory_csv
+
+    spec = spec_or_path if isinstance(spec_or_path, Spec) else load_spec(spec_or_path)
+    directory = None if output is None else Path(output)
+    if directory is not None:
+        out.check_writable(directory, force, marker="run.json")
+    tell = say or (lambda line: None)
+    d = _design(spec)
+    tell(f"{d.name}: design ok (rank condition at {d.rank.samples} samples, alpha = "
+         f"{d.rank.alpha:.3g}); verifying ...")
+    checks = verify(d)
+    for line in checks.summary():
+        tell(f"  {line}")
+    package = codegen.render(d)
+    intervals = spec.intervals()
+    traj = simulate_compiled(d, build(d), spec.x0, intervals, progress=progress)
+    plain = None
+    if spec.safeguard.mode != "off":
+        off = with_runtime(d, safeguard=dataclasses.replace(spec.safeguard, mode="off"))
+        plain = simulate_compiled(off, build(off), spec.x0, intervals)
+    diagnosis = diagnose.diagnose(d, traj.x)
+    ending = outcome(d, traj, diagnosis.critical_points)
+    files: dict[str, str | bytes] = {f"c/{name}": text for name, text in package.items()}
+    files["trajectory.csv"] = trajectory_csv(d, traj)
+    files["report.md"] = report.markdown(d, checks, traj, diagnosis, LISTING, list(d.warnings),
+                                         outcome=ending, plain=plain)
+    files["figure.png"] = report.figure_png(d, traj)
+    result = RunResult(d, checks, traj, plain, diagnosis, ending, files, directory)
+    if directory is None:
+        return result
+    files["run.json"] = out.json_text(result.to_json()) + "\n"
+    written = out.write(files, directory, force=force, marker="run.json")
+    return dataclasses.replace(result, directory=written)
