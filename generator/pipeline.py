@@ -109,7 +109,7 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
                          f"decreasing (to {P[-1]:.4g})", "a longer simulation.duration")
 
 
-def point_text(x: Sequence[float]) -> str:
+def point_text(x: Sequence[float] | np.ndarray) -> str:
     """``[1, 0.25, 0]``: 4 significant digits, round-off below 1e-9 shown as 0."""
     return "[" + ", ".join(f"{v if abs(v) > 1e-9 else 0.0:.4g}" for v in x) + "]"
 
@@ -205,11 +205,12 @@ def run(spec_or_path: Spec | str | Path, output: str | Path | None = None, *,
         tell(f"  {line}")
     package = codegen.render(d)
     intervals = spec.intervals()
-    traj = simulate_compiled(d, build(d), spec.x0, intervals, progress=progress)
+    x0 = np.array(spec.x0, dtype=float)
+    traj = simulate_compiled(d, build(d), x0, intervals, progress=progress)
     plain = None
     if spec.safeguard.mode != "off":
         off = with_runtime(d, safeguard=dataclasses.replace(spec.safeguard, mode="off"))
-        plain = simulate_compiled(off, build(off), spec.x0, intervals)
+        plain = simulate_compiled(off, build(off), x0, intervals)
     diagnosis = diagnose.diagnose(d, traj.x)
     ending = outcome(d, traj, diagnosis.critical_points)
     files: dict[str, str | bytes] = {f"c/{name}": text for name, text in package.items()}

@@ -352,3 +352,26 @@ def test_loading_a_spec_opens_only_that_file_and_imports_nothing(tmp_path, monke
         generator.load_spec(path)
     assert opened == [str(path), str(path)]
     assert set(sys.modules) == modules
+
+
+def test_a_changed_spec_names_the_hash_of_what_it_now_says():
+    """dataclasses.replace on a Spec: the package's provenance line is the sha256 of the changed
+    spec's canonical content, not the file's; an unchanged spec keeps the file's sha256."""
+    import dataclasses
+    import hashlib
+
+    from generator.codegen import package
+    from generator.symbolic.designer import with_runtime
+
+    path = EXAMPLES / "chained_form.toml"
+    spec = generator.load_spec(path)
+    file_sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert spec.sha256 == spec.source_sha256 == file_sha
+    assert dataclasses.replace(spec, gamma=spec.gamma).source_sha256 == file_sha
+    changed = dataclasses.replace(spec, gamma=spec.gamma / 2)
+    assert changed.source_sha256 not in (file_sha, spec.content_sha256)
+    assert len(changed.source_sha256) == 64
+    d = with_runtime(generator.design(spec), gamma=spec.gamma / 2)
+    files = package.render(d)
+    assert file_sha not in files[f"{spec.name}.h"]
+    assert f"sha256 {changed.source_sha256}" in files[f"{spec.name}.h"]

@@ -53,7 +53,7 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
     ks = [*cols.K2, *(k for pair in cols.K3 for k in (pair[0], pair[1], sum(pair)))]
     return {
         "nhoa_gen": __version__, "name": design.name, "description": spec.description,
-        "spec_file": Path(spec.path).name, "spec_sha256": spec.sha256,
+        "spec_file": Path(spec.path).name, "spec_sha256": spec.source_sha256,
         "precision": precision, "tool": {"nhoa_gen": __version__, "casadi": ca.__version__},
         "n": design.n, "m": design.m, "states": list(spec.states), "nbeta": len(spec.betas),
         "S1": list(cols.S1), "S2": [list(p) for p in cols.S2], "S3": [list(t) for t in cols.S3],

@@ -9,9 +9,10 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from . import expressions, potentials
 from .expressions import ExpressionError
@@ -90,6 +91,19 @@ class SpecError(Exception):
         super().__init__(one_line(text))
 
 
+def _canonical(value: Any) -> Any:
+    """``value`` as plain JSON data in an order that does not depend on the run (sets sorted)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, (set, frozenset)):
+        return sorted(_canonical(v) for v in value)
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    return value
+
+
 def one_line(text: str) -> str:
     """``text`` with every non-printable character (newlines, U+2028, ...) escaped."""
     return "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in text)
@@ -125,6 +139,24 @@ class Spec:
     duration: float
     coefficients: str = "inverse"                # a = -gamma F^-1 grad P, or F^T: "transpose"
     safeguard: Safeguard = Safeguard()
+    read_as: str = ""                            # content_sha256 as read from the file
+
+    @property
+    def content_sha256(self) -> str:
+        """The sha256 of the spec's canonical content: every field but the file's name and
+        hash, as sorted, compact JSON."""
+        from ..output import json_text
+
+        content = {f.name: _canonical(getattr(self, f.name)) for f in dataclasses.fields(self)
+                   if f.name not in ("path", "sha256", "read_as")}
+        return hashlib.sha256(json_text(content, indent=None, sort_keys=True).encode()).hexdigest()
+
+    @property
+    def source_sha256(self) -> str:
+        """What a design is built from: the file's sha256 while the spec is as read, else (a
+        spec changed with ``dataclasses.replace``) the sha256 of its canonical content."""
+        content = self.content_sha256
+        return self.sha256 if content == self.read_as else content
 
     @property
     def n(self) -> int:
@@ -185,7 +217,8 @@ def load_spec(path: str | Path) -> Spec:
         raise SpecError(path_str, "", f"invalid TOML: {exc}") from None
     except RecursionError:           # arrays or tables nested thousands deep
         raise SpecError(path_str, "", "invalid TOML: nested too deeply") from None
-    return _Reader(path_str).spec(doc, hashlib.sha256(raw).hexdigest())
+    spec = _Reader(path_str).spec(doc, hashlib.sha256(raw).hexdigest())
+    return dataclasses.replace(spec, read_as=spec.content_sha256)
 
 
 class _Reader:

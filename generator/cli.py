@@ -1,0 +1,628 @@
+"""The ``nhoa-gen`` command line: argument parsing and exit codes; the work is in ``generator``.
+
+The console script is :func:`entry`; ``python -m generator`` and the top-level ``cli.py``
+script run it too.
+
+Exit codes: 0 success, 1 a check ran and failed, 2 bad input (spec or arguments), 130
+interrupted (Ctrl-C, SIGINT), 143 terminated (SIGTERM, 128 + 15).
+"""
+from __future__ import annotations
+
+import sys
+
+try:                                    # importing CasADi takes a moment: Ctrl-C may come here
+    import argparse
+    import json
+    import math
+    import os
+    import signal
+    import threading
+    from pathlib import Path
+    from typing import Any, Sequence
+
+    import generator
+    from generator.spec import expressions
+    from generator import output
+    from generator.output import OutputError, json_text
+    from generator.runtime.bindings import BuildError
+    from generator.targets import TARGETS
+    from generator.spec.reader import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
+                                outside_free_space)
+except KeyboardInterrupt:
+    print("nhoa-gen: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
+
+
+class UsageError(Exception):
+    """A bad command-line argument (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit code 2
+        print(f"nhoa-gen: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="nhoa-gen", description="Obstacle-avoiding oscillating feedback for "
+                "second-degree nonholonomic systems (Grushkovskaya & Zuyev).")
+    p.add_argument("--version", action="version", version=f"nhoa-gen {generator.__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    check = sub.add_parser("check", help="derive the design and check the rank condition")
+    check.add_argument("spec", help="spec file (TOML)")
+    check.add_argument("--json", action="store_true", help="print the design as JSON")
+
+    sim = sub.add_parser("simulate", help="simulate the pi_eps closed loop from x0")
+    sim.add_argument("spec", help="spec file (TOML)")
+    sim.add_argument("--duration", type=float, help="simulated time (default: the spec's)")
+    sim.add_argument("--x0", help="initial state, comma-separated (default: the spec's)")
+    sim.add_argument("--backend", choices=["c", "casadi", "reference"], default="c",
+                     help="what integrates the intervals: the generated C (default), the "
+                          "CasADi Functions, or the sympy/numpy reference")
+    sim.add_argument("-o", "--output", help="write the trajectory as CSV")
+    sim.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    ver = sub.add_parser("verify", help="run the checks of Theorem 1 on the design and its C")
+    ver.add_argument("spec", help="spec file (TOML)")
+    ver.add_argument("--json", action="store_true", help="print the checks as JSON")
+
+    diag = sub.add_parser("diagnose", help="critical points of P, the ideal flow from x0, "
+                                           "kappa, control effort and eps")
+    diag.add_argument("spec", help="spec file (TOML)")
+    diag.add_argument("--json", action="store_true", help="print the diagnosis as JSON")
+
+    run = sub.add_parser("run", help="the main job: check, verify, generate, build, simulate, "
+                                     "diagnose and write a report")
+    run.add_argument("spec", help="spec file (TOML)")
+    run.add_argument("-o", "--output", help="output directory (default: out/<name>)")
+    run.add_argument("--force", action="store_true",
+                     help="write into an existing directory that nhoa-gen did not write")
+
+    gen = sub.add_parser("generate", help="write the standalone C package of a spec")
+    gen.add_argument("spec", help="spec file (TOML)")
+    gen.add_argument("-o", "--output", help="output directory (default: generated/<name>)")
+    gen.add_argument("--precision", choices=["double", "float"], default="double")
+    gen.add_argument("--force", action="store_true",
+                     help="write into an existing directory that nhoa-gen did not write (deletes nothing)")
+
+    bench = sub.add_parser("bench", help="time the generated simulator against CasADi (its VM "
+                                         "and its code generator), the reference and scipy")
+    bench.add_argument("spec", help="spec file (TOML)")
+    bench.add_argument("--intervals", type=int, default=200,
+                       help="pi_eps intervals from x0 (default 200)")
+    bench.add_argument("--repeats", type=int, default=5,
+                       help="timed runs per backend, median reported (default 5)")
+    bench.add_argument("--casadi-cse", action="store_true",
+                       help="build the CasADi user's Function with common subexpression "
+                            "elimination (option cse), a stronger baseline")
+    bench.add_argument("--no-callgrind", action="store_true",
+                       help="skip the callgrind instruction counts")
+    bench.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    tt = sub.add_parser("target-test", help="cross-compile for an embedded target, run it in "
+                                            "its emulator, compare with the host and report "
+                                            "code size")
+    tt.add_argument("spec", help="spec file (TOML)")
+    tt.add_argument("--target", choices=list(TARGETS), required=True,
+                    help="; ".join(f"{t.name}: {t.description}" for t in TARGETS.values()))
+    tt.add_argument("--precision", choices=["double", "float"],
+                    help="default: " + ", ".join(f"{t.precision} on {t.name}"
+                                                 for t in TARGETS.values()))
+    tt.add_argument("--json", action="store_true", help="print the result as JSON")
+    _sweep_parser(sub)
+
+    cache = sub.add_parser("cache", help="the build cache ($NHOA_GEN_CACHE, default "
+                                         "~/.cache/nhoa-gen): list or clear your entries")
+    cache.add_argument("action", choices=["info", "clear"],
+                       help="info: the entries, their size and the cap; clear: remove them")
+    cache.add_argument("--json", action="store_true", help="print the result as JSON")
+    return p
+
+
+def main(argv: Sequence[str] | None = None, done: Any = None) -> int:
+    """Run one command; return its exit code. SIGINT and SIGTERM stop it with one line (exit
+    130 or 143); afterwards their handlers are restored, or SIGINT's set to ``done``."""
+    try:
+        return _main(argv, done)
+    except KeyboardInterrupt:           # before our handler is installed, or after it is gone
+        return _interrupted()
+
+
+def entry() -> int:
+    """The console script, ``sys.exit(entry())``: from the moment the command is done a late
+    Ctrl-C is ignored (changes nothing), with no moment of Python's default handler between."""
+    return main(None, done=signal.SIG_IGN)
+
+
+def _main(argv: Sequence[str] | None, done: Any) -> int:
+    args = parser().parse_args(argv)
+    caught: list[int] = []              # the signals that stopped the command
+
+    def on_signal(signum: int, frame: Any) -> None:
+        caught.append(signum)
+        raise KeyboardInterrupt
+
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            previous[signum] = signal.signal(signum, on_signal)
+
+    def interrupted() -> int:
+        return _interrupted(caught[0] if caught else signal.SIGINT)
+
+    try:
+        return _command(args)
+    except SpecError as exc:
+        print(f"nhoa-gen: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (UsageError, OutputError) as exc:     # an argument: named after the spec file
+        print(f"nhoa-gen: error: {args.spec}: {one_line(str(exc))}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BuildError as exc:           # the C compiler failed: our bug or the toolchain's
+        print(f"nhoa-gen: error: {one_line(str(exc))}", file=sys.stderr)
+        return EXIT_FAILED
+    except BrokenPipeError:             # stdout closed early (| head): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+    except OSError as exc:              # an output path that cannot be written
+        if caught:
+            return interrupted()
+        where = f": {one_line(str(exc.filename))}" if exc.filename else ""
+        print(f"nhoa-gen: error: cannot write{where}: {one_line(exc.strerror or str(exc))}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return interrupted()
+    except Exception:
+        if caught:                      # CasADi's wrappers turn a KeyboardInterrupt raised in
+            return interrupted()        # a callback into NotImplementedError or SystemError
+        raise
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, done if done is not None and number == signal.SIGINT
+                          else handler)
+
+
+def _interrupted(signum: int = signal.SIGINT) -> int:
+    """Ctrl-C (or SIGTERM): every file is renamed into place whole, so none is left
+    half-written."""
+    newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
+    if signum == signal.SIGTERM:
+        print(f"{newline}nhoa-gen: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
+    print(f"{newline}nhoa-gen: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _command(args: argparse.Namespace) -> int:
+    commands = {"check": cmd_check, "generate": cmd_generate, "verify": cmd_verify,
+                "run": cmd_run, "diagnose": cmd_diagnose, "bench": cmd_bench,
+                "target-test": cmd_target_test, "sweep": cmd_sweep, "simulate": cmd_simulate,
+                "cache": cmd_cache}
+    return commands[args.command](args)
+
+
+def _design(path: str) -> Any:
+    return generator.design(generator.load_spec(path))
+
+
+# -- check --------------------------------------------------------------------------------------
+def cmd_check(args: argparse.Namespace) -> int:
+    d = _design(args.spec)
+    exact = d.resonance
+    report = {
+        "name": d.name, "n": d.n, "m": d.m, **d.columns.to_json(),
+        "rank_ok": d.rank.ok, "min_singular_value": d.rank.min_singular_value,
+        "alpha": d.rank.alpha, "samples": d.rank.samples,
+        "box": [list(b) for b in d.rank.box], "resonance": exact.to_json(),
+        "chosen": sorted({"S1", "S2", "S3"} - d.spec.given), "warnings": list(d.warnings),
+    }
+    if args.json:
+        print(json_text(report))
+    else:
+        print(f"{d.name}: n = {d.n} states, m = {d.m} inputs")
+        print(f"  S1 = {report['S1']}  S2 = {report['S2']}  S3 = {report['S3']}")
+        print(f"  frequencies: S2 K = {report['frequencies']['S2']}, "
+              f"S3 (K1, K2) = {report['frequencies']['S3']}")
+        if report["chosen"]:
+            print(f"  chosen automatically: {', '.join(report['chosen'])}")
+        print(f"  rank condition holds at {d.rank.samples} free-space samples: smallest singular "
+              f"value of F {d.rank.min_singular_value:.4g}, alpha = max ||F^-1|| = {d.rank.alpha:.4g}")
+        worst = exact.worst_order
+        print(f"  exact frequency check: {'ok' if exact.ok else 'HARMFUL RESONANCE'}"
+              + (f" (smallest unintended order eps^({worst}))" if worst is not None else ""))
+        for w in d.warnings:
+            print(f"  warning: {w}")
+    return EXIT_OK            # a failing rank condition is bad input: design() raised already
+
+
+# -- verify -------------------------------------------------------------------------------------
+def cmd_verify(args: argparse.Namespace) -> int:
+    from generator.checks.verify import verify
+
+    d = _design(args.spec)
+    result = verify(d)
+    if args.json:
+        print(json_text(result.to_json()))
+    else:
+        print(f"{d.name}: {sum(c.ok for c in result.checks)} of {len(result.checks)} checks pass")
+        for c in result.checks:
+            print(f"  {'pass' if c.ok else 'FAIL'}  {c.name:<12} {c.summary}")
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+# -- diagnose -----------------------------------------------------------------------------------
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    from generator.checks.diagnose import diagnose
+
+    d = _design(args.spec)
+    result = diagnose(d)
+    if args.json:
+        print(json_text(result.to_json()))
+    else:
+        print(f"{d.name}:")
+        for line in result.summary():
+            print(f"  {line}")
+    return EXIT_OK
+
+
+# -- run ----------------------------------------------------------------------------------------
+def cmd_run(args: argparse.Namespace) -> int:
+    spec = generator.load_spec(args.spec)
+    outdir = Path(args.output) if args.output else Path("out") / spec.name
+    result = generator.run(spec, outdir, force=args.force, progress=_progress, say=print)
+    for line in result.summary():
+        print(line)
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def _progress(done: int, total: int) -> None:
+    """A progress bar on stderr, when it is a terminal."""
+    if not sys.stderr.isatty():
+        return
+    width = 40
+    filled = width * done // max(total, 1)
+    end = "\n" if done >= total else ""
+    print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} intervals",
+          end=end, file=sys.stderr, flush=True)
+
+
+# -- generate -----------------------------------------------------------------------------------
+def cmd_generate(args: argparse.Namespace) -> int:
+    from generator import output
+    from generator.codegen import package as codegen
+
+    spec = generator.load_spec(args.spec)
+    outdir = Path(args.output) if args.output else Path("generated") / spec.name
+    output.check_writable(outdir, args.force)
+    d = generator.design(spec)
+    files = codegen.render(d, args.precision)
+    written = output.write(files, outdir, force=args.force)
+    ops = json.loads(files["manifest.json"])["ops"]
+    print(f"{d.name}: wrote {len(files)} files ({args.precision}) to {written}")
+    print("  kernel operations: " + ", ".join(f"{k} {v}" for k, v in ops.items()))
+    for w in d.warnings:
+        print(f"  warning: {w}")
+    return EXIT_OK
+
+
+# -- target-test --------------------------------------------------------------------------------
+def cmd_target_test(args: argparse.Namespace) -> int:
+    from generator import targets
+    from generator.targets.runner import target_test
+    from generator.targets.toolchain import require_toolchain
+
+    try:
+        require_toolchain(TARGETS[args.target])
+    except targets.ToolchainError as exc:
+        raise UsageError(f"target-test: {exc}") from None
+    d = _design(args.spec)
+    try:
+        result = target_test(d, args.target, args.precision)
+    except (targets.TargetError, targets.TargetBuildError) as exc:
+        print(f"nhoa-gen: target-test: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    if args.json:
+        print(json_text(result.to_json()))
+    else:
+        for line in result.summary():
+            print(line)
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+# -- bench --------------------------------------------------------------------------------------
+def cmd_bench(args: argparse.Namespace) -> int:
+    from generator.tools import bench
+
+    if not 1 <= args.intervals <= 1_000_000:
+        raise UsageError(f"--intervals: must be between 1 and 1000000, got {args.intervals}")
+    if not 1 <= args.repeats <= 1000:
+        raise UsageError(f"--repeats: must be between 1 and 1000, got {args.repeats}")
+    d = _design(args.spec)
+    say = None if args.json else (lambda text: print(f"  {text} ...", file=sys.stderr))
+    result = bench.bench(d, intervals=args.intervals, repeats=args.repeats,
+                         callgrind=not args.no_callgrind, cse=args.casadi_cse, progress=say)
+    if args.json:
+        print(json_text(result))
+    else:
+        print("\n".join(bench.table(result)))
+    return EXIT_OK if result["agree"] else EXIT_FAILED
+
+
+# -- simulate -----------------------------------------------------------------------------------
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from generator.tools.simulate import CasadiStepper, simulate
+
+    spec = generator.load_spec(args.spec)
+    x0 = _x0(args.x0, spec) if args.x0 is not None else spec.x0
+    duration = spec.duration if args.duration is None else args.duration
+    if not (math.isfinite(duration) and spec.epsilon <= duration <= MAX_DURATION
+            and duration / spec.epsilon <= MAX_INTERVALS):
+        raise UsageError(f"--duration: must be between eps = {spec.epsilon:g} and "
+                         f"{MAX_DURATION:g} (at most {MAX_INTERVALS} intervals), got {duration:g}")
+    if args.output == "-" and args.json:
+        raise UsageError("-o -: the CSV goes to stdout, where --json prints too; use a file "
+                         "for -o or leave out --json")
+    if args.output and args.output != "-":
+        out = _resolve(args.output, "-o")
+        if not out.parent.is_dir():
+            raise UsageError(f"-o: directory {Path(args.output).parent} does not exist")
+        if out.is_dir():
+            raise UsageError(f"-o: {args.output} is a directory, not a file name")
+    d = generator.design(spec)
+    intervals = spec.intervals(duration)
+    if args.backend == "c":
+        from generator.tools.simulate import simulate_compiled
+        traj = simulate_compiled(d, generator.build(d), x0, intervals, progress=_progress)
+    else:
+        if args.backend == "reference":
+            from generator.checks.reference import Reference
+            stepper: Any = Reference(d)
+        else:
+            stepper = CasadiStepper(d)
+        traj = simulate(d, stepper, x0, intervals)
+    if args.output:
+        from generator.tools.simulate import trajectory_csv
+        output.write_file(args.output if args.output == "-" else out, trajectory_csv(d, traj))
+    from generator.pipeline import trajectory_json
+    result = trajectory_json(d, traj) | {"backend": args.backend}
+    final, distance = traj.x[-1], result["final_distance"]
+    say = sys.stderr if args.output == "-" else sys.stdout      # stdout holds the CSV
+    if args.json:
+        print(json_text(result))
+    else:
+        print(f"{d.name}: {traj.intervals} of {traj.requested} intervals (t = "
+              f"{traj.t[-1]:g}) with the {args.backend} backend in {traj.wall_s:.2f} s: {traj.status}",
+              file=say)
+        print(f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
+              f"{distance:.4g}, P = {d.potential(final):.4g}", file=say)
+        print(f"  smallest clearance min_j beta_j over all substeps: {traj.min_clearance:.4g}",
+              file=say)
+    return EXIT_OK if traj.ok else EXIT_FAILED
+
+
+def _resolve(text: str, option: str) -> Path:
+    """The absolute path of an output option; a loop of links is bad input naming it."""
+    try:
+        return output.resolve(Path(text))
+    except OutputError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
+def cmd_cache(args: argparse.Namespace) -> int:
+    from generator.runtime import bindings
+
+    try:
+        root, cap = bindings.cache_dir(), bindings.cache_max_bytes()
+        removed = bindings.clear() if args.action == "clear" else []
+        entries = bindings.entries()
+    except (bindings.CacheError, OSError) as exc:
+        print(f"nhoa-gen: error: cache: {one_line(str(exc))}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    total = sum(e.bytes for e in entries)
+    if args.json:
+        print(json_text({"directory": str(root), "max_bytes": cap, "bytes": total,
+                          "removed": removed,
+                          "entries": [{"key": e.key, "bytes": e.bytes, "last_used": e.last_used}
+                                      for e in entries]}))
+        return EXIT_OK
+    if args.action == "clear":
+        print(f"removed {len(removed)} entries from {root}")
+    cap_text = f"{cap / 2**20:.0f} MB" if cap else "no cap"
+    print(f"{root}: {len(entries)} entries, {total / 2**20:.1f} MB (cap {cap_text}, "
+          f"NHOA_GEN_CACHE_MAX_MB)")
+    for e in reversed(entries):                     # most recently used first
+        print(f"  {e.key}  {e.bytes / 2**10:.0f} kB")
+    return EXIT_OK
+
+
+def _x0(text: str, spec: Spec) -> tuple[float, ...]:
+    parts = text.split(",")
+    if len(parts) != spec.n:
+        raise UsageError(f"--x0: expected {spec.n} comma-separated values, got {len(parts)}")
+    try:
+        x0 = tuple(expressions.evaluate_float(expressions.parse(p), spec.parameters)
+                   for p in parts)
+    except expressions.ExpressionError as exc:
+        raise UsageError(f"--x0: {exc}") from None
+    try:
+        problem = outside_free_space(x0, spec.states, spec.parameters, spec.betas)
+    except expressions.ExpressionError as exc:
+        raise UsageError(f"--x0: {exc}") from None
+    if problem:
+        raise UsageError(f"--x0: {problem}")
+    return x0
+
+
+# -- sweep --------------------------------------------------------------------------------------
+def _sweep_parser(sub: Any) -> None:
+    sw = sub.add_parser("sweep", help="Monte Carlo sweep: many free-space starts (and a grid of "
+                                      "eps, gamma, substeps) on the generated C")
+    sw.add_argument("spec", help="spec file (TOML)")
+    sw.add_argument("--samples", type=int, required=True, help="starts drawn in the free space")
+    sw.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
+    sw.add_argument("--duration", type=float, help="simulated time (default: the spec's)")
+    sw.add_argument("--vary", help="runtime grid, crossed: eps=0.25:1.0:4,gamma=0.5,substeps=50 "
+                                   "(start:stop:count or one value)")
+    sw.add_argument("--tolerance", type=float,
+                    help="reached: |x - x*| below this (default 1%% of the box diagonal)")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local processes (default: the cores)")
+    where.add_argument("--scheduler", help="dask.distributed scheduler address (host:port)")
+    sw.add_argument("-o", "--output", help="per-trajectory records, .parquet or .csv")
+    sw.add_argument("--plot", help="PNG of the starts by outcome (default: next to -o)")
+    sw.add_argument("--plot-states", help="the two states of the PNG, e.g. x1,x3 "
+                                          "(default: the first two)")
+    sw.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from generator.tools import sweep
+    from generator.output import write_file
+    from generator.symbolic.freespace import FreeSpaceError
+
+    if not 1 <= args.samples <= 10_000_000:
+        raise UsageError(f"--samples: must be between 1 and 10000000, got {args.samples}")
+    if args.seed < 0:
+        raise UsageError(f"--seed: must be 0 or more, got {args.seed}")
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise UsageError(f"--workers: must be between 1 and 1024, got {args.workers}")
+    if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        raise UsageError(f"--tolerance: must be positive, got {args.tolerance:g}")
+    output = _sweep_path(args.output, "-o", (".parquet", ".csv"))
+    plot = _sweep_path(args.plot, "--plot", (".png",))
+    if plot is None and output is not None:
+        plot = output.with_suffix(".png")
+    if output is not None and output.suffix == ".parquet":
+        _need("pyarrow", "-o: a .parquet output needs pyarrow")
+    client = None
+    if args.scheduler:
+        _need("distributed", "--scheduler: needs dask.distributed")
+    spec = generator.load_spec(args.spec)
+    pair = _plot_states(args.plot_states, spec)
+    d = generator.design(spec)
+    try:
+        points = sweep.parse_vary(args.vary, d)
+        sweep.check_size(args.samples, len(points))
+    except sweep.SweepError as exc:
+        raise UsageError(str(exc)) from None
+    duration = spec.duration if args.duration is None else args.duration
+    shortest = min(p.epsilon for p in points)
+    if not (math.isfinite(duration) and max(p.epsilon for p in points) <= duration <= MAX_DURATION
+            and duration / shortest <= MAX_INTERVALS):
+        raise UsageError(f"--duration: must be between the largest eps and {MAX_DURATION:g} (at "
+                         f"most {MAX_INTERVALS} intervals at eps = {shortest:g}), got {duration:g}")
+    if args.scheduler:
+        from dask.distributed import Client
+        try:
+            client = Client(args.scheduler, timeout=10)
+        except (OSError, TimeoutError, ValueError) as exc:   # ValueError: a malformed address
+            raise UsageError(f"--scheduler: cannot connect to {args.scheduler}: "
+                             f"{one_line(str(exc))}") from None
+    workers = args.workers or os.cpu_count() or 1
+    with sweep.StopFlag() as stop:      # Ctrl-C is a flag until every output is written
+        try:
+            result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
+                               workers=workers, client=client, progress=_sweep_progress,
+                               stop=stop)
+        except FreeSpaceError as exc:
+            raise UsageError(f"--samples: cannot draw {args.samples} starts: {exc}") from None
+        finally:
+            if client is not None:
+                client.close()
+        rec = sweep.records(result)
+        summary = sweep.summary(result, rec)
+        if result.finished:             # an early Ctrl-C must not replace earlier outputs
+            if output is not None:
+                write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
+                           else sweep.csv_text(rec))
+            if plot is not None:
+                write_file(plot, sweep.figure_png(result, rec, pair))
+        if args.json:
+            print(json_text(summary))
+        else:
+            _sweep_lines(summary)
+        kept = f" in {output}" if output is not None and result.finished else ""
+        if result.interrupted or stop.requested.is_set():
+            if sys.stderr.isatty():
+                print(file=sys.stderr)          # end the progress bar's line
+            if not result.finished:
+                kept = " (nothing written)"
+            print(f"nhoa-gen: interrupted: kept {result.finished} of {len(result.jobs)} batches "
+                  f"({summary['samples']} trajectories){kept}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        if result.error:
+            print(f"nhoa-gen: error: {one_line(result.error)}{kept}", file=sys.stderr)
+            return EXIT_FAILED
+    return EXIT_FAILED if bool((rec["status"] != 0).any()) else EXIT_OK   # left D, or an error
+
+
+def _sweep_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Path | None:
+    if text is None:
+        return None
+    path = Path(text)
+    if path.suffix.lower() not in suffixes:
+        raise UsageError(f"{option}: expected a {' or '.join(suffixes)} file, got {text}")
+    resolved = _resolve(text, option)
+    if not resolved.parent.is_dir():
+        raise UsageError(f"{option}: directory {path.parent} does not exist")
+    if resolved.is_dir():
+        raise UsageError(f"{option}: {text} is a directory, not a file name")
+    return resolved
+
+
+def _need(module: str, what: str) -> None:
+    import importlib.util
+    if importlib.util.find_spec(module) is None:
+        raise UsageError(f"{what}: {module} is not installed (pip install 'nhoa-gen[sweep]')")
+
+
+def _plot_states(text: str | None, spec: Spec) -> tuple[int, int]:
+    if text is None:
+        return (0, 1) if spec.n > 1 else (0, 0)
+    names = [s.strip() for s in text.split(",")]
+    if len(names) != 2 or any(s not in spec.states for s in names):
+        raise UsageError(f"--plot-states: expected two of {', '.join(spec.states)}, got {text}")
+    return spec.states.index(names[0]), spec.states.index(names[1])
+
+
+def _sweep_progress(done: int, total: int) -> None:
+    """A progress bar on stderr, when it is a terminal."""
+    if not sys.stderr.isatty():
+        return
+    width = 40
+    filled = width * done // max(total, 1)
+    end = "\n" if done >= total else ""
+    print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} trajectories",
+          end=end, file=sys.stderr, flush=True)
+
+
+def _sweep_lines(s: dict[str, Any]) -> None:
+    lo, hi = s["success_ci95"]
+    print(f"{s['name']}: {s['samples']} trajectories ({s['starts']} starts x {len(s['grid'])} "
+          f"grid points, duration {s['duration']:g}) on {s['workers']} worker(s) ({s['backend']}) "
+          f"in {s['wall_s']:.2f} s, {s['trajectories_per_s'] or 0:.0f} trajectories/s")
+    print(f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
+          f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %)")
+    print(f"  left the free space: {s['collisions']}; smallest clearance "
+          f"{s['min_clearance'] if s['min_clearance'] is not None else float('nan'):.4g}; "
+          f"largest |u_i| {s['max_control'] if s['max_control'] is not None else float('nan'):.4g}")
+    for key, what in (("final_distance_quantiles", "final distance"),
+                      ("time_to_target_quantiles", "time to target")):
+        q = s[key]
+        if q:
+            print(f"  {what}: median {q['0.5']:.4g}, 5 % {q['0.05']:.4g}, 95 % {q['0.95']:.4g}, "
+                  f"max {q['1']:.4g}")
+    for g in s["failure_groups"]:
+        print(f"  failed: {g['count']:>7}  {g['outcome']}")
+    if len(s["grid"]) > 1:
+        for p in s["grid"]:
+            print(f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps {p['substeps']:<4}: "
+                  f"reached {p['reached']}/{p['samples']}, left the free space {p['collisions']}")
+
+
+if __name__ == "__main__":
+    sys.exit(entry())
