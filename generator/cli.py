@@ -12,13 +12,16 @@ import sys
 
 try:                                    # importing CasADi takes a moment: Ctrl-C may come here
     import argparse
+    import dataclasses
     import json
     import math
     import os
     import signal
     import threading
     from pathlib import Path
-    from typing import Any, Sequence
+    from typing import Any, Callable, Sequence
+
+    import numpy as np
 
     import generator
     from generator.spec import expressions
@@ -26,8 +29,8 @@ try:                                    # importing CasADi takes a moment: Ctrl-
     from generator.output import OutputError, json_text
     from generator.runtime.bindings import BuildError
     from generator.targets import TARGETS
-    from generator.spec.reader import (MAX_DURATION, MAX_INTERVALS, Spec, SpecError, one_line,
-                                outside_free_space)
+    from generator.spec.reader import (EPSILON_RANGE, MAX_GAMMA, Spec, SpecError,
+                                       duration_error, one_line, outside_free_space)
 except KeyboardInterrupt:
     print("nhoa-gen: interrupted", file=sys.stderr)
     raise SystemExit(130) from None
@@ -57,8 +60,7 @@ def parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="simulate the pi_eps closed loop from x0")
     sim.add_argument("spec", help="spec file (TOML)")
-    sim.add_argument("--duration", type=float, help="simulated time (default: the spec's)")
-    sim.add_argument("--x0", help="initial state, comma-separated (default: the spec's)")
+    _overrides(sim)
     sim.add_argument("--backend", choices=["c", "casadi", "reference"], default="c",
                      help="what integrates the intervals: the generated C (default), the "
                           "CasADi Functions, or the sympy/numpy reference")
@@ -67,16 +69,19 @@ def parser() -> argparse.ArgumentParser:
 
     ver = sub.add_parser("verify", help="run the checks of Theorem 1 on the design and its C")
     ver.add_argument("spec", help="spec file (TOML)")
+    _overrides(ver)
     ver.add_argument("--json", action="store_true", help="print the checks as JSON")
 
     diag = sub.add_parser("diagnose", help="critical points of P, the ideal flow from x0, "
                                            "kappa, control effort and eps")
     diag.add_argument("spec", help="spec file (TOML)")
+    _overrides(diag)
     diag.add_argument("--json", action="store_true", help="print the diagnosis as JSON")
 
     run = sub.add_parser("run", help="the main job: check, verify, generate, build, simulate, "
                                      "diagnose and write a report")
     run.add_argument("spec", help="spec file (TOML)")
+    _overrides(run)
     run.add_argument("-o", "--output", help="output directory (default: out/<name>)")
     run.add_argument("--force", action="store_true",
                      help="write into an existing directory that nhoa-gen did not write")
@@ -122,6 +127,32 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _overrides(p: argparse.ArgumentParser) -> None:
+    """The spec's values a command may replace for one run (the file is not changed)."""
+    p.add_argument("--x0", help="initial state, comma-separated (default: the spec's "
+                                "simulation.x0); a negative first value works: --x0 -1,0,2")
+    p.add_argument("--eps", type=float, help="control.epsilon, the sampling interval")
+    p.add_argument("--gamma", type=float, help="control.gamma, the gain")
+    p.add_argument("--kappa", type=float, help="navigation.kappa (the navigation function)")
+    p.add_argument("--duration", type=float, help="simulation.duration, the simulated time")
+
+
+NEGATIVE_VALUES = ("--x0",)     # options whose value may start with '-': "--x0 -0.3,0.2,-2"
+
+
+def _glue(argv: Sequence[str]) -> list[str]:
+    """``--x0 -0.3,0.2`` as ``--x0=-0.3,0.2``: argparse would take the value for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in NEGATIVE_VALUES and i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None, done: Any = None) -> int:
     """Run one command; return its exit code. SIGINT and SIGTERM stop it with one line (exit
     130 or 143); afterwards their handlers are restored, or SIGINT's set to ``done``."""
@@ -138,7 +169,7 @@ def entry() -> int:
 
 
 def _main(argv: Sequence[str] | None, done: Any) -> int:
-    args = parser().parse_args(argv)
+    args = parser().parse_args(_glue(sys.argv[1:] if argv is None else argv))
     caught: list[int] = []              # the signals that stopped the command
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -209,41 +240,67 @@ def _design(path: str) -> Any:
     return generator.design(generator.load_spec(path))
 
 
+def _spec(args: argparse.Namespace) -> Spec:
+    """The spec file with the command's overrides (--x0, --eps, --gamma, --kappa, --duration)
+    applied, each checked as the reader checks the spec's own value."""
+    from generator.spec.potentials import kind_of
+
+    spec = generator.load_spec(args.spec)
+    changes: dict[str, Any] = {}
+    if args.eps is not None:
+        low, high = EPSILON_RANGE
+        if not low <= args.eps <= high:
+            raise UsageError(f"--eps: must be between {low:g} and {high:g}, got {args.eps:g}")
+        changes["epsilon"] = args.eps
+    if args.gamma is not None:
+        if not 0 < args.gamma <= MAX_GAMMA:
+            raise UsageError(f"--gamma: must be positive and at most {MAX_GAMMA:g}, "
+                             f"got {args.gamma:g}")
+        changes["gamma"] = args.gamma
+    if args.kappa is not None:
+        if not kind_of(spec).navigation_function:
+            raise UsageError(f"--kappa: the spec's potential ({spec.potential.kind}) has no kappa")
+        if not (math.isfinite(args.kappa) and args.kappa > 0):
+            raise UsageError(f"--kappa: must be positive, got {args.kappa:g}")
+        changes["kappa"] = args.kappa
+    epsilon = changes.get("epsilon", spec.epsilon)
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    duration = changes.get("duration", spec.duration)
+    if args.duration is not None or args.eps is not None:
+        problem = duration_error(duration, epsilon, epsilon)
+        if problem:             # the spec's duration at a new --eps: named after --eps
+            option = "--eps" if args.duration is None else "--duration"
+            raise UsageError(f"{option}: simulation.duration {problem}" if args.duration is None
+                             else f"{option}: {problem}")
+    if args.x0 is not None:
+        changes["x0"] = _x0(args.x0, spec)
+    return dataclasses.replace(spec, **changes) if changes else spec
+
+
 # -- check --------------------------------------------------------------------------------------
 def cmd_check(args: argparse.Namespace) -> int:
-    d = _design(args.spec)
-    exact = d.resonance
-    report = {
-        "name": d.name, "n": d.n, "m": d.m, **d.columns.to_json(),
-        "rank_ok": d.rank.ok, "min_singular_value": d.rank.min_singular_value,
-        "alpha": d.rank.alpha, "samples": d.rank.samples,
-        "box": [list(b) for b in d.rank.box], "resonance": exact.to_json(),
-        "chosen": sorted({"S1", "S2", "S3"} - d.spec.given), "warnings": list(d.warnings),
-    }
-    if args.json:
-        print(json_text(report))
-    else:
-        print(f"{d.name}: n = {d.n} states, m = {d.m} inputs")
-        print(f"  S1 = {report['S1']}  S2 = {report['S2']}  S3 = {report['S3']}")
-        print(f"  frequencies: S2 K = {report['frequencies']['S2']}, "
-              f"S3 (K1, K2) = {report['frequencies']['S3']}")
-        if report["chosen"]:
-            print(f"  chosen automatically: {', '.join(report['chosen'])}")
-        print(f"  rank condition holds at {d.rank.samples} free-space samples: smallest singular "
-              f"value of F {d.rank.min_singular_value:.4g}, alpha = max ||F^-1|| = {d.rank.alpha:.4g}")
-        worst = exact.worst_order
-        print(f"  exact frequency check: {'ok' if exact.ok else 'HARMFUL RESONANCE'}"
-              + (f" (smallest unintended order eps^({worst}))" if worst is not None else ""))
-        for w in d.warnings:
-            print(f"  warning: {w}")
+    from generator.pipeline import DesignReport
+
+    report = DesignReport(_design(args.spec))
+    _show(report, args.json)
     return EXIT_OK            # a failing rank condition is bad input: design() raised already
+
+
+def _show(result: Any, as_json: bool, file: Any = None) -> None:
+    """A command's result (``to_json()`` and ``summary()``) on stdout (or ``file``)."""
+    if as_json:
+        print(json_text(result.to_json()), file=file)
+    else:
+        for line in result.summary():
+            print(line, file=file)
 
 
 # -- verify -------------------------------------------------------------------------------------
 def cmd_verify(args: argparse.Namespace) -> int:
     from generator.checks.verify import verify
 
-    d = _design(args.spec)
+    d = generator.design(_spec(args))
     result = verify(d)
     if args.json:
         print(json_text(result.to_json()))
@@ -258,7 +315,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 def cmd_diagnose(args: argparse.Namespace) -> int:
     from generator.checks.diagnose import diagnose
 
-    d = _design(args.spec)
+    d = generator.design(_spec(args))
     result = diagnose(d)
     if args.json:
         print(json_text(result.to_json()))
@@ -271,7 +328,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 # -- run ----------------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
-    spec = generator.load_spec(args.spec)
+    spec = _spec(args)
     outdir = Path(args.output) if args.output else Path("out") / spec.name
     result = generator.run(spec, outdir, force=args.force, progress=_progress, say=print)
     for line in result.summary():
@@ -279,15 +336,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
-def _progress(done: int, total: int) -> None:
-    """A progress bar on stderr, when it is a terminal."""
-    if not sys.stderr.isatty():
-        return
-    width = 40
-    filled = width * done // max(total, 1)
-    end = "\n" if done >= total else ""
-    print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} intervals",
-          end=end, file=sys.stderr, flush=True)
+def _bar(unit: str) -> Callable[[int, int], None]:
+    """A progress bar on stderr, when it is a terminal: ``[####....] done/total <unit>``."""
+    def progress(done: int, total: int) -> None:
+        if not sys.stderr.isatty():
+            return
+        width = 40
+        filled = width * done // max(total, 1)
+        end = "\n" if done >= total else ""
+        print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {unit}",
+              end=end, file=sys.stderr, flush=True)
+    return progress
+
+
+_progress = _bar("intervals")
 
 
 # -- generate -----------------------------------------------------------------------------------
@@ -356,13 +418,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from generator.tools.simulate import CasadiStepper, simulate
 
-    spec = generator.load_spec(args.spec)
-    x0 = _x0(args.x0, spec) if args.x0 is not None else spec.x0
-    duration = spec.duration if args.duration is None else args.duration
-    if not (math.isfinite(duration) and spec.epsilon <= duration <= MAX_DURATION
-            and duration / spec.epsilon <= MAX_INTERVALS):
-        raise UsageError(f"--duration: must be between eps = {spec.epsilon:g} and "
-                         f"{MAX_DURATION:g} (at most {MAX_INTERVALS} intervals), got {duration:g}")
+    spec = _spec(args)
+    x0 = np.array(spec.x0, dtype=float)
     if args.output == "-" and args.json:
         raise UsageError("-o -: the CSV goes to stdout, where --json prints too; use a file "
                          "for -o or leave out --json")
@@ -373,7 +430,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if out.is_dir():
             raise UsageError(f"-o: {args.output} is a directory, not a file name")
     d = generator.design(spec)
-    intervals = spec.intervals(duration)
+    intervals = spec.intervals()
     if args.backend == "c":
         from generator.tools.simulate import simulate_compiled
         traj = simulate_compiled(d, generator.build(d), x0, intervals, progress=_progress)
@@ -387,21 +444,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.output:
         from generator.tools.simulate import trajectory_csv
         output.write_file(args.output if args.output == "-" else out, trajectory_csv(d, traj))
-    from generator.pipeline import trajectory_json
-    result = trajectory_json(d, traj) | {"backend": args.backend}
-    final, distance = traj.x[-1], result["final_distance"]
-    say = sys.stderr if args.output == "-" else sys.stdout      # stdout holds the CSV
-    if args.json:
-        print(json_text(result))
-    else:
-        print(f"{d.name}: {traj.intervals} of {traj.requested} intervals (t = "
-              f"{traj.t[-1]:g}) with the {args.backend} backend in {traj.wall_s:.2f} s: {traj.status}",
-              file=say)
-        print(f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
-              f"{distance:.4g}, P = {d.potential(final):.4g}", file=say)
-        print(f"  smallest clearance min_j beta_j over all substeps: {traj.min_clearance:.4g}",
-              file=say)
-    return EXIT_OK if traj.ok else EXIT_FAILED
+    from generator.pipeline import Simulation
+    result = Simulation(d, traj, args.backend)
+    _show(result, args.json, sys.stderr if args.output == "-" else None)   # stdout: the CSV
+    return EXIT_OK if result.ok else EXIT_FAILED
 
 
 def _resolve(text: str, option: str) -> Path:
@@ -510,11 +556,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except sweep.SweepError as exc:
         raise UsageError(str(exc)) from None
     duration = spec.duration if args.duration is None else args.duration
-    shortest = min(p.epsilon for p in points)
-    if not (math.isfinite(duration) and max(p.epsilon for p in points) <= duration <= MAX_DURATION
-            and duration / shortest <= MAX_INTERVALS):
-        raise UsageError(f"--duration: must be between the largest eps and {MAX_DURATION:g} (at "
-                         f"most {MAX_INTERVALS} intervals at eps = {shortest:g}), got {duration:g}")
+    problem = duration_error(duration, min(p.epsilon for p in points),
+                             max(p.epsilon for p in points))
+    if problem:
+        raise UsageError(f"--duration: {problem}")
     if args.scheduler:
         from dask.distributed import Client
         try:
@@ -589,15 +634,7 @@ def _plot_states(text: str | None, spec: Spec) -> tuple[int, int]:
     return spec.states.index(names[0]), spec.states.index(names[1])
 
 
-def _sweep_progress(done: int, total: int) -> None:
-    """A progress bar on stderr, when it is a terminal."""
-    if not sys.stderr.isatty():
-        return
-    width = 40
-    filled = width * done // max(total, 1)
-    end = "\n" if done >= total else ""
-    print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} trajectories",
-          end=end, file=sys.stderr, flush=True)
+_sweep_progress = _bar("trajectories")
 
 
 def _sweep_lines(s: dict[str, Any]) -> None:

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -77,8 +78,10 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
 
     if not traj.ok:
         if traj.status.startswith(LEFT):
-            return made(LEFT, f"the run {traj.status}", "a smaller control.epsilon or "
-                        "control.gamma, or the safe step (control.safeguard = \"eps\")")
+            safe = ("the safe step (control.safeguard = \"eps\")"
+                    if design.spec.safeguard.mode == "off" else "a larger control.floor")
+            return made(LEFT, f"the run {traj.status}", "a smaller control.epsilon (--eps) or "
+                        f"control.gamma (--gamma), or {safe}")
         return made(ERROR, f"the run stopped: {traj.status}", "")
     if distance < tol:
         return made(REACHED, f"the run reached the target: {far} (tolerance {tol:.3g}) at "
@@ -88,12 +91,12 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
     if near:
         c = min(near, key=lambda c: float(np.linalg.norm(final - np.array(c.x))))
         kind = SPURIOUS if c.kind == "minimum" else c.kind
-        knob = ("navigation.kappa" if kind_of(design.spec).navigation_function
+        knob = ("navigation.kappa (--kappa)" if kind_of(design.spec).navigation_function
                 else "navigation.potential")
-        advice = (f"another start (simulation.x0), another {knob} or obstacle shape; "
+        advice = (f"another start (simulation.x0, --x0), another {knob} or obstacle shape; "
                   "`nhoa-gen diagnose` lists every critical point of P"
                   if c.kind == "minimum" else
-                  "a longer simulation.duration or a slightly different simulation.x0: the run "
+                  "a longer simulation.duration (--duration) or a slightly different x0: the run "
                   "lingers where the flow of P is slow")
         return made(kind, f"the run ends at a {kind} at {point_text(c.x)} (P = {c.P:.4g}), "
                           f"{far}", advice)
@@ -104,9 +107,10 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
         return made(STALLED, f"the run stalled at {point_text(final)} (P = {P[-1]:.4g}), {far}: "
                              f"no progress of P over its last {len(P) - 1 - start} intervals, "
                              f"and no critical point of P that diagnose found is there",
-                    "a smaller control.epsilon; `nhoa-gen diagnose` searches the critical points")
+                    "a smaller control.epsilon (--eps); `nhoa-gen diagnose` searches the critical "
+                    "points")
     return made(TIMEOUT, f"the run was still on its way at t = {traj.t[-1]:g}: {far}, P still "
-                         f"decreasing (to {P[-1]:.4g})", "a longer simulation.duration")
+                         f"decreasing (to {P[-1]:.4g})", "a longer simulation.duration (--duration)")
 
 
 def point_text(x: Sequence[float] | np.ndarray) -> str:
@@ -121,6 +125,67 @@ def trajectory_json(design: Design, traj: Any) -> dict[str, Any]:
             "final_distance": float(math.dist(final, design.spec.target)),
             "min_clearance": traj.min_clearance, "intervals": traj.intervals,
             "wall_s": traj.wall_s, "status": traj.status}
+
+
+@dataclass(frozen=True)
+class DesignReport:
+    """What ``check`` shows: the index sets, frequencies, rank check, the exact frequency
+    check and the warnings of a design."""
+
+    design: Design
+
+    def to_json(self) -> dict[str, Any]:
+        d = self.design
+        return {"name": d.name, "n": d.n, "m": d.m, **d.columns.to_json(),
+                "rank_ok": d.rank.ok, "min_singular_value": d.rank.min_singular_value,
+                "alpha": d.rank.alpha, "samples": d.rank.samples,
+                "box": [list(b) for b in d.rank.box], "resonance": d.resonance.to_json(),
+                "chosen": sorted({"S1", "S2", "S3"} - d.spec.given),
+                "warnings": list(d.warnings)}
+
+    def summary(self) -> list[str]:
+        d, report, exact = self.design, self.to_json(), self.design.resonance
+        worst = exact.worst_order
+        lines = [f"{d.name}: n = {d.n} states, m = {d.m} inputs",
+                 f"  S1 = {report['S1']}  S2 = {report['S2']}  S3 = {report['S3']}",
+                 f"  frequencies: S2 K = {report['frequencies']['S2']}, "
+                 f"S3 (K1, K2) = {report['frequencies']['S3']}"]
+        if report["chosen"]:
+            lines.append(f"  chosen automatically: {', '.join(report['chosen'])}")
+        lines.append(f"  rank condition holds at {d.rank.samples} free-space samples: smallest "
+                     f"singular value of F {d.rank.min_singular_value:.4g}, alpha = max "
+                     f"||F^-1|| = {d.rank.alpha:.4g}")
+        lines.append(f"  exact frequency check: {'ok' if exact.ok else 'HARMFUL RESONANCE'}"
+                     + (f" (smallest unintended order eps^({worst}))" if worst is not None
+                        else ""))
+        lines += [f"  warning: {w}" for w in d.warnings]
+        return lines
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """What ``simulate`` shows: a trajectory and the backend that integrated it."""
+
+    design: Design
+    trajectory: Any                      # generator.tools.simulate.Trajectory
+    backend: str
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.trajectory.ok)
+
+    def to_json(self) -> dict[str, Any]:
+        return trajectory_json(self.design, self.trajectory) | {"backend": self.backend}
+
+    def summary(self) -> list[str]:
+        d, traj = self.design, self.trajectory
+        final = traj.x[-1]
+        return [f"{d.name}: {traj.intervals} of {traj.requested} intervals (t = {traj.t[-1]:g}) "
+                f"with the {self.backend} backend in {traj.wall_s:.2f} s: {traj.status}",
+                f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
+                f"{math.dist(final, d.spec.target):.4g}, P = {d.potential(final):.4g}",
+                f"  smallest clearance min_j beta_j over all substeps: "
+                f"{traj.min_clearance:.4g}"]
 
 
 @dataclass(frozen=True)
@@ -184,11 +249,13 @@ def run(spec_or_path: Spec | str | Path, output: str | Path | None = None, *,
     diagnose, and make the report. With ``output`` the files are written there (refused before
     any work if nhoa-gen may not replace the directory, unless ``force``). ``progress(done,
     total)`` follows the simulation, ``say(line)`` the stages."""
-    from . import build, output as out
+    from . import build
+    from . import output as out
     from .checks import diagnose
     from .checks.verify import verify
     from .codegen import package as codegen
-    from .symbolic.designer import design as _design, with_runtime
+    from .symbolic.designer import design as _design
+    from .symbolic.designer import with_runtime
     from .tools import report
     from .tools.simulate import simulate_compiled, trajectory_csv
 

@@ -5,8 +5,10 @@ import csv
 import json
 import math
 
+import pytest
+
 import cli
-from conftest import EXAMPLES
+from conftest import EXAMPLES, ROOT
 
 RIGID = str(EXAMPLES / "rigid_body.toml")
 DISC = str(EXAMPLES / "rolling_disc.toml")
@@ -128,3 +130,63 @@ def test_regenerating_refuses_to_drop_a_file_the_user_added(tmp_path, capsys):
     assert "app.c" in err and "--force" in err and len(err.strip().splitlines()) == 1
     assert cli.main(["generate", RIGID, "-o", str(out), "--force"]) == 0
     assert (out / "app.c").read_text().startswith("int main")       # nothing deleted
+
+
+def test_a_negative_x0_is_a_value_not_an_option(tmp_path, capsys):
+    out = tmp_path / "t.csv"
+    assert cli.main(["simulate", RIGID, "--duration", "1", "--x0", "-0.3,0.2,-2", "-o",
+                     str(out)]) == 1                    # it leaves the free space at once
+    first = out.read_text().splitlines()[1].split(",")
+    assert [float(v) for v in first[1:4]] == [-0.3, 0.2, -2.0]
+    assert "expected one argument" not in capsys.readouterr().err
+
+
+PLANTED = str(ROOT / "tests" / "data" / "planted.toml")
+
+
+def test_verify_and_diagnose_take_the_overrides(capsys):
+    """--eps/--duration on the planted double well give what editing the file gives
+    (tests/test_run.py: eps 0.05, duration 100 ends at the spurious minimum (1, 1/4, 0))."""
+    assert cli.main(["verify", PLANTED, "--eps", "0.05", "--duration", "100", "--json"]) == 1
+    checks = json.loads(capsys.readouterr().out)["checks"]
+    assert abs(checks["reaches"]["final_distance"] - 3.0923) < 1e-3
+    assert checks["reaches"]["intervals"] == 2000 and checks["monotone"]["ok"]
+    assert cli.main(["verify", PLANTED, "--eps", "0.05", "--duration", "100", "--gamma", "0.4",
+                     "--x0", "-1.5,1,0", "--json"]) == 0       # from the target's well
+    assert json.loads(capsys.readouterr().out)["ok"] is True
+    assert cli.main(["diagnose", PLANTED, "--eps", "0.1", "--x0", "-1.5,1,0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["epsilon"] == 0.1 and out["flow"]["reaches_target"] is True
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--eps", "0"], "--eps: "), (["--eps", "1e9"], "--eps: "), (["--gamma", "-1"], "--gamma: "),
+    (["--kappa", "3"], "--kappa: "),                  # the planted spec's potential is custom
+    (["--eps", "0.5", "--duration", "0.1"], "--duration: "), (["--x0", "9,9,9"], "--x0: ")])
+@pytest.mark.parametrize("command", ["run", "verify", "diagnose", "simulate"])
+def test_a_bad_override_is_one_line_naming_the_option(tmp_path, capsys, command, argv, message):
+    extra = ["-o", str(tmp_path / "out")] if command == "run" else []
+    assert cli.main([command, PLANTED, *argv, *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"nhoa-gen: error: {PLANTED}: {message}") and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_command_results_share_to_json_and_summary(rigid_body):
+    """check's and simulate's results are library objects with the protocol of run's result."""
+    import numpy as np
+
+    import generator
+    from generator.output import json_text
+    from generator.pipeline import DesignReport, Simulation
+    from generator.tools.simulate import simulate_compiled
+
+    traj = simulate_compiled(rigid_body, generator.build(rigid_body),
+                             np.array(rigid_body.spec.x0), 2)
+    for result in (DesignReport(rigid_body), Simulation(rigid_body, traj, "c")):
+        data = json.loads(json_text(result.to_json()))
+        lines = result.summary()
+        assert lines[0].startswith("rigid_body: ") and all(isinstance(t, str) for t in lines)
+        assert data
+    assert DesignReport(rigid_body).to_json()["S3"] == [[1, 2, 1]]       # the paper's S3
+    assert Simulation(rigid_body, traj, "c").to_json()["intervals"] == 2

@@ -47,4 +47,4 @@ def test_python_m_generator_and_the_cli_script_run_the_command_line():
         assert proc.returncode == 0 and proc.stdout.startswith("nhoa-gen "), (argv, proc.stderr)
     import cli
     import generator.cli
-    assert cli.main is generator.cli.main and cli.entry is generator.cli.entry
+    assert cli is generator.cli                   # one module: monkeypatching cli works

@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from ..spec.potentials import kind_of
+from ..spec.reader import interval_count
 from ..symbolic.designer import Design, build_symbolic, with_runtime
 
 #: critical points: converged when |grad P| <= GRAD_TOL * (median |grad P| over the free space)
@@ -621,7 +622,7 @@ def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
     rows = []
     for e in grid:
         start = time.perf_counter()
-        wanted = max(1, round(duration / e))
+        wanted = interval_count(duration, e)
         intervals = min(wanted, max_intervals)
         traj, completed, status, min_clearance = _eps_run(design, e, intervals)
         if _keep is not None and e == eps0:

@@ -17,6 +17,7 @@ import casadi as ca
 from .. import __version__
 from ..output import json_text
 from ..spec.potentials import kind_of
+from ..spec.reader import interval_count
 from .api import C_API, LENGTHS, Api
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .backend import C, Backend
@@ -62,7 +63,7 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
         "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
         "kappa": spec.kappa, "potential_kind": kind_of(spec).describe(spec),
         "target": list(spec.target), "x0": list(spec.x0),
-        "intervals": max(1, round(spec.duration / design.epsilon)),
+        "intervals": interval_count(spec.duration, design.epsilon),
         "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),
         "parameters": dict(spec.parameters),
     }

@@ -82,6 +82,26 @@ class Safeguard:
     near_boundary: str = "s1"
 
 
+def interval_count(duration: float, epsilon: float) -> int:
+    """Sampling intervals simulated for ``duration``: the nearest whole number, at least one."""
+    return max(1, round(duration / epsilon))
+
+
+def duration_error(duration: float, shortest: float, longest: float | None = None) -> str | None:
+    """Why ``duration`` cannot be simulated at every eps in [shortest, longest], or None: it
+    must be finite, at most MAX_DURATION and MAX_INTERVALS intervals of ``shortest``, and (when
+    ``longest`` is given) at least ``longest``, one interval."""
+    low = 0.0 if longest is None else longest
+    if math.isfinite(duration) and low <= duration <= MAX_DURATION \
+            and duration / shortest <= MAX_INTERVALS:
+        return None
+    if longest is None:
+        return (f"{duration:g} is too long: at most {MAX_DURATION:g} and {MAX_INTERVALS} "
+                f"intervals of eps = {shortest:g}")
+    return (f"must be between eps = {longest:g} and {MAX_DURATION:g} (at most {MAX_INTERVALS} "
+            f"intervals of eps = {shortest:g}), got {duration:g}")
+
+
 class SpecError(Exception):
     """Bad input in a spec file: names the file, the field and what is wrong, on one line."""
 
@@ -169,7 +189,7 @@ class Spec:
     def intervals(self, duration: float | None = None) -> int:
         """Sampling intervals simulated for ``duration`` (default: the spec's): the nearest
         whole number, at least one."""
-        return max(1, round((self.duration if duration is None else duration) / self.epsilon))
+        return interval_count(self.duration if duration is None else duration, self.epsilon)
 
     @property
     def has_brackets(self) -> bool:
@@ -283,9 +303,9 @@ class _Reader:
         x0 = self.vector(self.require(sim, "x0", "simulation.x0"), "simulation.x0", n,
                          parameters)
         duration = self.positive(sim.get("duration", 100 * epsilon), "simulation.duration")
-        if duration > MAX_DURATION or duration / epsilon > MAX_INTERVALS:
-            raise self.fail("simulation.duration", f"{duration:g} is too long: at most "
-                            f"{MAX_DURATION:g} and {MAX_INTERVALS} intervals of eps")
+        problem = duration_error(duration, epsilon)
+        if problem:
+            raise self.fail("simulation.duration", problem)
 
         betas = (workspace, *obstacles)
         self.inside(x0, "simulation.x0", states, parameters, betas)

@@ -22,7 +22,6 @@ is installed, callgrind counts the machine instructions per substep of the two c
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import os
 import platform
 import shutil
@@ -42,6 +41,7 @@ import numpy as np
 from ..runtime import bindings
 from ..codegen import package as codegen
 from ..symbolic.designer import Design
+from .simulate import rk4_step
 
 BACKENDS = ("ours", "casadi_vm", "casadi_codegen", "reference", "scipy")
 #: how far each backend's final state may be from ours (relative, norm-wise). The CasADi
@@ -141,12 +141,7 @@ def casadi_interval(design: Design, cse: bool = False) -> ca.Function:
     y = x
     clearance = ca.mmin(sym.betas_fun(x))
     for k in range(N):
-        tau = k * h
-        k1 = xdot(y, tau)
-        k2 = xdot(y + h / 2 * k1, tau + h / 2)
-        k3 = xdot(y + h / 2 * k2, tau + h / 2)
-        k4 = xdot(y + h * k3, tau + h)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        y = rk4_step(xdot, y, k * h, h)
         clearance = ca.fmin(clearance, ca.mmin(sym.betas_fun(y)))
     return ca.Function("interval", [x], [y, clearance], {"cse": True} if cse else {})
 
@@ -258,11 +253,7 @@ def build_casadi_codegen(fun: ca.Function, design: Design, workdir: Path,
 
 def _load(build: Path, name: str) -> Any:
     candidates = sorted(build.glob(name + "*.so")) + sorted(build.glob(name + "*.pyd"))
-    spec = importlib.util.spec_from_file_location(name, candidates[0])
-    module = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(module)
-    return module
+    return bindings._load(candidates[0], name)          # the one cffi module loader
 
 
 # -- C-side timing of one package -----------------------------------------------------------------

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 import casadi as ca
 import numpy as np
@@ -22,6 +22,15 @@ if TYPE_CHECKING:
 
 class Stepper(Protocol):
     def step_with_clearance(self, x: np.ndarray) -> tuple[np.ndarray, float]: ...
+
+
+def rk4_step(xdot: Callable[[Any, Any], Any], x: Any, tau: Any, h: float) -> Any:
+    """One classical RK4 step of ``x' = xdot(x, tau)`` from ``tau`` (CasADi or numbers)."""
+    k1 = xdot(x, tau)
+    k2 = xdot(x + h / 2 * k1, tau + h / 2)
+    k3 = xdot(x + h / 2 * k2, tau + h / 2)
+    k4 = xdot(x + h * k3, tau + h)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 class CasadiStepper:
@@ -39,11 +48,7 @@ class CasadiStepper:
         def xdot(state: ca.SX, t: ca.SX) -> ca.SX:
             return sym.dynamics_fun(state, sym.control_fun(t, a))
 
-        k1 = xdot(x, tau)
-        k2 = xdot(x + h / 2 * k1, tau + h / 2)
-        k3 = xdot(x + h / 2 * k2, tau + h / 2)
-        k4 = xdot(x + h * k3, tau + h)
-        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x_next = rk4_step(xdot, x, tau, h)
         substep = ca.Function("substep", [x, tau, a], [x_next, sym.betas_fun(x_next)])
         self._interval = substep.mapaccum("interval", N)
         self._taus = ca.DM(np.arange(N) * h).T

@@ -32,7 +32,7 @@ from ..symbolic import freespace
 from ..symbolic import designer as symbolic
 from ..runtime.bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
 from ..spec import potentials
-from ..spec.reader import EPSILON_RANGE, MAX_GAMMA
+from ..spec.reader import EPSILON_RANGE, MAX_GAMMA, interval_count
 from ..symbolic.designer import Design
 
 BATCH = 64                              # trajectories per task, fixed: results do not depend on it
@@ -64,7 +64,7 @@ class Point:
     substeps: int
 
     def intervals(self, duration: float) -> int:
-        return max(1, round(duration / self.epsilon))
+        return interval_count(duration, self.epsilon)
 
 
 def parse_vary(text: str | None, design: Design) -> list[Point]:
