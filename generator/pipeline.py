@@ -113,6 +113,15 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
                          f"decreasing (to {P[-1]:.4g})", "a longer simulation.duration (--duration)")
 
 
+def left_at(traj: Any) -> dict[str, Any] | None:
+    """Where a run left the free space: the interval that did (its index: the run stopped
+    there), its start time and state (the last sample inside); None if it stayed inside."""
+    if not traj.status.startswith(LEFT):
+        return None
+    k = int(traj.intervals)
+    return {"interval": k, "t": float(traj.t[k]), "x": [float(v) for v in traj.x[k]]}
+
+
 def point_text(x: Sequence[float] | np.ndarray) -> str:
     """``[1, 0.25, 0]``: 4 significant digits, round-off below 1e-9 shown as 0."""
     return "[" + ", ".join(f"{v if abs(v) > 1e-9 else 0.0:.4g}" for v in x) + "]"
@@ -213,7 +222,7 @@ class RunResult:
 
         plain = None
         if self.plain is not None:
-            plain = trajectory_json(self.design, self.plain)
+            plain = trajectory_json(self.design, self.plain) | {"left": left_at(self.plain)}
         return {"nhoa_gen": __version__, "name": self.design.name, "ok": self.ok,
                 "verify": self.checks.to_json(), "diagnosis": self.diagnosis.to_json(),
                 "result": trajectory_json(self.design, self.trajectory) | self.outcome.to_json(),

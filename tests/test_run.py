@@ -119,3 +119,17 @@ def test_outcome_names_each_way_a_run_can_end():
     assert not any(outcome(d, t, [minimum]).reached for t in
                    [traj([start, (1, 0.25, 0)]), traj(towards)])
     assert dataclasses.asdict(outcome(d, traj([start, target])))["final_distance"] == 0.0
+
+
+def test_left_at_names_the_interval_and_the_last_state_inside():
+    import numpy as np
+
+    from generator.pipeline import left_at
+    from generator.tools.simulate import Trajectory
+
+    x = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]])
+    left = Trajectory("c", 0.5 * np.arange(3), x, -0.01, 2, 10,
+                      "left the free space in interval 2 (clearance -0.01)", 0.0)
+    assert left_at(left) == {"interval": 2, "t": 1.0, "x": [0.2, 0.0]}
+    inside = Trajectory("c", 0.5 * np.arange(3), x, 0.3, 2, 2, "ok", 0.0)
+    assert left_at(inside) is None

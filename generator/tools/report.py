@@ -115,18 +115,23 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         f"after {traj.intervals} of {traj.requested} intervals (t = {traj.t[-1]:g}) the distance "
         f"to the target is {outcome.final_distance:.4g} (tolerance {outcome.tolerance:.3g}, "
         f"P = {d.potential(final):.4g}).",
-        f"- Outcome: {outcome.kind}: {md_text(outcome.message)}."
+        f"- How the run ended ({outcome.kind}): {md_text(outcome.message)}."
         + (f" Try {md_text(outcome.advice)}." if outcome.advice else ""),
         f"- Run status: {traj.status}.",
         f"- Smallest clearance min_j beta_j over every RK4 substep: {traj.min_clearance:.4g}"
         f"{' (the trajectory stayed in the free space)' if traj.min_clearance > 0 else ' (it LEFT the free space)'}.",
     ]
     if plain is not None:
+        from ..pipeline import left_at, point_text
+
+        left = left_at(plain)
+        where = (f" It left the free space in interval {left['interval']} (t = {left['t']:g}, "
+                 f"from x = {point_text(left['x'])})." if left else "")
         lines.append(
             f"- The paper's plain controller (safeguard off) from the same x0: {plain.status}; "
             f"{plain.intervals} of {plain.requested} intervals, distance to the target "
             f"{math.dist(plain.x[-1], spec.target):.4g}, smallest clearance "
-            f"{plain.min_clearance:.4g}.")
+            f"{plain.min_clearance:.4g}.{where}")
     lines += [
         "",
         "## Design", "",
