@@ -1,7 +1,8 @@
 """nhoa-gen: obstacle-avoiding oscillating feedback for second-degree nonholonomic systems.
 
 The flow runs one way: ``load_spec`` (TOML -> Spec) -> ``design`` (CasADi symbolics) -> the
-generated C package -> build, simulate, verify. :mod:`generator.reference` is an independent
+generated C package -> build, simulate, verify; ``run`` does all of it and reports how the run
+ended (:mod:`generator.pipeline`). :mod:`generator.reference` is an independent
 sympy/numpy oracle and imports nothing from the CasADi side; importing this package does not
 import CasADi either.
 """
