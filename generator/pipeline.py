@@ -76,7 +76,7 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
     def made(kind: str, message: str, advice: str) -> Outcome:
         return Outcome(kind, message, advice, distance, tol)
 
-    if not traj.ok:
+    if traj.status != "ok":
         if traj.status.startswith(LEFT):
             safe = ("the safe step (control.safeguard = \"eps\")"
                     if design.spec.safeguard.mode == "off" else "a larger control.floor")

@@ -101,11 +101,16 @@ def _obstacle_contours(d: Design, ax: Any, grid: int = 300) -> None:
 
 
 def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: dict[str, str],
-             warnings: list[str], *, outcome: Any, plain: Trajectory | None = None) -> str:
+             warnings: list[str], *, outcome: Any = None, plain: Trajectory | None = None
+             ) -> str:
     """``report.md``: the design, the checks, the diagnosis and the result in plain words.
-    ``outcome``: how the run ended (:class:`generator.pipeline.Outcome`); ``plain``: the
-    paper's plain controller from the same x0, shown beside the safeguarded run."""
+    ``outcome``: how the run ended (:class:`generator.pipeline.Outcome`; default: classified
+    here, without the diagnosis's critical points); ``plain``: the paper's plain controller
+    from the same x0, shown beside the safeguarded run."""
+    from .. import pipeline
+
     spec, c = d.spec, d.columns
+    outcome = outcome if outcome is not None else pipeline.outcome(d, traj)
     final = traj.x[-1]
     lines = [
         f"# {d.name}: nhoa-gen report", "",
@@ -122,11 +127,9 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         f"{' (the trajectory stayed in the free space)' if traj.min_clearance > 0 else ' (it LEFT the free space)'}.",
     ]
     if plain is not None:
-        from ..pipeline import left_at, point_text
-
-        left = left_at(plain)
+        left = pipeline.left_at(plain)
         where = (f" It left the free space in interval {left['interval']} (t = {left['t']:g}, "
-                 f"from x = {point_text(left['x'])})." if left else "")
+                 f"from x = {pipeline.point_text(left['x'])})." if left else "")
         lines.append(
             f"- The paper's plain controller (safeguard off) from the same x0: {plain.status}; "
             f"{plain.intervals} of {plain.requested} intervals, distance to the target "
