@@ -17,6 +17,7 @@ import casadi as ca
 from .. import __version__
 from ..output import json_text
 from ..spec.potentials import kind_of
+from ..spec.reader import interval_count
 from .api import C_API, LENGTHS, Api
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .backend import C, Backend
@@ -53,7 +54,7 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
     ks = [*cols.K2, *(k for pair in cols.K3 for k in (pair[0], pair[1], sum(pair)))]
     return {
         "nhoa_gen": __version__, "name": design.name, "description": spec.description,
-        "spec_file": Path(spec.path).name, "spec_sha256": spec.sha256,
+        "spec_file": Path(spec.path).name, "spec_sha256": spec.source_sha256,
         "precision": precision,
         "tool": {"nhoa_gen": __version__,
                  "casadi": ca.__version__},  # type: ignore[attr-defined]  # not in casadi's stubs
@@ -64,7 +65,7 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
         "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
         "kappa": spec.kappa, "potential_kind": kind_of(spec).describe(spec),
         "target": list(spec.target), "x0": list(spec.x0),
-        "intervals": max(1, round(spec.duration / design.epsilon)),
+        "intervals": interval_count(spec.duration, design.epsilon),
         "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),
         "parameters": dict(spec.parameters),
     }

@@ -9,9 +9,10 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from . import expressions, potentials
 from .expressions import ExpressionError
@@ -112,6 +113,26 @@ class Waypoints:
         return self.auto or bool(self.points)
 
 
+def interval_count(duration: float, epsilon: float) -> int:
+    """Sampling intervals simulated for ``duration``: the nearest whole number, at least one."""
+    return max(1, round(duration / epsilon))
+
+
+def duration_error(duration: float, shortest: float, longest: float | None = None) -> str | None:
+    """Why ``duration`` cannot be simulated at every eps in [shortest, longest], or None: it
+    must be finite, at most MAX_DURATION and MAX_INTERVALS intervals of ``shortest``, and (when
+    ``longest`` is given) at least ``longest``, one interval."""
+    low = 0.0 if longest is None else longest
+    if math.isfinite(duration) and low <= duration <= MAX_DURATION \
+            and duration / shortest <= MAX_INTERVALS:
+        return None
+    if longest is None:
+        return (f"{duration:g} is too long: at most {MAX_DURATION:g} and {MAX_INTERVALS} "
+                f"intervals of eps = {shortest:g}")
+    return (f"must be between eps = {longest:g} and {MAX_DURATION:g} (at most {MAX_INTERVALS} "
+            f"intervals of eps = {shortest:g}), got {duration:g}")
+
+
 class SpecError(Exception):
     """Bad input in a spec file: names the file, the field and what is wrong, on one line."""
 
@@ -119,6 +140,19 @@ class SpecError(Exception):
         self.path, self.field, self.message = path, field, message
         text = f"{path}: {field}: {message}" if field else f"{path}: {message}"
         super().__init__(one_line(text))
+
+
+def _canonical(value: Any) -> Any:
+    """``value`` as plain JSON data in an order that does not depend on the run (sets sorted)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, (set, frozenset)):
+        return sorted(_canonical(v) for v in value)
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    return value
 
 
 def one_line(text: str) -> str:
@@ -157,6 +191,24 @@ class Spec:
     coefficients: str = "inverse"                # a = -gamma F^-1 grad P, or F^T: "transpose"
     safeguard: Safeguard = Safeguard()
     waypoints: Waypoints = Waypoints()
+    read_as: str = ""                            # content_sha256 as read from the file
+
+    @property
+    def content_sha256(self) -> str:
+        """The sha256 of the spec's canonical content: every field but the file's name and
+        hash, as sorted, compact JSON."""
+        from ..output import json_text
+
+        content = {f.name: _canonical(getattr(self, f.name)) for f in dataclasses.fields(self)
+                   if f.name not in ("path", "sha256", "read_as")}
+        return hashlib.sha256(json_text(content, indent=None, sort_keys=True).encode()).hexdigest()
+
+    @property
+    def source_sha256(self) -> str:
+        """What a design is built from: the file's sha256 while the spec is as read, else (a
+        spec changed with ``dataclasses.replace``) the sha256 of its canonical content."""
+        content = self.content_sha256
+        return self.sha256 if content == self.read_as else content
 
     @property
     def n(self) -> int:
@@ -169,7 +221,7 @@ class Spec:
     def intervals(self, duration: float | None = None) -> int:
         """Sampling intervals simulated for ``duration`` (default: the spec's): the nearest
         whole number, at least one."""
-        return max(1, round((self.duration if duration is None else duration) / self.epsilon))
+        return interval_count(self.duration if duration is None else duration, self.epsilon)
 
     @property
     def has_brackets(self) -> bool:
@@ -218,7 +270,8 @@ def load_spec(path: str | Path) -> Spec:
         raise SpecError(path_str, "", f"invalid TOML: {exc}") from None
     except RecursionError:           # arrays or tables nested thousands deep
         raise SpecError(path_str, "", "invalid TOML: nested too deeply") from None
-    return _Reader(path_str).spec(doc, hashlib.sha256(raw).hexdigest())
+    spec = _Reader(path_str).spec(doc, hashlib.sha256(raw).hexdigest())
+    return dataclasses.replace(spec, read_as=spec.content_sha256)
 
 
 class _Reader:
@@ -283,9 +336,9 @@ class _Reader:
         x0 = self.vector(self.require(sim, "x0", "simulation.x0"), "simulation.x0", n,
                          parameters)
         duration = self.positive(sim.get("duration", 100 * epsilon), "simulation.duration")
-        if duration > MAX_DURATION or duration / epsilon > MAX_INTERVALS:
-            raise self.fail("simulation.duration", f"{duration:g} is too long: at most "
-                            f"{MAX_DURATION:g} and {MAX_INTERVALS} intervals of eps")
+        problem = duration_error(duration, epsilon)
+        if problem:
+            raise self.fail("simulation.duration", problem)
 
         betas = (workspace, *obstacles)
         self.inside(x0, "simulation.x0", states, parameters, betas)
