@@ -29,6 +29,7 @@ try:                                    # importing CasADi takes a moment: Ctrl-
     from generator.output import OutputError, json_text
     from generator.runtime.bindings import BuildError
     from generator.targets import TARGETS
+    from generator.tools.sweep import Terminated
     from generator.spec.reader import (EPSILON_RANGE, MAX_GAMMA, Spec, SpecError,
                                        duration_error, one_line, outside_free_space)
 except KeyboardInterrupt:
@@ -186,8 +187,10 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
         for signum in (signal.SIGINT, signal.SIGTERM):
             previous[signum] = signal.signal(signum, on_signal)
 
-    def interrupted() -> int:
-        return _interrupted(caught[0] if caught else signal.SIGINT)
+    def interrupted(exc: BaseException | None = None) -> int:
+        if caught:
+            return _interrupted(caught[0])
+        return _interrupted(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
 
     try:
         return _command(args)
@@ -210,8 +213,8 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
         print(f"nhoa-gen: error: cannot write{where}: {one_line(exc.strerror or str(exc))}",
               file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return interrupted()
+    except KeyboardInterrupt as exc:    # a sweep's StopFlag raises Terminated for SIGTERM
+        return interrupted(exc)
     except Exception:
         if caught:                      # CasADi's wrappers turn a KeyboardInterrupt raised in
             return interrupted()        # a callback into NotImplementedError or SystemError
@@ -609,9 +612,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 print(file=sys.stderr)          # end the progress bar's line
             if not result.finished:
                 kept = " (nothing written)"
-            print(f"nhoa-gen: interrupted: kept {result.finished} of {len(result.jobs)} batches "
+            how = "terminated" if stop.signum == signal.SIGTERM else "interrupted"
+            print(f"nhoa-gen: {how}: kept {result.finished} of {len(result.jobs)} batches "
                   f"({summary['samples']} trajectories){kept}", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            return EXIT_TERMINATED if stop.signum == signal.SIGTERM else EXIT_INTERRUPTED
         if result.error:
             print(f"nhoa-gen: error: {one_line(result.error)}{kept}", file=sys.stderr)
             return EXIT_FAILED

@@ -133,6 +133,24 @@ def test_ctrl_c_during_sweep_keeps_the_finished_batches_whole(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.png"]
 
 
+def test_sigterm_during_sweep_keeps_the_finished_batches_whole(tmp_path):
+    """SIGTERM (a supervisor stopping the job) once some batches are done: as Ctrl-C, but exit
+    143 and the message says terminated; the CSV holds exactly the trajectories it names."""
+    import csv
+    out = tmp_path / "r.csv"
+    code, err = _interrupt_when_simulating([*SWEEP_ARGS, "-o", str(out)], SWEEP_PROGRESS,
+                                           sig=signal.SIGTERM)
+    assert code == 143, err
+    assert "Traceback" not in err and err.count("nhoa-gen:") == 1, err
+    kept = TERMINATED.search(_last_line(err))
+    assert kept, err
+    with out.open(newline="") as f:
+        assert len(list(csv.DictReader(f))) == int(kept.group(3))
+
+
+TERMINATED = re.compile(r"nhoa-gen: terminated: kept (\d+) of (\d+) batches \((\d+) trajectories\)")
+
+
 def test_ctrl_c_while_the_sweep_workers_start_is_exit_130():
     """SIGINT to the process group just as the pool's workers appear (they are still
     importing): the workers have SIGINT blocked from their start (the parent blocked it while

@@ -23,7 +23,7 @@ import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, NoReturn, Sequence
 
 import numpy as np
 
@@ -290,27 +290,42 @@ def _local(sweep: Sweep, files: dict[str, str], workers: int, stop: "StopFlag",
             pool.shutdown(wait=True, cancel_futures=True)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM: the run stops as on Ctrl-C (the finished batches are kept), reported as
+    terminated."""
+
+
 class StopFlag:
-    """Ctrl-C as a flag while a pool or a cluster runs. A KeyboardInterrupt raised by the signal
-    handler inside ``concurrent.futures.wait`` (or dask's waits) can leave a future's lock held
-    and hang the shutdown that follows; with this, SIGINT only sets ``requested``, the waits
-    poll it every :data:`POLL_S` and raise KeyboardInterrupt themselves, holding no lock."""
+    """Ctrl-C (SIGINT) or SIGTERM as a flag while a pool or a cluster runs. A KeyboardInterrupt
+    raised by the signal handler inside ``concurrent.futures.wait`` (or dask's waits) can leave a
+    future's lock held and hang the shutdown that follows; with this, the signal only sets
+    ``requested`` (and ``signum``), the waits poll it every :data:`POLL_S` and raise
+    KeyboardInterrupt (:class:`Terminated` for SIGTERM) themselves, holding no lock."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.requested = threading.Event()
+        self.signum: int | None = None      # the first signal that stopped the run
         self._raise = False
-        self._previous: Any = None
+        self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> "StopFlag":
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handler)
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handler)
         return self
 
     def _handler(self, signum: int, frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
         self.requested.set()
         if self._raise:             # once: a second Ctrl-C cannot interrupt the cleanup
             self._raise = False
-            raise KeyboardInterrupt
+            self._stop()
+
+    def _stop(self) -> NoReturn:
+        raise Terminated if self.signum == signal.SIGTERM else KeyboardInterrupt
 
     @contextlib.contextmanager
     def raising(self) -> Iterator[None]:
@@ -323,12 +338,12 @@ class StopFlag:
             self._raise = False
 
     def __exit__(self, *exc: Any) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
     def check(self) -> None:
         if self.requested.is_set():
-            raise KeyboardInterrupt
+            self._stop()
 
 
 def default_tolerance(design: Design) -> float:
