@@ -1,6 +1,7 @@
 """Shared fixtures: the paper's two examples, loaded and designed once per session."""
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -28,6 +29,22 @@ def rigid_body():
 @pytest.fixture(scope="session")
 def rolling_disc():
     return generator.design(generator.load_spec(EXAMPLES / "rolling_disc.toml"))
+
+
+def plain(design):
+    """The design with ``safeguard = "off"``: the paper's plain controller in simulate."""
+    from generator.spec.reader import Safeguard
+    return generator.design(dataclasses.replace(design.spec, safeguard=Safeguard(mode="off")))
+
+
+@pytest.fixture(scope="session")
+def rigid_body_plain(rigid_body):
+    return plain(rigid_body)
+
+
+@pytest.fixture(scope="session")
+def rolling_disc_plain(rolling_disc):
+    return plain(rolling_disc)
 
 
 @pytest.fixture(scope="session")

@@ -15,7 +15,7 @@ from generator.codegen import package as codegen
 from generator.codegen.api import C_API, Api, Code, Status
 from generator.runtime import bindings
 
-WATCHDOG = Status("WATCHDOG", 8, "the watchdog fired", "the test's new code")
+WATCHDOG = Status("WATCHDOG", 10, "the watchdog fired", "the test's new code")
 
 
 def changed_api() -> Api:
@@ -35,26 +35,26 @@ def changed(rolling_disc):
 def test_the_python_mapping_is_the_table():
     assert bindings.STATUS == {s.value: s.text for s in C_API.statuses}
     assert (bindings.OK, bindings.SINGULAR, bindings.BAD_ARGUMENT) == (0, 3, 7)
-    assert changed_api().texts()[8] == "the watchdog fired"
+    assert changed_api().texts()[10] == "the watchdog fired"
     assert changed_api().texts()[3] == "F(x) cannot be inverted"
 
 
 def test_every_artefact_follows_the_table(changed, rolling_disc):
     header, source = changed["rolling_disc.h"], changed["rolling_disc.c"]
     readme, fuzz = changed["README.md"], changed["fuzz_rolling_disc.c"]
-    assert "ROLLING_DISC_WATCHDOG = 8" in header
+    assert "ROLLING_DISC_WATCHDOG = 10" in header
     assert "Returns OK, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT (F, " \
            "grad P or\n * a), BAD_ARGUMENT, WATCHDOG (late)." in header
     assert 'case ROLLING_DISC_WATCHDOG:\n        return "the watchdog fired";' in source
     assert 'return "F(x) cannot be inverted";' in source
     assert "F(x) is singular" not in source
-    assert "| 8 | `ROLLING_DISC_WATCHDOG` | the test's new code | the watchdog fired |" in readme
-    assert "| `rolling_disc_coefficients` | 0, 1 (x), 2, 3, 6 (F, grad P or a), 7, 8 (late) |" \
+    assert "| 10 | `ROLLING_DISC_WATCHDOG` | the test's new code | the watchdog fired |" in readme
+    assert "| `rolling_disc_coefficients` | 0, 1 (x), 2, 3, 6 (F, grad P or a), 7, 10 (late) |" \
         in readme
     assert "|| status == ROLLING_DISC_WATCHDOG);" in fuzz      # the coefficients check only
     assert fuzz.count("ROLLING_DISC_WATCHDOG") == 1
     cdef = bindings.cdef("rolling_disc", "double", rolling_disc.n, changed_api())
-    assert "ROLLING_DISC_WATCHDOG = 8" in cdef
+    assert "ROLLING_DISC_WATCHDOG = 10" in cdef
     unchanged = codegen.render(rolling_disc, "double")
     assert "WATCHDOG" not in "".join(unchanged.values())
 
@@ -77,10 +77,10 @@ def test_the_changed_table_compiles_and_agrees_with_c(changed, rolling_disc, tmp
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     texts = {code: module.ffi.string(module.lib.rolling_disc_status_string(code)).decode()
-             for code in range(-1, 10)}
+             for code in range(-1, 12)}
     assert {c: t for c, t in texts.items() if c in changed_api().texts()} == changed_api().texts()
-    assert texts[-1] == texts[9] == "unknown status"
-    assert module.lib.ROLLING_DISC_WATCHDOG == 8
+    assert texts[-1] == texts[11] == "unknown status"
+    assert module.lib.ROLLING_DISC_WATCHDOG == 10
 
 
 @pytest.fixture(scope="module")

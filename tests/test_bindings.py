@@ -70,8 +70,9 @@ class Case:
 
 
 @pytest.fixture(scope="module")
-def cases(rigid_body, rolling_disc) -> dict[str, Case]:
-    return {d.name: Case(d) for d in (rigid_body, rolling_disc)}
+def cases(rigid_body_plain, rolling_disc_plain) -> dict[str, Case]:
+    """The paper's examples with the safeguard off: simulate is the plain step's."""
+    return {d.name: Case(d) for d in (rigid_body_plain, rolling_disc_plain)}
 
 
 @pytest.fixture(scope="module", params=NAMES)

@@ -145,8 +145,9 @@ BREAKS = {   # entry: (file, code, broken code, the seed that must now abort); N
                      "    }\n    potential(x, P, beta);\n    smallest = min_of(",
                      "    potential(x, P, beta);\n    smallest = min_of(", "nan"),
     # the step writes x before it reports a substep outside the free space
-    "step": ("NAME_sim.c", "            *min_clearance = clearance;\n",
-             "            *min_clearance = clearance;\n            x[0] = y[0];\n", "leaving"),
+    "step": ("NAME_sim.c", "    if (status == NAME_STEP_LEFT_FREE_SPACE) {\n        *min_clearance = smallest;\n",
+             "    if (status == NAME_STEP_LEFT_FREE_SPACE) {\n        *min_clearance = smallest;\n"
+             "        x[0] = y[0];\n", "leaving"),
 }
 
 
@@ -155,7 +156,8 @@ def test_the_harness_aborts_when_the_contract_is_broken(designs, entry, tmp_path
     need_fuzzer(tmp_path)
     name = "rigid_body"
     pkg = package(designs[name], tmp_path / name)
-    fname, old, new, seed = (s.replace("NAME_N", name.upper() + "_N").replace("NAME", name)
+    fname, old, new, seed = (s.replace("NAME_N", name.upper() + "_N")
+                             .replace("NAME_S", name.upper() + "_S").replace("NAME", name)
                              for s in BREAKS[entry])
     path = pkg / fname
     text = path.read_text()

@@ -23,11 +23,13 @@ import numpy as np
 import pytest
 
 import generator
-from generator.runtime.bindings import (BAD_ARGUMENT, NONFINITE_INPUT, NONFINITE_RESULT, OK,
+from generator.runtime.bindings import (STATUS, BAD_ARGUMENT, NONFINITE_INPUT, NONFINITE_RESULT, OK,
                                 OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE,
                                 TAU_OUT_OF_RANGE, Controller)
 from generator.checks.reference import Reference
 from generator.symbolic.designer import free_samples, sampling_box
+
+from conftest import plain
 
 DATA = Path(__file__).resolve().parent / "data"
 NAMES = ("rigid_body", "rolling_disc")
@@ -87,13 +89,14 @@ class C:
 
 
 def build(path: Path, precision: str = "double") -> tuple[generator.Design, C]:
-    d = generator.design(generator.load_spec(path))
+    """The spec's package with the safeguard off: simulate's codes are the plain step's."""
+    d = plain(generator.design(generator.load_spec(path)))
     return d, C(generator.build(d, precision))
 
 
 @pytest.fixture(scope="module")
-def paper(rigid_body, rolling_disc) -> dict[tuple[str, str], C]:
-    return {(d.name, p): C(generator.build(d, p)) for d in (rigid_body, rolling_disc)
+def paper(rigid_body_plain, rolling_disc_plain) -> dict[tuple[str, str], C]:
+    return {(d.name, p): C(generator.build(d, p)) for d in (rigid_body_plain, rolling_disc_plain)
             for p in PRECISIONS}
 
 
@@ -153,7 +156,7 @@ def test_paper_examples_cannot_be_singular(refs):
 def test_status_string_of_an_unknown_code(pkg):
     """The known codes are compared with bindings.STATUS in test_bindings.py."""
     _, c = pkg
-    for unknown in (-1, 8, 1 << 30):
+    for unknown in (-1, max(STATUS) + 1, 1 << 30):
         assert c.ctl.ffi.string(c.fn("status_string")(unknown)).decode() == "unknown status"
 
 

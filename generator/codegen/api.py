@@ -153,6 +153,10 @@ C_API = Api(
                "F, grad P, a or an RK4 substep came out NaN or Inf"),
         Status("BAD_ARGUMENT", 7, "NULL pointer or negative count",
                "NULL pointer, negative count or invalid batch parameter"),
+        Status("NO_SAFE_STEP", 8, "no safe step at the floor: state held",
+               "no predicted interval is safe down to the floor lambda: x unchanged"),
+        Status("WORK_BUDGET", 9, "the work budget ran out",
+               "the next interval could exceed the trajectory's budget of RK4 substeps"),
     ),
     count_ctype="int32_t",
     structs=(
@@ -162,6 +166,18 @@ C_API = Api(
             Param("substeps", "{p}_count", "RK4 steps per interval, a divisor of SUBSTEPS"),
             Param("target", "{p}_real", "x*", "NX"),
             Param("tolerance", "{p}_real", "reached: |x(t_j) - x*| < tolerance"),
+            Param("safeguard", "int32_t", "0 off (the plain step; the fields below are not "
+                  "read), 1 eps, 2 gain: how the safe step shrinks lambda = eps gamma"),
+            Param("coefficients", "int32_t", "0 inverse (eq. a), 1 transpose: a = -gamma F^T "
+                  "grad P"),
+            Param("floor", "{p}_count", "lambda >= eps gamma 2^-floor, 0 .. 60"),
+            Param("regrowth", "{p}_count", "lambda doubles after that many accepted intervals "
+                  "in a row, >= 1"),
+            Param("margin", "{p}_real", "every substep clearance >= margin times the start's, "
+                  "in [0, 1)"),
+            Param("u_max", "{p}_real", "|u_i| <= u_max at every stage time; 0: no bound"),
+            Param("near_boundary", "int32_t", "at the floor: 1 the S1 descent, 0 hold"),
+            Param("budget", "{p}_count", "RK4 substeps per trajectory (safe step), >= 1"),
         )),
         Struct("outcome", "The outcome of one trajectory of {p}_simulate_batch.", (
             Param("status", "int32_t", "a {p}_status, as {p}_simulate returns it"),
@@ -173,7 +189,32 @@ C_API = Api(
             Param("min_clearance", "{p}_real", "as {p}_simulate's (NaN for a non-finite start)"),
             Param("max_control", "{p}_real",
                   "max |u_i| over the inputs and the RK4 stage times tau = s h / 2, "
-                  "s = 0 .. 2 substeps, of every interval started (up to the failing substep)"),
+                  "s = 0 .. 2 substeps, of every interval started (up to the failing substep; "
+                  "safe step: of every interval applied)"),
+            Param("time", "{p}_real", "the time reached (the intervals' eps summed)"),
+            Param("time_within", "{p}_real",
+                  "the time of the first_within-th interval end, -1 if none"),
+            Param("attempts", "{p}_count", "intervals integrated (safe step: predictions)"),
+            Param("substeps", "{p}_count", "RK4 substeps computed"),
+            Param("min_epsilon", "{p}_real", "the shortest applied interval's eps"),
+        )),
+        Struct("safe_state", "Caller-owned state of {p}_safe_step, one per controlled system; "
+               "all zero is the start: lambda = EPSILON GAMMA, no streak.", (
+            Param("level", "{p}_count", "lambda = EPSILON GAMMA 2^-level, 0 .. FLOOR"),
+            Param("streak", "{p}_count", "accepted intervals in a row at this lambda, "
+                  "0 .. REGROWTH - 1"),
+        )),
+        Struct("safe_report", "What one {p}_safe_step did.", (
+            Param("kind", "int32_t", "0 oscillating interval, 1 S1 descent, 2 held"),
+            Param("epsilon", "{p}_real", "the applied interval's eps (the last tried if held)"),
+            Param("gamma", "{p}_real", "its gain, after u_max"),
+            Param("a", "{p}_real", "its coefficients (gain applied)", "NX"),
+            Param("attempts", "{p}_count", "intervals predicted, 0 .. 2 (FLOOR + 1)"),
+            Param("doublings", "{p}_count", "u_max: intervals lengthened at the same lambda"),
+            Param("halvings", "{p}_count", "u_max: gains halved"),
+            Param("substeps", "{p}_count", "RK4 substeps computed"),
+            Param("min_clearance", "{p}_real", "min_j beta_j over the applied interval"),
+            Param("max_control", "{p}_real", "max |u_i| at its stage times"),
         )),
     ),
     entries=(
@@ -189,6 +230,17 @@ C_API = Api(
               (_X, Param("a", "{p}_real", "out: the coefficients a(x)", "NX"),
                Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
               _COEFFICIENT_CODES, "`a` and `*clearance` unchanged"),
+        Entry("coefficients_rule", "As {p}_coefficients_with_clearance with the coefficient "
+              "rule: 0 inverse a = -gamma F^-1 grad P (eq. a), 1 transpose a = -gamma F^T grad P "
+              "(averaged motion -gamma F F^T grad P: a descent of P, no LU), 2 s1: the "
+              "transpose's S1 entries, the others 0 (first-order descent along the S1 fields, no "
+              "oscillation).",
+              (_X, Param("rule", "int", "0 inverse, 1 transpose, 2 s1"),
+               Param("a", "{p}_real", "out: the coefficients a(x)", "NX"),
+               Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
+              (*_COEFFICIENT_CODES[:2], Code("BAD_ARGUMENT", "NULL, rule not 0, 1 or 2"),
+               *_COEFFICIENT_CODES[2:4], Code("SINGULAR", "rule 0 only"),
+               _COEFFICIENT_CODES[5]), "`a` and `*clearance` unchanged"),
         Entry("control", "The controls u^eps(tau, a) of eqs. (cont)/(phi) at tau = t - t_j in "
               "[0, eps); call it at every actuator tick. NONFINITE_RESULT is not returned: for "
               "a finite a, u_k sums a_k and a few amplitudes of eq. phi times sqrt|a| or "
@@ -215,10 +267,30 @@ C_API = Api(
                Code("NONFINITE_RESULT", "F, grad P or a at x, or an RK4 substep")),
               "`x` unchanged; `*min_clearance` unchanged, except 5: the clearance of the "
               "substep that left (<= 0 or NaN)"),
+        Entry("safe_step", "The safe step of one sampling interval from x (issue 14): predict "
+              "the interval with the model, apply it only if every RK4 substep stays in the free "
+              "space (clearance > 0 and >= MARGIN times x's) and P does not grow; else retry with "
+              "lambda = eps gamma halved (SAFEGUARD: 1 shorter eps, 2 smaller gamma), down to "
+              "EPSILON GAMMA 2^-FLOOR; after REGROWTH accepted intervals in a row lambda doubles "
+              "again. At the floor, with NEAR_BOUNDARY, the S1 descent is tried before holding. "
+              "U_MAX (if not 0) bounds every |u_i|. Coefficients as COEFFICIENTS. At most "
+              "2 (FLOOR + 1) SUBSTEPS RK4 substeps.",
+              (Param("x", "{p}_real", "in: x(t_j), out: x(t_j + report->epsilon)", "NX"),
+               Param("state", "{p}_safe_state", "in/out: lambda and streak", "*"),
+               Param("report", "{p}_safe_report", "out: what the step did", "*")),
+              (Code("OK", "x advanced"), Code("NONFINITE_INPUT", "x"),
+               Code("OUTSIDE_FREE_SPACE"), Code("SINGULAR"),
+               Code("NONFINITE_RESULT", "F, grad P, a or P at x"),
+               Code("BAD_ARGUMENT", "NULL; level outside 0 .. FLOOR, streak outside "
+                    "0 .. REGROWTH - 1"),
+               Code("NO_SAFE_STEP", "x unchanged, the state at the floor")),
+              "`x` unchanged; `*state` and `*report` unchanged, except 8: the state at the "
+              "floor, the report of the attempts (kind 2)"),
         Entry("simulate", "`intervals` steps from x. trajectory (may be NULL) receives "
-              "(intervals + 1) * NX values, row j = x(t_j). Stops at the first failing "
-              "interval and returns its status (the codes of {p}_potential at x, then those of "
-              "{p}_step).",
+              "(intervals + 1) * NX values, row j = x(t_j). Each step is {p}_step (SAFEGUARD 0) or "
+              "{p}_safe_step from the zero state (its intervals may be shorter than eps). Stops "
+              "at the first failing interval and returns its status (the codes of {p}_potential "
+              "at x, then those of {p}_step or {p}_safe_step).",
               (Param("x", "{p}_real", "in: x(0), out: the last state reached", "NX"),
                Param("intervals", "{p}_count", "intervals to simulate, >= 0"),
                Param("trajectory", "{p}_real", "out: the rows x(t_j), or NULL", "*"),
@@ -226,14 +298,16 @@ C_API = Api(
                Param("completed", "{p}_count", "out: intervals completed, or NULL", "*")),
               (Code("OK"), Code("BAD_ARGUMENT", "NULL x or min_clearance, intervals < 0"),
                Code("NONFINITE_INPUT"), Code("OUTSIDE_FREE_SPACE"), Code("SINGULAR"),
-               Code("STEP_LEFT_FREE_SPACE"), Code("NONFINITE_RESULT")),
+               Code("STEP_LEFT_FREE_SPACE", "SAFEGUARD 0"), Code("NONFINITE_RESULT"),
+               Code("NO_SAFE_STEP", "SAFEGUARD 1, 2")),
               "`x` at the start of the failing interval, `*completed` (if not NULL) the "
               "intervals done (0 when x itself is rejected), rows written for x and the "
               "completed intervals only; `*min_clearance` over those and, for 5, the substep "
               "that left (2 at x: the clearance of x; not written for 1, 6 at x, or 7)"),
         Entry("simulate_batch", "`count` trajectories of `intervals` intervals from the rows "
               "of starts (count * NX values), each as {p}_simulate with the constants of "
-              "params. With eps, gamma and substeps equal to EPSILON, GAMMA and SUBSTEPS, "
+              "params, up to the time intervals * eps (safe step: its intervals may be shorter; "
+              "the trajectory also stops at NO_SAFE_STEP and before the budget could run out). With eps, gamma and substeps equal to EPSILON, GAMMA and SUBSTEPS, "
               "outcomes[t] holds bit for bit what {p}_simulate gives from row t. OK says that "
               "the arguments were valid; each outcome carries its own status (a failed one may "
               "hold NaN).",
@@ -246,8 +320,9 @@ C_API = Api(
                Code("BAD_ARGUMENT", "NULL pointer, count or intervals < 0, eps or gamma not "
                     "positive and finite, tolerance negative or not finite, substeps not a "
                     "divisor of SUBSTEPS, a target outside the free space or where P is not "
-                    "finite")),
+                    "finite, a safeguard setting out of its range")),
               "1, 7: no outcome written; 0: each outcome's `status` is what `{p}_simulate` "
-              "returns from that start (a non-finite start: 1 with a NaN `min_clearance`)"),
+              "returns from that start (a non-finite start: 1 with a NaN `min_clearance`), or "
+              "8 (held), 9 (the budget)"),
     ),
 )

@@ -25,8 +25,8 @@ from .printer import PRECISIONS, Kernel, Precision
 from ..symbolic.designer import Design, sampling_box
 
 def kernels(design: Design, prec: Precision, backend: Backend = C) -> dict[str, Kernel]:
-    """The printed SX kernels: F (row-major), grad P, (P, betas), the betas alone (the
-    integrator's clearance) and the dynamics."""
+    """The printed SX kernels: F (row-major), grad P, F^T grad P (the transpose coefficients),
+    (P, betas), the betas alone (the integrator's clearance) and the dynamics."""
     sym = design.symbolic
     x, u = ca.SX.sym("x", design.n), ca.SX.sym("u", design.m)
     F, grad, P, betas = (ca.substitute(e, sym.x, x) for e in (sym.F, sym.grad_P, sym.P, sym.betas))
@@ -39,6 +39,8 @@ def kernels(design: Design, prec: Precision, backend: Backend = C) -> dict[str, 
     return {
         "fmatrix": print_kernel("fmatrix", fun("fmatrix", [x], [ca.vec(F.T)]), ["x"], ["F"], prec),
         "grad_P": print_kernel("grad_P", fun("grad_P", [x], [grad]), ["x"], ["g"], prec),
+        "descent": print_kernel("descent", fun("descent", [x], [ca.mtimes(F.T, grad)]), ["x"],
+                                ["g"], prec),
         "potential": print_kernel("potential", fun("potential", [x], [P, betas]), ["x"],
                                   ["P", "beta"], prec),
         "betas": print_kernel("betas", fun("betas", [x], [betas]), ["x"], ["beta"], prec),
@@ -63,6 +65,12 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
         "kappa": spec.kappa, "potential_kind": kind_of(spec).describe(spec),
         "target": list(spec.target), "x0": list(spec.x0),
         "intervals": max(1, round(spec.duration / design.epsilon)),
+        "coefficients": spec.coefficients,
+        "safeguard": {"mode": spec.safeguard.mode, "floor": spec.safeguard.floor,
+                      "regrowth": spec.safeguard.regrowth, "margin": spec.safeguard.margin,
+                      "u_max": (None if math.isinf(spec.safeguard.u_max)
+                                else spec.safeguard.u_max),
+                      "near_boundary": spec.safeguard.near_boundary},
         "pivot_tol": PRECISIONS[precision].pivot_tol, "max_k": max(ks, default=1),
         "parameters": dict(spec.parameters),
     }

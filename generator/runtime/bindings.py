@@ -16,6 +16,7 @@ import fcntl
 import hashlib
 import importlib.util
 import json
+import math
 import os
 import re
 import shlex
@@ -40,9 +41,19 @@ from ..symbolic.designer import Design
 #: ``{code: text}``, as ``<name>_status_string`` returns it; the codes by name below
 STATUS = C_API.texts()
 OK, NONFINITE_INPUT, OUTSIDE_FREE_SPACE, SINGULAR, TAU_OUT_OF_RANGE, STEP_LEFT_FREE_SPACE, \
-    NONFINITE_RESULT, BAD_ARGUMENT = (C_API.status(name).value for name in (
-        "OK", "NONFINITE_INPUT", "OUTSIDE_FREE_SPACE", "SINGULAR", "TAU_OUT_OF_RANGE",
-        "STEP_LEFT_FREE_SPACE", "NONFINITE_RESULT", "BAD_ARGUMENT"))
+    NONFINITE_RESULT, BAD_ARGUMENT, NO_SAFE_STEP, WORK_BUDGET = (
+        C_API.status(name).value for name in (
+            "OK", "NONFINITE_INPUT", "OUTSIDE_FREE_SPACE", "SINGULAR", "TAU_OUT_OF_RANGE",
+            "STEP_LEFT_FREE_SPACE", "NONFINITE_RESULT", "BAD_ARGUMENT", "NO_SAFE_STEP",
+            "WORK_BUDGET"))
+#: the C codes of the safe step's settings (``<name>_batch_params``)
+SAFEGUARD_CODES = {"off": 0, "eps": 1, "gain": 2}
+COEFFICIENT_CODES = {"inverse": 0, "transpose": 1}
+RULE_CODES = {**COEFFICIENT_CODES, "s1": 2}
+NEAR_BOUNDARY_CODES = {"hold": 0, "s1": 1}
+#: the default work budget of a safeguarded batch trajectory, in RK4 substeps per interval of
+#: the horizon (the safe step's mean is 1-2 intervals of SUBSTEPS each)
+BUDGET_PER_INTERVAL = 64
 CFLAGS = ["-std=c99", "-O2"]
 
 
@@ -439,6 +450,30 @@ class Controller:
         self._check("control", self._fn["control"](float(tau), self._buf(arr), self._buf(u)))
         return u.astype(float)
 
+    def coefficients_rule(self, x: Any, rule: str) -> tuple[np.ndarray, float]:
+        """``<name>_coefficients_rule``: (a, clearance) with rule ``inverse``, ``transpose`` or
+        ``s1``."""
+        xs, a = self._vector(x, self.n, "x"), np.zeros(self.n, self.dtype)
+        c = self.ffi.new(f"{self.name}_real *")
+        fn = getattr(self.lib, f"{self.name}_coefficients_rule")
+        self._check("coefficients_rule", fn(self._buf(xs), RULE_CODES[rule], self._buf(a), c))
+        return a.astype(float), float(c[0])
+
+    def safe_step(self, x: Any, level: int = 0, streak: int = 0
+                  ) -> tuple[np.ndarray, int, int, int, dict[str, Any]]:
+        """``<name>_safe_step`` from x and the state (level, streak): (x after it, level,
+        streak, status, the report's fields). x, the state and the report are unchanged unless
+        the status is OK or NO_SAFE_STEP."""
+        xs = self._vector(x, self.n, "x").copy()
+        state = self.ffi.new(f"{self.name}_safe_state *")
+        state.level, state.streak = level, streak
+        report = self.ffi.new(f"{self.name}_safe_report *")
+        status = int(getattr(self.lib, f"{self.name}_safe_step")(self._buf(xs), state, report))
+        fields = next(s for s in C_API.structs if s.name == "safe_report").fields
+        out = {f.name: (np.array(list(getattr(report, f.name)), dtype=float) if f.length
+                        else getattr(report, f.name)) for f in fields}
+        return xs.astype(float), int(state.level), int(state.streak), status, out
+
     def potential(self, x: Any) -> tuple[float, float]:
         """``(P(x), min_j beta_j(x))``."""
         xs = self._vector(x, self.n, "x")
@@ -474,9 +509,16 @@ class Controller:
 
     def simulate_batch(self, starts: Any, intervals: int, epsilon: float | None = None,
                        gamma: float | None = None, substeps: int | None = None,
-                       target: Any = None, tolerance: float = 0.0) -> dict[str, np.ndarray]:
+                       target: Any = None, tolerance: float = 0.0,
+                       safeguard: str | None = None, coefficients: str | None = None,
+                       floor: int | None = None, regrowth: int | None = None,
+                       margin: float | None = None, u_max: float | None = None,
+                       near_boundary: str | None = None, budget: int | None = None
+                       ) -> dict[str, np.ndarray]:
         """``<name>_simulate_batch`` over the rows of ``starts`` (defaults: the package's eps,
-        gamma, substeps and target). Returns arrays keyed by the fields of ``<name>_outcome``."""
+        gamma, substeps, target and safe-step settings; u_max None or inf: no bound; budget:
+        BUDGET_PER_INTERVAL x substeps per interval of the horizon, at most 2^31 - 1). Returns
+        arrays keyed by the fields of ``<name>_outcome``."""
         xs = np.ascontiguousarray(self._real(starts, "starts"))
         if xs.ndim == 1 and xs.size in (0, self.n):      # no start, or a single one
             xs = xs.reshape(-1, self.n)
@@ -492,6 +534,19 @@ class Controller:
         params.substeps = self.manifest["substeps"] if substeps is None else substeps
         params.target = goal.tolist()
         params.tolerance = tolerance
+        guard = self.manifest["safeguard"]
+        params.safeguard = SAFEGUARD_CODES[guard["mode"] if safeguard is None else safeguard]
+        params.coefficients = COEFFICIENT_CODES[
+            self.manifest["coefficients"] if coefficients is None else coefficients]
+        params.floor = guard["floor"] if floor is None else floor
+        params.regrowth = guard["regrowth"] if regrowth is None else regrowth
+        params.margin = guard["margin"] if margin is None else margin
+        bound = guard["u_max"] if u_max is None else u_max
+        params.u_max = 0.0 if bound is None or math.isinf(bound) else bound
+        params.near_boundary = NEAR_BOUNDARY_CODES[
+            guard["near_boundary"] if near_boundary is None else near_boundary]
+        params.budget = (min(2 ** 31 - 1, max(1, intervals) * params.substeps
+                             * BUDGET_PER_INTERVAL) if budget is None else budget)
         out = self.ffi.new(f"{self.name}_outcome[]", max(count, 1))
         self._check("simulate_batch", getattr(self.lib, f"{self.name}_simulate_batch")(
             self._buf(xs.ravel()), count, intervals, params, out))
