@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from generator.runtime import bindings
 from generator.tools import sweep
 from generator.checks.reference import Reference, Settings
 
-from conftest import ROOT
+from conftest import ROOT, plain
 
 PLANTED = ROOT / "tests" / "data" / "planted.toml"
 SPURIOUS = np.array([1.0, 0.25, 0.0])          # planted.toml's closed-form spurious minimum
@@ -45,7 +46,7 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 @pytest.mark.parametrize("example, precision", [("rigid_body", "double"),
                                                ("rolling_disc", "double"), ("rigid_body", "float")])
 def test_batch_equals_simulate_bitwise(example, precision, request):
-    d = request.getfixturevalue(example)
+    d = request.getfixturevalue(example + "_plain")      # simulate is the plain step's
     ctl = generator.build(d, precision)
     starts = sweep.sample_starts(d, 24, seed=3)
     out = ctl.simulate_batch(starts, 150, tolerance=0.1)
@@ -55,6 +56,48 @@ def test_batch_equals_simulate_bitwise(example, precision, request):
         assert out["completed"][i] == completed
         assert _same_bits(out["x"][i], traj[-1].astype(ctl.dtype))
         assert _same_bits(out["min_clearance"][i:i + 1], np.array([clearance], ctl.dtype))
+
+
+@pytest.mark.parametrize("settings", [{}, {"coefficients": "transpose", "u_max": 30.0},
+                                      {"safeguard": "gain", "floor": 4}])
+def test_safeguarded_batch_equals_a_loop_of_safe_steps(rigid_body, settings):
+    """With the safe step, each outcome is bit for bit a loop of <name>_safe_step from the zero
+    state until the time reaches intervals * eps: time, attempts, substeps, smallest eps, the
+    first time within the tolerance and the status (OK or NO_SAFE_STEP)."""
+    d = rigid_body
+    spec = dataclasses.replace(d.spec, coefficients=settings.get("coefficients", "inverse"),
+                               safeguard=dataclasses.replace(
+                                   d.spec.safeguard, mode=settings.get("safeguard", "eps"),
+                                   u_max=settings.get("u_max", math.inf),
+                                   floor=settings.get("floor", 10)))
+    d = generator.design(spec)
+    ctl = generator.build(d)
+    starts = sweep.sample_starts(d, 12, seed=4)
+    intervals, tol = 40, 0.5
+    out = ctl.simulate_batch(starts, intervals, tolerance=tol)
+    horizon = intervals * d.epsilon
+    for i, x in enumerate(starts):
+        level = streak = attempts = substeps = 0
+        t, t_within, smallest, status, done = 0.0, -1.0, d.epsilon, 0, 0
+        if np.linalg.norm(x - np.array(d.spec.target)) < tol:
+            t_within = 0.0
+        while t < horizon:
+            x, level, streak, status, report = ctl.safe_step(x, level, streak)
+            attempts, substeps = attempts + report["attempts"], substeps + report["substeps"]
+            if status != 0:
+                break
+            done, t = done + 1, t + report["epsilon"]
+            smallest = min(smallest, report["epsilon"])
+            if t_within < 0 and np.linalg.norm(x - np.array(d.spec.target)) < tol:
+                t_within = t
+        assert (out["status"][i], out["completed"][i]) == (status, done)
+        assert (out["attempts"][i], out["substeps"][i]) == (attempts, substeps)
+        assert _same_bits(out["x"][i], x) and out["time"][i] == t
+        assert out["min_epsilon"][i] == smallest and out["time_within"][i] == t_within
+    if settings.get("safeguard", "eps") == "eps":
+        assert np.any(out["completed"] > intervals)  # some intervals were shorter than eps
+    else:
+        assert np.all(out["completed"] <= intervals) and np.all(out["min_epsilon"] == d.epsilon)
 
 
 def test_batch_first_within_and_max_control_from_control_calls(planted, planted_c):
@@ -421,8 +464,9 @@ def symbolic_betas(design, x):
 
 def test_summary_with_nan_clearances_is_strict_json(monkeypatch):
     """halfspace.toml's obstacle sqrt(x1 + 2) is NaN past x1 = -2: starts just inside it leave
-    with a NaN clearance; the summary stays valid JSON and counts them."""
-    d = generator.design(generator.load_spec(ROOT / "tests" / "data" / "halfspace.toml"))
+    with a NaN clearance (the plain controller: the safe step refuses such intervals); the
+    summary stays valid JSON and counts them."""
+    d = plain(generator.design(generator.load_spec(ROOT / "tests" / "data" / "halfspace.toml")))
     starts = np.array([[-1.9908724442272228, 0.40895670551850305, 1.962978872964888],
                        [-1.9939336422423282, 1.849692372497524, -0.9412194864462404],
                        [0.0, -1.0, 0.0]])

@@ -30,7 +30,7 @@ import numpy as np
 from ..runtime import bindings
 from ..symbolic import freespace
 from ..symbolic import designer as symbolic
-from ..runtime.bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
+from ..runtime.bindings import NO_SAFE_STEP, OK, STATUS, STEP_LEFT_FREE_SPACE, WORK_BUDGET
 from ..spec import potentials
 from ..spec.reader import EPSILON_RANGE, MAX_GAMMA
 from ..symbolic.designer import Design
@@ -408,11 +408,14 @@ def records(sweep: Sweep, groups: "Groups | None" = None) -> dict[str, np.ndarra
         "intervals": np.zeros(0, np.int64), "status": np.zeros(0, np.int64),
         "completed": np.zeros(0, np.int64), "first_within": np.zeros(0, np.int64),
         "x": np.zeros((0, n)), "distance": np.zeros(0), "min_clearance": np.zeros(0),
-        "max_control": np.zeros(0)}]
+        "max_control": np.zeros(0), "time": np.zeros(0), "time_within": np.zeros(0),
+        "attempts": np.zeros(0, np.int64), "substeps_done": np.zeros(0, np.int64),
+        "min_epsilon": np.zeros(0)}]
     for job, res in zip(sweep.jobs, sweep.done):
         if res is not None:
             p, k = sweep.points[job.point], job.hi - job.lo
             parts.append(res | {
+                "substeps_done": res["substeps"],
                 "sample": np.arange(job.lo, job.hi), "epsilon": np.full(k, p.epsilon),
                 "gamma": np.full(k, p.gamma), "substeps": np.full(k, p.substeps),
                 "start": sweep.starts[job.lo:job.hi],
@@ -425,7 +428,11 @@ def records(sweep: Sweep, groups: "Groups | None" = None) -> dict[str, np.ndarra
     out |= {key: col[key] for key in ("status", "completed", "intervals")}
     out["reached"] = reached
     out["time_to_target"] = np.where(reached & (col["first_within"] >= 0),
-                                     col["first_within"] * col["epsilon"], np.nan)
+                                     col["time_within"], np.nan)
+    out["time"] = col["time"]
+    out["attempts"] = col["attempts"]
+    out["rk4_substeps"] = col["substeps_done"]
+    out["min_epsilon"] = col["min_epsilon"]
     out |= {f"final_{s}": col["x"][:, i] for i, s in enumerate(states)}
     out["final_distance"] = col["distance"]
     out["min_clearance"] = col["min_clearance"]
@@ -513,7 +520,18 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
         "success_ci95": [lo, hi],
         "max_control": float(np.max(control)) if len(control) else None,
         "nan_clearances": int(np.count_nonzero(nan)),
+        "held": int(np.count_nonzero(rec["status"][rows] == NO_SAFE_STEP)),
+        "work_budget": int(np.count_nonzero(rec["status"][rows] == WORK_BUDGET)),
+        "attempts_per_interval": _ratio(rec["attempts"][rows], rec["completed"][rows]),
+        "substeps_per_time": _ratio(rec["rk4_substeps"][rows], rec["time"][rows]),
+        "min_epsilon_quantiles": _quantiles(rec["min_epsilon"][rows]),
     }
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> float | None:
+    """sum(num) / sum(den), None when the denominator is 0."""
+    total = float(np.sum(den))
+    return float(np.sum(num)) / total if total > 0 else None
 
 
 def summary(sweep: Sweep, rec: dict[str, np.ndarray]) -> dict[str, Any]:
