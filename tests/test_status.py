@@ -14,6 +14,7 @@ tests/data/halfspace.toml.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,7 @@ import numpy as np
 import pytest
 
 import generator
-from generator.runtime.bindings import (STATUS, BAD_ARGUMENT, NONFINITE_INPUT, NONFINITE_RESULT, OK,
+from generator.runtime.bindings import (STATUS, BAD_ARGUMENT, NO_SAFE_STEP, WORK_BUDGET, NONFINITE_INPUT, NONFINITE_RESULT, OK,
                                 OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE,
                                 TAU_OUT_OF_RANGE, Controller)
 from generator.checks.reference import Reference
@@ -508,6 +509,9 @@ def _batch_call(c: C, starts: list[list[float]], intervals: int = 3, **change: A
     params.substeps = change.get("substeps", m["substeps"])
     params.target = list(change.get("target", m["target"]))
     params.tolerance = change.get("tolerance", 0.1)
+    for key in ("safeguard", "coefficients", "floor", "regrowth", "margin", "u_max",
+                "near_boundary", "budget"):
+        setattr(params, key, change.get(key, 0))     # 0: the plain controller, not read
     outcomes = ffi.new(f"{c.ctl.name}_outcome[]", max(len(starts), 1))
     for o in outcomes:
         o.status, o.completed, o.min_clearance = -99, -99, SENTINEL
@@ -579,3 +583,127 @@ def test_simulate_batch_negative_intervals(pkg):
     name, c = pkg
     status, outcomes = _batch_call(c, [FREE[name]], intervals=-1)
     assert status == BAD_ARGUMENT and _untouched(outcomes)
+
+
+# -- the safe step (issue 14): every code of <name>_safe_step and <name>_coefficients_rule -------
+def _safe_call(c: C, x: Any, level: int = 0, streak: int = 0, null: str = ""
+               ) -> tuple[int, np.ndarray, tuple[int, int], Any]:
+    """Raw <name>_safe_step with a sentinel state (when valid: as given) and report."""
+    ffi = c.ctl.ffi
+    xs = c.arr(x)
+    state = ffi.new(f"{c.ctl.name}_safe_state *")
+    state.level, state.streak = level, streak
+    report = ffi.new(f"{c.ctl.name}_safe_report *")
+    report.kind, report.attempts, report.epsilon = -99, -99, SENTINEL
+    args = {"x": c.buf(xs), "state": state, "report": report}
+    args[null] = ffi.NULL if null else args.get(null)
+    status = c.fn("safe_step")(args["x"], args["state"], args["report"])
+    return status, xs.astype(float), (state.level, state.streak), report
+
+
+def _report_untouched(report: Any) -> bool:
+    return (report.kind, report.attempts, report.epsilon) == (-99, -99, SENTINEL)
+
+
+@pytest.fixture(scope="module")
+def tight(rigid_body) -> C:
+    """The rigid body with floor 0 and no descent: an interval that leaves is held at once."""
+    spec = rigid_body.spec
+    guard = dataclasses.replace(spec.safeguard, floor=0, near_boundary="hold")
+    return C(generator.build(generator.design(dataclasses.replace(spec, safeguard=guard))))
+
+
+def test_safe_step_ok_advances_x_and_reports(pkg):
+    name, c = pkg
+    status, x, state, report = _safe_call(c, FREE[name])
+    assert status == OK and not np.array_equal(x, c.arr(FREE[name]))
+    assert report.kind in (0, 1) and report.attempts >= 1 and report.epsilon > 0
+    assert state[0] >= 0 and 0 < report.min_clearance <= c.potential(FREE[name])[2]
+
+
+@pytest.mark.parametrize("where", ["nonfinite", "inside", "outside"])
+def test_safe_step_refuses_x_and_writes_nothing(pkg, where):
+    name, c = pkg
+    cases = {"nonfinite": [(y, NONFINITE_INPUT) for y in nonfinite_variants(FREE[name])],
+             "inside": [(INSIDE_OBSTACLE[name], OUTSIDE_FREE_SPACE)],
+             "outside": [(OUTSIDE_WORKSPACE[name], OUTSIDE_FREE_SPACE),
+                         (ON_BOUNDARY[name], OUTSIDE_FREE_SPACE)]}[where]
+    for x, code in cases:
+        status, after, state, report = _safe_call(c, x, 3, 1)
+        assert status == code, x
+        assert np.array_equal(after, c.arr(x), equal_nan=True) and state == (3, 1)
+        assert _report_untouched(report)
+
+
+def test_safe_step_singular_and_nonfinite_result(detsign, overflow):
+    status, x, state, report = _safe_call(detsign, DETSIGN_PLANE, 2, 0)
+    assert status == SINGULAR and state == (2, 0) and _report_untouched(report)
+    assert np.array_equal(x, DETSIGN_PLANE)
+    for y in (GRAD_INF, A_INF):
+        status, x, state, report = _safe_call(overflow, y)
+        assert status == NONFINITE_RESULT and np.array_equal(x, y) and _report_untouched(report)
+
+
+@pytest.mark.parametrize("level, streak, null", [
+    (-1, 0, ""), (11, 0, ""), (0, -1, ""), (0, 4, ""), (0, 0, "x"), (0, 0, "state"),
+    (0, 0, "report")])
+def test_safe_step_bad_argument(pkg, level, streak, null):
+    """FLOOR = 10 and REGROWTH = 4 (the spec's defaults): level 11 and streak 4 are refused."""
+    name, c = pkg
+    assert (c.ctl.manifest["safeguard"]["floor"], c.ctl.manifest["safeguard"]["regrowth"]) == (10, 4)
+    status, x, state, report = _safe_call(c, FREE[name], level, streak, null)
+    assert status == BAD_ARGUMENT and np.array_equal(x, c.arr(FREE[name]))
+    if null != "state":
+        assert state == (level, streak)
+    if null != "report":
+        assert _report_untouched(report)
+
+
+def test_safe_step_no_safe_step_holds_the_state(tight, leaving):
+    """Floor 0, no descent: from a state whose interval leaves, NO_SAFE_STEP, x unchanged, one
+    attempt, kind 2 (held); <name>_simulate returns the same code with nothing completed."""
+    for x0 in leaving["rigid_body"]:
+        status, x, state, report = _safe_call(tight, x0)
+        assert status == NO_SAFE_STEP and np.array_equal(x, c_arr := tight.arr(x0))
+        assert (report.kind, report.attempts, state) == (2, 1, (0, 0))
+        status, after, traj, least, done = tight.simulate(x0, 5)
+        assert (status, done) == (NO_SAFE_STEP, 0) and np.array_equal(after, c_arr)
+
+
+def test_coefficients_rule_codes(pkg, detsign):
+    name, c = pkg
+    a = np.full(c.ctl.n, SENTINEL, c.ctl.dtype)
+    cl = c.scalar()
+    for rule in (-1, 3):
+        assert c.fn("coefficients_rule")(c.buf(c.arr(FREE[name])), rule, c.buf(a), cl) == BAD_ARGUMENT
+    assert np.all(a == SENTINEL) and cl[0] == SENTINEL
+    plane = detsign.buf(detsign.arr(DETSIGN_PLANE))
+    b, cd = np.full(detsign.ctl.n, SENTINEL, detsign.ctl.dtype), detsign.scalar()
+    assert detsign.fn("coefficients_rule")(plane, 0, detsign.buf(b), cd) == SINGULAR
+    assert detsign.fn("coefficients_rule")(plane, 1, detsign.buf(b), cd) == OK   # no LU
+    assert np.all(np.isfinite(b))
+
+
+@pytest.mark.parametrize("change", [
+    {"safeguard": 3}, {"safeguard": -1}, {"coefficients": 2}, {"floor": -1}, {"floor": 61},
+    {"regrowth": 0}, {"margin": 1.0}, {"margin": -0.1}, {"margin": math.nan}, {"u_max": -1.0},
+    {"u_max": math.nan}, {"near_boundary": 2}, {"budget": 0}],
+    ids=lambda change: "-".join(f"{k}={v}" for k, v in change.items()))
+def test_simulate_batch_bad_safeguard_settings(pkg, change):
+    name, c = pkg
+    settings = {"safeguard": 1, "regrowth": 4, "floor": 10, "budget": 10 ** 6} | change
+    status, outcomes = _batch_call(c, [FREE[name]], **settings)
+    assert status == BAD_ARGUMENT and _untouched(outcomes)
+
+
+def test_simulate_batch_work_budget_and_held_outcomes(tight, leaving):
+    """A budget below one interval's worst case: WORK_BUDGET before any work; a held start:
+    NO_SAFE_STEP with nothing completed."""
+    x0 = leaving["rigid_body"][0]
+    status, [free, held] = _batch_call(tight, [FREE["rigid_body"], x0], safeguard=1, regrowth=4,
+                                       floor=0, budget=10 ** 6)
+    assert status == OK and (free.status, held.status) == (OK, NO_SAFE_STEP)
+    assert held.completed == 0 and held.attempts == 1
+    status, [o] = _batch_call(tight, [FREE["rigid_body"]], safeguard=1, regrowth=4, floor=0,
+                              budget=2 * tight.ctl.manifest["substeps"] - 1)
+    assert status == OK and (o.status, o.completed, o.substeps) == (WORK_BUDGET, 0, 0)

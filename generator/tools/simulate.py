@@ -117,8 +117,12 @@ def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
                       intervals: int, progress: Callable[[int, int], None] | None = None,
                       chunks: int = 50) -> Trajectory:
     """The run inside the generated C (``<name>_simulate``), in ``chunks`` calls so that
-    ``progress(done, total)`` can report, as a :class:`Trajectory`."""
+    ``progress(done, total)`` can report, as a :class:`Trajectory`. With the spec's safeguard
+    on: :func:`simulate_safe` to the time ``intervals * eps``."""
     from ..runtime.bindings import OK, STATUS, STEP_LEFT_FREE_SPACE
+
+    if controller.manifest["safeguard"]["mode"] != "off":
+        return simulate_safe(design, controller, x0, intervals * design.epsilon, progress)
 
     start = time.perf_counter()
     pieces = [np.asarray(x0, dtype=float)[None, :]]
@@ -144,6 +148,43 @@ def simulate_compiled(design: Design, controller: "Controller", x0: np.ndarray,
     return Trajectory(backend="c", t=design.epsilon * np.arange(len(x)), x=x,
                       min_clearance=float(min_clearance), intervals=done, requested=intervals,
                       status=text, wall_s=wall)
+
+
+def simulate_safe(design: Design, controller: "Controller", x0: np.ndarray, duration: float,
+                  progress: Callable[[int, int], None] | None = None,
+                  budget: int | None = None) -> Trajectory:
+    """``<name>_safe_step`` from x0 (the zero state) until the time reaches ``duration``, as a
+    :class:`Trajectory` whose ``t`` are the interval ends (intervals may be shorter than eps).
+    Stops when no safe step exists at the floor (held) or past ``budget`` RK4 substeps (default:
+    the batch's, BUDGET_PER_INTERVAL x SUBSTEPS per interval of the horizon)."""
+    from ..runtime.bindings import BUDGET_PER_INTERVAL, OK, STATUS
+
+    requested = max(1, round(duration / design.epsilon))
+    limit = requested * design.substeps * BUDGET_PER_INTERVAL if budget is None else budget
+    start = time.perf_counter()
+    xs, ts = [np.asarray(x0, dtype=float)], [0.0]
+    min_clearance = design.clearance(xs[0])
+    level = streak = substeps = 0
+    status, text = OK, "ok"
+    while ts[-1] < duration:
+        if substeps > limit:
+            text = f"the work budget ({limit} RK4 substeps) ran out at t = {ts[-1]:.6g}"
+            break
+        x, level, streak, status, report = controller.safe_step(xs[-1], level, streak)
+        substeps += report["substeps"]
+        if status != OK:
+            text = f"{STATUS.get(status, 'status ' + str(status))} at t = {ts[-1]:.6g}"
+            break
+        min_clearance = least(min_clearance, report["min_clearance"])
+        xs.append(x)
+        ts.append(ts[-1] + report["epsilon"])
+        if progress and len(xs) % 256 == 0:
+            progress(min(requested, int(ts[-1] / design.epsilon)), requested)
+    if progress:
+        progress(min(requested, int(ts[-1] / design.epsilon)), requested)
+    return Trajectory(backend="c", t=np.array(ts), x=np.array(xs),
+                      min_clearance=float(min_clearance), intervals=len(xs) - 1,
+                      requested=requested, status=text, wall_s=time.perf_counter() - start)
 
 
 def trajectory_csv(design: Design, traj: Trajectory) -> str:
