@@ -77,6 +77,21 @@ def results(designs, helpers):
 # -- 1. on-target numerical equivalence --------------------------------------------------------------
 @pytest.mark.parametrize("target", TARGET_NAMES)
 @pytest.mark.parametrize("name", NAMES)
+def test_the_safe_step_runs_on_the_target_as_on_the_host(results, name, target):
+    """<name>_safe_step from the zero state at the free states and at states whose plain
+    interval leaves: the same status, decision, attempts and new state as the host build (some
+    with rejections), the end state within the interval bound; its flash and stack reported."""
+    r = results(name, target)
+    assert r.ok, "\n".join(r.failures)
+    assert r.safe_steps == cases.CASES + cases.NEAR
+    assert r.safe_rel_err <= tolerances.bounds(r.precision)["host"]["step"]
+    assert r.functions[f"{name}_safe_step"] > 0
+    assert 0 < r.safe_stack_bytes and 0 < r.safe_stack_measured_bytes < harness.STACK_BYTES
+    assert any(f"{name}_safe_step:" in line and "stack" in line for line in r.summary())
+
+
+@pytest.mark.parametrize("target", TARGET_NAMES)
+@pytest.mark.parametrize("name", NAMES)
 def test_target_matches_host_and_reference(results, name, target):
     r = results(name, target)
     print("\n" + "\n".join(r.summary()))

@@ -3,7 +3,7 @@ and the reference compute there."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -13,6 +13,7 @@ from .base import TargetError
 from .literals import rounded
 
 CASES = 8               # free-space states evaluated on the target
+NEAR = 4                # free-space states whose plain interval leaves: the safe step retries
 CANDIDATES = 400        # random free-space states drawn to find them
 SEED = 23
 #: A state is used only if its reference interval keeps min_j beta_j above this, so that
@@ -32,6 +33,7 @@ class Cases:
     host: dict[str, list[Any]]
     reference: dict[str, list[Any]]
     probes: list[dict[str, Any]]
+    near: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # plain interval leaves
 
 
 def select_cases(design: Design, precision: str, host: Any, ref: Any,
@@ -44,11 +46,13 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
     box = sampling_box(spec, design.symbolic)
     # rows 0 and 1 are x0 and the target (grad P = 0 at the target): random states only
     candidates = free_samples(spec, design.symbolic, box, CANDIDATES, seed=SEED)[2:]
-    states, steps = [], []
+    states, steps, near = [], [], []
     for x in candidates:
         x = rounded(x, precision)
         y, least = ref.step_with_clearance(x)
-        if not least > CLEARANCE_MARGIN:
+        if least < -CLEARANCE_MARGIN and len(near) < NEAR:
+            near.append(x)
+        if not least > CLEARANCE_MARGIN or len(states) == count:
             continue
         try:
             host.step(x)
@@ -56,7 +60,7 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
             continue
         states.append(x)
         steps.append((y, least))
-        if len(states) == count:
+        if len(states) == count and len(near) == NEAR:
             break
     if len(states) < count:
         raise TargetError(f"{design.name}: only {len(states)} of {count} random free-space "
@@ -81,8 +85,10 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
         refr["control"].append([ref.control(t, a) for t in taus])
         refr["potential"].append((ref.potential(x), ref.clearance(x)))
         refr["step"].append((y, least))
+    hst["safe"] = [host.safe_step(x) for x in [*states, *near]]
     return Cases(np.array(states), np.array(held), taus, hst, refr,
-                 probes(design, precision, host, states[0], held[0], float(eps_c)))
+                 probes(design, precision, host, states[0], held[0], float(eps_c)),
+                 np.array(near).reshape(len(near), design.n))
 
 
 def probes(design: Design, precision: str, host: Any, x: np.ndarray, a: np.ndarray,

@@ -7,6 +7,31 @@ from .cases import Cases
 from .tolerances import QUANTITIES, bounds, clearance_err, rel_err
 
 
+def compare_safe(cases: Cases, got: dict[str, Any], precision: str
+                 ) -> tuple[float, list[str], int]:
+    """The safe steps against the host build: the same status, decision, attempts and new
+    state, the end state within the interval bound. Returns the largest relative error, the
+    failures and the measured stack of ``<name>_safe_step``."""
+    failures: list[str] = []
+    worst, stack = 0.0, 0
+    for c, (x, level, streak, status, report) in enumerate(cases.host["safe"]):
+        if c not in got["safe"]:
+            failures.append(f"safe step {c}: the target printed no result")
+            continue
+        decided, values, depth = got["safe"][c]
+        stack = max(stack, depth)
+        expected = (status, report["kind"], report["attempts"], level, streak)
+        if decided != expected:
+            failures.append(f"safe step {c}: (status, kind, attempts, level, streak) {decided} "
+                            f"on the target, {expected} on the host")
+            continue
+        worst = max(worst, rel_err(values, x))
+    if not worst <= bounds(precision)["host"]["step"]:
+        failures.append(f"safe_step: relative error {worst:.3g} against the host build exceeds "
+                        f"{bounds(precision)['host']['step']:.3g}")
+    return worst, failures, stack
+
+
 def compare(cases: Cases, got: dict[str, Any], precision: str
             ) -> tuple[dict[str, dict[str, float]], list[str], int]:
     """Errors per quantity against host and reference, failures, and the measured stack."""

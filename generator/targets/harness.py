@@ -11,7 +11,7 @@ from .base import Target
 from .cases import Cases
 from .literals import c_hex, from_hex, rounded
 
-STACK_BYTES = 65536                  # the harness's stack region (painted around _step)
+STACK_BYTES = 65536                  # the harness's stack region (painted around the steps)
 STACK_MARGIN = 64                    # bytes below sp left unpainted (the harness's own use)
 FAULT_EXIT = 250                     # exit code of the fault handler
 LINE_BYTES = 512
@@ -35,6 +35,7 @@ def render_target(design: Design, target: Target, precision: str, cases: Cases,
         "stack_bytes": STACK_BYTES, "stack_margin": STACK_MARGIN, "line_bytes": LINE_BYTES,
         "cases": [{"x": hexes(x), "a": hexes(a)} for x, a in zip(cases.states, cases.held)],
         "taus": hexes(cases.taus),
+        "near": [hexes(x) for x in cases.near],
         "probes": [{"label": pr["label"], "call": pr["call"],
                     "x": hexes(rounded(pr.get("x", []), precision)),
                     "a": hexes(rounded(pr.get("a", []), precision)),
@@ -54,7 +55,7 @@ def render_target(design: Design, target: Target, precision: str, cases: Cases,
 def parse_output(text: str, precision: str) -> dict[str, Any]:
     """The harness's lines, decoded: {"coefficients": {case: (status, a)}, ...}."""
     out: dict[str, Any] = {"coefficients": {}, "control": {}, "potential": {}, "step": {},
-                           "probe": {}, "end": False, "header": None}
+                           "safe": {}, "probe": {}, "end": False, "header": None}
 
     def vals(items: list[str]) -> list[float]:
         return [from_hex(h, precision) for h in items]
@@ -78,6 +79,9 @@ def parse_output(text: str, precision: str) -> dict[str, Any]:
             out["potential"][int(rest[0])] = (int(rest[1]), vals(rest[2:]))
         elif kind == "step":
             out["step"][int(rest[0])] = (int(rest[1]), vals(rest[2:-1]), int(rest[-1]))
+        elif kind == "safe":     # case status kind attempts level streak x... depth
+            out["safe"][int(rest[0])] = (tuple(int(v) for v in rest[1:6]), vals(rest[6:-1]),
+                                         int(rest[-1]))
         elif kind == "probe":
             out["probe"][int(rest[0])] = int(rest[1])
     return out

@@ -25,13 +25,17 @@ from typing import Any
 from ..codegen import package as codegen
 from ..symbolic.designer import Design
 from .cases import select_cases
-from .compare import compare
+from .compare import compare, compare_safe
 from .elf import berkeley_sizes, library_sizes, stack_depth, symbol_problems, symbols
 from .harness import FAULT_EXIT, parse_output, render_target
 from .qemu import run_emulator
 from .table import lookup
 from .tolerances import QUANTITIES, SINGLE, UNIT, bounds
 from .toolchain import build, require_toolchain
+
+
+#: the static functions of <name>_sim.c only the safe step uses (their flash is reported with it)
+SAFE_HELPERS = ("safe_step", "attempt", "descend", "scaled_constants", "peak_control")
 
 
 @dataclass
@@ -60,6 +64,10 @@ class TargetResult:
     imports: list[str]                       # undefined symbols of the library objects
     wall_s: float
     probes: list[dict[str, Any]] = field(default_factory=list)
+    safe_steps: int = 0                      # <name>_safe_step calls compared with the host
+    safe_rel_err: float = 0.0                # their end states against the host build
+    safe_stack_bytes: int = 0                # static stack depth of <name>_safe_step
+    safe_stack_measured_bytes: int = 0       # measured on the target, libm/libgcc included
 
     @property
     def ok(self) -> bool:
@@ -84,6 +92,9 @@ class TargetResult:
             "stack_measured_bytes": self.stack_measured_bytes,
             "stack_external": self.stack_external, "imports": self.imports,
             "probes": self.probes, "wall_s": self.wall_s,
+            "safe_steps": self.safe_steps, "safe_rel_err": self.safe_rel_err,
+            "safe_stack_bytes": self.safe_stack_bytes,
+            "safe_stack_measured_bytes": self.safe_stack_measured_bytes,
         }
 
     def summary(self) -> list[str]:
@@ -109,6 +120,12 @@ class TargetResult:
                      f"controller's own: {self.lib_data_bytes} and {self.lib_bss_bytes}); stack of "
                      f"{self.name}_step {self.stack_bytes} B static (-fstack-usage), "
                      f"{self.stack_measured_bytes} B measured with libm and libgcc")
+        own = sum(self.functions.get(f, 0) for f in (f"{self.name}_safe_step", *SAFE_HELPERS))
+        lines.append(f"  {self.name}_safe_step: {self.safe_steps} calls as on the host (end "
+                     f"states within {self.safe_rel_err:.3g}), flash {own} B with its own "
+                     f"helpers (+ the integrator and coefficients it shares), stack "
+                     f"{self.safe_stack_bytes} B static, {self.safe_stack_measured_bytes} B "
+                     f"measured")
         lines.append(f"  library imports: {', '.join(self.imports)}")
         for f in self.failures:
             lines.append(f"  FAIL {f}")
@@ -157,11 +174,13 @@ def target_test(design: Design, target: str, precision: str | None = None,
             if not got["end"] and code == 0:
                 failures.append("the harness did not finish its output")
             errors, cmp_failures, measured = compare(cases, got, precision)
-            failures += cmp_failures
+            safe_err, safe_failures, safe_measured = compare_safe(cases, got, precision)
+            failures += cmp_failures + safe_failures
             lib = library_sizes(tgt, built.objects)
             image_text, data, bss = berkeley_sizes(tgt, built.images["full"])
             realtime_text = berkeley_sizes(tgt, built.images["realtime"])[0]
             stack, external = stack_depth(built.objects, f"{design.name}_step")
+            safe_stack, safe_external = stack_depth(built.objects, f"{design.name}_safe_step")
             defined, undefined = symbols(tgt, built.objects)
             failures += symbol_problems(design.name, defined, undefined)
         finally:
@@ -175,5 +194,7 @@ def target_test(design: Design, target: str, precision: str | None = None,
         functions=lib.functions, text_bytes=lib.text, lib_data_bytes=lib.data,
         lib_bss_bytes=lib.bss, data_bytes=data, bss_bytes=bss, image_text_bytes=image_text,
         realtime_text_bytes=realtime_text, stack_bytes=stack, stack_measured_bytes=measured,
-        stack_external=external, imports=undefined, wall_s=time.perf_counter() - start,
-        probes=probe_report)
+        stack_external=sorted({*external, *safe_external}), imports=undefined,
+        wall_s=time.perf_counter() - start, probes=probe_report,
+        safe_steps=len(cases.host["safe"]), safe_rel_err=safe_err, safe_stack_bytes=safe_stack,
+        safe_stack_measured_bytes=safe_measured)
