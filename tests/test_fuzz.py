@@ -1,6 +1,6 @@
-"""libFuzzer on the generated C: fuzz_<name>.c against <name>_coefficients and <name>_step.
+"""libFuzzer on the generated C: fuzz_<name>.c against <name>_coefficients, _step and _safe_step.
 
-For both paper examples (double) and the float package of the rigid body, and both entries,
+For both paper examples (double) and the float package of the rigid body, and every entry,
 through the package's own `make fuzz` (clang, -fsanitize=fuzzer,address,undefined): the
 committed regression corpus tests/data/fuzz/<example>/<entry>/ (NaN, Inf, denormals, boundary
 states, a leaving and a staying state, ...) replays clean, a bounded fuzzing run (FUZZ_SECONDS,
@@ -34,7 +34,7 @@ from conftest import missing_tool
 DATA = Path(__file__).resolve().parent / "data" / "fuzz"
 NAMES = ("rigid_body", "rolling_disc")
 CASES = [*((name, "double") for name in NAMES), ("rigid_body", "float")]   # (example, precision)
-ENTRIES = ("coefficients", "step")
+ENTRIES = ("coefficients", "step", "safe_step")
 FUZZ_SECONDS = 10
 FUZZ_RUNS = 3_000_000
 REPORTS = re.compile(r"ERROR: (AddressSanitizer|LeakSanitizer|libFuzzer)|runtime error:|"
@@ -87,6 +87,9 @@ def statuses(ctl, entry: str, inputs: list[bytes], box: np.ndarray) -> list[int]
         a = np.zeros(ctl.n, dtype=ctl.dtype)
         buf = ctl.ffi.from_buffer(f"{ctl.name}_real[]", xs)
         fn = getattr(ctl.lib, f"{ctl.name}_{entry}")
+        if entry == "safe_step":
+            out.append(ctl.safe_step(xs)[3])
+            continue
         out.append(fn(buf, ctl.ffi.from_buffer(f"{ctl.name}_real[]", a)) if entry == "coefficients"
                    else fn(buf, c))
     return out
@@ -107,7 +110,7 @@ def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, precisi
     for entry in ENTRIES:
         shutil.copytree(DATA / name / entry, fuzz_dir / entry)
     # the committed regression corpus: every input once, through the harness binaries make builds
-    build = subprocess.run(["make", f"fuzz_{name}_coefficients", f"fuzz_{name}_step"], cwd=pkg,
+    build = subprocess.run(["make", *(f"fuzz_{name}_{entry}" for entry in ENTRIES)], cwd=pkg,
                            capture_output=True, text=True)
     assert build.returncode == 0, build.stderr[-2000:]
     for entry in ENTRIES:
@@ -123,7 +126,7 @@ def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, precisi
                          cwd=pkg, capture_output=True, text=True, timeout=20 * FUZZ_SECONDS)
     assert run.returncode == 0 and not REPORTS.search(run.stderr), run.stderr[-3000:]
     stats = final_stats(run.stderr)
-    assert len(stats) == 2 and all(runs > 1000 for runs, _ in stats), stats
+    assert len(stats) == len(ENTRIES) and all(runs > 1000 for runs, _ in stats), stats
     for entry, (runs, rate) in zip(ENTRIES, stats):
         print(f"\n{name} {precision} {entry}: {runs} runs, {rate} exec/s")
     assert not list(fuzz_dir.glob("*-crash-*")) and not list(fuzz_dir.glob("*-leak-*"))
@@ -148,6 +151,9 @@ BREAKS = {   # entry: (file, code, broken code, the seed that must now abort); N
     "step": ("NAME_sim.c", "    if (status == NAME_STEP_LEFT_FREE_SPACE) {\n        *min_clearance = smallest;\n",
              "    if (status == NAME_STEP_LEFT_FREE_SPACE) {\n        *min_clearance = smallest;\n"
              "        x[0] = y[0];\n", "leaving"),
+    # the safe step reports the applied interval's clearance with the wrong sign
+    "safe_step": ("NAME_sim.c", "    r->min_clearance = least;\n",
+                  "    r->min_clearance = -least;\n", "x0"),
 }
 
 
