@@ -101,7 +101,8 @@ def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
     backend, and never report a positive clearance for it."""
     text = (EXAMPLES / "rigid_body.toml").read_text().replace(
         '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",',
-        '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",\n  "1 + 1e-9*sqrt(x1 + 1)",')
+        '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",\n  "1 + 1e-9*sqrt(x1 + 1)",').replace(
+        "substeps = 100", 'substeps = 100\nsafeguard = "off"')   # the plain step in every backend
     spec = tmp_path / "nanbeta.toml"
     spec.write_text(text)
     stopped = {}

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ..runtime.bindings import STATUS, Controller, ControllerError, build
+from ..runtime.bindings import NO_SAFE_STEP, STATUS, Controller, ControllerError, build
 from .diagnose import ROUNDOFF, decrease_flags
 from .reference import Reference
 from ..symbolic.designer import Design, free_samples, sampling_box, with_runtime
@@ -200,8 +200,14 @@ def check_monotone(d: Design, controller: Controller) -> Check:
     P = np.array(d.symbolic.P_fun.map(len(traj))(traj.T), dtype=float).ravel()
     flags = decrease_flags(P)
     first = flags["first_increase"]
-    ok = status == 0 and first is None
-    if status != 0:
+    # the safe step holds where no interval lowers P: at the target (P at round-off) that ends
+    # the run as it should
+    arrived = status == NO_SAFE_STEP and P[-1] <= ROUNDOFF * max(abs(P[0]), 1.0)
+    ok = (status == 0 or arrived) and first is None
+    if arrived and first is None:
+        summary = (f"P decreases over all {completed} intervals from x0 until the safe step "
+                   f"holds at the minimum (P = {P[-1]:.3g})")
+    elif status != 0:
         summary = (f"the simulation from x0 stopped in interval {completed}: "
                    f"{STATUS.get(status, status)} (P decreased until then: "
                    f"{'yes' if first is None else 'no'})")

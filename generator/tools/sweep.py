@@ -422,7 +422,8 @@ def records(sweep: Sweep, groups: "Groups | None" = None) -> dict[str, np.ndarra
                 "intervals": np.full(k, p.intervals(sweep.duration))})
     col = {key: np.concatenate([part[key] for part in parts]).astype(
         np.int64 if parts[0][key].dtype == np.int64 else float) for key in parts[0]}
-    reached = (col["status"] == OK) & (col["distance"] < sweep.tolerance)
+    # held by the safe step within the tolerance (no interval lowers P there) is arrived too
+    reached = np.isin(col["status"], (OK, NO_SAFE_STEP)) & (col["distance"] < sweep.tolerance)
     out = {key: col[key] for key in ("sample", "epsilon", "gamma", "substeps")}
     out |= {f"start_{s}": col["start"][:, i] for i, s in enumerate(states)}
     out |= {key: col[key] for key in ("status", "completed", "intervals")}
