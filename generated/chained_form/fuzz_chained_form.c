@@ -3,9 +3,10 @@
 // System: chained_form, n = 4 states, m = 2 inputs, double precision.
 // Kernel operations: fmatrix 0, grad_P 83, descent 89, potential 59, betas 24, dynamics 2.
 //
-// libFuzzer harness for chained_form_coefficients (default) and chained_form_step (-DCHAINED_FORM_FUZZ_STEP):
+// libFuzzer harness for chained_form_coefficients (default), chained_form_step (-DCHAINED_FORM_FUZZ_STEP) and
+// chained_form_safe_step (-DCHAINED_FORM_FUZZ_SAFE_STEP):
 //   clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
-//       [-DCHAINED_FORM_FUZZ_STEP] fuzz_chained_form.c chained_form.c chained_form_sim.c -lm
+//       [-DCHAINED_FORM_FUZZ_STEP | -DCHAINED_FORM_FUZZ_SAFE_STEP] fuzz_chained_form.c chained_form.c chained_form_sim.c -lm
 // (`make fuzz`). The fuzz bytes become a state x; the harness calls the entry point and
 // abort()s when the result breaks the contract of chained_form.h: a status the entry cannot return,
 // OK with a non-finite output or outside the free space, a failure that changed its outputs, a
@@ -92,7 +93,7 @@ static real clearance_of(const real x[CHAINED_FORM_NX])
     return clearance;
 }
 
-#ifndef CHAINED_FORM_FUZZ_STEP
+#if !defined(CHAINED_FORM_FUZZ_STEP) && !defined(CHAINED_FORM_FUZZ_SAFE_STEP)
 /* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
  * clearance of chained_form_potential; a and *clearance untouched on failure. */
 static void check_with_clearance(const real x[CHAINED_FORM_NX], chained_form_status status,
@@ -137,6 +138,47 @@ static void check(const real x[CHAINED_FORM_NX])
         require(memcmp(a, before, sizeof a) == 0);
     }
     check_with_clearance(x, status, a, clearance);
+}
+#elif defined(CHAINED_FORM_FUZZ_SAFE_STEP)
+/* safe_step from the zero state: the codes of coefficients at x (x, the state and the report
+ * untouched), or (when they are OK) OK, NO_SAFE_STEP or NONFINITE_RESULT (P at x). On OK x is
+ * finite, 0 < report.min_clearance <= the clearance at the start and at the end, P did not grow
+ * (the descent: strictly lower), 0 < eps <= EPSILON, 1 <= attempts <= 2 (FLOOR + 1) and the state
+ * in range; on NO_SAFE_STEP x is untouched, the state (FLOOR, 0) and the report kind 2. */
+static void check(const real x0[CHAINED_FORM_NX])
+{
+    real x[CHAINED_FORM_NX], a[CHAINED_FORM_NX], P0, P1, clearance;
+    chained_form_safe_state s = { 0, 0 };
+    chained_form_safe_report r, untouched;
+    const chained_form_status expected = chained_form_coefficients(x0, a);
+    chained_form_status status;
+    memset(&r, 0xA5, sizeof r);
+    memcpy(&untouched, &r, sizeof r);
+    memcpy(x, x0, sizeof x);
+    status = chained_form_safe_step(x, &s, &r);
+    if (expected != CHAINED_FORM_OK) {
+        require(status == expected);
+    } else {
+        require(status == CHAINED_FORM_OK || status == CHAINED_FORM_NO_SAFE_STEP
+                || status == CHAINED_FORM_NONFINITE_RESULT);
+    }
+    if (status == CHAINED_FORM_OK) {
+        require(all_finite(x, CHAINED_FORM_NX) && r.min_clearance > 0.0);
+        require(r.min_clearance <= clearance_of(x0) && r.min_clearance <= clearance_of(x));
+        require(chained_form_potential(x0, &P0, &clearance) == CHAINED_FORM_OK);
+        require(chained_form_potential(x, &P1, &clearance) == CHAINED_FORM_OK);
+        require(r.kind == 1 ? P1 < P0 : (r.kind == 0 && P1 <= P0 + 1e-12 * fabs(P0)));
+        require(r.epsilon > 0.0 && r.epsilon <= CHAINED_FORM_EPSILON);
+        require(r.attempts >= 1 && r.attempts <= 2 * (CHAINED_FORM_FLOOR + 1));
+        require(s.level >= 0 && s.level <= CHAINED_FORM_FLOOR && s.streak >= 0 && s.streak < CHAINED_FORM_REGROWTH);
+        return;
+    }
+    require(memcmp(x, x0, sizeof x) == 0);
+    if (status == CHAINED_FORM_NO_SAFE_STEP) {
+        require(r.kind == 2 && s.level == CHAINED_FORM_FLOOR && s.streak == 0);
+    } else {
+        require(memcmp(&r, &untouched, sizeof r) == 0 && s.level == 0 && s.streak == 0);
+    }
 }
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or

@@ -3,9 +3,10 @@
 // System: rigid_body, n = 3 states, m = 2 inputs, double precision.
 // Kernel operations: fmatrix 3, grad_P 81, descent 86, potential 56, betas 23, dynamics 5.
 //
-// libFuzzer harness for rigid_body_coefficients (default) and rigid_body_step (-DRIGID_BODY_FUZZ_STEP):
+// libFuzzer harness for rigid_body_coefficients (default), rigid_body_step (-DRIGID_BODY_FUZZ_STEP) and
+// rigid_body_safe_step (-DRIGID_BODY_FUZZ_SAFE_STEP):
 //   clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
-//       [-DRIGID_BODY_FUZZ_STEP] fuzz_rigid_body.c rigid_body.c rigid_body_sim.c -lm
+//       [-DRIGID_BODY_FUZZ_STEP | -DRIGID_BODY_FUZZ_SAFE_STEP] fuzz_rigid_body.c rigid_body.c rigid_body_sim.c -lm
 // (`make fuzz`). The fuzz bytes become a state x; the harness calls the entry point and
 // abort()s when the result breaks the contract of rigid_body.h: a status the entry cannot return,
 // OK with a non-finite output or outside the free space, a failure that changed its outputs, a
@@ -92,7 +93,7 @@ static real clearance_of(const real x[RIGID_BODY_NX])
     return clearance;
 }
 
-#ifndef RIGID_BODY_FUZZ_STEP
+#if !defined(RIGID_BODY_FUZZ_STEP) && !defined(RIGID_BODY_FUZZ_SAFE_STEP)
 /* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
  * clearance of rigid_body_potential; a and *clearance untouched on failure. */
 static void check_with_clearance(const real x[RIGID_BODY_NX], rigid_body_status status,
@@ -137,6 +138,47 @@ static void check(const real x[RIGID_BODY_NX])
         require(memcmp(a, before, sizeof a) == 0);
     }
     check_with_clearance(x, status, a, clearance);
+}
+#elif defined(RIGID_BODY_FUZZ_SAFE_STEP)
+/* safe_step from the zero state: the codes of coefficients at x (x, the state and the report
+ * untouched), or (when they are OK) OK, NO_SAFE_STEP or NONFINITE_RESULT (P at x). On OK x is
+ * finite, 0 < report.min_clearance <= the clearance at the start and at the end, P did not grow
+ * (the descent: strictly lower), 0 < eps <= EPSILON, 1 <= attempts <= 2 (FLOOR + 1) and the state
+ * in range; on NO_SAFE_STEP x is untouched, the state (FLOOR, 0) and the report kind 2. */
+static void check(const real x0[RIGID_BODY_NX])
+{
+    real x[RIGID_BODY_NX], a[RIGID_BODY_NX], P0, P1, clearance;
+    rigid_body_safe_state s = { 0, 0 };
+    rigid_body_safe_report r, untouched;
+    const rigid_body_status expected = rigid_body_coefficients(x0, a);
+    rigid_body_status status;
+    memset(&r, 0xA5, sizeof r);
+    memcpy(&untouched, &r, sizeof r);
+    memcpy(x, x0, sizeof x);
+    status = rigid_body_safe_step(x, &s, &r);
+    if (expected != RIGID_BODY_OK) {
+        require(status == expected);
+    } else {
+        require(status == RIGID_BODY_OK || status == RIGID_BODY_NO_SAFE_STEP
+                || status == RIGID_BODY_NONFINITE_RESULT);
+    }
+    if (status == RIGID_BODY_OK) {
+        require(all_finite(x, RIGID_BODY_NX) && r.min_clearance > 0.0);
+        require(r.min_clearance <= clearance_of(x0) && r.min_clearance <= clearance_of(x));
+        require(rigid_body_potential(x0, &P0, &clearance) == RIGID_BODY_OK);
+        require(rigid_body_potential(x, &P1, &clearance) == RIGID_BODY_OK);
+        require(r.kind == 1 ? P1 < P0 : (r.kind == 0 && P1 <= P0 + 1e-12 * fabs(P0)));
+        require(r.epsilon > 0.0 && r.epsilon <= RIGID_BODY_EPSILON);
+        require(r.attempts >= 1 && r.attempts <= 2 * (RIGID_BODY_FLOOR + 1));
+        require(s.level >= 0 && s.level <= RIGID_BODY_FLOOR && s.streak >= 0 && s.streak < RIGID_BODY_REGROWTH);
+        return;
+    }
+    require(memcmp(x, x0, sizeof x) == 0);
+    if (status == RIGID_BODY_NO_SAFE_STEP) {
+        require(r.kind == 2 && s.level == RIGID_BODY_FLOOR && s.streak == 0);
+    } else {
+        require(memcmp(&r, &untouched, sizeof r) == 0 && s.level == 0 && s.streak == 0);
+    }
 }
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or

@@ -3,9 +3,10 @@
 // System: rolling_disc, n = 4 states, m = 2 inputs, double precision.
 // Kernel operations: fmatrix 4, grad_P 113, descent 123, potential 88, betas 36, dynamics 4.
 //
-// libFuzzer harness for rolling_disc_coefficients (default) and rolling_disc_step (-DROLLING_DISC_FUZZ_STEP):
+// libFuzzer harness for rolling_disc_coefficients (default), rolling_disc_step (-DROLLING_DISC_FUZZ_STEP) and
+// rolling_disc_safe_step (-DROLLING_DISC_FUZZ_SAFE_STEP):
 //   clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
-//       [-DROLLING_DISC_FUZZ_STEP] fuzz_rolling_disc.c rolling_disc.c rolling_disc_sim.c -lm
+//       [-DROLLING_DISC_FUZZ_STEP | -DROLLING_DISC_FUZZ_SAFE_STEP] fuzz_rolling_disc.c rolling_disc.c rolling_disc_sim.c -lm
 // (`make fuzz`). The fuzz bytes become a state x; the harness calls the entry point and
 // abort()s when the result breaks the contract of rolling_disc.h: a status the entry cannot return,
 // OK with a non-finite output or outside the free space, a failure that changed its outputs, a
@@ -92,7 +93,7 @@ static real clearance_of(const real x[ROLLING_DISC_NX])
     return clearance;
 }
 
-#ifndef ROLLING_DISC_FUZZ_STEP
+#if !defined(ROLLING_DISC_FUZZ_STEP) && !defined(ROLLING_DISC_FUZZ_SAFE_STEP)
 /* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
  * clearance of rolling_disc_potential; a and *clearance untouched on failure. */
 static void check_with_clearance(const real x[ROLLING_DISC_NX], rolling_disc_status status,
@@ -137,6 +138,47 @@ static void check(const real x[ROLLING_DISC_NX])
         require(memcmp(a, before, sizeof a) == 0);
     }
     check_with_clearance(x, status, a, clearance);
+}
+#elif defined(ROLLING_DISC_FUZZ_SAFE_STEP)
+/* safe_step from the zero state: the codes of coefficients at x (x, the state and the report
+ * untouched), or (when they are OK) OK, NO_SAFE_STEP or NONFINITE_RESULT (P at x). On OK x is
+ * finite, 0 < report.min_clearance <= the clearance at the start and at the end, P did not grow
+ * (the descent: strictly lower), 0 < eps <= EPSILON, 1 <= attempts <= 2 (FLOOR + 1) and the state
+ * in range; on NO_SAFE_STEP x is untouched, the state (FLOOR, 0) and the report kind 2. */
+static void check(const real x0[ROLLING_DISC_NX])
+{
+    real x[ROLLING_DISC_NX], a[ROLLING_DISC_NX], P0, P1, clearance;
+    rolling_disc_safe_state s = { 0, 0 };
+    rolling_disc_safe_report r, untouched;
+    const rolling_disc_status expected = rolling_disc_coefficients(x0, a);
+    rolling_disc_status status;
+    memset(&r, 0xA5, sizeof r);
+    memcpy(&untouched, &r, sizeof r);
+    memcpy(x, x0, sizeof x);
+    status = rolling_disc_safe_step(x, &s, &r);
+    if (expected != ROLLING_DISC_OK) {
+        require(status == expected);
+    } else {
+        require(status == ROLLING_DISC_OK || status == ROLLING_DISC_NO_SAFE_STEP
+                || status == ROLLING_DISC_NONFINITE_RESULT);
+    }
+    if (status == ROLLING_DISC_OK) {
+        require(all_finite(x, ROLLING_DISC_NX) && r.min_clearance > 0.0);
+        require(r.min_clearance <= clearance_of(x0) && r.min_clearance <= clearance_of(x));
+        require(rolling_disc_potential(x0, &P0, &clearance) == ROLLING_DISC_OK);
+        require(rolling_disc_potential(x, &P1, &clearance) == ROLLING_DISC_OK);
+        require(r.kind == 1 ? P1 < P0 : (r.kind == 0 && P1 <= P0 + 1e-12 * fabs(P0)));
+        require(r.epsilon > 0.0 && r.epsilon <= ROLLING_DISC_EPSILON);
+        require(r.attempts >= 1 && r.attempts <= 2 * (ROLLING_DISC_FLOOR + 1));
+        require(s.level >= 0 && s.level <= ROLLING_DISC_FLOOR && s.streak >= 0 && s.streak < ROLLING_DISC_REGROWTH);
+        return;
+    }
+    require(memcmp(x, x0, sizeof x) == 0);
+    if (status == ROLLING_DISC_NO_SAFE_STEP) {
+        require(r.kind == 2 && s.level == ROLLING_DISC_FLOOR && s.streak == 0);
+    } else {
+        require(memcmp(&r, &untouched, sizeof r) == 0 && s.level == 0 && s.streak == 0);
+    }
 }
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or
