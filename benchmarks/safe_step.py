@@ -45,6 +45,9 @@ ROWS: list[tuple[str, str, dict[str, Any]]] = [
     ("eps, floor 6, s1", "inverse", {"floor": 6}),
     ("eps, floor 6, hold", "inverse", {"floor": 6, "near_boundary": "hold"}),
     ("eps, floor 20, hold", "inverse", {"floor": 20, "near_boundary": "hold"}),
+    ("eps, floor 30, hold", "inverse", {"floor": 30, "near_boundary": "hold"}),
+    ("eps, floor 10, regrowth 16", "inverse", {"regrowth": 16}),
+    ("eps, floor 10, hold", "transpose", {"near_boundary": "hold"}),
 ]
 
 _CTL: dict[str, bindings.Controller] = {}

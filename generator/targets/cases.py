@@ -46,7 +46,9 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
     box = sampling_box(spec, design.symbolic)
     # rows 0 and 1 are x0 and the target (grad P = 0 at the target): random states only
     candidates = free_samples(spec, design.symbolic, box, CANDIDATES, seed=SEED)[2:]
-    states, steps, near = [], [], []
+    states: list[np.ndarray] = []
+    steps: list[tuple[np.ndarray, float]] = []
+    near: list[np.ndarray] = []
     for x in candidates:
         x = rounded(x, precision)
         y, least = ref.step_with_clearance(x)
