@@ -11,6 +11,7 @@
 // abort()s when the result breaks the contract of chained_form.h: a status the entry cannot return,
 // OK with a non-finite output or outside the free space, a failure that changed its outputs, a
 // clearance that disagrees with chained_form_potential. Not part of the library.
+#include <float.h>
 #include <math.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -167,7 +168,8 @@ static void check(const real x0[CHAINED_FORM_NX])
         require(r.min_clearance <= clearance_of(x0) && r.min_clearance <= clearance_of(x));
         require(chained_form_potential(x0, &P0, &clearance) == CHAINED_FORM_OK);
         require(chained_form_potential(x, &P1, &clearance) == CHAINED_FORM_OK);
-        require(r.kind == 1 ? P1 < P0 : (r.kind == 0 && P1 <= P0 + 1e-12 * fabs(P0)));
+        require(r.kind == 1 ? P1 < P0
+                : (r.kind == 0 && P1 <= P0 + 64.0 * DBL_EPSILON * fabs(P0)));
         require(r.epsilon > 0.0 && r.epsilon <= CHAINED_FORM_EPSILON);
         require(r.attempts >= 1 && r.attempts <= 2 * (CHAINED_FORM_FLOOR + 1));
         require(s.level >= 0 && s.level <= CHAINED_FORM_FLOOR && s.streak >= 0 && s.streak < CHAINED_FORM_REGROWTH);
