@@ -143,3 +143,27 @@ def test_the_c_decides_as_the_reference(name, coefficients, settings, count, int
     assert equal >= 0.9 * count * min(intervals, 5)
     if name == "rigid_body" and not settings:
         assert kinds["descent"] > 0          # the S1 descent is exercised
+
+
+def test_the_transpose_coefficients_in_every_backend():
+    """coefficients = "transpose": the C's a(x) and plain interval equal the reference's
+    -gamma F^T grad P and its interval, and the CasADi stepper's; the inverse differs."""
+    from generator.tools.simulate import CasadiStepper
+
+    design, ctl, _ = _package("rigid_body", "transpose")
+    ref = Reference(design)
+    stepper = CasadiStepper(design)
+    compared = 0
+    for x in sample_starts(design, 12, seed=2):
+        a = ctl.coefficients(x)
+        expected = -design.gamma * ref.fmatrix(x).T @ ref.grad_P(x)
+        assert np.allclose(a, expected, rtol=1e-12, atol=1e-14)
+        assert not np.allclose(a, ref.coefficients(x, rule="inverse"), rtol=1e-6)
+        assert np.allclose(ctl.coefficients_rule(x, "transpose")[0], a, rtol=0, atol=0)
+        y, least = ref.step_with_clearance(x)
+        if least < 1e-3:                     # the plain interval leaves (or nearly)
+            continue
+        assert np.allclose(ctl.step(x), y, rtol=1e-10, atol=1e-12)
+        assert np.allclose(stepper.step(x), y, rtol=1e-10, atol=1e-12)
+        compared += 1
+    assert compared >= 3

@@ -250,12 +250,14 @@ class Reference:
         return float(np.min(self._betas(_vec(x))))      # NaN propagates: never "free"
 
     def coefficients(self, x: Any, gamma: float | None = None,
-                     rule: str = "inverse") -> np.ndarray:
+                     rule: str | None = None) -> np.ndarray:
         """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``; rule ``inverse``) or
         ``-gamma F(x)^T grad P(x)`` (rule ``transpose``); order S1, S2, S3. Rule ``s1`` keeps
         the transpose's S1 entries ``-gamma f_i . grad P`` and zeroes the others: first-order
-        descent along the S1 fields, no oscillation. gamma defaults to the design's."""
+        descent along the S1 fields, no oscillation. gamma defaults to the design's, the rule
+        to the spec's ``coefficients``."""
         g = self.gamma if gamma is None else gamma
+        rule = self.spec.coefficients if rule is None else rule
         if rule == "inverse":
             return -g * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
         if rule not in ("transpose", "s1"):

@@ -130,7 +130,10 @@ class Design:
         return float(np.min(np.array(self.symbolic.betas_fun(np.asarray(x, float)))))
 
     def coefficients(self, x: Any) -> np.ndarray:
-        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``), by an LU solve."""
+        """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``), by an LU solve, or with the spec's
+        ``coefficients = "transpose"`` ``-gamma F(x)^T grad P(x)``."""
+        if self.spec.coefficients == "transpose":
+            return -self.gamma * (self.fmatrix(x).T @ self.grad_P(x))
         return -self.gamma * np.linalg.solve(self.fmatrix(x), self.grad_P(x))
 
     def control(self, tau: float, a: Any) -> np.ndarray:
