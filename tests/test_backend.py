@@ -26,7 +26,7 @@ def test_render_takes_files_printer_and_products_from_the_backend(rigid_body):
     manifest = json.loads(files["manifest.json"])
     assert manifest["files"] == ["manifest.json", "only_rigid_body.h"]
     assert manifest["build_products"] == ["librigid_body.a"]
-    assert sorted(printed) == ["betas", "dynamics", "fmatrix", "grad_P", "potential"]
+    assert sorted(printed) == ["betas", "descent", "dynamics", "fmatrix", "grad_P", "potential"]
 
 
 def test_the_c_backend_lists_what_its_makefile_builds(rigid_body):

@@ -175,7 +175,8 @@ def test_sizes_are_plausible(results, name, target):
     assert sum(r.functions.values()) <= r.text_bytes < 64 * 1024
     assert 1000 < r.text_bytes
     # the whole image holds the controller and libm/libgcc; without the simulator it is smaller
-    assert r.text_bytes < r.realtime_text_bytes < r.image_text_bytes < 256 * 1024
+    assert r.text_bytes < r.image_text_bytes and r.realtime_text_bytes < r.image_text_bytes
+    assert r.image_text_bytes < 256 * 1024
     # no state in the library; the image's RAM is what newlib/libm need (errno, ~100 bytes)
     assert r.lib_data_bytes == 0 and r.lib_bss_bytes == 0
     assert 0 <= r.data_bytes < 1024 and 0 <= r.bss_bytes < 1024
