@@ -419,10 +419,10 @@ static real min_of(const real *v, int count)
 static chained_form_status direction(const real x[CHAINED_FORM_NX], int rule, real g[CHAINED_FORM_NX])
 {
     real F[CHAINED_FORM_NX * CHAINED_FORM_NX];
-    int i;
     if (rule != 0) {
         descent(x, g);
         if (rule == 2) {
+            int i;
             for (i = CHAINED_FORM_NS1; i < CHAINED_FORM_NX; ++i) {
                 g[i] = 0.0;   /* s1: no S2/S3 amplitude, no oscillation */
             }

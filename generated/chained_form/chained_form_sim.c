@@ -244,7 +244,6 @@ static chained_form_status integrate(const real x[CHAINED_FORM_NX], const real a
     const real h = k->h;
     const chained_form_count stride = k->stride;
     chained_form_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    chained_form_status status;
     int i;
     for (i = 0; i < CHAINED_FORM_NX; ++i) {
         y[i] = x[i];
@@ -256,6 +255,7 @@ static chained_form_status integrate(const real x[CHAINED_FORM_NX], const real a
     track_control(u0, max_control);
     for (s = 0; s < k->substeps; ++s) {
         real clearance;
+        chained_form_status status;
         stage_controls(a, c, stage + stride, um);
         stage += 2 * stride;
         stage_controls(a, c, stage, u1);
@@ -347,14 +347,24 @@ static const guard package_guard = {
     CHAINED_FORM_NEAR_BOUNDARY, CHAINED_FORM_FLOOR, CHAINED_FORM_REGROWTH, CHAINED_FORM_MARGIN, CHAINED_FORM_U_MAX
 };
 
+/* 2^-e, exactly (0 <= e <= 60: a normal number in both precisions). */
+static real half_power(chained_form_count e)
+{
+    real p = 1.0;
+    for (; e > 0; --e) {
+        p *= 0.5;
+    }
+    return p;
+}
+
 /* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's. */
 static void scaled_constants(const guard *g, chained_form_count e, chained_form_count h, constants *k)
 {
-    const real eps = ldexp(g->epsilon, (int)-e);
+    const real eps = g->epsilon * half_power(e);
     const real ratio = CHAINED_FORM_EPSILON / eps;
     k->epsilon = eps;
     k->h = eps / (real)g->substeps;
-    k->gain = ldexp(g->gamma, (int)-h) / CHAINED_FORM_GAMMA;
+    k->gain = g->gamma * half_power(h) / CHAINED_FORM_GAMMA;
     k->s2_scale = sqrt(ratio);
     k->s3_scale = cbrt(ratio * ratio);
     k->substeps = g->substeps;
@@ -411,8 +421,8 @@ static verdict attempt(const origin *st, int rule, chained_form_count level, con
         scaled_constants(g, ex, gx, &k);
         (void)hold(st->a0, &k, a, c);   /* a smaller gain: finite */
     }
-    r->epsilon = ldexp(g->epsilon, (int)-ex);
-    r->gamma = ldexp(g->gamma, (int)-gx);
+    r->epsilon = g->epsilon * half_power(ex);
+    r->gamma = g->gamma * half_power(gx);
     ++r->attempts;
     if (integrate(st->x, a, c, &k, y, &least, &peak, e) != CHAINED_FORM_OK
         || !(least >= g->margin * st->clearance)
@@ -503,21 +513,12 @@ static chained_form_status safe_step(real x[CHAINED_FORM_NX], const guard *g, ch
 
 chained_form_status chained_form_safe_step(real x[CHAINED_FORM_NX], chained_form_safe_state *state, chained_form_safe_report *report)
 {
-    chained_form_safe_state s;
-    chained_form_safe_report r;
     effort e = { 0, 0 };
-    chained_form_status status;
     if (!x || !state || !report || state->level < 0 || state->level > CHAINED_FORM_FLOOR
         || state->streak < 0 || state->streak >= CHAINED_FORM_REGROWTH) {
         return CHAINED_FORM_BAD_ARGUMENT;
     }
-    s = *state;
-    status = safe_step(x, &package_guard, &s, &r, &e);
-    if (status == CHAINED_FORM_OK || status == CHAINED_FORM_NO_SAFE_STEP) {
-        *state = s;
-        *report = r;
-    }
-    return status;
+    return safe_step(x, &package_guard, state, report, &e);   /* writes them on OK, NO_SAFE_STEP */
 }
 
 /* |x - x*|^2 */
@@ -545,8 +546,8 @@ typedef struct {
  * trajectory is not NULL) and, in w (may be NULL), the time and the first arrival. */
 static void record(const real x[CHAINED_FORM_NX], chained_form_count j, real eps, real *trajectory, watch *w)
 {
-    int i;
     if (trajectory) {
+        int i;
         for (i = 0; i < CHAINED_FORM_NX; ++i) {
             trajectory[(ptrdiff_t)(j + 1) * CHAINED_FORM_NX + i] = x[i];
         }

@@ -403,10 +403,10 @@ static real min_of(const real *v, int count)
 static rigid_body_status direction(const real x[RIGID_BODY_NX], int rule, real g[RIGID_BODY_NX])
 {
     real F[RIGID_BODY_NX * RIGID_BODY_NX];
-    int i;
     if (rule != 0) {
         descent(x, g);
         if (rule == 2) {
+            int i;
             for (i = RIGID_BODY_NS1; i < RIGID_BODY_NX; ++i) {
                 g[i] = 0.0;   /* s1: no S2/S3 amplitude, no oscillation */
             }

@@ -237,7 +237,6 @@ static rigid_body_status integrate(const real x[RIGID_BODY_NX], const real a[RIG
     const real h = k->h;
     const rigid_body_count stride = k->stride;
     rigid_body_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    rigid_body_status status;
     int i;
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         y[i] = x[i];
@@ -249,6 +248,7 @@ static rigid_body_status integrate(const real x[RIGID_BODY_NX], const real a[RIG
     track_control(u0, max_control);
     for (s = 0; s < k->substeps; ++s) {
         real clearance;
+        rigid_body_status status;
         stage_controls(a, c, stage + stride, um);
         stage += 2 * stride;
         stage_controls(a, c, stage, u1);
@@ -341,14 +341,24 @@ static const guard package_guard = {
     RIGID_BODY_NEAR_BOUNDARY, RIGID_BODY_FLOOR, RIGID_BODY_REGROWTH, RIGID_BODY_MARGIN, RIGID_BODY_U_MAX
 };
 
+/* 2^-e, exactly (0 <= e <= 60: a normal number in both precisions). */
+static real half_power(rigid_body_count e)
+{
+    real p = 1.0;
+    for (; e > 0; --e) {
+        p *= 0.5;
+    }
+    return p;
+}
+
 /* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's. */
 static void scaled_constants(const guard *g, rigid_body_count e, rigid_body_count h, constants *k)
 {
-    const real eps = ldexp(g->epsilon, (int)-e);
+    const real eps = g->epsilon * half_power(e);
     const real ratio = RIGID_BODY_EPSILON / eps;
     k->epsilon = eps;
     k->h = eps / (real)g->substeps;
-    k->gain = ldexp(g->gamma, (int)-h) / RIGID_BODY_GAMMA;
+    k->gain = g->gamma * half_power(h) / RIGID_BODY_GAMMA;
     k->s3_scale = cbrt(ratio * ratio);
     k->substeps = g->substeps;
     k->stride = RIGID_BODY_SUBSTEPS / g->substeps;
@@ -404,8 +414,8 @@ static verdict attempt(const origin *st, int rule, rigid_body_count level, const
         scaled_constants(g, ex, gx, &k);
         (void)hold(st->a0, &k, a, c);   /* a smaller gain: finite */
     }
-    r->epsilon = ldexp(g->epsilon, (int)-ex);
-    r->gamma = ldexp(g->gamma, (int)-gx);
+    r->epsilon = g->epsilon * half_power(ex);
+    r->gamma = g->gamma * half_power(gx);
     ++r->attempts;
     if (integrate(st->x, a, c, &k, y, &least, &peak, e) != RIGID_BODY_OK
         || !(least >= g->margin * st->clearance)
@@ -496,21 +506,12 @@ static rigid_body_status safe_step(real x[RIGID_BODY_NX], const guard *g, rigid_
 
 rigid_body_status rigid_body_safe_step(real x[RIGID_BODY_NX], rigid_body_safe_state *state, rigid_body_safe_report *report)
 {
-    rigid_body_safe_state s;
-    rigid_body_safe_report r;
     effort e = { 0, 0 };
-    rigid_body_status status;
     if (!x || !state || !report || state->level < 0 || state->level > RIGID_BODY_FLOOR
         || state->streak < 0 || state->streak >= RIGID_BODY_REGROWTH) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
-    s = *state;
-    status = safe_step(x, &package_guard, &s, &r, &e);
-    if (status == RIGID_BODY_OK || status == RIGID_BODY_NO_SAFE_STEP) {
-        *state = s;
-        *report = r;
-    }
-    return status;
+    return safe_step(x, &package_guard, state, report, &e);   /* writes them on OK, NO_SAFE_STEP */
 }
 
 /* |x - x*|^2 */
@@ -538,8 +539,8 @@ typedef struct {
  * trajectory is not NULL) and, in w (may be NULL), the time and the first arrival. */
 static void record(const real x[RIGID_BODY_NX], rigid_body_count j, real eps, real *trajectory, watch *w)
 {
-    int i;
     if (trajectory) {
+        int i;
         for (i = 0; i < RIGID_BODY_NX; ++i) {
             trajectory[(ptrdiff_t)(j + 1) * RIGID_BODY_NX + i] = x[i];
         }

@@ -516,10 +516,10 @@ static real min_of(const real *v, int count)
 static rolling_disc_status direction(const real x[ROLLING_DISC_NX], int rule, real g[ROLLING_DISC_NX])
 {
     real F[ROLLING_DISC_NX * ROLLING_DISC_NX];
-    int i;
     if (rule != 0) {
         descent(x, g);
         if (rule == 2) {
+            int i;
             for (i = ROLLING_DISC_NS1; i < ROLLING_DISC_NX; ++i) {
                 g[i] = 0.0;   /* s1: no S2/S3 amplitude, no oscillation */
             }

@@ -258,7 +258,6 @@ static rolling_disc_status integrate(const real x[ROLLING_DISC_NX], const real a
     const real h = k->h;
     const rolling_disc_count stride = k->stride;
     rolling_disc_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    rolling_disc_status status;
     int i;
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         y[i] = x[i];
@@ -270,6 +269,7 @@ static rolling_disc_status integrate(const real x[ROLLING_DISC_NX], const real a
     track_control(u0, max_control);
     for (s = 0; s < k->substeps; ++s) {
         real clearance;
+        rolling_disc_status status;
         stage_controls(a, c, stage + stride, um);
         stage += 2 * stride;
         stage_controls(a, c, stage, u1);
@@ -362,14 +362,24 @@ static const guard package_guard = {
     ROLLING_DISC_NEAR_BOUNDARY, ROLLING_DISC_FLOOR, ROLLING_DISC_REGROWTH, ROLLING_DISC_MARGIN, ROLLING_DISC_U_MAX
 };
 
+/* 2^-e, exactly (0 <= e <= 60: a normal number in both precisions). */
+static real half_power(rolling_disc_count e)
+{
+    real p = 1.0;
+    for (; e > 0; --e) {
+        p *= 0.5;
+    }
+    return p;
+}
+
 /* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's. */
 static void scaled_constants(const guard *g, rolling_disc_count e, rolling_disc_count h, constants *k)
 {
-    const real eps = ldexp(g->epsilon, (int)-e);
+    const real eps = g->epsilon * half_power(e);
     const real ratio = ROLLING_DISC_EPSILON / eps;
     k->epsilon = eps;
     k->h = eps / (real)g->substeps;
-    k->gain = ldexp(g->gamma, (int)-h) / ROLLING_DISC_GAMMA;
+    k->gain = g->gamma * half_power(h) / ROLLING_DISC_GAMMA;
     k->s2_scale = sqrt(ratio);
     k->s3_scale = cbrt(ratio * ratio);
     k->substeps = g->substeps;
@@ -426,8 +436,8 @@ static verdict attempt(const origin *st, int rule, rolling_disc_count level, con
         scaled_constants(g, ex, gx, &k);
         (void)hold(st->a0, &k, a, c);   /* a smaller gain: finite */
     }
-    r->epsilon = ldexp(g->epsilon, (int)-ex);
-    r->gamma = ldexp(g->gamma, (int)-gx);
+    r->epsilon = g->epsilon * half_power(ex);
+    r->gamma = g->gamma * half_power(gx);
     ++r->attempts;
     if (integrate(st->x, a, c, &k, y, &least, &peak, e) != ROLLING_DISC_OK
         || !(least >= g->margin * st->clearance)
@@ -518,21 +528,12 @@ static rolling_disc_status safe_step(real x[ROLLING_DISC_NX], const guard *g, ro
 
 rolling_disc_status rolling_disc_safe_step(real x[ROLLING_DISC_NX], rolling_disc_safe_state *state, rolling_disc_safe_report *report)
 {
-    rolling_disc_safe_state s;
-    rolling_disc_safe_report r;
     effort e = { 0, 0 };
-    rolling_disc_status status;
     if (!x || !state || !report || state->level < 0 || state->level > ROLLING_DISC_FLOOR
         || state->streak < 0 || state->streak >= ROLLING_DISC_REGROWTH) {
         return ROLLING_DISC_BAD_ARGUMENT;
     }
-    s = *state;
-    status = safe_step(x, &package_guard, &s, &r, &e);
-    if (status == ROLLING_DISC_OK || status == ROLLING_DISC_NO_SAFE_STEP) {
-        *state = s;
-        *report = r;
-    }
-    return status;
+    return safe_step(x, &package_guard, state, report, &e);   /* writes them on OK, NO_SAFE_STEP */
 }
 
 /* |x - x*|^2 */
@@ -560,8 +561,8 @@ typedef struct {
  * trajectory is not NULL) and, in w (may be NULL), the time and the first arrival. */
 static void record(const real x[ROLLING_DISC_NX], rolling_disc_count j, real eps, real *trajectory, watch *w)
 {
-    int i;
     if (trajectory) {
+        int i;
         for (i = 0; i < ROLLING_DISC_NX; ++i) {
             trajectory[(ptrdiff_t)(j + 1) * ROLLING_DISC_NX + i] = x[i];
         }
