@@ -231,9 +231,11 @@ class RunResult:
 
     def summary(self) -> list[str]:
         traj = self.trajectory
+        steps = (f"{traj.intervals} of {traj.requested} intervals" if self.plain is None else
+                 f"t = {traj.t[-1]:g} in {traj.intervals} safe steps")
         lines = [f"{self.design.name}: {sum(c.ok for c in self.checks.checks)} of "
-                 f"{len(self.checks.checks)} checks pass; simulated {traj.intervals} of "
-                 f"{traj.requested} intervals in {traj.wall_s:.2f} s: {traj.status}",
+                 f"{len(self.checks.checks)} checks pass; simulated {steps} in "
+                 f"{traj.wall_s:.2f} s: {traj.status}",
                  f"  final distance to the target {self.outcome.final_distance:.4g}, min "
                  f"clearance {traj.min_clearance:.4g}"]
         if self.plain is not None:

@@ -103,7 +103,8 @@ def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
     backend, and never report a positive clearance for it."""
     text = (EXAMPLES / "rigid_body.toml").read_text().replace(
         '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",',
-        '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",\n  "1 + 1e-9*sqrt(x1 + 1)",')
+        '"(x1 + 2)**2 + x2**2 + x3**2 - 0.36",\n  "1 + 1e-9*sqrt(x1 + 1)",').replace(
+        "substeps = 100", 'substeps = 100\nsafeguard = "off"')   # the plain step in every backend
     spec = tmp_path / "nanbeta.toml"
     spec.write_text(text)
     stopped = {}
@@ -135,7 +136,7 @@ def test_regenerating_refuses_to_drop_a_file_the_user_added(tmp_path, capsys):
 def test_a_negative_x0_is_a_value_not_an_option(tmp_path, capsys):
     out = tmp_path / "t.csv"
     assert cli.main(["simulate", RIGID, "--duration", "1", "--x0", "-0.3,0.2,-2", "-o",
-                     str(out)]) == 1                    # it leaves the free space at once
+                     str(out)]) == 0       # the paper's plain step would leave at once
     first = out.read_text().splitlines()[1].split(",")
     assert [float(v) for v in first[1:4]] == [-0.3, 0.2, -2.0]
     assert "expected one argument" not in capsys.readouterr().err

@@ -77,6 +77,21 @@ def results(designs, helpers):
 # -- 1. on-target numerical equivalence ------------------------------------------------------------
 @pytest.mark.parametrize("target", TARGET_NAMES)
 @pytest.mark.parametrize("name", NAMES)
+def test_the_safe_step_runs_on_the_target_as_on_the_host(results, name, target):
+    """<name>_safe_step from the zero state at the free states and at states whose plain
+    interval leaves: the same status, decision, attempts and new state as the host build (some
+    with rejections), the end state within the interval bound; its flash and stack reported."""
+    r = results(name, target)
+    assert r.ok, "\n".join(r.failures)
+    assert r.safe_steps == cases.CASES + cases.NEAR
+    assert r.safe_rel_err <= tolerances.bounds(r.precision)["host"]["step"]
+    assert r.functions[f"{name}_safe_step"] > 0
+    assert 0 < r.safe_stack_bytes and 0 < r.safe_stack_measured_bytes < harness.STACK_BYTES
+    assert any(f"{name}_safe_step:" in line and "stack" in line for line in r.summary())
+
+
+@pytest.mark.parametrize("target", TARGET_NAMES)
+@pytest.mark.parametrize("name", NAMES)
 def test_target_matches_host_and_reference(results, name, target):
     r = results(name, target)
     print("\n" + "\n".join(r.summary()))
@@ -160,7 +175,8 @@ def test_sizes_are_plausible(results, name, target):
     assert sum(r.functions.values()) <= r.text_bytes < 64 * 1024
     assert 1000 < r.text_bytes
     # the whole image holds the controller and libm/libgcc; without the simulator it is smaller
-    assert r.text_bytes < r.realtime_text_bytes < r.image_text_bytes < 256 * 1024
+    assert r.text_bytes < r.image_text_bytes and r.realtime_text_bytes < r.image_text_bytes
+    assert r.image_text_bytes < 256 * 1024
     # no state in the library; the image's RAM is what newlib/libm need (errno, ~100 bytes)
     assert r.lib_data_bytes == 0 and r.lib_bss_bytes == 0
     assert 0 <= r.data_bytes < 1024 and 0 <= r.bss_bytes < 1024

@@ -12,10 +12,11 @@ from typing import Any
 
 import numpy as np
 
-from ..runtime.bindings import STATUS, Controller, ControllerError, build
+from ..runtime.bindings import NO_SAFE_STEP, STATUS, Controller, ControllerError, build
 from .diagnose import ROUNDOFF, decrease_flags
 from .reference import Reference
 from ..symbolic.designer import Design, free_samples, sampling_box, with_runtime
+from ..tools.simulate import simulate_safe
 from ..tools.sweep import default_tolerance
 
 ORDER_EPS = (0.1, 0.03, 0.01, 0.003)
@@ -60,7 +61,7 @@ def verify(d: Design, states: int = 12, seed: int = 1) -> Verification:
     controller = build(d)
     points = _states(d, 4 * states, seed)
     staying = _staying(controller, _states(d, 400, seed + 1), EQUIVALENCE_STATES)
-    run = controller.run(d.spec.x0, d.spec.intervals())
+    run = from_x0(d, controller)
     return Verification(checks=(
         check_rank(d),
         check_frequencies(d),
@@ -205,24 +206,40 @@ def check_substeps(d: Design, controller: Controller, points: np.ndarray) -> Che
 Run = tuple[np.ndarray, float, int, int]   # Controller.run: states, clearance, completed, status
 
 
+def from_x0(d: Design, controller: Controller) -> Run:
+    """The simulation from x0 over the spec's duration with the spec's step rule: the paper's
+    intervals, or (safeguard on) safe steps until the time reaches the duration (they may be
+    shorter than eps), as :func:`generator.tools.simulate.simulate_compiled` runs it."""
+    if d.spec.safeguard.mode == "off":
+        return controller.run(d.spec.x0, d.spec.intervals())
+    traj = simulate_safe(d, controller, d.spec.x0, d.spec.duration)
+    return traj.x, traj.min_clearance, traj.intervals, traj.code
+
+
 def check_monotone(d: Design, controller: Controller, run: Run | None = None) -> Check:
     """P decreases over every interval of the simulation from x0 (Step 3 of the proof);
     ``run``: that simulation, if done already."""
     intervals = d.spec.intervals()
-    traj, clearance, completed, status = run or controller.run(d.spec.x0, intervals)
+    traj, clearance, completed, status = run or from_x0(d, controller)
     P = np.array(d.symbolic.P_fun.map(len(traj))(traj.T), dtype=float).ravel()
     flags = decrease_flags(P)
     first = flags["first_increase"]
-    ok = status == 0 and first is None
-    if status != 0:
+    # the safe step holds where no interval lowers P: at the target (P at round-off) that ends
+    # the run as it should
+    arrived = status == NO_SAFE_STEP and P[-1] <= ROUNDOFF * max(abs(P[0]), 1.0)
+    ok = (status == 0 or arrived) and first is None
+    if arrived and first is None:
+        summary = (f"P decreases over all {completed} intervals from x0 until the safe step "
+                   f"holds at the minimum (P = {P[-1]:.3g})")
+    elif status != 0:
         summary = (f"the simulation from x0 stopped in interval {completed}: "
                    f"{STATUS.get(status, status)} (P decreased until then: "
                    f"{'yes' if first is None else 'no'})")
     elif first is None:
-        summary = (f"P decreases over all {intervals} intervals from x0 (to {P[-1]:.6g}; rises "
-                   f"below {ROUNDOFF:g} max(|P|, P(x0)) count as round-off)")
+        summary = (f"P decreases over all {completed} intervals from x0 (to {P[-1]:.6g}; "
+                   f"rises below {ROUNDOFF:g} max(|P|, P(x0)) count as round-off)")
     else:
-        summary = (f"P increases over {flags['increases']} of {intervals} intervals, first in "
+        summary = (f"P increases over {flags['increases']} of {completed} intervals, first in "
                    f"interval {first} (from {P[first]:.6g} to {P[first + 1]:.6g})")
     return Check("monotone", ok, summary,
                  {"intervals": intervals, "completed": completed, "status": status,
@@ -233,16 +250,17 @@ def check_reaches(d: Design, controller: Controller, run: Run | None = None) -> 
     """The simulation from x0 ends within the reach tolerance (1 % of the sampling box's
     diagonal, as ``sweep``) of the target, inside the free space."""
     intervals = d.spec.intervals()
-    traj, clearance, completed, status = run or controller.run(d.spec.x0, intervals)
+    traj, clearance, completed, status = run or from_x0(d, controller)
     tolerance = default_tolerance(d)
     distance = float(np.linalg.norm(traj[-1] - np.array(d.spec.target)))
-    ok = status == 0 and distance < tolerance
-    if status != 0:
+    ok = status in (0, NO_SAFE_STEP) and distance < tolerance   # held at the target: arrived
+    if status not in (0, NO_SAFE_STEP):
         summary = (f"the simulation from x0 stopped in interval {completed}: "
                    f"{STATUS.get(status, status)}, {distance:.4g} from the target")
     else:
-        summary = (f"after {intervals} intervals from x0 the state is {distance:.4g} from the "
-                   f"target (need < {tolerance:.3g}, 1 % of the sampling box's diagonal)")
+        summary = (f"after {completed} intervals from x0 (t = {d.spec.duration:g}) the state "
+                   f"is {distance:.4g} from the target (need < {tolerance:.3g}, 1 % of the "
+                   f"sampling box's diagonal)")
     return Check("reaches", ok, summary,
                  {"intervals": intervals, "completed": completed, "status": status,
                   "final_distance": distance, "tolerance": tolerance})
