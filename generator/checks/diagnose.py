@@ -35,6 +35,7 @@ import numpy as np
 
 from ..spec.potentials import kind_of
 from ..spec.reader import interval_count
+from ..symbolic import freespace
 from ..symbolic.designer import Design, build_symbolic, with_runtime
 
 #: critical points: converged when |grad P| <= GRAD_TOL * (median |grad P| over the free space)
@@ -124,49 +125,12 @@ class _Evaluator:
         return (np.array(P, float).ravel(), np.array(g, float).T, H, np.array(c, float).ravel())
 
 
-def _halton(count: int, dim: int, start: int, shift: np.ndarray) -> np.ndarray:
-    """Halton points ``start .. start+count-1``, shifted mod 1 (Cranley-Patterson)."""
-    primes = _primes(dim)
-    idx = np.arange(start, start + count)
-    out = np.empty((count, dim))
-    for d, base in enumerate(primes):
-        value, f, i = np.zeros(count), 1.0, idx.copy()
-        while np.any(i > 0):
-            f /= base
-            value += f * (i % base)
-            i //= base
-        out[:, d] = value
-    return (out + shift) % 1.0
-
-
-def _primes(k: int) -> list[int]:
-    primes: list[int] = []
-    candidate = 2
-    while len(primes) < k:
-        if all(candidate % p for p in primes):
-            primes.append(candidate)
-        candidate += 1
-    return primes
-
-
 def free_sample(ev: _Evaluator, count: int, seed: int = 0, max_draws: int = 2_000_000
                 ) -> np.ndarray:
-    """A space-filling sample of the free space: randomly shifted Halton points of the sampling
-    box, kept where the clearance is positive."""
-    rng = np.random.default_rng(seed)
-    shift = rng.random(ev.n)
-    lo, width = ev.box[:, 0], ev.box[:, 1] - ev.box[:, 0]
-    kept: list[np.ndarray] = []
-    have, start, batch = 0, 1, max(256, 4 * count)
-    while have < count and start < max_draws:
-        pts = lo + width * _halton(batch, ev.n, start, shift)
-        start += batch
-        good = pts[ev.grad(pts)[2] > 0]
-        kept.append(good)
-        have += len(good)
-    if not have:
-        raise ValueError("no free-space point found in the sampling box")
-    return np.concatenate(kept)[:count]
+    """A space-filling sample of the free space (randomly shifted Halton points of the sampling
+    box kept where the clearance is positive): :func:`generator.symbolic.freespace.sample`."""
+    return freespace.sample(ev.box, count, lambda pts: ev.grad(pts)[2], seed,
+                            batch=max(256, 4 * count), max_draws=max_draws, spread=True)
 
 
 # -- Newton on grad P = 0 -------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The free space D: a sampling box and uniform samples of D by rejection.
+"""The free space D: a sampling box, and samples of D by rejection (uniform or space-filling).
 
 Works on numeric callables (points ``(N, n)`` to values ``(N,)`` or ``(N, k)``), so it does not
 care which symbolic tool produced them.
@@ -87,18 +87,48 @@ def _ray(p: np.ndarray, i: int, direction: float, workspace: Batch) -> float:
 
 
 def sample(box: np.ndarray, count: int, clearance: Batch, seed: int = 0,
-           batch: int = 4096, max_draws: int = 10_000_000) -> np.ndarray:
-    """``count`` points drawn uniformly from the free space inside ``box`` (all beta_j > 0)."""
+           batch: int = 4096, max_draws: int = 10_000_000, spread: bool = False) -> np.ndarray:
+    """``count`` points of the free space inside ``box`` (all beta_j > 0): drawn uniformly, or
+    with ``spread`` randomly shifted Halton points (Cranley-Patterson), which fill it evenly
+    (diagnose's Newton seeds). Both are reproducible from ``seed``."""
     rng = np.random.default_rng(seed)
+    dim = box.shape[0]
+    shift = rng.random((dim,)) if spread else None
     kept: list[np.ndarray] = []
     have = drawn = 0
     while have < count:
         if drawn >= max_draws:
             raise FreeSpaceError(f"only {have} of {drawn} points drawn in the box lie in the "
                                  f"free space; check the obstacles or give tighter bounds")
-        pts = box[:, 0] + (box[:, 1] - box[:, 0]) * rng.random((batch, box.shape[0]))
+        unit = (halton(batch, dim, drawn + 1, shift) if shift is not None
+                else rng.random((batch, dim)))
+        pts = box[:, 0] + (box[:, 1] - box[:, 0]) * unit
         drawn += batch
         good = pts[clearance(pts) > 0]
         kept.append(good)
         have += len(good)
     return np.concatenate(kept)[:count]
+
+
+def halton(count: int, dim: int, start: int, shift: np.ndarray) -> np.ndarray:
+    """Halton points ``start .. start+count-1`` in the unit cube, shifted mod 1."""
+    idx = np.arange(start, start + count)
+    out = np.empty((count, dim))
+    for d, base in enumerate(_primes(dim)):
+        value, f, i = np.zeros(count), 1.0, idx.copy()
+        while np.any(i > 0):
+            f /= base
+            value += f * (i % base)
+            i //= base
+        out[:, d] = value
+    return (out + shift) % 1.0
+
+
+def _primes(k: int) -> list[int]:
+    primes: list[int] = []
+    candidate = 2
+    while len(primes) < k:
+        if all(candidate % p for p in primes):
+            primes.append(candidate)
+        candidate += 1
+    return primes
