@@ -314,8 +314,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
         print(json_text(result.to_json()))
     else:
         print(f"{d.name}: {sum(c.ok for c in result.checks)} of {len(result.checks)} checks pass")
-        for c in result.checks:
-            print(f"  {'pass' if c.ok else 'FAIL'}  {c.name:<12} {c.summary}")
+        for line in result.summary():
+            print(f"  {line}")
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
