@@ -13,6 +13,7 @@ import pytest
 
 from generator.codegen import package as codegen
 from generator.codegen.api import C_API, Api, Code, Status
+from generator.codegen.backend import C
 from generator.runtime import bindings
 
 WATCHDOG = Status("WATCHDOG", 10, "the watchdog fired", "the test's new code")
@@ -67,7 +68,7 @@ def test_the_changed_table_compiles_and_agrees_with_c(changed, rolling_disc, tmp
     ffi = cffi.FFI()
     ffi.cdef(bindings.cdef("rolling_disc", "double", rolling_disc.n, changed_api()))
     ffi.set_source("_nhoa_api_test", '#include "rolling_disc.h"',
-                   sources=[str(tmp_path / "rolling_disc.c"), str(tmp_path / "rolling_disc_sim.c")],
+                   sources=[str(tmp_path / f) for f in C.names(C.host_library, "rolling_disc")],
                    include_dirs=[str(tmp_path)], extra_compile_args=bindings.CFLAGS,
                    libraries=["m"])
     built = Path(ffi.compile(tmpdir=str(tmp_path / "build"), verbose=False))

@@ -106,8 +106,8 @@ def test_makefile_build_and_main_match_the_reference(rendered, reference_finals,
 def test_render_is_deterministic_in_process(designs, rendered):
     for (n, p), files in rendered.items():
         assert codegen.render(designs[n], p) == files, (n, p)
-        assert set(files) == {f"{n}.h", f"{n}_controls.h", f"{n}.c", f"{n}_sim.c", f"main_{n}.c",
-                              f"fuzz_{n}.c", "Makefile", "CMakeLists.txt", "README.md",
+        assert set(files) == {f"{n}.h", f"{n}_controls.h", f"{n}.c", f"{n}_sim.c", f"{n}_lanes.c",
+                              f"main_{n}.c", f"fuzz_{n}.c", "Makefile", "CMakeLists.txt", "README.md",
                               "manifest.json"}
 
 
@@ -144,7 +144,7 @@ def test_render_is_deterministic_across_hash_seeds(rendered, tmp_path):
         out, err = proc.communicate(timeout=120)
         assert proc.returncode == 0, f"PYTHONHASHSEED={seed}:\n{out}{err}"
     one, two = read_tree(tmp_path / "1"), read_tree(tmp_path / "2")
-    assert len(one) == 4 * 10        # 4 packages of 10 files
+    assert len(one) == 4 * 11        # 4 packages of 11 files
     assert sorted(one) == sorted(two)
     differ = [f for f in one if one[f] != two[f]]
     assert not differ, f"files differ between PYTHONHASHSEED=1 and 2: {differ}"

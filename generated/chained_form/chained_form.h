@@ -247,6 +247,21 @@ chained_form_status chained_form_simulate_batch(const chained_form_real *starts,
                                                 const chained_form_batch_params *params,
                                                 chained_form_outcome *outcomes);
 
+/* As chained_form_simulate_batch, with the same arguments and bit for bit the same outcomes,
+ * LANES trajectories at a time in structure-of-arrays form (vectorized on the host; a lane that
+ * finishes takes the next start). Defined in chained_form_lanes.c, the host build's simulator.
+ * Returns OK, NONFINITE_INPUT (a non-finite target), BAD_ARGUMENT (NULL pointer, count or
+ * intervals < 0, eps or gamma not positive and finite, tolerance negative or not finite,
+ * substeps not a divisor of SUBSTEPS, a target outside the free space or where P is not finite,
+ * a safeguard setting out of its range). On failure: 1, 7: no outcome written; 0: each
+ * outcome's `status` is what `chained_form_simulate` returns from that start (a non-finite
+ * start: 1 with a NaN `min_clearance`), or 8 (held), 9 (the budget). */
+chained_form_status chained_form_simulate_lanes(const chained_form_real *starts,
+                                                chained_form_count count,
+                                                chained_form_count intervals,
+                                                const chained_form_batch_params *params,
+                                                chained_form_outcome *outcomes);
+
 #ifdef __cplusplus
 }
 #endif

@@ -393,21 +393,18 @@ typedef struct {
     real clearance, P;
 } origin;
 
-/* One attempt at lambda_max 2^-level with the coefficients of st (rule 2: the S1 descent):
- * u_max first gives a shortened interval its length back at the same lambda, then halves the
- * gain (NO_GAIN below the floor); then the prediction y. SAFE fills r's a, clearance, control. */
-static verdict attempt(const origin *st, int rule, chained_form_count level, const guard *g, real y[CHAINED_FORM_NX],
-                       chained_form_safe_report *r, effort *e)
+/* The interval of an attempt at lambda_max 2^-level from st: u_max first gives a shortened
+ * interval its length back at the same lambda, then halves the gain (NO_GAIN below the floor).
+ * SAFE: k, a (and c) are the interval to predict, r's eps, gamma and attempts are updated. */
+static verdict prepare(const origin *st, chained_form_count level, const guard *g, constants *k,
+                       real a[CHAINED_FORM_NX], real c[3], chained_form_safe_report *r)
 {
-    constants k;
-    real a[CHAINED_FORM_NX], c[3], least = st->clearance, peak = 0.0, P, clearance;
     chained_form_count ex = g->mode == 1 ? level : 0, gx = level - ex;   /* eps 2^-ex, gamma 2^-gx */
-    int i;
-    scaled_constants(g, ex, gx, &k);
-    if (hold(st->a0, &k, a, c) != CHAINED_FORM_OK) {
+    scaled_constants(g, ex, gx, k);
+    if (hold(st->a0, k, a, c) != CHAINED_FORM_OK) {
         return UNSAFE;
     }
-    while (g->u_max > 0.0 && peak_control(a, c, &k) > g->u_max) {
+    while (g->u_max > 0.0 && peak_control(a, c, k) > g->u_max) {
         if (ex > 0) {
             --ex;   /* the interval doubles, the gain halves: same lambda */
             ++r->doublings;
@@ -418,14 +415,24 @@ static verdict attempt(const origin *st, int rule, chained_form_count level, con
             }
         }
         ++gx;
-        scaled_constants(g, ex, gx, &k);
-        (void)hold(st->a0, &k, a, c);   /* a smaller gain: finite */
+        scaled_constants(g, ex, gx, k);
+        (void)hold(st->a0, k, a, c);   /* a smaller gain: finite */
     }
     r->epsilon = g->epsilon * half_power(ex);
     r->gamma = g->gamma * half_power(gx);
     ++r->attempts;
-    if (integrate(st->x, a, c, &k, y, &least, &peak, e) != CHAINED_FORM_OK
-        || !(least >= g->margin * st->clearance)
+    return SAFE;
+}
+
+/* The verdict on a prediction y from st (status and least, peak as integrate() left them):
+ * SAFE fills r's a, clearance and control. */
+static verdict judge(const origin *st, int rule, const guard *g, chained_form_status status,
+                     const real y[CHAINED_FORM_NX], real least, real peak, const real a[CHAINED_FORM_NX],
+                     chained_form_safe_report *r)
+{
+    real P, clearance;
+    int i;
+    if (status != CHAINED_FORM_OK || !(least >= g->margin * st->clearance)
         || chained_form_potential(y, &P, &clearance) != CHAINED_FORM_OK
         || !(rule == 2 ? P < st->P : P <= st->P + P_ROUNDOFF * fabs(st->P))) {
         return UNSAFE;
@@ -436,6 +443,22 @@ static verdict attempt(const origin *st, int rule, chained_form_count level, con
     r->min_clearance = least;
     r->max_control = peak;
     return SAFE;
+}
+
+/* One attempt at lambda_max 2^-level with the coefficients of st (rule 2: the S1 descent):
+ * prepare(), the prediction y, judge(). */
+static verdict attempt(const origin *st, int rule, chained_form_count level, const guard *g, real y[CHAINED_FORM_NX],
+                       chained_form_safe_report *r, effort *e)
+{
+    constants k;
+    real a[CHAINED_FORM_NX], c[3], least = st->clearance, peak = 0.0;
+    chained_form_status status;
+    verdict v = prepare(st, level, g, &k, a, c, r);
+    if (v != SAFE) {
+        return v;
+    }
+    status = integrate(st->x, a, c, &k, y, &least, &peak, e);
+    return judge(st, rule, g, status, y, least, peak, a, r);
 }
 
 /* The first safe attempt from level down to the floor (rule as st's coefficients). */
@@ -450,23 +473,16 @@ static verdict descend(const origin *st, int rule, chained_form_count *level, co
     return v;
 }
 
-/* The safe step from x with the settings g (the rule of chained_form_safe_step); s is valid, e
- * counts the work. OK: x advanced; NO_SAFE_STEP: x unchanged; else the codes of the
- * coefficients or of P at x (r not written). */
-static chained_form_status safe_step(real x[CHAINED_FORM_NX], const guard *g, chained_form_safe_state *s,
-                                     chained_form_safe_report *r, effort *e)
+/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
+ * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
+static chained_form_status begin_safe(const real x[CHAINED_FORM_NX], const guard *g, origin *st, chained_form_safe_report *r)
 {
-    origin st;
-    real y[CHAINED_FORM_NX];
-    const int64_t before = e->substeps;
-    chained_form_count level = s->level;
     chained_form_status status;
-    verdict v;
     int i;
-    st.x = x;
-    status = chained_form_coefficients_rule(x, g->rule, st.a0, &st.clearance);
+    st->x = x;
+    status = chained_form_coefficients_rule(x, g->rule, st->a0, &st->clearance);
     if (status == CHAINED_FORM_OK) {
-        status = chained_form_potential(x, &st.P, &st.clearance);
+        status = chained_form_potential(x, &st->P, &st->clearance);
     }
     if (status != CHAINED_FORM_OK) {
         return status;
@@ -478,29 +494,62 @@ static chained_form_status safe_step(real x[CHAINED_FORM_NX], const guard *g, ch
         r->a[i] = 0.0;
     }
     r->attempts = r->doublings = r->halvings = 0;
-    r->min_clearance = st.clearance;
+    r->min_clearance = st->clearance;
     r->max_control = 0.0;
+    return CHAINED_FORM_OK;
+}
+
+/* After a safe oscillating interval at level: the streak grows, lambda doubles after
+ * REGROWTH of them in a row (never above lambda_max). */
+static void regrow(chained_form_safe_state *s, chained_form_count level, const guard *g)
+{
+    s->streak = level == s->level ? s->streak + 1 : 1;
+    s->level = level;
+    if (s->streak >= g->regrowth) {
+        s->level = level > 0 ? level - 1 : 0;
+        s->streak = 0;
+    }
+}
+
+/* The end of a safe step with the verdict v: held (kind 2) unless safe; after the descent or
+ * held, lambda at the floor. */
+static void settle(verdict v, const guard *g, chained_form_safe_state *s, chained_form_safe_report *r)
+{
+    if (v != SAFE) {
+        r->kind = 2;
+    }
+    if (r->kind != 0) {
+        s->level = g->floor;
+        s->streak = 0;
+    }
+}
+
+/* The safe step from x with the settings g (the rule of chained_form_safe_step); s is valid, e
+ * counts the work. OK: x advanced; NO_SAFE_STEP: x unchanged; else the codes of the
+ * coefficients or of P at x (r not written). */
+static chained_form_status safe_step(real x[CHAINED_FORM_NX], const guard *g, chained_form_safe_state *s,
+                                     chained_form_safe_report *r, effort *e)
+{
+    origin st;
+    real y[CHAINED_FORM_NX];
+    const int64_t before = e->substeps;
+    chained_form_count level = s->level;
+    chained_form_status status = begin_safe(x, g, &st, r);
+    verdict v;
+    int i;
+    if (status != CHAINED_FORM_OK) {
+        return status;
+    }
     v = descend(&st, g->rule, &level, g, y, r, e);
     if (v == SAFE) {
-        s->streak = level == s->level ? s->streak + 1 : 1;
-        s->level = level;
-        if (s->streak >= g->regrowth) {   /* lambda doubles, never above lambda_max */
-            s->level = level > 0 ? level - 1 : 0;
-            s->streak = 0;
-        }
+        regrow(s, level, g);
     } else if (g->near_boundary
                && chained_form_coefficients_rule(x, 2, st.a0, &st.clearance) == CHAINED_FORM_OK) {
         level = 0;
         v = descend(&st, 2, &level, g, y, r, e);
         r->kind = 1;
     }
-    if (v != SAFE) {
-        r->kind = 2;
-    }
-    if (r->kind != 0) {   /* the descent or held: lambda at the floor */
-        s->level = g->floor;
-        s->streak = 0;
-    }
+    settle(v, g, s, r);
     r->substeps = (chained_form_count)(e->substeps - before);   /* <= 2 (FLOOR + 1) SUBSTEPS */
     if (v != SAFE) {
         return CHAINED_FORM_NO_SAFE_STEP;
@@ -660,6 +709,52 @@ static chained_form_count saturated(int64_t n)
     return n > INT32_MAX ? INT32_MAX : (chained_form_count)n;
 }
 
+/* The start of a batch trajectory: out->x = start, w reset, *smallest its clearance (NaN for a
+ * non-finite start); the status of chained_form_potential at the start (OK: the run may begin). */
+static chained_form_status batch_begin(const real start[CHAINED_FORM_NX], const chained_form_batch_params *params, watch *w,
+                                       real *smallest, chained_form_outcome *out)
+{
+    real P;
+    chained_form_status status;
+    int i;
+    w->target = params->target;
+    w->tol2 = params->tolerance * params->tolerance;
+    w->first_within = -1;
+    w->max_control = w->time = 0.0;
+    w->time_within = -1.0;
+    w->min_epsilon = params->epsilon;
+    w->work.attempts = w->work.substeps = 0;
+    out->completed = 0;
+    for (i = 0; i < CHAINED_FORM_NX; ++i) {
+        out->x[i] = start[i];
+    }
+    status = chained_form_potential(out->x, &P, smallest);
+    if (status == CHAINED_FORM_NONFINITE_INPUT) {
+        *smallest = (real)NAN;   /* no clearance at a non-finite start */
+    }
+    if (status == CHAINED_FORM_OK && squared_distance(out->x, w->target) < w->tol2) {
+        w->first_within = 0;
+        w->time_within = 0.0;
+    }
+    return status;
+}
+
+/* The end of a batch trajectory with its status: the rest of the outcome from w. */
+static void batch_end(chained_form_status status, const watch *w, real smallest,
+                            const chained_form_batch_params *params, chained_form_outcome *out)
+{
+    out->status = (int32_t)status;   /* an enum may be unsigned or short */
+    out->first_within = w->first_within;
+    out->max_control = w->max_control;
+    out->distance = sqrt(squared_distance(out->x, params->target));
+    out->min_clearance = smallest;
+    out->time = w->time;
+    out->time_within = w->time_within;
+    out->attempts = saturated(w->work.attempts);
+    out->substeps = saturated(w->work.substeps);
+    out->min_epsilon = w->min_epsilon;
+}
+
 /* One trajectory of the batch: chained_form_simulate from start, without the trajectory, plus the
  * first interval end within the tolerance, the largest control, the time and the work; the
  * safe step (g not NULL) runs to the time intervals * eps within the budget. */
@@ -667,29 +762,9 @@ static void batch_trajectory(const real start[CHAINED_FORM_NX], chained_form_cou
                              const guard *g, const chained_form_batch_params *params, chained_form_outcome *out)
 {
     watch w;
-    real P, smallest;
-    chained_form_status status;
-    int i;
-    w.target = params->target;
-    w.tol2 = params->tolerance * params->tolerance;
-    w.first_within = -1;
-    w.max_control = w.time = 0.0;
-    w.time_within = -1.0;
-    w.min_epsilon = params->epsilon;
-    w.work.attempts = w.work.substeps = 0;
-    out->completed = 0;
-    for (i = 0; i < CHAINED_FORM_NX; ++i) {
-        out->x[i] = start[i];
-    }
-    status = chained_form_potential(out->x, &P, &smallest);
-    if (status == CHAINED_FORM_NONFINITE_INPUT) {
-        smallest = (real)NAN;   /* no clearance at a non-finite start */
-    }
+    real smallest;
+    chained_form_status status = batch_begin(start, params, &w, &smallest, out);
     if (status == CHAINED_FORM_OK) {
-        if (squared_distance(out->x, w.target) < w.tol2) {
-            w.first_within = 0;
-            w.time_within = 0.0;
-        }
         if (g) {
             status = run_safe(out->x, INT32_MAX, g, (real)intervals * params->epsilon, params->budget,
                               NULL, &smallest, &out->completed, &w);
@@ -697,16 +772,7 @@ static void batch_trajectory(const real start[CHAINED_FORM_NX], chained_form_cou
             status = run(out->x, intervals, k, NULL, &smallest, &out->completed, &w);
         }
     }
-    out->status = (int32_t)status;   /* an enum may be unsigned or short */
-    out->first_within = w.first_within;
-    out->max_control = w.max_control;
-    out->distance = sqrt(squared_distance(out->x, params->target));
-    out->min_clearance = smallest;
-    out->time = w.time;
-    out->time_within = w.time_within;
-    out->attempts = saturated(w.work.attempts);
-    out->substeps = saturated(w.work.substeps);
-    out->min_epsilon = w.min_epsilon;
+    batch_end(status, &w, smallest, params, out);
 }
 
 /* The batch's safe-step settings, or BAD_ARGUMENT; read only when params->safeguard is not 0
@@ -737,20 +803,19 @@ static chained_form_status batch_guard(const chained_form_batch_params *params, 
     return CHAINED_FORM_OK;
 }
 
-chained_form_status chained_form_simulate_batch(const real *starts, chained_form_count count, chained_form_count intervals,
-                                                const chained_form_batch_params *params, chained_form_outcome *outcomes)
+/* The checks of chained_form_simulate_batch's arguments (its codes), and its constants k and guard g. */
+static chained_form_status batch_setup(const real *starts, chained_form_count count, chained_form_count intervals,
+                                       const chained_form_batch_params *params, const chained_form_outcome *outcomes,
+                                       constants *k, guard *g)
 {
-    constants k;
-    guard g;
     real P, clearance;
-    chained_form_count t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
         || !(isfinite(params->epsilon) && params->epsilon > 0.0)
         || !(isfinite(params->gamma) && params->gamma > 0.0)
         || !(isfinite(params->tolerance) && params->tolerance >= 0.0)
         || params->substeps < 1 || CHAINED_FORM_SUBSTEPS % params->substeps != 0
-        || batch_guard(params, &g) != CHAINED_FORM_OK) {
+        || batch_guard(params, g) != CHAINED_FORM_OK) {
         return CHAINED_FORM_BAD_ARGUMENT;
     }
     for (i = 0; i < CHAINED_FORM_NX; ++i) {
@@ -763,7 +828,20 @@ chained_form_status chained_form_simulate_batch(const real *starts, chained_form
     if (chained_form_potential(params->target, &P, &clearance) != CHAINED_FORM_OK) {
         return CHAINED_FORM_BAD_ARGUMENT;
     }
-    scaled_constants(&g, 0, 0, &k);
+    scaled_constants(g, 0, 0, k);
+    return CHAINED_FORM_OK;
+}
+
+chained_form_status chained_form_simulate_batch(const real *starts, chained_form_count count, chained_form_count intervals,
+                                                const chained_form_batch_params *params, chained_form_outcome *outcomes)
+{
+    constants k;
+    guard g;
+    chained_form_count t;
+    chained_form_status status = batch_setup(starts, count, intervals, params, outcomes, &k, &g);
+    if (status != CHAINED_FORM_OK) {
+        return status;
+    }
     for (t = 0; t < count; ++t) {
         batch_trajectory(starts + (ptrdiff_t)t * CHAINED_FORM_NX, intervals, &k,
                          params->safeguard ? &g : NULL, params, outcomes + t);

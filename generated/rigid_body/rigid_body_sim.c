@@ -386,21 +386,18 @@ typedef struct {
     real clearance, P;
 } origin;
 
-/* One attempt at lambda_max 2^-level with the coefficients of st (rule 2: the S1 descent):
- * u_max first gives a shortened interval its length back at the same lambda, then halves the
- * gain (NO_GAIN below the floor); then the prediction y. SAFE fills r's a, clearance, control. */
-static verdict attempt(const origin *st, int rule, rigid_body_count level, const guard *g, real y[RIGID_BODY_NX],
-                       rigid_body_safe_report *r, effort *e)
+/* The interval of an attempt at lambda_max 2^-level from st: u_max first gives a shortened
+ * interval its length back at the same lambda, then halves the gain (NO_GAIN below the floor).
+ * SAFE: k, a (and c) are the interval to predict, r's eps, gamma and attempts are updated. */
+static verdict prepare(const origin *st, rigid_body_count level, const guard *g, constants *k,
+                       real a[RIGID_BODY_NX], real c[1], rigid_body_safe_report *r)
 {
-    constants k;
-    real a[RIGID_BODY_NX], c[1], least = st->clearance, peak = 0.0, P, clearance;
     rigid_body_count ex = g->mode == 1 ? level : 0, gx = level - ex;   /* eps 2^-ex, gamma 2^-gx */
-    int i;
-    scaled_constants(g, ex, gx, &k);
-    if (hold(st->a0, &k, a, c) != RIGID_BODY_OK) {
+    scaled_constants(g, ex, gx, k);
+    if (hold(st->a0, k, a, c) != RIGID_BODY_OK) {
         return UNSAFE;
     }
-    while (g->u_max > 0.0 && peak_control(a, c, &k) > g->u_max) {
+    while (g->u_max > 0.0 && peak_control(a, c, k) > g->u_max) {
         if (ex > 0) {
             --ex;   /* the interval doubles, the gain halves: same lambda */
             ++r->doublings;
@@ -411,14 +408,24 @@ static verdict attempt(const origin *st, int rule, rigid_body_count level, const
             }
         }
         ++gx;
-        scaled_constants(g, ex, gx, &k);
-        (void)hold(st->a0, &k, a, c);   /* a smaller gain: finite */
+        scaled_constants(g, ex, gx, k);
+        (void)hold(st->a0, k, a, c);   /* a smaller gain: finite */
     }
     r->epsilon = g->epsilon * half_power(ex);
     r->gamma = g->gamma * half_power(gx);
     ++r->attempts;
-    if (integrate(st->x, a, c, &k, y, &least, &peak, e) != RIGID_BODY_OK
-        || !(least >= g->margin * st->clearance)
+    return SAFE;
+}
+
+/* The verdict on a prediction y from st (status and least, peak as integrate() left them):
+ * SAFE fills r's a, clearance and control. */
+static verdict judge(const origin *st, int rule, const guard *g, rigid_body_status status,
+                     const real y[RIGID_BODY_NX], real least, real peak, const real a[RIGID_BODY_NX],
+                     rigid_body_safe_report *r)
+{
+    real P, clearance;
+    int i;
+    if (status != RIGID_BODY_OK || !(least >= g->margin * st->clearance)
         || rigid_body_potential(y, &P, &clearance) != RIGID_BODY_OK
         || !(rule == 2 ? P < st->P : P <= st->P + P_ROUNDOFF * fabs(st->P))) {
         return UNSAFE;
@@ -429,6 +436,22 @@ static verdict attempt(const origin *st, int rule, rigid_body_count level, const
     r->min_clearance = least;
     r->max_control = peak;
     return SAFE;
+}
+
+/* One attempt at lambda_max 2^-level with the coefficients of st (rule 2: the S1 descent):
+ * prepare(), the prediction y, judge(). */
+static verdict attempt(const origin *st, int rule, rigid_body_count level, const guard *g, real y[RIGID_BODY_NX],
+                       rigid_body_safe_report *r, effort *e)
+{
+    constants k;
+    real a[RIGID_BODY_NX], c[1], least = st->clearance, peak = 0.0;
+    rigid_body_status status;
+    verdict v = prepare(st, level, g, &k, a, c, r);
+    if (v != SAFE) {
+        return v;
+    }
+    status = integrate(st->x, a, c, &k, y, &least, &peak, e);
+    return judge(st, rule, g, status, y, least, peak, a, r);
 }
 
 /* The first safe attempt from level down to the floor (rule as st's coefficients). */
@@ -443,23 +466,16 @@ static verdict descend(const origin *st, int rule, rigid_body_count *level, cons
     return v;
 }
 
-/* The safe step from x with the settings g (the rule of rigid_body_safe_step); s is valid, e
- * counts the work. OK: x advanced; NO_SAFE_STEP: x unchanged; else the codes of the
- * coefficients or of P at x (r not written). */
-static rigid_body_status safe_step(real x[RIGID_BODY_NX], const guard *g, rigid_body_safe_state *s,
-                                   rigid_body_safe_report *r, effort *e)
+/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
+ * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
+static rigid_body_status begin_safe(const real x[RIGID_BODY_NX], const guard *g, origin *st, rigid_body_safe_report *r)
 {
-    origin st;
-    real y[RIGID_BODY_NX];
-    const int64_t before = e->substeps;
-    rigid_body_count level = s->level;
     rigid_body_status status;
-    verdict v;
     int i;
-    st.x = x;
-    status = rigid_body_coefficients_rule(x, g->rule, st.a0, &st.clearance);
+    st->x = x;
+    status = rigid_body_coefficients_rule(x, g->rule, st->a0, &st->clearance);
     if (status == RIGID_BODY_OK) {
-        status = rigid_body_potential(x, &st.P, &st.clearance);
+        status = rigid_body_potential(x, &st->P, &st->clearance);
     }
     if (status != RIGID_BODY_OK) {
         return status;
@@ -471,29 +487,62 @@ static rigid_body_status safe_step(real x[RIGID_BODY_NX], const guard *g, rigid_
         r->a[i] = 0.0;
     }
     r->attempts = r->doublings = r->halvings = 0;
-    r->min_clearance = st.clearance;
+    r->min_clearance = st->clearance;
     r->max_control = 0.0;
+    return RIGID_BODY_OK;
+}
+
+/* After a safe oscillating interval at level: the streak grows, lambda doubles after
+ * REGROWTH of them in a row (never above lambda_max). */
+static void regrow(rigid_body_safe_state *s, rigid_body_count level, const guard *g)
+{
+    s->streak = level == s->level ? s->streak + 1 : 1;
+    s->level = level;
+    if (s->streak >= g->regrowth) {
+        s->level = level > 0 ? level - 1 : 0;
+        s->streak = 0;
+    }
+}
+
+/* The end of a safe step with the verdict v: held (kind 2) unless safe; after the descent or
+ * held, lambda at the floor. */
+static void settle(verdict v, const guard *g, rigid_body_safe_state *s, rigid_body_safe_report *r)
+{
+    if (v != SAFE) {
+        r->kind = 2;
+    }
+    if (r->kind != 0) {
+        s->level = g->floor;
+        s->streak = 0;
+    }
+}
+
+/* The safe step from x with the settings g (the rule of rigid_body_safe_step); s is valid, e
+ * counts the work. OK: x advanced; NO_SAFE_STEP: x unchanged; else the codes of the
+ * coefficients or of P at x (r not written). */
+static rigid_body_status safe_step(real x[RIGID_BODY_NX], const guard *g, rigid_body_safe_state *s,
+                                   rigid_body_safe_report *r, effort *e)
+{
+    origin st;
+    real y[RIGID_BODY_NX];
+    const int64_t before = e->substeps;
+    rigid_body_count level = s->level;
+    rigid_body_status status = begin_safe(x, g, &st, r);
+    verdict v;
+    int i;
+    if (status != RIGID_BODY_OK) {
+        return status;
+    }
     v = descend(&st, g->rule, &level, g, y, r, e);
     if (v == SAFE) {
-        s->streak = level == s->level ? s->streak + 1 : 1;
-        s->level = level;
-        if (s->streak >= g->regrowth) {   /* lambda doubles, never above lambda_max */
-            s->level = level > 0 ? level - 1 : 0;
-            s->streak = 0;
-        }
+        regrow(s, level, g);
     } else if (g->near_boundary
                && rigid_body_coefficients_rule(x, 2, st.a0, &st.clearance) == RIGID_BODY_OK) {
         level = 0;
         v = descend(&st, 2, &level, g, y, r, e);
         r->kind = 1;
     }
-    if (v != SAFE) {
-        r->kind = 2;
-    }
-    if (r->kind != 0) {   /* the descent or held: lambda at the floor */
-        s->level = g->floor;
-        s->streak = 0;
-    }
+    settle(v, g, s, r);
     r->substeps = (rigid_body_count)(e->substeps - before);   /* <= 2 (FLOOR + 1) SUBSTEPS */
     if (v != SAFE) {
         return RIGID_BODY_NO_SAFE_STEP;
@@ -653,6 +702,52 @@ static rigid_body_count saturated(int64_t n)
     return n > INT32_MAX ? INT32_MAX : (rigid_body_count)n;
 }
 
+/* The start of a batch trajectory: out->x = start, w reset, *smallest its clearance (NaN for a
+ * non-finite start); the status of rigid_body_potential at the start (OK: the run may begin). */
+static rigid_body_status batch_begin(const real start[RIGID_BODY_NX], const rigid_body_batch_params *params, watch *w,
+                                     real *smallest, rigid_body_outcome *out)
+{
+    real P;
+    rigid_body_status status;
+    int i;
+    w->target = params->target;
+    w->tol2 = params->tolerance * params->tolerance;
+    w->first_within = -1;
+    w->max_control = w->time = 0.0;
+    w->time_within = -1.0;
+    w->min_epsilon = params->epsilon;
+    w->work.attempts = w->work.substeps = 0;
+    out->completed = 0;
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        out->x[i] = start[i];
+    }
+    status = rigid_body_potential(out->x, &P, smallest);
+    if (status == RIGID_BODY_NONFINITE_INPUT) {
+        *smallest = (real)NAN;   /* no clearance at a non-finite start */
+    }
+    if (status == RIGID_BODY_OK && squared_distance(out->x, w->target) < w->tol2) {
+        w->first_within = 0;
+        w->time_within = 0.0;
+    }
+    return status;
+}
+
+/* The end of a batch trajectory with its status: the rest of the outcome from w. */
+static void batch_end(rigid_body_status status, const watch *w, real smallest,
+                          const rigid_body_batch_params *params, rigid_body_outcome *out)
+{
+    out->status = (int32_t)status;   /* an enum may be unsigned or short */
+    out->first_within = w->first_within;
+    out->max_control = w->max_control;
+    out->distance = sqrt(squared_distance(out->x, params->target));
+    out->min_clearance = smallest;
+    out->time = w->time;
+    out->time_within = w->time_within;
+    out->attempts = saturated(w->work.attempts);
+    out->substeps = saturated(w->work.substeps);
+    out->min_epsilon = w->min_epsilon;
+}
+
 /* One trajectory of the batch: rigid_body_simulate from start, without the trajectory, plus the
  * first interval end within the tolerance, the largest control, the time and the work; the
  * safe step (g not NULL) runs to the time intervals * eps within the budget. */
@@ -660,29 +755,9 @@ static void batch_trajectory(const real start[RIGID_BODY_NX], rigid_body_count i
                              const guard *g, const rigid_body_batch_params *params, rigid_body_outcome *out)
 {
     watch w;
-    real P, smallest;
-    rigid_body_status status;
-    int i;
-    w.target = params->target;
-    w.tol2 = params->tolerance * params->tolerance;
-    w.first_within = -1;
-    w.max_control = w.time = 0.0;
-    w.time_within = -1.0;
-    w.min_epsilon = params->epsilon;
-    w.work.attempts = w.work.substeps = 0;
-    out->completed = 0;
-    for (i = 0; i < RIGID_BODY_NX; ++i) {
-        out->x[i] = start[i];
-    }
-    status = rigid_body_potential(out->x, &P, &smallest);
-    if (status == RIGID_BODY_NONFINITE_INPUT) {
-        smallest = (real)NAN;   /* no clearance at a non-finite start */
-    }
+    real smallest;
+    rigid_body_status status = batch_begin(start, params, &w, &smallest, out);
     if (status == RIGID_BODY_OK) {
-        if (squared_distance(out->x, w.target) < w.tol2) {
-            w.first_within = 0;
-            w.time_within = 0.0;
-        }
         if (g) {
             status = run_safe(out->x, INT32_MAX, g, (real)intervals * params->epsilon, params->budget,
                               NULL, &smallest, &out->completed, &w);
@@ -690,16 +765,7 @@ static void batch_trajectory(const real start[RIGID_BODY_NX], rigid_body_count i
             status = run(out->x, intervals, k, NULL, &smallest, &out->completed, &w);
         }
     }
-    out->status = (int32_t)status;   /* an enum may be unsigned or short */
-    out->first_within = w.first_within;
-    out->max_control = w.max_control;
-    out->distance = sqrt(squared_distance(out->x, params->target));
-    out->min_clearance = smallest;
-    out->time = w.time;
-    out->time_within = w.time_within;
-    out->attempts = saturated(w.work.attempts);
-    out->substeps = saturated(w.work.substeps);
-    out->min_epsilon = w.min_epsilon;
+    batch_end(status, &w, smallest, params, out);
 }
 
 /* The batch's safe-step settings, or BAD_ARGUMENT; read only when params->safeguard is not 0
@@ -730,20 +796,19 @@ static rigid_body_status batch_guard(const rigid_body_batch_params *params, guar
     return RIGID_BODY_OK;
 }
 
-rigid_body_status rigid_body_simulate_batch(const real *starts, rigid_body_count count, rigid_body_count intervals,
-                                            const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
+/* The checks of rigid_body_simulate_batch's arguments (its codes), and its constants k and guard g. */
+static rigid_body_status batch_setup(const real *starts, rigid_body_count count, rigid_body_count intervals,
+                                     const rigid_body_batch_params *params, const rigid_body_outcome *outcomes,
+                                     constants *k, guard *g)
 {
-    constants k;
-    guard g;
     real P, clearance;
-    rigid_body_count t;
     int i;
     if (!starts || !params || !outcomes || count < 0 || intervals < 0
         || !(isfinite(params->epsilon) && params->epsilon > 0.0)
         || !(isfinite(params->gamma) && params->gamma > 0.0)
         || !(isfinite(params->tolerance) && params->tolerance >= 0.0)
         || params->substeps < 1 || RIGID_BODY_SUBSTEPS % params->substeps != 0
-        || batch_guard(params, &g) != RIGID_BODY_OK) {
+        || batch_guard(params, g) != RIGID_BODY_OK) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
     for (i = 0; i < RIGID_BODY_NX; ++i) {
@@ -756,7 +821,20 @@ rigid_body_status rigid_body_simulate_batch(const real *starts, rigid_body_count
     if (rigid_body_potential(params->target, &P, &clearance) != RIGID_BODY_OK) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
-    scaled_constants(&g, 0, 0, &k);
+    scaled_constants(g, 0, 0, k);
+    return RIGID_BODY_OK;
+}
+
+rigid_body_status rigid_body_simulate_batch(const real *starts, rigid_body_count count, rigid_body_count intervals,
+                                            const rigid_body_batch_params *params, rigid_body_outcome *outcomes)
+{
+    constants k;
+    guard g;
+    rigid_body_count t;
+    rigid_body_status status = batch_setup(starts, count, intervals, params, outcomes, &k, &g);
+    if (status != RIGID_BODY_OK) {
+        return status;
+    }
     for (t = 0; t < count; ++t) {
         batch_trajectory(starts + (ptrdiff_t)t * RIGID_BODY_NX, intervals, &k,
                          params->safeguard ? &g : NULL, params, outcomes + t);

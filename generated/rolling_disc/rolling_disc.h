@@ -247,6 +247,21 @@ rolling_disc_status rolling_disc_simulate_batch(const rolling_disc_real *starts,
                                                 const rolling_disc_batch_params *params,
                                                 rolling_disc_outcome *outcomes);
 
+/* As rolling_disc_simulate_batch, with the same arguments and bit for bit the same outcomes,
+ * LANES trajectories at a time in structure-of-arrays form (vectorized on the host; a lane that
+ * finishes takes the next start). Defined in rolling_disc_lanes.c, the host build's simulator.
+ * Returns OK, NONFINITE_INPUT (a non-finite target), BAD_ARGUMENT (NULL pointer, count or
+ * intervals < 0, eps or gamma not positive and finite, tolerance negative or not finite,
+ * substeps not a divisor of SUBSTEPS, a target outside the free space or where P is not finite,
+ * a safeguard setting out of its range). On failure: 1, 7: no outcome written; 0: each
+ * outcome's `status` is what `rolling_disc_simulate` returns from that start (a non-finite
+ * start: 1 with a NaN `min_clearance`), or 8 (held), 9 (the budget). */
+rolling_disc_status rolling_disc_simulate_lanes(const rolling_disc_real *starts,
+                                                rolling_disc_count count,
+                                                rolling_disc_count intervals,
+                                                const rolling_disc_batch_params *params,
+                                                rolling_disc_outcome *outcomes);
+
 #ifdef __cplusplus
 }
 #endif

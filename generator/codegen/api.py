@@ -7,7 +7,7 @@ harness's allowed codes, the cffi declarations and the Python status mapping of
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 #: the package's array lengths, by the suffix of their macro (``<NAME>_NX``)
 LENGTHS = ("NX", "NU")
@@ -138,6 +138,28 @@ _COEFFICIENT_CODES = (
     Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "x"), Code("OUTSIDE_FREE_SPACE"),
     Code("SINGULAR"), Code("NONFINITE_RESULT", "F, grad P or a"),
 )
+
+_BATCH = Entry("simulate_batch", "`count` trajectories of `intervals` intervals from the rows "
+              "of starts (count * NX values), each as {p}_simulate with the constants of "
+              "params, up to the time intervals * eps (safe step: its intervals may be shorter; "
+              "the trajectory also stops at NO_SAFE_STEP and before the budget could run "
+              "out). With eps, gamma and substeps equal to EPSILON, GAMMA and SUBSTEPS, "
+              "outcomes[t] holds bit for bit what {p}_simulate gives from row t. OK says that "
+              "the arguments were valid; each outcome carries its own status (a failed one may "
+              "hold NaN).",
+              (Param("starts", "const {p}_real", "count rows of NX states", "*"),
+               Param("count", "{p}_count", "trajectories, >= 0"),
+               Param("intervals", "{p}_count", "intervals per trajectory, >= 0"),
+               Param("params", "const {p}_batch_params", "the runtime constants", "*"),
+               Param("outcomes", "{p}_outcome", "out: count outcomes", "*")),
+              (Code("OK"), Code("NONFINITE_INPUT", "a non-finite target"),
+               Code("BAD_ARGUMENT", "NULL pointer, count or intervals < 0, eps or gamma not "
+                    "positive and finite, tolerance negative or not finite, substeps not a "
+                    "divisor of SUBSTEPS, a target outside the free space or where P is not "
+                    "finite, a safeguard setting out of its range")),
+              "1, 7: no outcome written; 0: each outcome's `status` is what `{p}_simulate` "
+              "returns from that start (a non-finite start: 1 with a NaN `min_clearance`), or "
+              "8 (held), 9 (the budget)")
 
 C_API = Api(
     statuses=(
@@ -307,26 +329,10 @@ C_API = Api(
               "intervals done (0 when x itself is rejected), rows written for x and the "
               "completed intervals only; `*min_clearance` over those and, for 5, the substep "
               "that left (2 at x: the clearance of x; not written for 1, 6 at x, or 7)"),
-        Entry("simulate_batch", "`count` trajectories of `intervals` intervals from the rows "
-              "of starts (count * NX values), each as {p}_simulate with the constants of "
-              "params, up to the time intervals * eps (safe step: its intervals may be shorter; "
-              "the trajectory also stops at NO_SAFE_STEP and before the budget could run "
-              "out). With eps, gamma and substeps equal to EPSILON, GAMMA and SUBSTEPS, "
-              "outcomes[t] holds bit for bit what {p}_simulate gives from row t. OK says that "
-              "the arguments were valid; each outcome carries its own status (a failed one may "
-              "hold NaN).",
-              (Param("starts", "const {p}_real", "count rows of NX states", "*"),
-               Param("count", "{p}_count", "trajectories, >= 0"),
-               Param("intervals", "{p}_count", "intervals per trajectory, >= 0"),
-               Param("params", "const {p}_batch_params", "the runtime constants", "*"),
-               Param("outcomes", "{p}_outcome", "out: count outcomes", "*")),
-              (Code("OK"), Code("NONFINITE_INPUT", "a non-finite target"),
-               Code("BAD_ARGUMENT", "NULL pointer, count or intervals < 0, eps or gamma not "
-                    "positive and finite, tolerance negative or not finite, substeps not a "
-                    "divisor of SUBSTEPS, a target outside the free space or where P is not "
-                    "finite, a safeguard setting out of its range")),
-              "1, 7: no outcome written; 0: each outcome's `status` is what `{p}_simulate` "
-              "returns from that start (a non-finite start: 1 with a NaN `min_clearance`), or "
-              "8 (held), 9 (the budget)"),
+        _BATCH,
+        replace(_BATCH, name="simulate_lanes", summary="As {p}_simulate_batch, with the "
+                "same arguments and bit for bit the same outcomes, LANES trajectories at a "
+                "time in structure-of-arrays form (vectorized on the host; a lane that finishes "
+                "takes the next start). Defined in {p}_lanes.c, the host build's simulator."),
     ),
 )

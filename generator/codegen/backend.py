@@ -24,6 +24,7 @@ class Backend:
     templates: str                          # its directory under templates/
     files: Mapping[str, str]                # output file ("{p}" is the spec's name) -> template
     library: tuple[str, ...]                # the controller's own sources, as in ``files``
+    host_library: tuple[str, ...]           # the host build's (the simulator in lanes)
     build_products: tuple[str, ...]         # what the package's own build writes beside it
     #                                         (a name ending in / is a whole directory)
     precisions: Mapping[str, Precision]     # the number types it prints
@@ -58,6 +59,7 @@ C = Backend(
         "{p}.c": "controller.c.j2",
         "{p}_controls.h": "controls.h.j2",
         "{p}_sim.c": "sim.c.j2",
+        "{p}_lanes.c": "lanes.c.j2",
         "main_{p}.c": "main.c.j2",
         "fuzz_{p}.c": "fuzz.c.j2",
         "Makefile": "Makefile.j2",
@@ -65,6 +67,7 @@ C = Backend(
         "README.md": "README.md.j2",
     },
     library=("{p}.c", "{p}_sim.c"),
+    host_library=("{p}.c", "{p}_lanes.c"),     # {p}_lanes.c includes {p}_sim.c
     build_products=("{p}.o", "{p}_sim.o", "lib{p}.a", "main_{p}",      # the Makefile's
                     "fuzz_{p}_coefficients", "fuzz_{p}_step",
                     "build/"),                      # a CMake binary directory (cmake -B build)

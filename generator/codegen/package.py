@@ -22,6 +22,7 @@ from .api import C_API, LENGTHS, Api
 from ..symbolic.controls import s2_amplitude, s3_amplitude
 from .backend import C, Backend
 from .escape import SPEC_TEXT_FIELDS, SpecText
+from . import lanes as lane_form
 from .printer import PRECISIONS, Kernel, Precision
 from ..symbolic.designer import Design, sampling_box
 
@@ -175,10 +176,11 @@ def stage_controls(design: Design, prec: Precision) -> dict[str, Any]:
 
 
 def render(design: Design, precision: str = "double", *, backend: Backend = C,
-           api: Api = C_API) -> dict[str, str]:
+           api: Api = C_API, lanes: int | None = None) -> dict[str, str]:
     """The whole package as ``{file name: text}``, byte-for-byte deterministic: the backend's
     files rendered from its templates, kernels printed by its printer; ``api`` is the table of
-    :mod:`generator.codegen.api` it declares."""
+    :mod:`generator.codegen.api` it declares; ``lanes`` the lane count of
+    ``<name>_simulate_lanes`` (default :data:`generator.codegen.lanes.DEFAULT_LANES`)."""
     prec = backend.precisions[precision]
     env = backend.environment(precision)
     p = design.name
@@ -186,10 +188,13 @@ def render(design: Design, precision: str = "double", *, backend: Backend = C,
     printed = kernels(design, prec, backend)
     meta = manifest(design, precision)
     meta["ops"] = {name: k.ops for name, k in printed.items()}
+    stage = stage_controls(design, prec)
+    lane = lane_form.context(printed, stage, prec, lanes)
+    meta["lanes"] = lane["count"]
     box = sampling_box(design.spec, design.symbolic)
     shown = meta | {key: SpecText(meta[key]) for key in SPEC_TEXT_FIELDS}
     context = {"m": shown, "kernels": printed, "controls": control_terms(design),
-               "stage": stage_controls(design, prec), "p": p, "api": api,
+               "stage": stage, "lanes": lane, "p": p, "api": api,
                "sizes": {n: f"{p.upper()}_{n}" for n in LENGTHS},
                "omega": 2.0 * math.pi / design.epsilon,   # w of eq. phi, as control_terms's
                "P": p.upper(), "real": prec.ctype, "lit": prec.literal, "fn": prec.fn,

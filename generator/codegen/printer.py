@@ -8,6 +8,7 @@ divisions by a power of two multiplications by its reciprocal (the same correctl
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import casadi as ca
@@ -50,6 +51,9 @@ class Kernel:
     lines: tuple[str, ...]
     work: int          # size of the work array
     ops: int           # arithmetic operations (the lower bound on the work)
+    inputs: tuple[tuple[str, int], ...] = ()    # (C array name, length) of each input
+    outputs: tuple[tuple[str, int], ...] = ()   # and of each output
+    locals: tuple[str, ...] = ()   # lane form: the scalar work slots a lane declares
 
 
 _UNARY = {
@@ -93,7 +97,9 @@ def print_kernel(name: str, fun: ca.Function, inputs: list[str], outputs: list[s
         lines.append(f"w[{out[0]}] = {expr};")
     unread = [f"(void){arg};" for arg in inputs if not any(f"= {arg}[" in s for s in lines)]
     work = fun.sz_w() if any("w[" in line for line in lines) else 0
-    return Kernel(name=name, lines=tuple(unread + lines), work=work, ops=ops)
+    return Kernel(name=name, lines=tuple(unread + lines), work=work, ops=ops,
+                  inputs=tuple((a, fun.numel_in(i)) for i, a in enumerate(inputs)),
+                  outputs=tuple((a, fun.numel_out(i)) for i, a in enumerate(outputs)))
 
 
 def _operand(slot: int, consts: dict[int, float], prec: Precision) -> str:
@@ -158,3 +164,20 @@ def _constpow(base: str, exponent: float | None, exponent_slot: str, prec: Preci
     if exponent == 0.5:
         return f"{prec.fn('sqrt')}({base})"
     return f"{prec.fn('pow')}({base}, {exponent_slot})"
+
+
+def lane_kernel(kernel: Kernel) -> Kernel:
+    """``kernel`` (a scalar kernel of :func:`print_kernel`) in structure-of-arrays form: the
+    same statements, in the same order, over every lane ``l`` of ``name[i][l]`` arrays, the work
+    slots ``w[k]`` as scalars ``wk`` local to a lane (so a compiler keeps them in vector
+    registers). Each lane computes exactly what the scalar kernel computes from its row."""
+    names = [name for name, _ in kernel.inputs + kernel.outputs]
+    arrays = re.compile(rf"\b({'|'.join(map(re.escape, names))})\[(\d+)\]")
+    slots = re.compile(r"\bw\[(\d+)\]")
+    lines = []
+    for line in kernel.lines:
+        lines.append(slots.sub(r"w\1", arrays.sub(r"\1[\2][l]", line)))
+    used = sorted({int(k) for line in lines for k in re.findall(r"\bw(\d+)\b", line)})
+    return Kernel(name=kernel.name, lines=tuple(lines), work=len(used), ops=kernel.ops,
+                  inputs=kernel.inputs, outputs=kernel.outputs,
+                  locals=tuple(f"w{k}" for k in used))

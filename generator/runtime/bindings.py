@@ -35,6 +35,7 @@ import numpy as np
 
 from ..codegen import package as codegen
 from ..codegen.api import C_API, Api
+from ..codegen.backend import C
 from ..output import OutputError, json_text
 from ..symbolic.designer import Design
 
@@ -340,7 +341,7 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
             ffi.set_source(module_name, f'#include "{name}.h"', compiler_verbose=False)
             wrapper = build / f"{module_name}.c"
             ffi.emit_c_code(str(wrapper))
-            sources = [wrapper, package / f"{name}.c", package / f"{name}_sim.c"]
+            sources = [wrapper, *(package / f for f in C.names(C.host_library, name))]
             module = build / (module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
             objects = _objects(sources, package, build)
             _link(objects, module)
@@ -514,9 +515,10 @@ class Controller:
                        safeguard: str | None = None, coefficients: str | None = None,
                        floor: int | None = None, regrowth: int | None = None,
                        margin: float | None = None, u_max: float | None = None,
-                       near_boundary: str | None = None, budget: int | None = None
-                       ) -> dict[str, np.ndarray]:
-        """``<name>_simulate_batch`` over the rows of ``starts`` (defaults: the package's eps,
+                       near_boundary: str | None = None, budget: int | None = None,
+                       lanes: bool = False) -> dict[str, np.ndarray]:
+        """``<name>_simulate_batch`` (``lanes``: ``<name>_simulate_lanes``, the same outcomes
+        computed in SIMD lanes) over the rows of ``starts`` (defaults: the package's eps,
         gamma, substeps, target and safe-step settings; u_max None or inf: no bound; budget:
         BUDGET_PER_INTERVAL x substeps per interval of the horizon, at most 2^31 - 1). Returns
         arrays keyed by the fields of ``<name>_outcome``."""
@@ -549,7 +551,8 @@ class Controller:
         params.budget = (min(2 ** 31 - 1, max(1, intervals) * params.substeps
                              * BUDGET_PER_INTERVAL) if budget is None else budget)
         out = self.ffi.new(f"{self.name}_outcome[]", max(count, 1))
-        self._check("simulate_batch", getattr(self.lib, f"{self.name}_simulate_batch")(
+        entry = "simulate_lanes" if lanes else "simulate_batch"
+        self._check(entry, getattr(self.lib, f"{self.name}_{entry}")(
             self._buf(xs.ravel()), count, intervals, params, out))
         size = self.ffi.sizeof(f"{self.name}_outcome")
         ctypes = {"{p}_real": self.dtype, "{p}_count": np.int32, "int32_t": np.int32}

@@ -1,0 +1,39 @@
+"""The lane form of the host simulator (``<name>_simulate_lanes``, issue 16): the integrator's
+kernels in structure-of-arrays form and the controls over a lane vector.
+
+The lane kernels are the scalar kernels of :func:`generator.codegen.package.kernels` rewritten by
+:func:`generator.codegen.printer.lane_kernel` (same statements, same order, per lane), so each
+lane computes bit for bit what the scalar integrator computes.
+"""
+from __future__ import annotations
+
+import re
+from typing import Any
+
+from .printer import Kernel, Precision, lane_kernel
+
+#: the lane count by precision: a 512-bit vector (AVX-512) of doubles or floats
+DEFAULT_LANES = {"double": 8, "float": 16}
+#: the lane counts offered (``nhoa-gen generate --lanes``)
+LANE_RANGE = range(1, 65)
+#: the kernels the lanes integrate with
+LANE_KERNELS = ("dynamics", "betas")
+
+
+def lane_count(precision: Precision, lanes: int | None) -> int:
+    """``lanes``, or the precision's default; ValueError outside :data:`LANE_RANGE`."""
+    count = DEFAULT_LANES[precision.name] if lanes is None else lanes
+    if count not in LANE_RANGE:
+        raise ValueError(f"lanes must be in 1 .. {LANE_RANGE[-1]}, got {count}")
+    return count
+
+
+def context(kernels: dict[str, Kernel], stage: dict[str, Any], precision: Precision,
+            lanes: int | None) -> dict[str, Any]:
+    """What ``lanes.c.j2`` needs: the lane count, the lane kernels and, per input, the C
+    expression of ``u_k`` of one lane (``a[i][l]``, ``c[slot][l]``; the trigonometric factors
+    are the same in every lane)."""
+    per_lane = re.compile(r"\b([ac])\[(\d+)\]")
+    return {"count": lane_count(precision, lanes),
+            "kernels": {name: lane_kernel(kernels[name]) for name in LANE_KERNELS},
+            "inputs": [per_lane.sub(r"\1[\2][l]", expr) for expr in stage["inputs"]]}

@@ -1,0 +1,116 @@
+"""``<name>_simulate_lanes`` (issue 16): the batch in SIMD lanes gives the scalar batch's
+outcomes bit for bit (same compiler flags: one translation unit), on both safeguard settings,
+with trajectories of very different lengths and a count that is not a multiple of the lanes."""
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import numpy as np
+import pytest
+
+import generator
+from generator.codegen import package as codegen
+from generator.codegen.printer import DOUBLE, lane_kernel, print_kernel
+from generator.runtime import bindings
+from generator.tools.sweep import sample_starts
+
+from conftest import EXAMPLES
+
+
+def _bits(outcomes: dict[str, np.ndarray]) -> dict[str, bytes]:
+    """Each field's raw bytes: NaNs compare by their bits, -0.0 differs from 0.0."""
+    return {name: np.ascontiguousarray(v).tobytes() for name, v in outcomes.items()}
+
+
+def _starts(design, count: int) -> np.ndarray:
+    """Free-space starts plus starts that end at once: a non-finite one, one outside the free
+    space, and the target itself (reached at 0)."""
+    starts = sample_starts(design, count, seed=16)
+    odd = np.array([[np.nan] * design.n, [1e3] * design.n, list(design.spec.target)])
+    return np.vstack([starts[:5], odd, starts[5:]])
+
+
+@pytest.fixture(scope="module")
+def rigid_body_package():
+    spec = generator.load_spec(EXAMPLES / "rigid_body.toml")
+    return bindings.build(generator.design(spec))
+
+
+@pytest.mark.parametrize("safeguard, spread", [("off", 10), ("eps", 10), ("gain", 1.1)])
+def test_lanes_equal_the_scalar_batch_bit_for_bit(rigid_body_package, rigid_body, safeguard,
+                                                  spread):
+    ctl = rigid_body_package
+    starts = _starts(rigid_body, 38)                       # 41 rows: not a multiple of 8
+    assert len(starts) % ctl.manifest["lanes"] != 0
+    args = dict(tolerance=0.05, safeguard=safeguard, near_boundary="s1")
+    scalar = ctl.simulate_batch(starts, 60, **args)
+    lanes = ctl.simulate_batch(starts, 60, lanes=True, **args)
+    assert _bits(lanes) == _bits(scalar)
+    # the comparison is not vacuous: the lanes' lengths differ (by 10x and more), statuses vary
+    work = scalar["substeps"][scalar["substeps"] > 0]
+    assert work.max() > spread * work.min()
+    assert len(set(scalar["status"].tolist())) >= 3
+
+
+def test_lanes_equal_the_scalar_batch_with_u_max_and_a_short_budget(rigid_body_package,
+                                                                   rigid_body):
+    """u_max (the doublings and halvings of prepare()), the transpose rule and a budget that
+    ends some trajectories (WORK_BUDGET) take the same course lane by lane."""
+    ctl = rigid_body_package
+    starts = _starts(rigid_body, 20)
+    args = dict(safeguard="eps", coefficients="transpose", u_max=3.0, budget=3000, floor=12)
+    scalar = ctl.simulate_batch(starts, 200, **args)
+    lanes = ctl.simulate_batch(starts, 200, lanes=True, **args)
+    assert _bits(lanes) == _bits(scalar)
+    assert bindings.WORK_BUDGET in scalar["status"]
+
+
+def test_lanes_refuse_what_the_batch_refuses(rigid_body_package):
+    ctl = rigid_body_package
+    with pytest.raises(bindings.ControllerError, match="simulate_lanes: status 7"):
+        ctl.simulate_batch(np.zeros((2, ctl.n)), 10, substeps=7, lanes=True)
+    with pytest.raises(bindings.ControllerError, match="simulate_lanes: status 1"):
+        ctl.simulate_batch(np.zeros((2, ctl.n)), 10, target=[np.inf] * ctl.n, lanes=True)
+
+
+@pytest.mark.parametrize("count", [0, 1, 9])
+def test_any_count_fills_every_outcome(rigid_body_package, rigid_body, count):
+    ctl = rigid_body_package
+    starts = sample_starts(rigid_body, max(count, 1), seed=3)[:count]
+    scalar = ctl.simulate_batch(starts, 5, safeguard="off")
+    lanes = ctl.simulate_batch(starts, 5, safeguard="off", lanes=True)
+    assert _bits(lanes) == _bits(scalar)
+    assert len(lanes["status"]) == count
+
+
+def test_lane_kernels_are_the_scalar_statements_per_lane(rigid_body):
+    """Every statement of the scalar kernel, in order, with x[i] -> x[i][l] and w[k] -> wk."""
+    printed = codegen.kernels(rigid_body, DOUBLE)
+    for name in ("dynamics", "betas"):
+        scalar, lane = printed[name], lane_kernel(printed[name])
+        assert len(lane.lines) == len(scalar.lines)
+        for s, v in zip(scalar.lines, lane.lines):
+            back = re.sub(r"\[(\d+)\]\[l\]", r"[\1]", re.sub(r"\bw(\d+)\b", r"w[\1]", v))
+            assert back == s
+        assert lane.inputs == scalar.inputs and lane.outputs == scalar.outputs
+
+
+def test_a_new_kernel_input_reaches_the_lane_signature():
+    """An input added to a kernel's Function (the runtime target x*) is read per lane too."""
+    import casadi as ca
+    x, t = ca.SX.sym("x", 2), ca.SX.sym("t", 2)
+    fun = ca.Function("grad_P", [x, t], [2 * (x - t)])
+    lane = lane_kernel(print_kernel("grad_P", fun, ["x", "xstar"], ["g"], DOUBLE))
+    assert lane.inputs == (("x", 2), ("xstar", 2))
+    assert any("xstar[1][l]" in line for line in lane.lines)
+
+
+def test_lanes_is_a_generation_option(rigid_body):
+    files = codegen.render(rigid_body, "float", lanes=4)
+    assert "#define LANES 4\n" in files["rigid_body_lanes.c"]
+    assert '"lanes": 4' in files["manifest.json"]
+    assert "#define LANES 16\n" in codegen.render(rigid_body, "float")["rigid_body_lanes.c"]
+    with pytest.raises(ValueError, match="lanes must be in 1 .. 64"):
+        codegen.render(rigid_body, lanes=0)
+    assert dataclasses.is_dataclass(rigid_body)
