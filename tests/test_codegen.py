@@ -107,8 +107,8 @@ def test_render_is_deterministic_in_process(designs, rendered):
     for (n, p), files in rendered.items():
         assert codegen.render(designs[n], p) == files, (n, p)
         assert set(files) == {f"{n}.h", f"{n}_controls.h", f"{n}.c", f"{n}_sim.c", f"{n}_lanes.c",
-                              f"main_{n}.c", f"fuzz_{n}.c", "Makefile", "CMakeLists.txt", "README.md",
-                              "manifest.json"}
+                              f"main_{n}.c", f"fuzz_{n}.c", "Makefile", "CMakeLists.txt",
+                              "README.md", "manifest.json"}
 
 
 WRITE_ALL = """
