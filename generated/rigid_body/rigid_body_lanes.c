@@ -20,8 +20,10 @@
 /* Define RIGID_BODY_OMP_SIMD (with -fopenmp-simd) to mark the lane loops `omp simd`. */
 #ifdef RIGID_BODY_OMP_SIMD
 #define LANE_LOOP _Pragma("omp simd")
+#define LANE_ANY_ALIVE _Pragma("omp simd reduction(|:alive)")
 #else
 #define LANE_LOOP
+#define LANE_ANY_ALIVE
 #endif
 
 /* A lane's flag or status: an integer as wide as real, so that a vector of them is a mask. */
@@ -121,7 +123,7 @@ static void lane_track(real u[restrict RIGID_BODY_NU][LANES], const flag live[re
         LANE_LOOP
         for (l = 0; l < LANES; ++l) {
             const real v = fabs(u[i][l]);
-            peak[l] = live[l] & (v > peak[l]) ? v : peak[l];
+            peak[l] = live[l] && v > peak[l] ? v : peak[l];
         }
     }
 }
@@ -180,7 +182,7 @@ typedef struct {
     real c[1][LANES] ALIGNED;
     real h[LANES] ALIGNED, least[LANES] ALIGNED, peak[LANES] ALIGNED;
     flag status[LANES] ALIGNED;
-    int64_t substeps[LANES] ALIGNED;
+    flag substeps[LANES] ALIGNED;
 } block;
 
 /* substeps RK4 steps of h[l] over [0, eps) in every lane (the phase stride SUBSTEPS /
@@ -189,51 +191,60 @@ static void integrate_lanes(block *b, rigid_body_count substeps, rigid_body_coun
 {
     real u0[RIGID_BODY_NU][LANES] ALIGNED, um[RIGID_BODY_NU][LANES] ALIGNED, u1[RIGID_BODY_NU][LANES] ALIGNED;
     real beta[RIGID_BODY_NBETA][LANES] ALIGNED;
-    flag live[LANES] ALIGNED, finite[LANES] ALIGNED;
+    real least[LANES] ALIGNED, peak[LANES] ALIGNED;   /* b's, in registers while it runs */
+    flag live[LANES] ALIGNED, finite[LANES] ALIGNED, status[LANES] ALIGNED, done[LANES] ALIGNED;
     rigid_body_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    int i, l;
+    int l;
     memcpy(b->y, b->x, sizeof b->y);
     for (l = 0; l < LANES; ++l) {
-        live[l] = b->status[l] == RIGID_BODY_OK;
+        least[l] = b->least[l];
+        peak[l] = b->peak[l];
+        status[l] = b->status[l];
+        live[l] = status[l] == RIGID_BODY_OK;
+        done[l] = 0;
     }
     lane_controls(b->a, b->c, 0, u0);
-    lane_track(u0, live, b->peak);
+    lane_track(u0, live, peak);
     for (s = 0; s < substeps; ++s) {
         flag alive = 0;
         lane_controls(b->a, b->c, stage + stride, um);
         stage += 2 * stride;
         lane_controls(b->a, b->c, stage, u1);
-        lane_track(um, live, b->peak);
-        lane_track(u1, live, b->peak);
+        lane_track(um, live, peak);
+        lane_track(u1, live, peak);
+        LANE_LOOP
         for (l = 0; l < LANES; ++l) {
-            b->substeps[l] += live[l];
+            done[l] += live[l];
         }
         rk4_lanes(b->y, b->h, u0, um, u1, finite);
         betas_lanes(b->y, beta);
-        LANE_LOOP
+        LANE_ANY_ALIVE
         for (l = 0; l < LANES; ++l) {
             real clearance = beta[0][l];   /* min_j beta_j, written out */
             clearance = isnan(beta[1][l]) | (beta[1][l] < clearance) ? beta[1][l] : clearance;   /* nan_min() */
             clearance = isnan(beta[2][l]) | (beta[2][l] < clearance) ? beta[2][l] : clearance;   /* nan_min() */
             clearance = isnan(beta[3][l]) | (beta[3][l] < clearance) ? beta[3][l] : clearance;   /* nan_min() */
             {
-                const flag moved = live[l] & finite[l];
-                const flag left = moved & !(clearance > 0.0);
-                b->status[l] = live[l] & !finite[l] ? RIGID_BODY_NONFINITE_RESULT
-                               : (left ? RIGID_BODY_STEP_LEFT_FREE_SPACE : b->status[l]);
-                b->least[l] = left | (moved & (clearance < b->least[l])) ? clearance : b->least[l];
-                live[l] = moved & !left;
+                const flag moved = live[l] & finite[l];              /* selects only: */
+                const flag left = clearance > 0.0 ? 0 : moved;   /* vectorizable */
+                const flag broke = finite[l] ? 0 : live[l];
+                status[l] = broke ? RIGID_BODY_NONFINITE_RESULT
+                            : (left ? RIGID_BODY_STEP_LEFT_FREE_SPACE : status[l]);
+                least[l] = left ? clearance : (moved && clearance < least[l] ? clearance : least[l]);
+                live[l] = left ? 0 : moved;
                 alive |= live[l];
             }
         }
         if (!alive) {
             break;
         }
-        for (i = 0; i < RIGID_BODY_NU; ++i) {
-            for (l = 0; l < LANES; ++l) {
-                u0[i][l] = u1[i][l];
-            }
-        }
+        memcpy(u0, u1, sizeof u0);
+    }
+    for (l = 0; l < LANES; ++l) {
+        b->least[l] = least[l];
+        b->peak[l] = peak[l];
+        b->status[l] = status[l];
+        b->substeps[l] = done[l];
     }
 }
 
@@ -430,7 +441,6 @@ static void load(block *b, int l, const lane *ln)
     b->h[l] = ln->k.h;
     b->least[l] = ln->least;
     b->peak[l] = ln->peak;
-    b->substeps[l] = 0;
 }
 
 /* The prediction of column l for its lane: interval()/run() (plain) or judge() and descend(). */
