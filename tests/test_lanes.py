@@ -114,3 +114,26 @@ def test_lanes_is_a_generation_option(rigid_body):
     with pytest.raises(ValueError, match="lanes must be in 1 .. 64"):
         codegen.render(rigid_body, lanes=0)
     assert dataclasses.is_dataclass(rigid_body)
+
+
+def test_the_instruction_set_is_opt_in_and_part_of_the_cache_key(monkeypatch):
+    monkeypatch.delenv("NHOA_GEN_ARCH", raising=False)
+    portable = bindings.abi_tag()
+    assert bindings.arch() == "portable"
+    monkeypatch.setenv("NHOA_GEN_ARCH", "native")
+    assert bindings.arch() == "native" and bindings.abi_tag() != portable
+    monkeypatch.setenv("NHOA_GEN_ARCH", "fastest")
+    with pytest.raises(bindings.BuildError, match="NHOA_GEN_ARCH must be one of portable, "
+                                                  "native, got 'fastest'"):
+        bindings.abi_tag()
+
+
+def test_native_lanes_equal_the_native_scalar_batch(monkeypatch, rigid_body):
+    """-march=native (AVX-512 here, FMA available but not contracted): still bit for bit."""
+    monkeypatch.setenv("NHOA_GEN_ARCH", "native")
+    ctl = bindings.build(rigid_body)
+    starts = _starts(rigid_body, 20)
+    for safeguard in ("off", "eps"):
+        scalar = ctl.simulate_batch(starts, 40, safeguard=safeguard)
+        assert _bits(ctl.simulate_batch(starts, 40, safeguard=safeguard, lanes=True)) == \
+            _bits(scalar)

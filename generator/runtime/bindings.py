@@ -18,6 +18,7 @@ import importlib.util
 import json
 import math
 import os
+import platform
 import re
 import shlex
 import shutil
@@ -56,6 +57,32 @@ NEAR_BOUNDARY_CODES = {"hold": 0, "s1": 1}
 #: the horizon (the safe step's mean is 1-2 intervals of SUBSTEPS each)
 BUDGET_PER_INTERVAL = 64
 CFLAGS = ["-std=c99", "-O2"]
+#: the lanes' translation unit (``<name>_lanes.c``, which includes ``<name>_sim.c``): loops
+#: vectorized (-O3, the optional ``omp simd`` marks), no contraction into FMAs (bit for bit the
+#: scalar batch's, which it holds in the same unit)
+LANE_CFLAGS = ["-O3", "-ffp-contract=off", "-fopenmp-simd"]
+#: ``$NHOA_GEN_ARCH``: the instruction set of the host build; ``portable`` (the default: the
+#: compiler's baseline, SSE2 on x86-64) or ``native`` (-march=native: AVX-512 where the machine
+#: has it; the build then runs only on machines like this one, so the cache key names the CPU)
+ARCHES = {"portable": [], "native": ["-march=native", "-ffp-contract=off"]}
+
+
+def arch() -> str:
+    """The instruction set of the host build (``$NHOA_GEN_ARCH``, default portable)."""
+    name = os.environ.get("NHOA_GEN_ARCH", "").strip() or "portable"
+    if name not in ARCHES:
+        raise BuildError(f"NHOA_GEN_ARCH must be one of {', '.join(ARCHES)}, got {name!r}")
+    return name
+
+
+def _cpu() -> str:
+    """What identifies this machine's instruction set: the CPU flags the kernel reports."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return platform.processor() or platform.machine()
+    return next((line for line in text.splitlines() if line.startswith(("flags", "Features"))),
+                platform.machine())
 
 
 class BuildError(RuntimeError):
@@ -108,7 +135,10 @@ def abi_tag() -> str:
     """What an extension module depends on besides the package: the interpreter's cache tag and
     a digest of its extension suffix, the cffi version and the compile flags."""
     ext = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
-    digest = hashlib.sha256(f"{ext}|{cffi.__version__}|{CFLAGS}".encode()).hexdigest()[:8]
+    host = arch()
+    cpu = _cpu() if ARCHES[host] else ""
+    digest = hashlib.sha256(f"{ext}|{cffi.__version__}|{CFLAGS}|{LANE_CFLAGS}|{host}|{cpu}"
+                            .encode()).hexdigest()[:8]
     return f"{sys.implementation.cache_tag}-{digest}"
 
 
@@ -343,7 +373,7 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
             ffi.emit_c_code(str(wrapper))
             sources = [wrapper, *(package / f for f in C.names(C.host_library, name))]
             module = build / (module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
-            objects = _objects(sources, package, build)
+            objects = _objects(sources, package, build, name)
             _link(objects, module)
         except (cffi.VerificationError, cffi.CDefError, BuildError) as exc:
             message = " ".join(str(exc).split())
@@ -366,14 +396,16 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
             shutil.rmtree(work, ignore_errors=True)
 
 
-def _objects(sources: list[Path], package: Path, build: Path) -> list[Path]:
+def _objects(sources: list[Path], package: Path, build: Path, name: str) -> list[Path]:
     cc = shlex.split(sysconfig.get_config_var("CC") or "cc")
     shared = shlex.split(sysconfig.get_config_var("CCSHARED") or "-fPIC")
     include = ["-I", sysconfig.get_paths()["include"], "-I", str(package)]
+    lanes = [*LANE_CFLAGS, f"-D{name.upper()}_OMP_SIMD"]
     objects = []
     for src in sources:
         obj = build / (src.stem + ".o")
-        _run([*cc, *CFLAGS, *shared, *include, "-c", str(src), "-o", str(obj)], src.name)
+        flags = [*CFLAGS, *ARCHES[arch()], *(lanes if src.name == f"{name}_lanes.c" else [])]
+        _run([*cc, *flags, *shared, *include, "-c", str(src), "-o", str(obj)], src.name)
         objects.append(obj)
     return objects
 

@@ -10,7 +10,11 @@ In one process run, N pi_eps intervals from x0 with the spec's SUBSTEPS, by
    compiler and flags of ours (``bindings.CFLAGS``, through cffi) and called in a C loop;
 4. ``reference``: the sympy/numpy reference (:class:`generator.reference.Reference`);
 5. ``scipy``: ``solve_ivp`` (RK45, rtol 1e-8, atol 1e-10) on the sampled system, interval by
-   interval (skipped when scipy is not installed).
+   interval (skipped when scipy is not installed);
+
+and the ``lanes`` row: ``<name>_simulate_lanes`` on LANES copies of x0 against the scalar
+``<name>_simulate_batch`` on the same starts, in the same rounds (its ``ratio_to_batch`` is the
+trajectories per second of the lanes over the batch's; the outcomes must be equal bit for bit).
 
 Wall times are medians of several repeats; ``ns_per_substep`` divides by ``intervals *
 SUBSTEPS`` (for scipy too, whose adaptive steps are not RK4 substeps) and ``ratio_to_ours`` by
@@ -405,6 +409,26 @@ def ours_run(design: Design, x0: np.ndarray, intervals: int) -> Run:
     return run
 
 
+def batch_runs(design: Design, x0: np.ndarray, intervals: int
+               ) -> tuple[dict[str, Run], int, bool]:
+    """The scalar batch and the lanes on LANES copies of x0: the two runs, the lane count and
+    whether their outcomes are equal bit for bit."""
+    ctl = bindings.build(design, "double")
+    lanes = int(ctl.manifest["lanes"])
+    starts = np.tile(x0, (lanes, 1))
+
+    def run(vectorized: bool) -> Run:
+        def once() -> tuple[np.ndarray, int, str]:
+            out = ctl.simulate_batch(starts, intervals, lanes=vectorized)
+            status = int(out["status"][0])
+            return (out["x"][0], int(out["completed"][0]),
+                    "ok" if status == bindings.OK else bindings.STATUS[status])
+        return once
+    one, two = (ctl.simulate_batch(starts, intervals, lanes=v) for v in (False, True))
+    same = all(np.array_equal(one[k].view(np.uint8), two[k].view(np.uint8)) for k in one)
+    return {"batch": run(False), "lanes": run(True)}, lanes, same
+
+
 def casadi_vm_run(fun: ca.Function, x0: np.ndarray, intervals: int) -> Run:
     """The interval Function on CasADi's SX virtual machine, once per interval from Python."""
     def run() -> tuple[np.ndarray, int, str]:
@@ -530,6 +554,13 @@ def bench(design: Design, intervals: int = 200, repeats: int = 5, budget_s: floa
             say("timing scipy")
             results.update(timed({"scipy": scipy_fn}, repeats, budget_s))
             results["scipy"].extra["solver"] = dict(SCIPY)
+        say("timing the scalar batch and the lanes")
+        runs, count, same = batch_runs(design, x0, intervals)
+        pair = timed(runs, repeats, budget_s)
+        lane = pair["lanes"]
+        lane.extra.update(lanes=count, bit_for_bit=same, ratio_to_batch=(
+            None if not lane.wall_s or pair["batch"].wall_s is None
+            else pair["batch"].wall_s / lane.wall_s), batch_wall_s=pair["batch"].wall_s)
         ours = results["ours"]
 
         files = codegen.render(design, "double")
@@ -554,7 +585,9 @@ def bench(design: Design, intervals: int = 200, repeats: int = 5, budget_s: floa
             if built.binary is not None:
                 counted["casadi_codegen"] = instructions(built.binary, short, long, N)
     ops = ops_per_substep(design)
-    return report(design, intervals, results, ops, counted, cse)
+    result = report(design, intervals, results, ops, counted, cse)
+    result["lanes"] = {"wall_s": lane.wall_s, "runs": lane.runs, **lane.extra}
+    return result
 
 
 def report(design: Design, intervals: int, results: dict[str, Result], ops: float,
@@ -620,6 +653,12 @@ def table(result: dict[str, Any]) -> list[str]:
                      f"{e['ratio_to_ours']:>14.4g} "
                      f"{'-' if instr is None else format(instr, '.0f'):>14}  {agree}"
                      + ("" if e["status"] == "ok" else f"  ({e['status']})"))
+    lane = result.get("lanes")
+    if lane:
+        lines.append(f"  {'lanes':<15} {lane['wall_s']:>10.4g} {lane['lanes']} trajectories at "
+                     f"once: {lane['ratio_to_batch']:.3g}x the trajectories per second of the "
+                     "scalar batch ("
+                     + ("bit for bit" if lane["bit_for_bit"] else "OUTCOMES DIFFER") + ")")
     ops = result["ops_per_substep"]
     instr = result["instructions_per_substep"]
     lines.append(f"  operations per substep in the expression graph (after CSE): {ops:.1f}"

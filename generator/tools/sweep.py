@@ -170,12 +170,17 @@ def _controller(files: dict[str, str]) -> bindings.Controller:
     return _LOADED[key]
 
 
+#: sweeps run the batch in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar batch)
+LANES = True
+
+
 def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: int,
             target: Sequence[float], tolerance: float) -> dict[str, np.ndarray]:
     """One batch on the compiled C (runs in a worker)."""
     ctl = _controller(files)
     return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
-                              substeps=point.substeps, target=target, tolerance=tolerance)
+                              substeps=point.substeps, target=target, tolerance=tolerance,
+                              lanes=LANES)
 
 
 def _ignore_sigint(files: dict[str, str]) -> None:
@@ -188,7 +193,8 @@ def run_pooled(starts: np.ndarray, point: Point, intervals: int, target: Sequenc
                tolerance: float) -> dict[str, np.ndarray]:
     """One batch in a pool worker, on the controller its initializer built (no files sent)."""
     return _WORKER[0].simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
-                                     substeps=point.substeps, target=target, tolerance=tolerance)
+                                     substeps=point.substeps, target=target, tolerance=tolerance,
+                                     lanes=LANES)
 
 
 @contextlib.contextmanager
