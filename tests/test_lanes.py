@@ -137,3 +137,23 @@ def test_native_lanes_equal_the_native_scalar_batch(monkeypatch, rigid_body):
         scalar = ctl.simulate_batch(starts, 40, safeguard=safeguard)
         assert _bits(ctl.simulate_batch(starts, 40, safeguard=safeguard, lanes=True)) == \
             _bits(scalar)
+
+
+def test_the_manifest_says_where_the_lanes_vectorize(rigid_body, rolling_disc):
+    """The disc's state-dependent sin and cos are libm calls lane by lane: the sweep keeps the
+    scalar batch there (the outcomes are the same either way)."""
+    import json
+    assert json.loads(codegen.render(rigid_body)["manifest.json"])["lanes_vectorized"] is True
+    disc = codegen.render(rolling_disc)
+    assert json.loads(disc["manifest.json"])["lanes_vectorized"] is False
+    assert re.search(r"\bsin\(w\d+\)", disc["rolling_disc_lanes.c"])
+
+
+def test_the_disc_lanes_equal_its_scalar_batch_bit_for_bit(rolling_disc):
+    """The same libm sin and cos in every lane: bit for bit on the disc too."""
+    ctl = bindings.build(rolling_disc)
+    starts = _starts(rolling_disc, 12)
+    for safeguard in ("off", "eps"):
+        scalar = ctl.simulate_batch(starts, 30, safeguard=safeguard, tolerance=0.1)
+        assert _bits(ctl.simulate_batch(starts, 30, safeguard=safeguard, tolerance=0.1,
+                                        lanes=True)) == _bits(scalar)

@@ -19,7 +19,21 @@ include(GNUInstallDirs)
 option(CHAINED_FORM_BUILD_EXAMPLE "Build the example program main_chained_form" ${PROJECT_IS_TOP_LEVEL})
 option(CHAINED_FORM_INSTALL "Install libchained_form.a, chained_form.h and chained_formConfig.cmake" ${PROJECT_IS_TOP_LEVEL})
 
-add_library(chained_form STATIC chained_form.c chained_form_sim.c)
+option(CHAINED_FORM_LANES "Build the host simulator chained_form_lanes.c (chained_form_simulate_lanes) in place of chained_form_sim.c" OFF)
+set(CHAINED_FORM_ARCH "" CACHE STRING "Instruction set flags, e.g. -march=native (not the default: the library then runs only on machines like this one)")
+
+if(CHAINED_FORM_LANES)
+  add_library(chained_form STATIC chained_form.c chained_form_lanes.c)
+  # vectorized lane loops; no FMA contraction (bit for bit the scalar batch)
+  set_source_files_properties(chained_form_lanes.c PROPERTIES COMPILE_OPTIONS
+                              "-O3;-ffp-contract=off;-fopenmp-simd;-DCHAINED_FORM_OMP_SIMD")
+else()
+  add_library(chained_form STATIC chained_form.c chained_form_sim.c)
+endif()
+if(CHAINED_FORM_ARCH)
+  separate_arguments(CHAINED_FORM_ARCH_LIST NATIVE_COMMAND "${CHAINED_FORM_ARCH}")
+  target_compile_options(chained_form PRIVATE ${CHAINED_FORM_ARCH_LIST})
+endif()
 add_library(chained_form::chained_form ALIAS chained_form)
 # -std=c99, not gnu99: strict C99 implies -ffp-contract=off (no fused multiply-adds), as verified.
 set_target_properties(chained_form PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)

@@ -9,6 +9,10 @@
 #                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
 #                 FUZZ_DIR (default fuzz-out; nhoa-gen does not regenerate over it)
 #   make clean    remove the objects, the binaries and fuzz-out (never a FUZZ_DIR set elsewhere)
+#   make LANES=1  the host simulator chained_form_lanes.c (chained_form_sim.c plus chained_form_simulate_lanes, the
+#                 batch in SIMD lanes) in place of chained_form_sim.c, with LANE_CFLAGS
+#   make LANES=1 ARCH=-march=native   also for this machine's vector width (AVX-512, ...): the
+#                 library then runs only on machines like this one, hence not the default
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Wpedantic
 AR ?= ar
@@ -18,13 +22,24 @@ FUZZ_SECONDS ?= 600
 FUZZ_DIR ?= fuzz-out
 FUZZ_ARGS ?=
 
+LANE_CFLAGS ?= -O3 -ffp-contract=off -fopenmp-simd -DCHAINED_FORM_OMP_SIMD
+ARCH ?=
+ifeq ($(LANES),1)
+SIM = chained_form_lanes
+else
+SIM = chained_form_sim
+endif
+
 LIB = libchained_form.a
-OBJ = chained_form.o chained_form_sim.o
+OBJ = chained_form.o $(SIM).o
 
 all: $(LIB) main_chained_form
 
 chained_form.o: chained_form.c chained_form.h chained_form_controls.h
-	$(CC) $(CFLAGS) -c chained_form.c -o $@
+	$(CC) $(CFLAGS) $(ARCH) -c chained_form.c -o $@
+
+chained_form_lanes.o: chained_form_lanes.c chained_form_sim.c chained_form.h chained_form_controls.h
+	$(CC) $(CFLAGS) $(LANE_CFLAGS) $(ARCH) -c chained_form_lanes.c -o $@
 
 chained_form_sim.o: chained_form_sim.c chained_form.h chained_form_controls.h
 	$(CC) $(CFLAGS) -c chained_form_sim.c -o $@
@@ -56,7 +71,7 @@ fuzz: fuzz_chained_form_coefficients fuzz_chained_form_step fuzz_chained_form_sa
 	./fuzz_chained_form_safe_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/safe_step- $(FUZZ_ARGS) $(FUZZ_DIR)/safe_step
 
 clean:
-	rm -f $(OBJ) $(LIB) main_chained_form fuzz_chained_form_coefficients fuzz_chained_form_step fuzz_chained_form_safe_step
+	rm -f chained_form.o chained_form_sim.o chained_form_lanes.o $(LIB) main_chained_form fuzz_chained_form_coefficients fuzz_chained_form_step fuzz_chained_form_safe_step
 	rm -rf fuzz-out
 
 .PHONY: all run fuzz clean

@@ -618,7 +618,7 @@ static void record(const real x[CHAINED_FORM_NX], chained_form_count j, real eps
 static chained_form_status run(real x[CHAINED_FORM_NX], chained_form_count intervals, const constants *k,
                                real *trajectory, real *smallest, chained_form_count *done, watch *w)
 {
-    real clearance;
+    real clearance = 0.0;   /* set by interval() wherever it is read */
     chained_form_count j;
     chained_form_status status = CHAINED_FORM_OK;
     for (j = 0; j < intervals; ++j) {

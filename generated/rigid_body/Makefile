@@ -9,6 +9,10 @@
 #                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
 #                 FUZZ_DIR (default fuzz-out; nhoa-gen does not regenerate over it)
 #   make clean    remove the objects, the binaries and fuzz-out (never a FUZZ_DIR set elsewhere)
+#   make LANES=1  the host simulator rigid_body_lanes.c (rigid_body_sim.c plus rigid_body_simulate_lanes, the
+#                 batch in SIMD lanes) in place of rigid_body_sim.c, with LANE_CFLAGS
+#   make LANES=1 ARCH=-march=native   also for this machine's vector width (AVX-512, ...): the
+#                 library then runs only on machines like this one, hence not the default
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Wpedantic
 AR ?= ar
@@ -18,13 +22,24 @@ FUZZ_SECONDS ?= 600
 FUZZ_DIR ?= fuzz-out
 FUZZ_ARGS ?=
 
+LANE_CFLAGS ?= -O3 -ffp-contract=off -fopenmp-simd -DRIGID_BODY_OMP_SIMD
+ARCH ?=
+ifeq ($(LANES),1)
+SIM = rigid_body_lanes
+else
+SIM = rigid_body_sim
+endif
+
 LIB = librigid_body.a
-OBJ = rigid_body.o rigid_body_sim.o
+OBJ = rigid_body.o $(SIM).o
 
 all: $(LIB) main_rigid_body
 
 rigid_body.o: rigid_body.c rigid_body.h rigid_body_controls.h
-	$(CC) $(CFLAGS) -c rigid_body.c -o $@
+	$(CC) $(CFLAGS) $(ARCH) -c rigid_body.c -o $@
+
+rigid_body_lanes.o: rigid_body_lanes.c rigid_body_sim.c rigid_body.h rigid_body_controls.h
+	$(CC) $(CFLAGS) $(LANE_CFLAGS) $(ARCH) -c rigid_body_lanes.c -o $@
 
 rigid_body_sim.o: rigid_body_sim.c rigid_body.h rigid_body_controls.h
 	$(CC) $(CFLAGS) -c rigid_body_sim.c -o $@
@@ -56,7 +71,7 @@ fuzz: fuzz_rigid_body_coefficients fuzz_rigid_body_step fuzz_rigid_body_safe_ste
 	./fuzz_rigid_body_safe_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/safe_step- $(FUZZ_ARGS) $(FUZZ_DIR)/safe_step
 
 clean:
-	rm -f $(OBJ) $(LIB) main_rigid_body fuzz_rigid_body_coefficients fuzz_rigid_body_step fuzz_rigid_body_safe_step
+	rm -f rigid_body.o rigid_body_sim.o rigid_body_lanes.o $(LIB) main_rigid_body fuzz_rigid_body_coefficients fuzz_rigid_body_step fuzz_rigid_body_safe_step
 	rm -rf fuzz-out
 
 .PHONY: all run fuzz clean

@@ -611,7 +611,7 @@ static void record(const real x[RIGID_BODY_NX], rigid_body_count j, real eps, re
 static rigid_body_status run(real x[RIGID_BODY_NX], rigid_body_count intervals, const constants *k,
                              real *trajectory, real *smallest, rigid_body_count *done, watch *w)
 {
-    real clearance;
+    real clearance = 0.0;   /* set by interval() wherever it is read */
     rigid_body_count j;
     rigid_body_status status = RIGID_BODY_OK;
     for (j = 0; j < intervals; ++j) {

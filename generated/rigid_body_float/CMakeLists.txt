@@ -19,7 +19,21 @@ include(GNUInstallDirs)
 option(RIGID_BODY_BUILD_EXAMPLE "Build the example program main_rigid_body" ${PROJECT_IS_TOP_LEVEL})
 option(RIGID_BODY_INSTALL "Install librigid_body.a, rigid_body.h and rigid_bodyConfig.cmake" ${PROJECT_IS_TOP_LEVEL})
 
-add_library(rigid_body STATIC rigid_body.c rigid_body_sim.c)
+option(RIGID_BODY_LANES "Build the host simulator rigid_body_lanes.c (rigid_body_simulate_lanes) in place of rigid_body_sim.c" OFF)
+set(RIGID_BODY_ARCH "" CACHE STRING "Instruction set flags, e.g. -march=native (not the default: the library then runs only on machines like this one)")
+
+if(RIGID_BODY_LANES)
+  add_library(rigid_body STATIC rigid_body.c rigid_body_lanes.c)
+  # vectorized lane loops; no FMA contraction (bit for bit the scalar batch)
+  set_source_files_properties(rigid_body_lanes.c PROPERTIES COMPILE_OPTIONS
+                              "-O3;-ffp-contract=off;-fopenmp-simd;-DRIGID_BODY_OMP_SIMD")
+else()
+  add_library(rigid_body STATIC rigid_body.c rigid_body_sim.c)
+endif()
+if(RIGID_BODY_ARCH)
+  separate_arguments(RIGID_BODY_ARCH_LIST NATIVE_COMMAND "${RIGID_BODY_ARCH}")
+  target_compile_options(rigid_body PRIVATE ${RIGID_BODY_ARCH_LIST})
+endif()
 add_library(rigid_body::rigid_body ALIAS rigid_body)
 # -std=c99, not gnu99: strict C99 implies -ffp-contract=off (no fused multiply-adds), as verified.
 set_target_properties(rigid_body PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)

@@ -19,7 +19,21 @@ include(GNUInstallDirs)
 option(ROLLING_DISC_BUILD_EXAMPLE "Build the example program main_rolling_disc" ${PROJECT_IS_TOP_LEVEL})
 option(ROLLING_DISC_INSTALL "Install librolling_disc.a, rolling_disc.h and rolling_discConfig.cmake" ${PROJECT_IS_TOP_LEVEL})
 
-add_library(rolling_disc STATIC rolling_disc.c rolling_disc_sim.c)
+option(ROLLING_DISC_LANES "Build the host simulator rolling_disc_lanes.c (rolling_disc_simulate_lanes) in place of rolling_disc_sim.c" OFF)
+set(ROLLING_DISC_ARCH "" CACHE STRING "Instruction set flags, e.g. -march=native (not the default: the library then runs only on machines like this one)")
+
+if(ROLLING_DISC_LANES)
+  add_library(rolling_disc STATIC rolling_disc.c rolling_disc_lanes.c)
+  # vectorized lane loops; no FMA contraction (bit for bit the scalar batch)
+  set_source_files_properties(rolling_disc_lanes.c PROPERTIES COMPILE_OPTIONS
+                              "-O3;-ffp-contract=off;-fopenmp-simd;-DROLLING_DISC_OMP_SIMD")
+else()
+  add_library(rolling_disc STATIC rolling_disc.c rolling_disc_sim.c)
+endif()
+if(ROLLING_DISC_ARCH)
+  separate_arguments(ROLLING_DISC_ARCH_LIST NATIVE_COMMAND "${ROLLING_DISC_ARCH}")
+  target_compile_options(rolling_disc PRIVATE ${ROLLING_DISC_ARCH_LIST})
+endif()
 add_library(rolling_disc::rolling_disc ALIAS rolling_disc)
 # -std=c99, not gnu99: strict C99 implies -ffp-contract=off (no fused multiply-adds), as verified.
 set_target_properties(rolling_disc PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)

@@ -9,6 +9,10 @@
 #                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
 #                 FUZZ_DIR (default fuzz-out; nhoa-gen does not regenerate over it)
 #   make clean    remove the objects, the binaries and fuzz-out (never a FUZZ_DIR set elsewhere)
+#   make LANES=1  the host simulator rolling_disc_lanes.c (rolling_disc_sim.c plus rolling_disc_simulate_lanes, the
+#                 batch in SIMD lanes) in place of rolling_disc_sim.c, with LANE_CFLAGS
+#   make LANES=1 ARCH=-march=native   also for this machine's vector width (AVX-512, ...): the
+#                 library then runs only on machines like this one, hence not the default
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Wpedantic
 AR ?= ar
@@ -18,13 +22,24 @@ FUZZ_SECONDS ?= 600
 FUZZ_DIR ?= fuzz-out
 FUZZ_ARGS ?=
 
+LANE_CFLAGS ?= -O3 -ffp-contract=off -fopenmp-simd -DROLLING_DISC_OMP_SIMD
+ARCH ?=
+ifeq ($(LANES),1)
+SIM = rolling_disc_lanes
+else
+SIM = rolling_disc_sim
+endif
+
 LIB = librolling_disc.a
-OBJ = rolling_disc.o rolling_disc_sim.o
+OBJ = rolling_disc.o $(SIM).o
 
 all: $(LIB) main_rolling_disc
 
 rolling_disc.o: rolling_disc.c rolling_disc.h rolling_disc_controls.h
-	$(CC) $(CFLAGS) -c rolling_disc.c -o $@
+	$(CC) $(CFLAGS) $(ARCH) -c rolling_disc.c -o $@
+
+rolling_disc_lanes.o: rolling_disc_lanes.c rolling_disc_sim.c rolling_disc.h rolling_disc_controls.h
+	$(CC) $(CFLAGS) $(LANE_CFLAGS) $(ARCH) -c rolling_disc_lanes.c -o $@
 
 rolling_disc_sim.o: rolling_disc_sim.c rolling_disc.h rolling_disc_controls.h
 	$(CC) $(CFLAGS) -c rolling_disc_sim.c -o $@
@@ -56,7 +71,7 @@ fuzz: fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_sa
 	./fuzz_rolling_disc_safe_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/safe_step- $(FUZZ_ARGS) $(FUZZ_DIR)/safe_step
 
 clean:
-	rm -f $(OBJ) $(LIB) main_rolling_disc fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_safe_step
+	rm -f rolling_disc.o rolling_disc_sim.o rolling_disc_lanes.o $(LIB) main_rolling_disc fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_safe_step
 	rm -rf fuzz-out
 
 .PHONY: all run fuzz clean

@@ -633,7 +633,7 @@ static void record(const real x[ROLLING_DISC_NX], rolling_disc_count j, real eps
 static rolling_disc_status run(real x[ROLLING_DISC_NX], rolling_disc_count intervals, const constants *k,
                                real *trajectory, real *smallest, rolling_disc_count *done, watch *w)
 {
-    real clearance;
+    real clearance = 0.0;   /* set by interval() wherever it is read */
     rolling_disc_count j;
     rolling_disc_status status = ROLLING_DISC_OK;
     for (j = 0; j < intervals; ++j) {

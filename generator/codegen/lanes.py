@@ -18,6 +18,10 @@ DEFAULT_LANES = {"double": 8, "float": 16}
 LANE_RANGE = range(1, 65)
 #: the kernels the lanes integrate with
 LANE_KERNELS = ("dynamics", "betas")
+#: <math.h> calls a compiler cannot vectorize in portable C (no vector libm without
+#: -ffast-math): a lane kernel that makes them runs them lane by lane
+SCALAR_CALLS = re.compile(r"\b(sin|cos|tan|asin|acos|atan|atan2|exp|log|pow|sinh|cosh|tanh|"
+                          r"cbrt)f?\(")
 
 
 def lane_count(precision: Precision, lanes: int | None) -> int:
@@ -30,10 +34,13 @@ def lane_count(precision: Precision, lanes: int | None) -> int:
 
 def context(kernels: dict[str, Kernel], stage: dict[str, Any], precision: Precision,
             lanes: int | None) -> dict[str, Any]:
-    """What ``lanes.c.j2`` needs: the lane count, the lane kernels and, per input, the C
+    """What ``lanes.c.j2`` needs: the lane count, the lane kernels, whether they vectorize
+    (no :data:`SCALAR_CALLS`: the rolling disc's sin and cos do not) and, per input, the C
     expression of ``u_k`` of one lane (``a[i][l]``, ``c[slot][l]``; the trigonometric factors
     are the same in every lane)."""
     per_lane = re.compile(r"\b([ac])\[(\d+)\]")
-    return {"count": lane_count(precision, lanes),
-            "kernels": {name: lane_kernel(kernels[name]) for name in LANE_KERNELS},
+    printed = {name: lane_kernel(kernels[name]) for name in LANE_KERNELS}
+    return {"count": lane_count(precision, lanes), "kernels": printed,
+            "vectorized": not any(SCALAR_CALLS.search(line) for k in printed.values()
+                                  for line in k.lines),
             "inputs": [per_lane.sub(r"\1[\2][l]", expr) for expr in stage["inputs"]]}

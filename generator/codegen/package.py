@@ -191,6 +191,7 @@ def render(design: Design, precision: str = "double", *, backend: Backend = C,
     stage = stage_controls(design, prec)
     lane = lane_form.context(printed, stage, prec, lanes)
     meta["lanes"] = lane["count"]
+    meta["lanes_vectorized"] = lane["vectorized"]
     box = sampling_box(design.spec, design.symbolic)
     shown = meta | {key: SpecText(meta[key]) for key in SPEC_TEXT_FIELDS}
     context = {"m": shown, "kernels": printed, "controls": control_terms(design),

@@ -171,6 +171,7 @@ def _controller(files: dict[str, str]) -> bindings.Controller:
 
 
 #: sweeps run the batch in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar batch)
+#: where its kernels vectorize (the manifest's ``lanes_vectorized``: not with libm's sin, cos)
 LANES = True
 
 
@@ -180,7 +181,7 @@ def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: 
     ctl = _controller(files)
     return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
                               substeps=point.substeps, target=target, tolerance=tolerance,
-                              lanes=LANES)
+                              lanes=LANES and ctl.manifest["lanes_vectorized"])
 
 
 def _ignore_sigint(files: dict[str, str]) -> None:
@@ -192,9 +193,10 @@ def _ignore_sigint(files: dict[str, str]) -> None:
 def run_pooled(starts: np.ndarray, point: Point, intervals: int, target: Sequence[float],
                tolerance: float) -> dict[str, np.ndarray]:
     """One batch in a pool worker, on the controller its initializer built (no files sent)."""
-    return _WORKER[0].simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
-                                     substeps=point.substeps, target=target, tolerance=tolerance,
-                                     lanes=LANES)
+    ctl = _WORKER[0]
+    return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
+                              substeps=point.substeps, target=target, tolerance=tolerance,
+                              lanes=LANES and ctl.manifest["lanes_vectorized"])
 
 
 @contextlib.contextmanager

@@ -1,0 +1,170 @@
+"""Issue 16's figures for the batch in SIMD lanes, reproducible:
+``NHOA_GEN_ARCH=native nice -n 10 python benchmarks/lanes.py``.
+
+For the rigid body and the rolling disc, safe step off and on (the spec's settings), the same
+free-space starts (``sweep.sample_starts``, seed 16) run by ``<name>_simulate_batch`` (scalar) and
+``<name>_simulate_lanes`` in one process, one thread, taking turns (``--rounds`` rounds, the
+median of each): trajectories per second per core, their ratio, and whether the outcomes are
+equal bit for bit. Then callgrind's instructions per RK4 substep per trajectory of each (a C
+driver; valgrind has no AVX-512, so it is compiled for x86-64-v3, AVX2 + FMA, with the same
+flags otherwise), and the 10,000-start safeguarded rigid-body sweep to T = 1000 (``--sweep``).
+Prints Markdown; ``--json FILE`` keeps the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import generator  # noqa: E402
+from generator.codegen import package as codegen  # noqa: E402
+from generator.runtime import bindings  # noqa: E402
+from generator.tools import sweep  # noqa: E402
+
+DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "%(p)s.h"
+#include "starts.h"
+int main(int argc, char **argv)
+{
+    static %(p)s_outcome out[COUNT];
+    %(p)s_batch_params q;
+    long long substeps = 0;
+    int t, lanes = argc > 1 && argv[1][0] == 'l';
+    memset(&q, 0, sizeof q);
+    q.epsilon = %(P)s_EPSILON; q.gamma = %(P)s_GAMMA; q.substeps = %(P)s_SUBSTEPS;
+    memcpy(q.target, %(p)s_target, sizeof q.target); q.tolerance = 0.05;
+    q.safeguard = SAFEGUARD; q.coefficients = %(P)s_COEFFICIENTS; q.floor = %(P)s_FLOOR;
+    q.regrowth = %(P)s_REGROWTH; q.margin = %(P)s_MARGIN; q.u_max = %(P)s_U_MAX;
+    q.near_boundary = %(P)s_NEAR_BOUNDARY; q.budget = INTERVALS * %(P)s_SUBSTEPS * 64;
+    (lanes ? %(p)s_simulate_lanes : %(p)s_simulate_batch)(&S[0][0], COUNT, INTERVALS, &q, out);
+    for (t = 0; t < COUNT; ++t) {
+        substeps += out[t].substeps;
+    }
+    printf("%%lld\n", substeps);
+    return 0;
+}
+"""
+
+
+def timed(ctl: bindings.Controller, starts: np.ndarray, intervals: int, rounds: int,
+          **args: Any) -> dict[str, Any]:
+    """Scalar batch and lanes taking turns: median seconds, trajectories per second, ratio."""
+    times: dict[bool, list[float]] = {False: [], True: []}
+    outs: dict[bool, dict[str, np.ndarray]] = {}
+    for _ in range(rounds):
+        for lanes in (False, True):
+            start = time.perf_counter()
+            outs[lanes] = ctl.simulate_batch(starts, intervals, lanes=lanes, **args)
+            times[lanes].append(time.perf_counter() - start)
+    same = all(np.ascontiguousarray(outs[False][k]).tobytes()
+               == np.ascontiguousarray(outs[True][k]).tobytes() for k in outs[False])
+    scalar, lane = (statistics.median(times[v]) for v in (False, True))
+    substeps = int(outs[False]["substeps"].astype(np.int64).sum())
+    return {"starts": len(starts), "intervals": intervals, "scalar_s": scalar, "lanes_s": lane,
+            "scalar_per_s": len(starts) / scalar, "lanes_per_s": len(starts) / lane,
+            "ratio": scalar / lane, "bit_for_bit": same, "substeps": substeps,
+            "scalar_ns_per_substep": scalar / substeps * 1e9,
+            "lanes_ns_per_substep": lane / substeps * 1e9,
+            "statuses": {int(s): int(n) for s, n in zip(*np.unique(outs[False]["status"],
+                                                                    return_counts=True))}}
+
+
+def callgrind(design: Any, starts: np.ndarray, intervals: int, safeguard: int
+              ) -> dict[str, float] | None:
+    """Instructions per substep per trajectory of the scalar batch and the lanes (callgrind)."""
+    if not shutil.which("valgrind"):
+        return None
+    p = design.name
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="nhoa-lanes-") as tmp:
+        work = Path(tmp)
+        for name, text in codegen.render(design).items():
+            (work / name).write_text(text)
+        rows = ",".join("{" + ",".join(repr(float(v)) for v in r) + "}" for r in starts)
+        (work / "starts.h").write_text(
+            f"#define COUNT {len(starts)}\n#define INTERVALS {intervals}\n"
+            f"#define SAFEGUARD {safeguard}\nstatic const double S[COUNT][{design.n}] = "
+            f"{{{rows}}};\n")
+        (work / "driver.c").write_text(DRIVER % {"p": p, "P": p.upper()})
+        binary = work / "driver"
+        subprocess.run(["cc", "-std=c99", *bindings.LANE_CFLAGS, f"-D{p.upper()}_OMP_SIMD",
+                        "-march=x86-64-v3", "-I", str(work), str(work / f"{p}.c"),
+                        str(work / f"{p}_lanes.c"), str(work / "driver.c"), "-lm", "-o",
+                        str(binary)], check=True)
+        for mode in ("batch", "lanes"):
+            log = work / f"{mode}.out"
+            done = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={log}",
+                                   str(binary), mode], capture_output=True, text=True,
+                                  check=True)
+            substeps = int(done.stdout.split()[-1])
+            total = next(int(line.split()[-1].replace(",", "")) for line in
+                         done.stderr.splitlines() if "refs:" in line)
+            out[mode] = total / substeps
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--starts", type=int, default=512)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--sweep", type=int, default=10000, help="starts of the T = 1000 sweep "
+                    "(0: skip)")
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    figures: dict[str, Any] = {"arch": bindings.arch(), "cases": []}
+    print(f"instruction set: {bindings.arch()} (NHOA_GEN_ARCH); one thread; "
+          f"{args.rounds} rounds, medians\n")
+    print("| system | safe step | starts x intervals | scalar traj/s | lanes traj/s | ratio | "
+          "bit for bit | ns/substep scalar | lanes | instr/substep scalar | lanes |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, intervals in (("rigid_body", 200), ("rolling_disc", 100)):
+        design = generator.design(generator.load_spec(ROOT / "examples" / f"{name}.toml"))
+        ctl = bindings.build(design)
+        starts = sweep.sample_starts(design, args.starts, seed=16)
+        for safeguard in ("off", "eps"):
+            row = timed(ctl, starts, intervals, args.rounds, safeguard=safeguard,
+                        tolerance=0.05)
+            row.update(system=name, safeguard=safeguard,
+                       callgrind=callgrind(design, starts[:64], min(intervals, 40),
+                                           bindings.SAFEGUARD_CODES[safeguard]))
+            figures["cases"].append(row)
+            cg = row["callgrind"] or {}
+            print(f"| {name} | {safeguard} | {row['starts']} x {intervals} | "
+                  f"{row['scalar_per_s']:.4g} | {row['lanes_per_s']:.4g} | {row['ratio']:.2f}x | "
+                  f"{'yes' if row['bit_for_bit'] else 'NO'} | {row['scalar_ns_per_substep']:.3g} | "
+                  f"{row['lanes_ns_per_substep']:.3g} | {cg.get('batch', float('nan')):.0f} | "
+                  f"{cg.get('lanes', float('nan')):.0f} |", flush=True)
+    if args.sweep:
+        design = generator.design(generator.load_spec(ROOT / "examples" / "rigid_body.toml"))
+        ctl = bindings.build(design)
+        starts = sweep.sample_starts(design, args.sweep, seed=0)
+        row = timed(ctl, starts, 2000, 1, tolerance=0.05)      # T = 1000 at eps 0.5
+        figures["sweep"] = row
+        print(f"\nsafeguarded rigid body, {args.sweep} starts, T = 1000, one thread: scalar batch "
+              f"{row['scalar_s']:.1f} s, lanes {row['lanes_s']:.1f} s ({row['ratio']:.2f}x, "
+              f"{row['lanes_s'] / row['scalar_s']:.2f} of the scalar time), bit for bit: "
+              f"{'yes' if row['bit_for_bit'] else 'NO'}; {row['substeps']} substeps")
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("NHOA_GEN_ARCH", "native")
+    sys.exit(main())
