@@ -95,6 +95,9 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("spec", help="spec file (TOML)")
     gen.add_argument("-o", "--output", help="output directory (default: generated/<name>)")
     gen.add_argument("--precision", choices=["double", "float"], default="double")
+    gen.add_argument("--lanes", type=int, default=None,
+                     help="trajectories per SIMD batch of <name>_simulate_lanes, 1 .. 64 "
+                          "(default: 8 doubles, 16 floats: AVX-512)")
     gen.add_argument("--force", action="store_true",
                      help="write into an existing directory that nhoa-gen did not write "
                           "(deletes nothing)")
@@ -373,11 +376,15 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from generator import output
     from generator.codegen import package as codegen
 
+    from generator.codegen.lanes import LANE_RANGE
+
+    if args.lanes is not None and args.lanes not in LANE_RANGE:
+        raise UsageError(f"--lanes: must be between 1 and {LANE_RANGE[-1]}, got {args.lanes}")
     spec = generator.load_spec(args.spec)
     outdir = Path(args.output) if args.output else Path("generated") / spec.name
     output.check_writable(outdir, args.force)
     d = generator.design(spec)
-    files = codegen.render(d, args.precision)
+    files = codegen.render(d, args.precision, lanes=args.lanes)
     written = output.write(files, outdir, force=args.force)
     ops = json.loads(files["manifest.json"])["ops"]
     print(f"{d.name}: wrote {len(files)} files ({args.precision}) to {written}")

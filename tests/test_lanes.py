@@ -157,3 +157,16 @@ def test_the_disc_lanes_equal_its_scalar_batch_bit_for_bit(rolling_disc):
         scalar = ctl.simulate_batch(starts, 30, safeguard=safeguard, tolerance=0.1)
         assert _bits(ctl.simulate_batch(starts, 30, safeguard=safeguard, tolerance=0.1,
                                         lanes=True)) == _bits(scalar)
+
+
+def test_generate_lanes_option(tmp_path, capsys):
+    import cli
+    out = tmp_path / "pkg"
+    assert cli.main(["generate", str(EXAMPLES / "rigid_body.toml"), "-o", str(out),
+                     "--lanes", "65"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"nhoa-gen: error: {EXAMPLES / 'rigid_body.toml'}: --lanes: must be between "
+                   "1 and 64, got 65"] and not out.exists()
+    assert cli.main(["generate", str(EXAMPLES / "rigid_body.toml"), "-o", str(out),
+                     "--lanes", "4"]) == 0
+    assert "#define LANES 4\n" in (out / "rigid_body_lanes.c").read_text()
