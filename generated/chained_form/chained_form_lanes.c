@@ -98,6 +98,463 @@ static void betas_lanes(real x[restrict 4][LANES], real beta[restrict 3][LANES])
     }
 }
 
+
+/* F(x), row-major: columns f1, f2, [f1, f2], [[f1, f2], f1], lane by lane: the statements of fmatrix(). */
+static void fmatrix_lanes(real x[restrict 4][LANES], real F[restrict 16][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w2;
+        F[0][l] = 1.0;
+        F[1][l] = 0.0;
+        F[2][l] = 0.0;
+        F[3][l] = 0.0;
+        F[4][l] = 0.0;
+        F[5][l] = 1.0;
+        F[6][l] = 0.0;
+        F[7][l] = 0.0;
+        w0 = x[1][l];
+        F[8][l] = w0;
+        F[9][l] = 0.0;
+        F[10][l] = (-1.0);
+        F[11][l] = 0.0;
+        w2 = x[2][l];
+        F[12][l] = w2;
+        F[13][l] = 0.0;
+        F[14][l] = 0.0;
+        F[15][l] = (-1.0);
+    }
+}
+
+
+/* grad P(x) of the navigation function of eq. p_nav with kappa = 2, lane by lane: the statements of grad_P(). */
+static void grad_P_lanes(real x[restrict 4][LANES], real g[restrict 4][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16;
+        w0 = x[0][l];
+        w1 = w0 + w0;
+        w2 = w0 * w0;
+        w3 = x[1][l];
+        w4 = w3 * w3;
+        w5 = w2 + w4;
+        w6 = x[2][l];
+        w7 = w6 * w6;
+        w5 = w5 + w7;
+        w8 = x[3][l];
+        w10 = w8 + 0.25;
+        w11 = w10 * w10;
+        w5 = w5 + w11;
+        w5 = w5 - 0.36;
+        w11 = w0 - 0.5;
+        w12 = w11 * w11;
+        w13 = w3 + 1.25;
+        w14 = w13 * w13;
+        w12 = w12 + w14;
+        w12 = w12 + w7;
+        w14 = w8 - 1.0;
+        w15 = w14 * w14;
+        w12 = w12 + w15;
+        w12 = w12 - 0.25;
+        w0 = w0 - 1.5;
+        w9 = w0 * w0;
+        w9 = w9 + w4;
+        w9 = w9 + w7;
+        w9 = w9 + w15;
+        w15 = w9 * w9;
+        w16 = 9.0 - w2;
+        w16 = w16 - w4;
+        w16 = w16 - w7;
+        w7 = w8 * w8;
+        w16 = w16 - w7;
+        w7 = w16 * w5;
+        w4 = w7 * w12;
+        w15 = w15 + w4;
+        w15 = sqrt(w15);
+        w4 = w9 / w15;
+        w4 = w4 / w15;
+        w2 = w15 + w15;
+        w4 = w4 / w2;
+        w12 = w12 * w4;
+        w5 = w5 * w12;
+        w2 = w1 * w5;
+        w11 = w11 + w11;
+        w7 = w7 * w4;
+        w11 = w11 * w7;
+        w16 = w16 * w12;
+        w1 = w1 * w16;
+        w11 = w11 + w1;
+        w2 = w2 - w11;
+        w0 = w0 + w0;
+        w15 = 1.0 / w15;
+        w9 = w9 + w9;
+        w9 = w9 * w4;
+        w15 = w15 - w9;
+        w0 = w0 * w15;
+        w2 = w2 + w0;
+        g[0][l] = w2;
+        w3 = w3 + w3;
+        w2 = w3 * w5;
+        w13 = w13 + w13;
+        w13 = w13 * w7;
+        w0 = w3 * w16;
+        w13 = w13 + w0;
+        w2 = w2 - w13;
+        w3 = w3 * w15;
+        w2 = w2 + w3;
+        g[1][l] = w2;
+        w6 = w6 + w6;
+        w2 = w6 * w5;
+        w3 = w6 * w7;
+        w13 = w6 * w16;
+        w3 = w3 + w13;
+        w2 = w2 - w3;
+        w6 = w6 * w15;
+        w2 = w2 + w6;
+        g[2][l] = w2;
+        w8 = w8 + w8;
+        w8 = w8 * w5;
+        w14 = w14 + w14;
+        w7 = w14 * w7;
+        w10 = w10 + w10;
+        w10 = w10 * w16;
+        w7 = w7 + w10;
+        w8 = w8 - w7;
+        w14 = w14 * w15;
+        w8 = w8 + w14;
+        g[3][l] = w8;
+    }
+}
+
+
+/* F(x)^T grad P(x): the transpose coefficients, lane by lane: the statements of descent(). */
+static void descent_lanes(real x[restrict 4][LANES], real g[restrict 4][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16;
+        w0 = x[0][l];
+        w1 = w0 + w0;
+        w2 = w0 * w0;
+        w3 = x[1][l];
+        w4 = w3 * w3;
+        w5 = w2 + w4;
+        w6 = x[2][l];
+        w7 = w6 * w6;
+        w5 = w5 + w7;
+        w8 = x[3][l];
+        w10 = w8 + 0.25;
+        w11 = w10 * w10;
+        w5 = w5 + w11;
+        w5 = w5 - 0.36;
+        w11 = w0 - 0.5;
+        w12 = w11 * w11;
+        w13 = w3 + 1.25;
+        w14 = w13 * w13;
+        w12 = w12 + w14;
+        w12 = w12 + w7;
+        w14 = w8 - 1.0;
+        w15 = w14 * w14;
+        w12 = w12 + w15;
+        w12 = w12 - 0.25;
+        w0 = w0 - 1.5;
+        w9 = w0 * w0;
+        w9 = w9 + w4;
+        w9 = w9 + w7;
+        w9 = w9 + w15;
+        w15 = w9 * w9;
+        w16 = 9.0 - w2;
+        w16 = w16 - w4;
+        w16 = w16 - w7;
+        w7 = w8 * w8;
+        w16 = w16 - w7;
+        w7 = w16 * w5;
+        w4 = w7 * w12;
+        w15 = w15 + w4;
+        w15 = sqrt(w15);
+        w4 = w9 / w15;
+        w4 = w4 / w15;
+        w2 = w15 + w15;
+        w4 = w4 / w2;
+        w12 = w12 * w4;
+        w5 = w5 * w12;
+        w2 = w1 * w5;
+        w11 = w11 + w11;
+        w7 = w7 * w4;
+        w11 = w11 * w7;
+        w16 = w16 * w12;
+        w1 = w1 * w16;
+        w11 = w11 + w1;
+        w2 = w2 - w11;
+        w0 = w0 + w0;
+        w15 = 1.0 / w15;
+        w9 = w9 + w9;
+        w9 = w9 * w4;
+        w15 = w15 - w9;
+        w0 = w0 * w15;
+        w2 = w2 + w0;
+        w0 = w6 + w6;
+        w9 = w0 * w5;
+        w4 = w0 * w7;
+        w11 = w0 * w16;
+        w4 = w4 + w11;
+        w9 = w9 - w4;
+        w0 = w0 * w15;
+        w9 = w9 + w0;
+        w0 = w3 * w9;
+        w2 = w2 + w0;
+        w8 = w8 + w8;
+        w8 = w8 * w5;
+        w14 = w14 + w14;
+        w0 = w14 * w7;
+        w10 = w10 + w10;
+        w10 = w10 * w16;
+        w0 = w0 + w10;
+        w8 = w8 - w0;
+        w14 = w14 * w15;
+        w8 = w8 + w14;
+        w6 = w6 * w8;
+        w2 = w2 + w6;
+        g[0][l] = w2;
+        w3 = w3 + w3;
+        w5 = w3 * w5;
+        w13 = w13 + w13;
+        w13 = w13 * w7;
+        w16 = w3 * w16;
+        w13 = w13 + w16;
+        w5 = w5 - w13;
+        w3 = w3 * w15;
+        w5 = w5 + w3;
+        g[1][l] = w5;
+        w9 = -w9;
+        g[2][l] = w9;
+        w8 = -w8;
+        g[3][l] = w8;
+    }
+}
+
+
+/* P(x) and beta_0(x) (workspace), beta_1..beta_2 (obstacles), lane by lane: the statements of potential(). */
+static void potential_lanes(real x[restrict 4][LANES], real P[restrict 1][LANES], real beta[restrict 3][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w8, w9, w10, w11, w12, w13, w14, w16;
+        w0 = x[0][l];
+        w1 = w0 - 1.5;
+        w1 = w1 * w1;
+        w2 = x[1][l];
+        w3 = w2 * w2;
+        w1 = w1 + w3;
+        w4 = x[2][l];
+        w5 = w4 * w4;
+        w1 = w1 + w5;
+        w6 = x[3][l];
+        w8 = w6 - 1.0;
+        w8 = w8 * w8;
+        w1 = w1 + w8;
+        w9 = w1 * w1;
+        w11 = w0 * w0;
+        w12 = 9.0 - w11;
+        w12 = w12 - w3;
+        w12 = w12 - w5;
+        w13 = w6 * w6;
+        w12 = w12 - w13;
+        w11 = w11 + w3;
+        w11 = w11 + w5;
+        w13 = w6 + 0.25;
+        w13 = w13 * w13;
+        w11 = w11 + w13;
+        w11 = w11 - 0.36;
+        w12 = w12 * w11;
+        w14 = w0 - 0.5;
+        w14 = w14 * w14;
+        w16 = w2 + 1.25;
+        w16 = w16 * w16;
+        w14 = w14 + w16;
+        w14 = w14 + w5;
+        w14 = w14 + w8;
+        w14 = w14 - 0.25;
+        w12 = w12 * w14;
+        w9 = w9 + w12;
+        w9 = sqrt(w9);
+        w1 = w1 / w9;
+        P[0][l] = w1;
+        w1 = w0 * w0;
+        w10 = 9.0 - w1;
+        w9 = w2 * w2;
+        w10 = w10 - w9;
+        w4 = w4 * w4;
+        w10 = w10 - w4;
+        w12 = w6 * w6;
+        w10 = w10 - w12;
+        beta[0][l] = w10;
+        w1 = w1 + w9;
+        w1 = w1 + w4;
+        w9 = w6 + 0.25;
+        w9 = w9 * w9;
+        w1 = w1 + w9;
+        w1 = w1 - 0.36;
+        beta[1][l] = w1;
+        w0 = w0 - 0.5;
+        w0 = w0 * w0;
+        w2 = w2 + 1.25;
+        w2 = w2 * w2;
+        w0 = w0 + w2;
+        w0 = w0 + w4;
+        w6 = w6 - 1.0;
+        w6 = w6 * w6;
+        w0 = w0 + w6;
+        w0 = w0 - 0.25;
+        beta[2][l] = w0;
+    }
+}
+
+/* lu_solve() of chained_form.c in every lane, branch-free: the same pivots (the first largest |F_ik|),
+ * the row swaps as selections, the same operations in the same order, so bit for bit the same
+ * z; status[l] becomes SINGULAR where lu_solve() returns it (the lane then computes on, unread). */
+static void lu_lanes(real F[restrict CHAINED_FORM_NX * CHAINED_FORM_NX][LANES], real g[restrict CHAINED_FORM_NX][LANES],
+                     flag status[restrict LANES])
+{
+    const int n = CHAINED_FORM_NX;
+    real scale[LANES] ALIGNED, best[LANES] ALIGNED;
+    flag pivot[LANES] ALIGNED;
+    int i, j, k, l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        scale[l] = 0.0;
+    }
+    for (i = 0; i < n * n; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            const real v = fabs(F[i][l]);
+            scale[l] = v > scale[l] ? v : scale[l];   /* fmax: F is finite where it matters */
+        }
+    }
+    for (k = 0; k < n; ++k) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            pivot[l] = k;
+            best[l] = fabs(F[k * n + k][l]);
+        }
+        for (i = k + 1; i < n; ++i) {
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real v = fabs(F[i * n + k][l]);
+                pivot[l] = v > best[l] ? i : pivot[l];
+                best[l] = v > best[l] ? v : best[l];
+            }
+        }
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == CHAINED_FORM_OK && !(best[l] > 1e-12 * scale[l])
+                        ? CHAINED_FORM_SINGULAR : status[l];
+        }
+        for (i = k + 1; i < n; ++i) {   /* rows k and pivot swap where pivot = i */
+            for (j = 0; j < n; ++j) {
+                LANE_LOOP
+                for (l = 0; l < LANES; ++l) {
+                    const real t = F[k * n + j][l];
+                    F[k * n + j][l] = pivot[l] == i ? F[i * n + j][l] : t;
+                    F[i * n + j][l] = pivot[l] == i ? t : F[i * n + j][l];
+                }
+            }
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real t = g[k][l];
+                g[k][l] = pivot[l] == i ? g[i][l] : t;
+                g[i][l] = pivot[l] == i ? t : g[i][l];
+            }
+        }
+        for (i = k + 1; i < n; ++i) {
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real m = F[i * n + k][l] / F[k * n + k][l];
+                for (j = k + 1; j < n; ++j) {
+                    F[i * n + j][l] -= m * F[k * n + j][l];
+                }
+                g[i][l] -= m * g[k][l];
+            }
+        }
+    }
+    for (k = n - 1; k >= 0; --k) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            for (j = k + 1; j < n; ++j) {
+                g[k][l] -= F[k * n + j][l] * g[j][l];
+            }
+            g[k][l] /= F[k * n + k][l];
+        }
+    }
+}
+
+/* status = NONFINITE_RESULT where it is OK and some v[i] is not finite. */
+static void lane_finite(real v[restrict][LANES], int count, flag status[restrict LANES])
+{
+    int i, l;
+    for (i = 0; i < count; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == CHAINED_FORM_OK && !isfinite(v[i][l]) ? CHAINED_FORM_NONFINITE_RESULT
+                        : status[l];
+        }
+    }
+}
+
+/* chained_form_coefficients_rule(x, rule, a, clearance) in every lane (rule 0 or 1), then, with
+ * potential, chained_form_potential(x, P, clearance): the status of the first that fails, as theirs. */
+static void origin_lanes(real x[restrict CHAINED_FORM_NX][LANES], int rule, int potential,
+                         real a[restrict CHAINED_FORM_NX][LANES], real clearance[restrict LANES],
+                         real P[restrict 1][LANES], flag status[restrict LANES])
+{
+    real beta[CHAINED_FORM_NBETA][LANES] ALIGNED, F[CHAINED_FORM_NX * CHAINED_FORM_NX][LANES] ALIGNED;
+    int i, l;
+    potential_lanes(x, P, beta);
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real smallest = beta[0][l];   /* min_of(): NaN if any beta is */
+        smallest = isnan(beta[1][l]) | (beta[1][l] < smallest) ? beta[1][l] : smallest;
+        smallest = isnan(beta[2][l]) | (beta[2][l] < smallest) ? beta[2][l] : smallest;
+        clearance[l] = smallest;
+        status[l] = smallest > 0.0 ? CHAINED_FORM_OK : CHAINED_FORM_OUTSIDE_FREE_SPACE;
+    }
+    for (i = 0; i < CHAINED_FORM_NX; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = isfinite(x[i][l]) ? status[l] : CHAINED_FORM_NONFINITE_INPUT;
+        }
+    }
+    if (rule != 0) {
+        descent_lanes(x, a);
+    } else {
+        fmatrix_lanes(x, F);
+        grad_P_lanes(x, a);
+        lane_finite(F, CHAINED_FORM_NX * CHAINED_FORM_NX, status);
+        lane_finite(a, CHAINED_FORM_NX, status);
+        lu_lanes(F, a, status);
+    }
+    lane_finite(a, CHAINED_FORM_NX, status);
+    for (i = 0; i < CHAINED_FORM_NX; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            a[i][l] *= -CHAINED_FORM_GAMMA;   /* eq. a: a = -gamma F^-1 grad P (or F^T grad P) */
+        }
+    }
+    lane_finite(a, CHAINED_FORM_NX, status);
+    if (potential) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == CHAINED_FORM_OK && !(isfinite(P[0][l]) && isfinite(clearance[l]))
+                        ? CHAINED_FORM_NONFINITE_RESULT : status[l];
+        }
+    }
+}
+
 /* The controls u^eps of eqs. cont/phi in every lane at the stage time tau_s = s H / 2, as
  * stage_controls(): a (and c) per lane, the sines and cosines the same in all. */
 static void lane_controls(real a[restrict CHAINED_FORM_NX][LANES], real c[restrict 3][LANES], chained_form_count s,
@@ -251,7 +708,7 @@ static void integrate_lanes(block *b, chained_form_count substeps, chained_form_
 /* -- The lanes' trajectories ---------------------------------------------------------------------
  * Each lane runs batch_trajectory() as a state machine that stops where it needs an interval
  * predicted (PENDING), so that all lanes' predictions run together. */
-typedef enum { BEGIN, ATTEMPT, CONCLUDE, PENDING, IDLE } phase;
+typedef enum { BEGIN, ORIGIN, ATTEMPT, CONCLUDE, PENDING, IDLE } phase;
 
 /* The queue of starts and what every trajectory shares (g NULL: the plain step). */
 typedef struct {
@@ -310,20 +767,41 @@ static void finish(lane *ln, chained_form_status status, queue *q)
     refill(ln, q);
 }
 
-/* The next interval of the lane: as run() (plain) or run_safe() and the start of safe_step(). */
+/* The next interval of the lane, as run() (plain) or run_safe(): done, or a(x) needed (ORIGIN). */
 static void begin(lane *ln, queue *q)
 {
-    real *x = ln->out->x;
-    chained_form_status status;
     if (!q->g) {
         if (ln->out->completed >= q->intervals) {
             finish(ln, CHAINED_FORM_OK, q);
             return;
         }
-        status = chained_form_coefficients_with_clearance(x, ln->st.a0, &ln->least);   /* eq. a */
-        if (status == CHAINED_FORM_OK) {
-            status = hold(ln->st.a0, q->k, ln->a, ln->c);
-        }
+    } else if (ln->out->completed >= INT32_MAX || ln->w.time >= q->horizon) {
+        finish(ln, CHAINED_FORM_OK, q);
+        return;
+    } else if (ln->w.work.substeps + q->worst > q->params->budget) {
+        finish(ln, CHAINED_FORM_WORK_BUDGET, q);
+        return;
+    }
+    ln->at = ORIGIN;
+}
+
+/* The interval from a(x) (column l of origin_lanes(), status its status): interval()'s start
+ * (plain) or begin_safe()'s. */
+static void originate(lane *ln, queue *q, chained_form_status status, real a[CHAINED_FORM_NX][LANES],
+                      const real clearance[LANES], real P[1][LANES], int l)
+{
+    int i;
+    if (status != CHAINED_FORM_OK) {
+        finish(ln, status, q);
+        return;
+    }
+    for (i = 0; i < CHAINED_FORM_NX; ++i) {
+        ln->st.a0[i] = a[i][l];
+    }
+    ln->st.clearance = clearance[l];
+    if (!q->g) {
+        ln->least = clearance[l];
+        status = hold(ln->st.a0, q->k, ln->a, ln->c);
         if (status != CHAINED_FORM_OK) {
             finish(ln, status, q);
             return;
@@ -333,19 +811,9 @@ static void begin(lane *ln, queue *q)
         ln->at = PENDING;
         return;
     }
-    if (ln->out->completed >= INT32_MAX || ln->w.time >= q->horizon) {
-        finish(ln, CHAINED_FORM_OK, q);
-        return;
-    }
-    if (ln->w.work.substeps + q->worst > q->params->budget) {
-        finish(ln, CHAINED_FORM_WORK_BUDGET, q);
-        return;
-    }
-    status = begin_safe(x, q->g, &ln->st, &ln->r);
-    if (status != CHAINED_FORM_OK) {
-        finish(ln, status, q);
-        return;
-    }
+    ln->st.x = ln->out->x;
+    ln->st.P = P[0][l];
+    reset_report(q->g, &ln->st, &ln->r);
     ln->level = ln->s.level;
     ln->rule = q->g->rule;
     ln->descending = 0;
@@ -409,10 +877,10 @@ static void conclude(lane *ln, queue *q)
     ln->at = BEGIN;
 }
 
-/* The lane runs until it waits for a prediction or the queue is empty. */
+/* The lane runs until it waits for a(x) or a prediction, or the queue is empty. */
 static void advance(lane *ln, queue *q)
 {
-    while (ln->at != PENDING && ln->at != IDLE) {
+    while (ln->at != ORIGIN && ln->at != PENDING && ln->at != IDLE) {
         if (ln->at == BEGIN) {
             begin(ln, q);
         } else if (ln->at == ATTEMPT) {
@@ -489,6 +957,8 @@ chained_form_status chained_form_simulate_lanes(const real *starts, chained_form
     queue q;
     lane ln[LANES];
     block b;
+    real a[CHAINED_FORM_NX][LANES] ALIGNED, clearance[LANES] ALIGNED, P[1][LANES] ALIGNED;
+    flag status_of[LANES] ALIGNED;
     int l;
     chained_form_status status = batch_setup(starts, count, intervals, params, outcomes, &k, &g);
     if (status != CHAINED_FORM_OK) {
@@ -509,9 +979,30 @@ chained_form_status chained_form_simulate_lanes(const real *starts, chained_form
         refill(&ln[l], &q);
     }
     for (;;) {
-        int busy = 0;
+        int busy = 0, waiting;
+        do {   /* the lanes that start an interval get a(x) together */
+            waiting = 0;
+            for (l = 0; l < LANES; ++l) {
+                advance(&ln[l], &q);
+                waiting |= ln[l].at == ORIGIN;
+            }
+            if (waiting) {
+                int i;
+                for (l = 0; l < LANES; ++l) {
+                    for (i = 0; ln[l].at == ORIGIN && i < CHAINED_FORM_NX; ++i) {
+                        b.x[i][l] = ln[l].out->x[i];
+                    }
+                }
+                origin_lanes(b.x, q.g ? g.rule : CHAINED_FORM_COEFFICIENTS, q.g != NULL, a, clearance, P,
+                             status_of);
+                for (l = 0; l < LANES; ++l) {
+                    if (ln[l].at == ORIGIN) {
+                        originate(&ln[l], &q, (chained_form_status)status_of[l], a, clearance, P, l);
+                    }
+                }
+            }
+        } while (waiting);
         for (l = 0; l < LANES; ++l) {
-            advance(&ln[l], &q);
             load(&b, l, &ln[l]);
             busy |= ln[l].at == PENDING;
         }

@@ -473,20 +473,10 @@ static verdict descend(const origin *st, int rule, chained_form_count *level, co
     return v;
 }
 
-/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
- * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
-static chained_form_status begin_safe(const real x[CHAINED_FORM_NX], const guard *g, origin *st, chained_form_safe_report *r)
+/* r before the attempts of a safe step from st: kind 0, the base eps and gamma, none made. */
+static void reset_report(const guard *g, const origin *st, chained_form_safe_report *r)
 {
-    chained_form_status status;
     int i;
-    st->x = x;
-    status = chained_form_coefficients_rule(x, g->rule, st->a0, &st->clearance);
-    if (status == CHAINED_FORM_OK) {
-        status = chained_form_potential(x, &st->P, &st->clearance);
-    }
-    if (status != CHAINED_FORM_OK) {
-        return status;
-    }
     r->kind = 0;
     r->epsilon = g->epsilon;
     r->gamma = g->gamma;
@@ -496,7 +486,22 @@ static chained_form_status begin_safe(const real x[CHAINED_FORM_NX], const guard
     r->attempts = r->doublings = r->halvings = 0;
     r->min_clearance = st->clearance;
     r->max_control = 0.0;
-    return CHAINED_FORM_OK;
+}
+
+/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
+ * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
+static chained_form_status begin_safe(const real x[CHAINED_FORM_NX], const guard *g, origin *st, chained_form_safe_report *r)
+{
+    chained_form_status status;
+    st->x = x;
+    status = chained_form_coefficients_rule(x, g->rule, st->a0, &st->clearance);
+    if (status == CHAINED_FORM_OK) {
+        status = chained_form_potential(x, &st->P, &st->clearance);
+    }
+    if (status == CHAINED_FORM_OK) {
+        reset_report(g, st, r);
+    }
+    return status;
 }
 
 /* After a safe oscillating interval at level: the streak grows, lambda doubles after

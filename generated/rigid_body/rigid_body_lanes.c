@@ -99,6 +99,448 @@ static void betas_lanes(real x[restrict 3][LANES], real beta[restrict 4][LANES])
     }
 }
 
+
+/* F(x), row-major: columns f1, f2, [[f1, f2], f1], lane by lane: the statements of fmatrix(). */
+static void fmatrix_lanes(real x[restrict 3][LANES], real F[restrict 9][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w1;
+        F[0][l] = 1.0;
+        F[1][l] = 0.0;
+        F[2][l] = 0.0;
+        F[3][l] = 0.0;
+        F[4][l] = 1.0;
+        F[5][l] = 0.0;
+        w1 = x[1][l];
+        w1 = w1 * w1;
+        w1 = -w1;
+        F[6][l] = w1;
+        w1 = x[0][l];
+        w1 = w1 * w1;
+        F[7][l] = w1;
+        F[8][l] = (-2.0);
+    }
+}
+
+
+/* grad P(x) of the navigation function of eq. p_nav with kappa = 2, lane by lane: the statements of grad_P(). */
+static void grad_P_lanes(real x[restrict 3][LANES], real g[restrict 3][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17;
+        w0 = x[0][l];
+        w1 = w0 + w0;
+        w2 = w0 * w0;
+        w3 = x[1][l];
+        w4 = w3 * w3;
+        w5 = w2 + w4;
+        w6 = x[2][l];
+        w7 = w6 - 1.75;
+        w8 = w7 * w7;
+        w8 = w5 + w8;
+        w8 = w8 - 0.5625;
+        w10 = w0 - 0.5;
+        w11 = w10 * w10;
+        w11 = w11 + w4;
+        w12 = w6 + 1.5;
+        w13 = w12 * w12;
+        w11 = w11 + w13;
+        w11 = w11 - 0.5625;
+        w0 = w0 + 2.0;
+        w9 = w0 * w0;
+        w9 = w9 + w4;
+        w13 = w6 * w6;
+        w9 = w9 + w13;
+        w9 = w9 - 0.36;
+        w14 = w6 - 3.0;
+        w15 = w14 * w14;
+        w5 = w5 + w15;
+        w15 = w5 * w5;
+        w16 = 12.25 - w2;
+        w16 = w16 - w4;
+        w16 = w16 - w13;
+        w13 = w16 * w8;
+        w4 = w13 * w11;
+        w2 = w4 * w9;
+        w15 = w15 + w2;
+        w15 = sqrt(w15);
+        w2 = w5 / w15;
+        w2 = w2 / w15;
+        w17 = w15 + w15;
+        w2 = w2 / w17;
+        w9 = w9 * w2;
+        w11 = w11 * w9;
+        w8 = w8 * w11;
+        w17 = w1 * w8;
+        w0 = w0 + w0;
+        w4 = w4 * w2;
+        w0 = w0 * w4;
+        w10 = w10 + w10;
+        w13 = w13 * w9;
+        w10 = w10 * w13;
+        w0 = w0 + w10;
+        w16 = w16 * w11;
+        w11 = w1 * w16;
+        w0 = w0 + w11;
+        w17 = w17 - w0;
+        w15 = 1.0 / w15;
+        w5 = w5 + w5;
+        w5 = w5 * w2;
+        w15 = w15 - w5;
+        w1 = w1 * w15;
+        w17 = w17 + w1;
+        g[0][l] = w17;
+        w3 = w3 + w3;
+        w17 = w3 * w8;
+        w1 = w3 * w4;
+        w5 = w3 * w13;
+        w1 = w1 + w5;
+        w5 = w3 * w16;
+        w1 = w1 + w5;
+        w17 = w17 - w1;
+        w3 = w3 * w15;
+        w17 = w17 + w3;
+        g[1][l] = w17;
+        w6 = w6 + w6;
+        w8 = w6 * w8;
+        w6 = w6 * w4;
+        w12 = w12 + w12;
+        w12 = w12 * w13;
+        w6 = w6 + w12;
+        w7 = w7 + w7;
+        w7 = w7 * w16;
+        w6 = w6 + w7;
+        w8 = w8 - w6;
+        w14 = w14 + w14;
+        w14 = w14 * w15;
+        w8 = w8 + w14;
+        g[2][l] = w8;
+    }
+}
+
+
+/* F(x)^T grad P(x): the transpose coefficients, lane by lane: the statements of descent(). */
+static void descent_lanes(real x[restrict 3][LANES], real g[restrict 3][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17, w18, w19;
+        w0 = x[0][l];
+        w1 = w0 + w0;
+        w2 = w0 * w0;
+        w3 = x[1][l];
+        w4 = w3 * w3;
+        w5 = w2 + w4;
+        w6 = x[2][l];
+        w7 = w6 - 1.75;
+        w8 = w7 * w7;
+        w8 = w5 + w8;
+        w8 = w8 - 0.5625;
+        w10 = w0 - 0.5;
+        w11 = w10 * w10;
+        w11 = w11 + w4;
+        w12 = w6 + 1.5;
+        w13 = w12 * w12;
+        w11 = w11 + w13;
+        w11 = w11 - 0.5625;
+        w0 = w0 + 2.0;
+        w9 = w0 * w0;
+        w9 = w9 + w4;
+        w13 = w6 * w6;
+        w9 = w9 + w13;
+        w9 = w9 - 0.36;
+        w14 = w6 - 3.0;
+        w15 = w14 * w14;
+        w5 = w5 + w15;
+        w15 = w5 * w5;
+        w16 = 12.25 - w2;
+        w16 = w16 - w4;
+        w16 = w16 - w13;
+        w13 = w16 * w8;
+        w17 = w13 * w11;
+        w18 = w17 * w9;
+        w15 = w15 + w18;
+        w15 = sqrt(w15);
+        w18 = w5 / w15;
+        w18 = w18 / w15;
+        w19 = w15 + w15;
+        w18 = w18 / w19;
+        w9 = w9 * w18;
+        w11 = w11 * w9;
+        w8 = w8 * w11;
+        w19 = w1 * w8;
+        w0 = w0 + w0;
+        w17 = w17 * w18;
+        w0 = w0 * w17;
+        w10 = w10 + w10;
+        w13 = w13 * w9;
+        w10 = w10 * w13;
+        w0 = w0 + w10;
+        w16 = w16 * w11;
+        w11 = w1 * w16;
+        w0 = w0 + w11;
+        w19 = w19 - w0;
+        w15 = 1.0 / w15;
+        w5 = w5 + w5;
+        w5 = w5 * w18;
+        w15 = w15 - w5;
+        w1 = w1 * w15;
+        w19 = w19 + w1;
+        w6 = w6 + w6;
+        w1 = w6 * w8;
+        w6 = w6 * w17;
+        w12 = w12 + w12;
+        w12 = w12 * w13;
+        w6 = w6 + w12;
+        w7 = w7 + w7;
+        w7 = w7 * w16;
+        w6 = w6 + w7;
+        w1 = w1 - w6;
+        w14 = w14 + w14;
+        w14 = w14 * w15;
+        w1 = w1 + w14;
+        w4 = w4 * w1;
+        w19 = w19 - w4;
+        g[0][l] = w19;
+        w3 = w3 + w3;
+        w8 = w3 * w8;
+        w17 = w3 * w17;
+        w13 = w3 * w13;
+        w17 = w17 + w13;
+        w16 = w3 * w16;
+        w17 = w17 + w16;
+        w8 = w8 - w17;
+        w3 = w3 * w15;
+        w8 = w8 + w3;
+        w2 = w2 * w1;
+        w8 = w8 + w2;
+        g[1][l] = w8;
+        w8 = (-2.0) * w1;
+        g[2][l] = w8;
+    }
+}
+
+
+/* P(x) and beta_0(x) (workspace), beta_1..beta_3 (obstacles), lane by lane: the statements of potential(). */
+static void potential_lanes(real x[restrict 3][LANES], real P[restrict 1][LANES], real beta[restrict 4][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w14;
+        w0 = x[0][l];
+        w1 = w0 * w0;
+        w2 = x[1][l];
+        w3 = w2 * w2;
+        w4 = w1 + w3;
+        w5 = x[2][l];
+        w6 = w5 - 3.0;
+        w6 = w6 * w6;
+        w6 = w4 + w6;
+        w7 = w6 * w6;
+        w1 = 12.25 - w1;
+        w1 = w1 - w3;
+        w9 = w5 * w5;
+        w1 = w1 - w9;
+        w11 = w5 - 1.75;
+        w11 = w11 * w11;
+        w4 = w4 + w11;
+        w4 = w4 - 0.5625;
+        w1 = w1 * w4;
+        w12 = w0 - 0.5;
+        w12 = w12 * w12;
+        w12 = w12 + w3;
+        w14 = w5 + 1.5;
+        w14 = w14 * w14;
+        w12 = w12 + w14;
+        w12 = w12 - 0.5625;
+        w1 = w1 * w12;
+        w14 = w0 + 2.0;
+        w14 = w14 * w14;
+        w14 = w14 + w3;
+        w14 = w14 + w9;
+        w14 = w14 - 0.36;
+        w1 = w1 * w14;
+        w7 = w7 + w1;
+        w7 = sqrt(w7);
+        w6 = w6 / w7;
+        P[0][l] = w6;
+        w6 = w0 * w0;
+        w8 = 12.25 - w6;
+        w2 = w2 * w2;
+        w8 = w8 - w2;
+        w7 = w5 * w5;
+        w8 = w8 - w7;
+        beta[0][l] = w8;
+        w6 = w6 + w2;
+        w10 = w5 - 1.75;
+        w10 = w10 * w10;
+        w6 = w6 + w10;
+        w6 = w6 - 0.5625;
+        beta[1][l] = w6;
+        w4 = w0 - 0.5;
+        w4 = w4 * w4;
+        w4 = w4 + w2;
+        w5 = w5 + 1.5;
+        w5 = w5 * w5;
+        w4 = w4 + w5;
+        w4 = w4 - 0.5625;
+        beta[2][l] = w4;
+        w0 = w0 + 2.0;
+        w0 = w0 * w0;
+        w0 = w0 + w2;
+        w0 = w0 + w7;
+        w0 = w0 - 0.36;
+        beta[3][l] = w0;
+    }
+}
+
+/* lu_solve() of rigid_body.c in every lane, branch-free: the same pivots (the first largest |F_ik|),
+ * the row swaps as selections, the same operations in the same order, so bit for bit the same
+ * z; status[l] becomes SINGULAR where lu_solve() returns it (the lane then computes on, unread). */
+static void lu_lanes(real F[restrict RIGID_BODY_NX * RIGID_BODY_NX][LANES], real g[restrict RIGID_BODY_NX][LANES],
+                     flag status[restrict LANES])
+{
+    const int n = RIGID_BODY_NX;
+    real scale[LANES] ALIGNED, best[LANES] ALIGNED;
+    flag pivot[LANES] ALIGNED;
+    int i, j, k, l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        scale[l] = 0.0;
+    }
+    for (i = 0; i < n * n; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            const real v = fabs(F[i][l]);
+            scale[l] = v > scale[l] ? v : scale[l];   /* fmax: F is finite where it matters */
+        }
+    }
+    for (k = 0; k < n; ++k) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            pivot[l] = k;
+            best[l] = fabs(F[k * n + k][l]);
+        }
+        for (i = k + 1; i < n; ++i) {
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real v = fabs(F[i * n + k][l]);
+                pivot[l] = v > best[l] ? i : pivot[l];
+                best[l] = v > best[l] ? v : best[l];
+            }
+        }
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == RIGID_BODY_OK && !(best[l] > 1e-12 * scale[l])
+                        ? RIGID_BODY_SINGULAR : status[l];
+        }
+        for (i = k + 1; i < n; ++i) {   /* rows k and pivot swap where pivot = i */
+            for (j = 0; j < n; ++j) {
+                LANE_LOOP
+                for (l = 0; l < LANES; ++l) {
+                    const real t = F[k * n + j][l];
+                    F[k * n + j][l] = pivot[l] == i ? F[i * n + j][l] : t;
+                    F[i * n + j][l] = pivot[l] == i ? t : F[i * n + j][l];
+                }
+            }
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real t = g[k][l];
+                g[k][l] = pivot[l] == i ? g[i][l] : t;
+                g[i][l] = pivot[l] == i ? t : g[i][l];
+            }
+        }
+        for (i = k + 1; i < n; ++i) {
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real m = F[i * n + k][l] / F[k * n + k][l];
+                for (j = k + 1; j < n; ++j) {
+                    F[i * n + j][l] -= m * F[k * n + j][l];
+                }
+                g[i][l] -= m * g[k][l];
+            }
+        }
+    }
+    for (k = n - 1; k >= 0; --k) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            for (j = k + 1; j < n; ++j) {
+                g[k][l] -= F[k * n + j][l] * g[j][l];
+            }
+            g[k][l] /= F[k * n + k][l];
+        }
+    }
+}
+
+/* status = NONFINITE_RESULT where it is OK and some v[i] is not finite. */
+static void lane_finite(real v[restrict][LANES], int count, flag status[restrict LANES])
+{
+    int i, l;
+    for (i = 0; i < count; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == RIGID_BODY_OK && !isfinite(v[i][l]) ? RIGID_BODY_NONFINITE_RESULT
+                        : status[l];
+        }
+    }
+}
+
+/* rigid_body_coefficients_rule(x, rule, a, clearance) in every lane (rule 0 or 1), then, with
+ * potential, rigid_body_potential(x, P, clearance): the status of the first that fails, as theirs. */
+static void origin_lanes(real x[restrict RIGID_BODY_NX][LANES], int rule, int potential,
+                         real a[restrict RIGID_BODY_NX][LANES], real clearance[restrict LANES],
+                         real P[restrict 1][LANES], flag status[restrict LANES])
+{
+    real beta[RIGID_BODY_NBETA][LANES] ALIGNED, F[RIGID_BODY_NX * RIGID_BODY_NX][LANES] ALIGNED;
+    int i, l;
+    potential_lanes(x, P, beta);
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real smallest = beta[0][l];   /* min_of(): NaN if any beta is */
+        smallest = isnan(beta[1][l]) | (beta[1][l] < smallest) ? beta[1][l] : smallest;
+        smallest = isnan(beta[2][l]) | (beta[2][l] < smallest) ? beta[2][l] : smallest;
+        smallest = isnan(beta[3][l]) | (beta[3][l] < smallest) ? beta[3][l] : smallest;
+        clearance[l] = smallest;
+        status[l] = smallest > 0.0 ? RIGID_BODY_OK : RIGID_BODY_OUTSIDE_FREE_SPACE;
+    }
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = isfinite(x[i][l]) ? status[l] : RIGID_BODY_NONFINITE_INPUT;
+        }
+    }
+    if (rule != 0) {
+        descent_lanes(x, a);
+    } else {
+        fmatrix_lanes(x, F);
+        grad_P_lanes(x, a);
+        lane_finite(F, RIGID_BODY_NX * RIGID_BODY_NX, status);
+        lane_finite(a, RIGID_BODY_NX, status);
+        lu_lanes(F, a, status);
+    }
+    lane_finite(a, RIGID_BODY_NX, status);
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            a[i][l] *= -RIGID_BODY_GAMMA;   /* eq. a: a = -gamma F^-1 grad P (or F^T grad P) */
+        }
+    }
+    lane_finite(a, RIGID_BODY_NX, status);
+    if (potential) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == RIGID_BODY_OK && !(isfinite(P[0][l]) && isfinite(clearance[l]))
+                        ? RIGID_BODY_NONFINITE_RESULT : status[l];
+        }
+    }
+}
+
 /* The controls u^eps of eqs. cont/phi in every lane at the stage time tau_s = s H / 2, as
  * stage_controls(): a (and c) per lane, the sines and cosines the same in all. */
 static void lane_controls(real a[restrict RIGID_BODY_NX][LANES], real c[restrict 1][LANES], rigid_body_count s,
@@ -251,7 +693,7 @@ static void integrate_lanes(block *b, rigid_body_count substeps, rigid_body_coun
 /* -- The lanes' trajectories ---------------------------------------------------------------------
  * Each lane runs batch_trajectory() as a state machine that stops where it needs an interval
  * predicted (PENDING), so that all lanes' predictions run together. */
-typedef enum { BEGIN, ATTEMPT, CONCLUDE, PENDING, IDLE } phase;
+typedef enum { BEGIN, ORIGIN, ATTEMPT, CONCLUDE, PENDING, IDLE } phase;
 
 /* The queue of starts and what every trajectory shares (g NULL: the plain step). */
 typedef struct {
@@ -310,20 +752,41 @@ static void finish(lane *ln, rigid_body_status status, queue *q)
     refill(ln, q);
 }
 
-/* The next interval of the lane: as run() (plain) or run_safe() and the start of safe_step(). */
+/* The next interval of the lane, as run() (plain) or run_safe(): done, or a(x) needed (ORIGIN). */
 static void begin(lane *ln, queue *q)
 {
-    real *x = ln->out->x;
-    rigid_body_status status;
     if (!q->g) {
         if (ln->out->completed >= q->intervals) {
             finish(ln, RIGID_BODY_OK, q);
             return;
         }
-        status = rigid_body_coefficients_with_clearance(x, ln->st.a0, &ln->least);   /* eq. a */
-        if (status == RIGID_BODY_OK) {
-            status = hold(ln->st.a0, q->k, ln->a, ln->c);
-        }
+    } else if (ln->out->completed >= INT32_MAX || ln->w.time >= q->horizon) {
+        finish(ln, RIGID_BODY_OK, q);
+        return;
+    } else if (ln->w.work.substeps + q->worst > q->params->budget) {
+        finish(ln, RIGID_BODY_WORK_BUDGET, q);
+        return;
+    }
+    ln->at = ORIGIN;
+}
+
+/* The interval from a(x) (column l of origin_lanes(), status its status): interval()'s start
+ * (plain) or begin_safe()'s. */
+static void originate(lane *ln, queue *q, rigid_body_status status, real a[RIGID_BODY_NX][LANES],
+                      const real clearance[LANES], real P[1][LANES], int l)
+{
+    int i;
+    if (status != RIGID_BODY_OK) {
+        finish(ln, status, q);
+        return;
+    }
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        ln->st.a0[i] = a[i][l];
+    }
+    ln->st.clearance = clearance[l];
+    if (!q->g) {
+        ln->least = clearance[l];
+        status = hold(ln->st.a0, q->k, ln->a, ln->c);
         if (status != RIGID_BODY_OK) {
             finish(ln, status, q);
             return;
@@ -333,19 +796,9 @@ static void begin(lane *ln, queue *q)
         ln->at = PENDING;
         return;
     }
-    if (ln->out->completed >= INT32_MAX || ln->w.time >= q->horizon) {
-        finish(ln, RIGID_BODY_OK, q);
-        return;
-    }
-    if (ln->w.work.substeps + q->worst > q->params->budget) {
-        finish(ln, RIGID_BODY_WORK_BUDGET, q);
-        return;
-    }
-    status = begin_safe(x, q->g, &ln->st, &ln->r);
-    if (status != RIGID_BODY_OK) {
-        finish(ln, status, q);
-        return;
-    }
+    ln->st.x = ln->out->x;
+    ln->st.P = P[0][l];
+    reset_report(q->g, &ln->st, &ln->r);
     ln->level = ln->s.level;
     ln->rule = q->g->rule;
     ln->descending = 0;
@@ -409,10 +862,10 @@ static void conclude(lane *ln, queue *q)
     ln->at = BEGIN;
 }
 
-/* The lane runs until it waits for a prediction or the queue is empty. */
+/* The lane runs until it waits for a(x) or a prediction, or the queue is empty. */
 static void advance(lane *ln, queue *q)
 {
-    while (ln->at != PENDING && ln->at != IDLE) {
+    while (ln->at != ORIGIN && ln->at != PENDING && ln->at != IDLE) {
         if (ln->at == BEGIN) {
             begin(ln, q);
         } else if (ln->at == ATTEMPT) {
@@ -489,6 +942,8 @@ rigid_body_status rigid_body_simulate_lanes(const real *starts, rigid_body_count
     queue q;
     lane ln[LANES];
     block b;
+    real a[RIGID_BODY_NX][LANES] ALIGNED, clearance[LANES] ALIGNED, P[1][LANES] ALIGNED;
+    flag status_of[LANES] ALIGNED;
     int l;
     rigid_body_status status = batch_setup(starts, count, intervals, params, outcomes, &k, &g);
     if (status != RIGID_BODY_OK) {
@@ -509,9 +964,30 @@ rigid_body_status rigid_body_simulate_lanes(const real *starts, rigid_body_count
         refill(&ln[l], &q);
     }
     for (;;) {
-        int busy = 0;
+        int busy = 0, waiting;
+        do {   /* the lanes that start an interval get a(x) together */
+            waiting = 0;
+            for (l = 0; l < LANES; ++l) {
+                advance(&ln[l], &q);
+                waiting |= ln[l].at == ORIGIN;
+            }
+            if (waiting) {
+                int i;
+                for (l = 0; l < LANES; ++l) {
+                    for (i = 0; ln[l].at == ORIGIN && i < RIGID_BODY_NX; ++i) {
+                        b.x[i][l] = ln[l].out->x[i];
+                    }
+                }
+                origin_lanes(b.x, q.g ? g.rule : RIGID_BODY_COEFFICIENTS, q.g != NULL, a, clearance, P,
+                             status_of);
+                for (l = 0; l < LANES; ++l) {
+                    if (ln[l].at == ORIGIN) {
+                        originate(&ln[l], &q, (rigid_body_status)status_of[l], a, clearance, P, l);
+                    }
+                }
+            }
+        } while (waiting);
         for (l = 0; l < LANES; ++l) {
-            advance(&ln[l], &q);
             load(&b, l, &ln[l]);
             busy |= ln[l].at == PENDING;
         }

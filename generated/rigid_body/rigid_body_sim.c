@@ -466,20 +466,10 @@ static verdict descend(const origin *st, int rule, rigid_body_count *level, cons
     return v;
 }
 
-/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
- * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
-static rigid_body_status begin_safe(const real x[RIGID_BODY_NX], const guard *g, origin *st, rigid_body_safe_report *r)
+/* r before the attempts of a safe step from st: kind 0, the base eps and gamma, none made. */
+static void reset_report(const guard *g, const origin *st, rigid_body_safe_report *r)
 {
-    rigid_body_status status;
     int i;
-    st->x = x;
-    status = rigid_body_coefficients_rule(x, g->rule, st->a0, &st->clearance);
-    if (status == RIGID_BODY_OK) {
-        status = rigid_body_potential(x, &st->P, &st->clearance);
-    }
-    if (status != RIGID_BODY_OK) {
-        return status;
-    }
     r->kind = 0;
     r->epsilon = g->epsilon;
     r->gamma = g->gamma;
@@ -489,7 +479,22 @@ static rigid_body_status begin_safe(const real x[RIGID_BODY_NX], const guard *g,
     r->attempts = r->doublings = r->halvings = 0;
     r->min_clearance = st->clearance;
     r->max_control = 0.0;
-    return RIGID_BODY_OK;
+}
+
+/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
+ * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
+static rigid_body_status begin_safe(const real x[RIGID_BODY_NX], const guard *g, origin *st, rigid_body_safe_report *r)
+{
+    rigid_body_status status;
+    st->x = x;
+    status = rigid_body_coefficients_rule(x, g->rule, st->a0, &st->clearance);
+    if (status == RIGID_BODY_OK) {
+        status = rigid_body_potential(x, &st->P, &st->clearance);
+    }
+    if (status == RIGID_BODY_OK) {
+        reset_report(g, st, r);
+    }
+    return status;
 }
 
 /* After a safe oscillating interval at level: the streak grows, lambda doubles after

@@ -112,6 +112,561 @@ static void betas_lanes(real x[restrict 4][LANES], real beta[restrict 4][LANES])
     }
 }
 
+
+/* F(x), row-major: columns f1, f2, [f1, f2], [[f1, f2], f2], lane by lane: the statements of fmatrix(). */
+static void fmatrix_lanes(real x[restrict 4][LANES], real F[restrict 16][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1;
+        w0 = x[2][l];
+        w1 = cos(w0);
+        F[0][l] = w1;
+        F[1][l] = 0.0;
+        w0 = sin(w0);
+        F[2][l] = w0;
+        w1 = -w1;
+        F[3][l] = w1;
+        F[4][l] = w0;
+        F[5][l] = 0.0;
+        F[6][l] = w1;
+        w0 = -w0;
+        F[7][l] = w0;
+        F[8][l] = 0.0;
+        F[9][l] = 1.0;
+        F[10][l] = 0.0;
+        F[11][l] = 0.0;
+        F[12][l] = 1.0;
+        F[13][l] = 0.0;
+        F[14][l] = 0.0;
+        F[15][l] = 0.0;
+    }
+}
+
+
+/* grad P(x) of the navigation function of eq. p_nav with kappa = 2, lane by lane: the statements of grad_P(). */
+static void grad_P_lanes(real x[restrict 4][LANES], real g[restrict 4][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17, w18, w19, w20;
+        w0 = x[0][l];
+        w1 = x[1][l];
+        w2 = w0 - w1;
+        w4 = w2 + 1.5;
+        w5 = w4 + w4;
+        w7 = w2 * w2;
+        w7 = w7 * 0.125;
+        w7 = 1.0 - w7;
+        w8 = w0 + w1;
+        w9 = w8 * w8;
+        w9 = w9 * 0.03125;
+        w7 = w7 - w9;
+        w9 = x[2][l];
+        w10 = w9 * w9;
+        w12 = w10 / 10.0;
+        w7 = w7 - w12;
+        w12 = x[3][l];
+        w13 = w12 * w12;
+        w13 = w13 / 10.0;
+        w7 = w7 - w13;
+        w13 = w2 - 1.5;
+        w11 = w13 * w13;
+        w11 = w11 + w11;
+        w15 = w8 + 2.5;
+        w15 = w15 / 3.0;
+        w11 = w11 + w15;
+        w11 = w11 - 1.0;
+        w15 = w7 * w11;
+        w18 = w0 - 1.0;
+        w19 = w18 * w18;
+        w19 = 4.0 * w19;
+        w20 = w1 - 1.75;
+        w20 = 4.0 * w20;
+        w20 = w20 / 3.0;
+        w19 = w19 + w20;
+        w19 = w19 - 1.0;
+        w0 = w0 - 2.5;
+        w14 = w0 * w0;
+        w1 = w1 - 1.5;
+        w20 = w1 * w1;
+        w14 = w14 + w20;
+        w14 = w14 + w10;
+        w10 = w12 - 0.7853981633974483;
+        w20 = w10 * w10;
+        w14 = w14 + w20;
+        w20 = w14 * w14;
+        w4 = w4 * w4;
+        w4 = w4 + w4;
+        w3 = w8 + 1.5;
+        w3 = w3 / 3.0;
+        w4 = w4 + w3;
+        w4 = w4 - 1.0;
+        w6 = w15 * w4;
+        w3 = w6 * w19;
+        w20 = w20 + w3;
+        w20 = sqrt(w20);
+        w3 = w14 / w20;
+        w3 = w3 / w20;
+        w16 = w20 + w20;
+        w3 = w3 / w16;
+        w19 = w19 * w3;
+        w15 = w15 * w19;
+        w16 = -w15;
+        w16 = w16 + w16;
+        w5 = w5 * w16;
+        w18 = w18 + w18;
+        w6 = w6 * w3;
+        w17 = 4.0 * w6;
+        w18 = w18 * w17;
+        w15 = 0.3333333333333333 * w15;
+        w18 = w18 + w15;
+        w18 = w5 - w18;
+        w4 = w4 * w19;
+        w7 = w7 * w4;
+        w17 = 0.3333333333333333 * w7;
+        w18 = w18 - w17;
+        w13 = w13 + w13;
+        w7 = -w7;
+        w7 = w7 + w7;
+        w13 = w13 * w7;
+        w18 = w18 + w13;
+        w8 = w8 + w8;
+        w11 = w11 * w4;
+        w7 = 0.03125 * w11;
+        w8 = w8 * w7;
+        w18 = w18 + w8;
+        w2 = w2 + w2;
+        w7 = 0.125 * w11;
+        w2 = w2 * w7;
+        w18 = w18 + w2;
+        w0 = w0 + w0;
+        w20 = 1.0 / w20;
+        w14 = w14 + w14;
+        w14 = w14 * w3;
+        w20 = w20 - w14;
+        w0 = w0 * w20;
+        w18 = w18 + w0;
+        g[0][l] = w18;
+        w18 = 1.3333333333333333 * w6;
+        w18 = w18 + w15;
+        w18 = w18 + w5;
+        w18 = w18 + w17;
+        w18 = w18 + w13;
+        w8 = w8 - w18;
+        w8 = w8 - w2;
+        w1 = w1 + w1;
+        w1 = w1 * w20;
+        w8 = w8 + w1;
+        g[1][l] = w8;
+        w9 = w9 + w9;
+        w8 = 0.1 * w11;
+        w11 = w9 * w8;
+        w9 = w9 * w20;
+        w11 = w11 + w9;
+        g[2][l] = w11;
+        w12 = w12 + w12;
+        w12 = w12 * w8;
+        w10 = w10 + w10;
+        w10 = w10 * w20;
+        w12 = w12 + w10;
+        g[3][l] = w12;
+    }
+}
+
+
+/* F(x)^T grad P(x): the transpose coefficients, lane by lane: the statements of descent(). */
+static void descent_lanes(real x[restrict 4][LANES], real g[restrict 4][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17, w18, w19, w20, w21;
+        w0 = x[2][l];
+        w1 = cos(w0);
+        w2 = x[0][l];
+        w3 = x[1][l];
+        w4 = w2 - w3;
+        w6 = w4 + 1.5;
+        w7 = w6 + w6;
+        w9 = w4 * w4;
+        w9 = w9 * 0.125;
+        w9 = 1.0 - w9;
+        w10 = w2 + w3;
+        w11 = w10 * w10;
+        w11 = w11 * 0.03125;
+        w9 = w9 - w11;
+        w11 = w0 * w0;
+        w13 = w11 / 10.0;
+        w9 = w9 - w13;
+        w13 = x[3][l];
+        w14 = w13 * w13;
+        w14 = w14 / 10.0;
+        w9 = w9 - w14;
+        w14 = w4 - 1.5;
+        w12 = w14 * w14;
+        w12 = w12 + w12;
+        w16 = w10 + 2.5;
+        w16 = w16 / 3.0;
+        w12 = w12 + w16;
+        w12 = w12 - 1.0;
+        w16 = w9 * w12;
+        w19 = w2 - 1.0;
+        w20 = w19 * w19;
+        w20 = 4.0 * w20;
+        w21 = w3 - 1.75;
+        w21 = 4.0 * w21;
+        w21 = w21 / 3.0;
+        w20 = w20 + w21;
+        w20 = w20 - 1.0;
+        w2 = w2 - 2.5;
+        w15 = w2 * w2;
+        w3 = w3 - 1.5;
+        w21 = w3 * w3;
+        w15 = w15 + w21;
+        w15 = w15 + w11;
+        w11 = w13 - 0.7853981633974483;
+        w21 = w11 * w11;
+        w15 = w15 + w21;
+        w21 = w15 * w15;
+        w6 = w6 * w6;
+        w6 = w6 + w6;
+        w5 = w10 + 1.5;
+        w5 = w5 / 3.0;
+        w6 = w6 + w5;
+        w6 = w6 - 1.0;
+        w8 = w16 * w6;
+        w5 = w8 * w20;
+        w21 = w21 + w5;
+        w21 = sqrt(w21);
+        w5 = w15 / w21;
+        w5 = w5 / w21;
+        w17 = w21 + w21;
+        w5 = w5 / w17;
+        w20 = w20 * w5;
+        w16 = w16 * w20;
+        w17 = -w16;
+        w17 = w17 + w17;
+        w7 = w7 * w17;
+        w19 = w19 + w19;
+        w8 = w8 * w5;
+        w18 = 4.0 * w8;
+        w19 = w19 * w18;
+        w16 = 0.3333333333333333 * w16;
+        w19 = w19 + w16;
+        w19 = w7 - w19;
+        w6 = w6 * w20;
+        w9 = w9 * w6;
+        w18 = 0.3333333333333333 * w9;
+        w19 = w19 - w18;
+        w14 = w14 + w14;
+        w9 = -w9;
+        w9 = w9 + w9;
+        w14 = w14 * w9;
+        w19 = w19 + w14;
+        w10 = w10 + w10;
+        w12 = w12 * w6;
+        w9 = 0.03125 * w12;
+        w10 = w10 * w9;
+        w19 = w19 + w10;
+        w4 = w4 + w4;
+        w9 = 0.125 * w12;
+        w4 = w4 * w9;
+        w19 = w19 + w4;
+        w2 = w2 + w2;
+        w21 = 1.0 / w21;
+        w15 = w15 + w15;
+        w15 = w15 * w5;
+        w21 = w21 - w15;
+        w2 = w2 * w21;
+        w19 = w19 + w2;
+        w2 = w1 * w19;
+        w15 = sin(w0);
+        w5 = 1.3333333333333333 * w8;
+        w5 = w5 + w16;
+        w5 = w5 + w7;
+        w5 = w5 + w18;
+        w5 = w5 + w14;
+        w10 = w10 - w5;
+        w10 = w10 - w4;
+        w3 = w3 + w3;
+        w3 = w3 * w21;
+        w10 = w10 + w3;
+        w3 = w15 * w10;
+        w2 = w2 + w3;
+        w13 = w13 + w13;
+        w3 = 0.1 * w12;
+        w13 = w13 * w3;
+        w11 = w11 + w11;
+        w11 = w11 * w21;
+        w13 = w13 + w11;
+        w13 = w2 + w13;
+        g[0][l] = w13;
+        w0 = w0 + w0;
+        w3 = w0 * w3;
+        w0 = w0 * w21;
+        w3 = w3 + w0;
+        g[1][l] = w3;
+        w15 = w15 * w19;
+        w1 = w1 * w10;
+        w15 = w15 - w1;
+        g[2][l] = w15;
+        w2 = -w2;
+        g[3][l] = w2;
+    }
+}
+
+
+/* P(x) and beta_0(x) (workspace), beta_1..beta_3 (obstacles), lane by lane: the statements of potential(). */
+static void potential_lanes(real x[restrict 4][LANES], real P[restrict 1][LANES], real beta[restrict 4][LANES])
+{
+    int l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real w0, w1, w2, w3, w5, w6, w7, w8, w10, w11, w12, w13, w14, w16;
+        w0 = x[0][l];
+        w2 = w0 - 2.5;
+        w2 = w2 * w2;
+        w3 = x[1][l];
+        w5 = w3 - 1.5;
+        w5 = w5 * w5;
+        w2 = w2 + w5;
+        w5 = x[2][l];
+        w6 = w5 * w5;
+        w2 = w2 + w6;
+        w7 = x[3][l];
+        w8 = w7 - 0.7853981633974483;
+        w8 = w8 * w8;
+        w2 = w2 + w8;
+        w8 = w2 * w2;
+        w10 = w0 - w3;
+        w11 = w10 * w10;
+        w11 = w11 * 0.125;
+        w11 = 1.0 - w11;
+        w13 = w0 + w3;
+        w14 = w13 * w13;
+        w14 = w14 * 0.03125;
+        w11 = w11 - w14;
+        w6 = w6 / 10.0;
+        w11 = w11 - w6;
+        w6 = w7 * w7;
+        w6 = w6 / 10.0;
+        w11 = w11 - w6;
+        w6 = w10 - 1.5;
+        w6 = w6 * w6;
+        w6 = w6 + w6;
+        w16 = w13 + 2.5;
+        w16 = w16 / 3.0;
+        w6 = w6 + w16;
+        w6 = w6 - 1.0;
+        w11 = w11 * w6;
+        w10 = w10 + 1.5;
+        w10 = w10 * w10;
+        w10 = w10 + w10;
+        w13 = w13 + 1.5;
+        w13 = w13 / 3.0;
+        w10 = w10 + w13;
+        w10 = w10 - 1.0;
+        w11 = w11 * w10;
+        w13 = w0 - 1.0;
+        w13 = w13 * w13;
+        w13 = 4.0 * w13;
+        w16 = w3 - 1.75;
+        w16 = 4.0 * w16;
+        w16 = w16 / 3.0;
+        w13 = w13 + w16;
+        w13 = w13 - 1.0;
+        w11 = w11 * w13;
+        w8 = w8 + w11;
+        w8 = sqrt(w8);
+        w2 = w2 / w8;
+        P[0][l] = w2;
+        w2 = w0 - w3;
+        w8 = w2 * w2;
+        w8 = w8 * 0.125;
+        w8 = 1.0 - w8;
+        w12 = w0 + w3;
+        w11 = w12 * w12;
+        w11 = w11 * 0.03125;
+        w8 = w8 - w11;
+        w5 = w5 * w5;
+        w5 = w5 / 10.0;
+        w8 = w8 - w5;
+        w7 = w7 * w7;
+        w7 = w7 / 10.0;
+        w8 = w8 - w7;
+        beta[0][l] = w8;
+        w8 = w2 - 1.5;
+        w8 = w8 * w8;
+        w8 = w8 + w8;
+        w1 = w12 + 2.5;
+        w1 = w1 / 3.0;
+        w8 = w8 + w1;
+        w8 = w8 - 1.0;
+        beta[1][l] = w8;
+        w2 = w2 + 1.5;
+        w2 = w2 * w2;
+        w2 = w2 + w2;
+        w12 = w12 + 1.5;
+        w12 = w12 / 3.0;
+        w2 = w2 + w12;
+        w2 = w2 - 1.0;
+        beta[2][l] = w2;
+        w0 = w0 - 1.0;
+        w0 = w0 * w0;
+        w0 = 4.0 * w0;
+        w3 = w3 - 1.75;
+        w10 = 4.0 * w3;
+        w10 = w10 / 3.0;
+        w0 = w0 + w10;
+        w0 = w0 - 1.0;
+        beta[3][l] = w0;
+    }
+}
+
+/* lu_solve() of rolling_disc.c in every lane, branch-free: the same pivots (the first largest |F_ik|),
+ * the row swaps as selections, the same operations in the same order, so bit for bit the same
+ * z; status[l] becomes SINGULAR where lu_solve() returns it (the lane then computes on, unread). */
+static void lu_lanes(real F[restrict ROLLING_DISC_NX * ROLLING_DISC_NX][LANES], real g[restrict ROLLING_DISC_NX][LANES],
+                     flag status[restrict LANES])
+{
+    const int n = ROLLING_DISC_NX;
+    real scale[LANES] ALIGNED, best[LANES] ALIGNED;
+    flag pivot[LANES] ALIGNED;
+    int i, j, k, l;
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        scale[l] = 0.0;
+    }
+    for (i = 0; i < n * n; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            const real v = fabs(F[i][l]);
+            scale[l] = v > scale[l] ? v : scale[l];   /* fmax: F is finite where it matters */
+        }
+    }
+    for (k = 0; k < n; ++k) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            pivot[l] = k;
+            best[l] = fabs(F[k * n + k][l]);
+        }
+        for (i = k + 1; i < n; ++i) {
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real v = fabs(F[i * n + k][l]);
+                pivot[l] = v > best[l] ? i : pivot[l];
+                best[l] = v > best[l] ? v : best[l];
+            }
+        }
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == ROLLING_DISC_OK && !(best[l] > 1e-12 * scale[l])
+                        ? ROLLING_DISC_SINGULAR : status[l];
+        }
+        for (i = k + 1; i < n; ++i) {   /* rows k and pivot swap where pivot = i */
+            for (j = 0; j < n; ++j) {
+                LANE_LOOP
+                for (l = 0; l < LANES; ++l) {
+                    const real t = F[k * n + j][l];
+                    F[k * n + j][l] = pivot[l] == i ? F[i * n + j][l] : t;
+                    F[i * n + j][l] = pivot[l] == i ? t : F[i * n + j][l];
+                }
+            }
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real t = g[k][l];
+                g[k][l] = pivot[l] == i ? g[i][l] : t;
+                g[i][l] = pivot[l] == i ? t : g[i][l];
+            }
+        }
+        for (i = k + 1; i < n; ++i) {
+            LANE_LOOP
+            for (l = 0; l < LANES; ++l) {
+                const real m = F[i * n + k][l] / F[k * n + k][l];
+                for (j = k + 1; j < n; ++j) {
+                    F[i * n + j][l] -= m * F[k * n + j][l];
+                }
+                g[i][l] -= m * g[k][l];
+            }
+        }
+    }
+    for (k = n - 1; k >= 0; --k) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            for (j = k + 1; j < n; ++j) {
+                g[k][l] -= F[k * n + j][l] * g[j][l];
+            }
+            g[k][l] /= F[k * n + k][l];
+        }
+    }
+}
+
+/* status = NONFINITE_RESULT where it is OK and some v[i] is not finite. */
+static void lane_finite(real v[restrict][LANES], int count, flag status[restrict LANES])
+{
+    int i, l;
+    for (i = 0; i < count; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == ROLLING_DISC_OK && !isfinite(v[i][l]) ? ROLLING_DISC_NONFINITE_RESULT
+                        : status[l];
+        }
+    }
+}
+
+/* rolling_disc_coefficients_rule(x, rule, a, clearance) in every lane (rule 0 or 1), then, with
+ * potential, rolling_disc_potential(x, P, clearance): the status of the first that fails, as theirs. */
+static void origin_lanes(real x[restrict ROLLING_DISC_NX][LANES], int rule, int potential,
+                         real a[restrict ROLLING_DISC_NX][LANES], real clearance[restrict LANES],
+                         real P[restrict 1][LANES], flag status[restrict LANES])
+{
+    real beta[ROLLING_DISC_NBETA][LANES] ALIGNED, F[ROLLING_DISC_NX * ROLLING_DISC_NX][LANES] ALIGNED;
+    int i, l;
+    potential_lanes(x, P, beta);
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real smallest = beta[0][l];   /* min_of(): NaN if any beta is */
+        smallest = isnan(beta[1][l]) | (beta[1][l] < smallest) ? beta[1][l] : smallest;
+        smallest = isnan(beta[2][l]) | (beta[2][l] < smallest) ? beta[2][l] : smallest;
+        smallest = isnan(beta[3][l]) | (beta[3][l] < smallest) ? beta[3][l] : smallest;
+        clearance[l] = smallest;
+        status[l] = smallest > 0.0 ? ROLLING_DISC_OK : ROLLING_DISC_OUTSIDE_FREE_SPACE;
+    }
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = isfinite(x[i][l]) ? status[l] : ROLLING_DISC_NONFINITE_INPUT;
+        }
+    }
+    if (rule != 0) {
+        descent_lanes(x, a);
+    } else {
+        fmatrix_lanes(x, F);
+        grad_P_lanes(x, a);
+        lane_finite(F, ROLLING_DISC_NX * ROLLING_DISC_NX, status);
+        lane_finite(a, ROLLING_DISC_NX, status);
+        lu_lanes(F, a, status);
+    }
+    lane_finite(a, ROLLING_DISC_NX, status);
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            a[i][l] *= -ROLLING_DISC_GAMMA;   /* eq. a: a = -gamma F^-1 grad P (or F^T grad P) */
+        }
+    }
+    lane_finite(a, ROLLING_DISC_NX, status);
+    if (potential) {
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            status[l] = status[l] == ROLLING_DISC_OK && !(isfinite(P[0][l]) && isfinite(clearance[l]))
+                        ? ROLLING_DISC_NONFINITE_RESULT : status[l];
+        }
+    }
+}
+
 /* The controls u^eps of eqs. cont/phi in every lane at the stage time tau_s = s H / 2, as
  * stage_controls(): a (and c) per lane, the sines and cosines the same in all. */
 static void lane_controls(real a[restrict ROLLING_DISC_NX][LANES], real c[restrict 3][LANES], rolling_disc_count s,
@@ -266,7 +821,7 @@ static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_
 /* -- The lanes' trajectories ---------------------------------------------------------------------
  * Each lane runs batch_trajectory() as a state machine that stops where it needs an interval
  * predicted (PENDING), so that all lanes' predictions run together. */
-typedef enum { BEGIN, ATTEMPT, CONCLUDE, PENDING, IDLE } phase;
+typedef enum { BEGIN, ORIGIN, ATTEMPT, CONCLUDE, PENDING, IDLE } phase;
 
 /* The queue of starts and what every trajectory shares (g NULL: the plain step). */
 typedef struct {
@@ -325,20 +880,41 @@ static void finish(lane *ln, rolling_disc_status status, queue *q)
     refill(ln, q);
 }
 
-/* The next interval of the lane: as run() (plain) or run_safe() and the start of safe_step(). */
+/* The next interval of the lane, as run() (plain) or run_safe(): done, or a(x) needed (ORIGIN). */
 static void begin(lane *ln, queue *q)
 {
-    real *x = ln->out->x;
-    rolling_disc_status status;
     if (!q->g) {
         if (ln->out->completed >= q->intervals) {
             finish(ln, ROLLING_DISC_OK, q);
             return;
         }
-        status = rolling_disc_coefficients_with_clearance(x, ln->st.a0, &ln->least);   /* eq. a */
-        if (status == ROLLING_DISC_OK) {
-            status = hold(ln->st.a0, q->k, ln->a, ln->c);
-        }
+    } else if (ln->out->completed >= INT32_MAX || ln->w.time >= q->horizon) {
+        finish(ln, ROLLING_DISC_OK, q);
+        return;
+    } else if (ln->w.work.substeps + q->worst > q->params->budget) {
+        finish(ln, ROLLING_DISC_WORK_BUDGET, q);
+        return;
+    }
+    ln->at = ORIGIN;
+}
+
+/* The interval from a(x) (column l of origin_lanes(), status its status): interval()'s start
+ * (plain) or begin_safe()'s. */
+static void originate(lane *ln, queue *q, rolling_disc_status status, real a[ROLLING_DISC_NX][LANES],
+                      const real clearance[LANES], real P[1][LANES], int l)
+{
+    int i;
+    if (status != ROLLING_DISC_OK) {
+        finish(ln, status, q);
+        return;
+    }
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        ln->st.a0[i] = a[i][l];
+    }
+    ln->st.clearance = clearance[l];
+    if (!q->g) {
+        ln->least = clearance[l];
+        status = hold(ln->st.a0, q->k, ln->a, ln->c);
         if (status != ROLLING_DISC_OK) {
             finish(ln, status, q);
             return;
@@ -348,19 +924,9 @@ static void begin(lane *ln, queue *q)
         ln->at = PENDING;
         return;
     }
-    if (ln->out->completed >= INT32_MAX || ln->w.time >= q->horizon) {
-        finish(ln, ROLLING_DISC_OK, q);
-        return;
-    }
-    if (ln->w.work.substeps + q->worst > q->params->budget) {
-        finish(ln, ROLLING_DISC_WORK_BUDGET, q);
-        return;
-    }
-    status = begin_safe(x, q->g, &ln->st, &ln->r);
-    if (status != ROLLING_DISC_OK) {
-        finish(ln, status, q);
-        return;
-    }
+    ln->st.x = ln->out->x;
+    ln->st.P = P[0][l];
+    reset_report(q->g, &ln->st, &ln->r);
     ln->level = ln->s.level;
     ln->rule = q->g->rule;
     ln->descending = 0;
@@ -424,10 +990,10 @@ static void conclude(lane *ln, queue *q)
     ln->at = BEGIN;
 }
 
-/* The lane runs until it waits for a prediction or the queue is empty. */
+/* The lane runs until it waits for a(x) or a prediction, or the queue is empty. */
 static void advance(lane *ln, queue *q)
 {
-    while (ln->at != PENDING && ln->at != IDLE) {
+    while (ln->at != ORIGIN && ln->at != PENDING && ln->at != IDLE) {
         if (ln->at == BEGIN) {
             begin(ln, q);
         } else if (ln->at == ATTEMPT) {
@@ -504,6 +1070,8 @@ rolling_disc_status rolling_disc_simulate_lanes(const real *starts, rolling_disc
     queue q;
     lane ln[LANES];
     block b;
+    real a[ROLLING_DISC_NX][LANES] ALIGNED, clearance[LANES] ALIGNED, P[1][LANES] ALIGNED;
+    flag status_of[LANES] ALIGNED;
     int l;
     rolling_disc_status status = batch_setup(starts, count, intervals, params, outcomes, &k, &g);
     if (status != ROLLING_DISC_OK) {
@@ -524,9 +1092,30 @@ rolling_disc_status rolling_disc_simulate_lanes(const real *starts, rolling_disc
         refill(&ln[l], &q);
     }
     for (;;) {
-        int busy = 0;
+        int busy = 0, waiting;
+        do {   /* the lanes that start an interval get a(x) together */
+            waiting = 0;
+            for (l = 0; l < LANES; ++l) {
+                advance(&ln[l], &q);
+                waiting |= ln[l].at == ORIGIN;
+            }
+            if (waiting) {
+                int i;
+                for (l = 0; l < LANES; ++l) {
+                    for (i = 0; ln[l].at == ORIGIN && i < ROLLING_DISC_NX; ++i) {
+                        b.x[i][l] = ln[l].out->x[i];
+                    }
+                }
+                origin_lanes(b.x, q.g ? g.rule : ROLLING_DISC_COEFFICIENTS, q.g != NULL, a, clearance, P,
+                             status_of);
+                for (l = 0; l < LANES; ++l) {
+                    if (ln[l].at == ORIGIN) {
+                        originate(&ln[l], &q, (rolling_disc_status)status_of[l], a, clearance, P, l);
+                    }
+                }
+            }
+        } while (waiting);
         for (l = 0; l < LANES; ++l) {
-            advance(&ln[l], &q);
             load(&b, l, &ln[l]);
             busy |= ln[l].at == PENDING;
         }

@@ -488,20 +488,10 @@ static verdict descend(const origin *st, int rule, rolling_disc_count *level, co
     return v;
 }
 
-/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
- * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
-static rolling_disc_status begin_safe(const real x[ROLLING_DISC_NX], const guard *g, origin *st, rolling_disc_safe_report *r)
+/* r before the attempts of a safe step from st: kind 0, the base eps and gamma, none made. */
+static void reset_report(const guard *g, const origin *st, rolling_disc_safe_report *r)
 {
-    rolling_disc_status status;
     int i;
-    st->x = x;
-    status = rolling_disc_coefficients_rule(x, g->rule, st->a0, &st->clearance);
-    if (status == ROLLING_DISC_OK) {
-        status = rolling_disc_potential(x, &st->P, &st->clearance);
-    }
-    if (status != ROLLING_DISC_OK) {
-        return status;
-    }
     r->kind = 0;
     r->epsilon = g->epsilon;
     r->gamma = g->gamma;
@@ -511,7 +501,22 @@ static rolling_disc_status begin_safe(const real x[ROLLING_DISC_NX], const guard
     r->attempts = r->doublings = r->halvings = 0;
     r->min_clearance = st->clearance;
     r->max_control = 0.0;
-    return ROLLING_DISC_OK;
+}
+
+/* The start of a safe step from x: st (a(x) by g's rule, the clearance, P(x)) and r reset
+ * (kind 0, the base eps and gamma, no attempt); else the codes of the coefficients or of P. */
+static rolling_disc_status begin_safe(const real x[ROLLING_DISC_NX], const guard *g, origin *st, rolling_disc_safe_report *r)
+{
+    rolling_disc_status status;
+    st->x = x;
+    status = rolling_disc_coefficients_rule(x, g->rule, st->a0, &st->clearance);
+    if (status == ROLLING_DISC_OK) {
+        status = rolling_disc_potential(x, &st->P, &st->clearance);
+    }
+    if (status == ROLLING_DISC_OK) {
+        reset_report(g, st, r);
+    }
+    return status;
 }
 
 /* After a safe oscillating interval at level: the streak grows, lambda doubles after

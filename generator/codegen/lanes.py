@@ -16,8 +16,9 @@ from .printer import Kernel, Precision, lane_kernel
 DEFAULT_LANES = {"double": 8, "float": 16}
 #: the lane counts offered (``nhoa-gen generate --lanes``)
 LANE_RANGE = range(1, 65)
-#: the kernels the lanes integrate with
+#: the kernels the lanes integrate with (every substep), and those of a(x) and P (every interval)
 LANE_KERNELS = ("dynamics", "betas")
+ORIGIN_KERNELS = ("fmatrix", "grad_P", "descent", "potential")
 #: <math.h> calls a compiler cannot vectorize in portable C (no vector libm without
 #: -ffast-math): a lane kernel that makes them runs them lane by lane
 SCALAR_CALLS = re.compile(r"\b(sin|cos|tan|asin|acos|atan|atan2|exp|log|pow|sinh|cosh|tanh|"
@@ -39,8 +40,8 @@ def context(kernels: dict[str, Kernel], stage: dict[str, Any], precision: Precis
     expression of ``u_k`` of one lane (``a[i][l]``, ``c[slot][l]``; the trigonometric factors
     are the same in every lane)."""
     per_lane = re.compile(r"\b([ac])\[(\d+)\]")
-    printed = {name: lane_kernel(kernels[name]) for name in LANE_KERNELS}
+    printed = {name: lane_kernel(kernels[name]) for name in LANE_KERNELS + ORIGIN_KERNELS}
     return {"count": lane_count(precision, lanes), "kernels": printed,
-            "vectorized": not any(SCALAR_CALLS.search(line) for k in printed.values()
-                                  for line in k.lines),
+            "vectorized": not any(SCALAR_CALLS.search(line) for name in LANE_KERNELS
+                                  for line in printed[name].lines),
             "inputs": [per_lane.sub(r"\1[\2][l]", expr) for expr in stage["inputs"]]}
