@@ -4,10 +4,10 @@
 For the rigid body and the rolling disc, safe step off and on (the spec's settings), the same
 free-space starts (``sweep.sample_starts``, seed 16) run by ``<name>_simulate_batch`` (scalar) and
 ``<name>_simulate_lanes`` in one process, one thread, taking turns (``--rounds`` rounds, the
-median of each): trajectories per second per core, their ratio, and whether the outcomes are
-equal bit for bit. Then callgrind's instructions per RK4 substep per trajectory of each (a C
-driver; valgrind has no AVX-512, so it is compiled for x86-64-v3, AVX2 + FMA, with the same
-flags otherwise), and the 10,000-start safeguarded rigid-body sweep to T = 1000 (``--sweep``).
+median of each; the sweep chunk by chunk): trajectories per second per core, their ratio, and
+whether the outcomes are equal bit for bit. Then callgrind's instructions per RK4 substep per
+trajectory of each (a C driver; valgrind has no AVX-512, so it is compiled for x86-64-v3, AVX2 +
+FMA, with the same flags otherwise), and the 10,000-start safeguarded rigid-body sweep to T = 1000 (``--sweep``).
 Prints Markdown; ``--json FILE`` keeps the figures.
 """
 from __future__ import annotations
@@ -125,6 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--sweep", type=int, default=10000, help="starts of the T = 1000 sweep "
                     "(0: skip)")
+    ap.add_argument("--chunk", type=int, default=500, help="the sweep's starts per turn: the "
+                    "scalar batch and the lanes alternate chunk by chunk, so that both see the "
+                    "same load")
+    ap.add_argument("--only-sweep", action="store_true")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     figures: dict[str, Any] = {"arch": bindings.arch(), "cases": []}
@@ -133,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| system | safe step | starts x intervals | scalar traj/s | lanes traj/s | ratio | "
           "bit for bit | ns/substep scalar | lanes | instr/substep scalar | lanes |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, intervals in (("rigid_body", 200), ("rolling_disc", 100)):
+    for name, intervals in () if args.only_sweep else (("rigid_body", 200), ("rolling_disc", 100)):
         design = generator.design(generator.load_spec(ROOT / "examples" / f"{name}.toml"))
         ctl = bindings.build(design)
         starts = sweep.sample_starts(design, args.starts, seed=16)
@@ -154,12 +158,18 @@ def main(argv: list[str] | None = None) -> int:
         design = generator.design(generator.load_spec(ROOT / "examples" / "rigid_body.toml"))
         ctl = bindings.build(design)
         starts = sweep.sample_starts(design, args.sweep, seed=0)
-        row = timed(ctl, starts, 2000, 1, tolerance=0.05)      # T = 1000 at eps 0.5
+        chunks = [timed(ctl, starts[lo:lo + args.chunk], 2000, 1, tolerance=0.05)   # T = 1000
+                  for lo in range(0, len(starts), args.chunk)]
+        row = {key: sum(c[key] for c in chunks) for key in ("scalar_s", "lanes_s", "substeps")}
+        row.update(ratio=row["scalar_s"] / row["lanes_s"], chunks=len(chunks),
+                   bit_for_bit=all(c["bit_for_bit"] for c in chunks),
+                   reached=sum(c["statuses"].get(0, 0) for c in chunks))
         figures["sweep"] = row
         print(f"\nsafeguarded rigid body, {args.sweep} starts, T = 1000, one thread: scalar batch "
               f"{row['scalar_s']:.1f} s, lanes {row['lanes_s']:.1f} s ({row['ratio']:.2f}x, "
               f"{row['lanes_s'] / row['scalar_s']:.2f} of the scalar time), bit for bit: "
-              f"{'yes' if row['bit_for_bit'] else 'NO'}; {row['substeps']} substeps")
+              f"{'yes' if row['bit_for_bit'] else 'NO'}; {row['substeps']} substeps; the two "
+              f"alternating in {row['chunks']} chunks of {args.chunk} starts")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")
     return 0
