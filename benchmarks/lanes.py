@@ -7,8 +7,8 @@ free-space starts (``sweep.sample_starts``, seed 16) run by ``<name>_simulate_ba
 median of each; the sweep chunk by chunk): trajectories per second per core, their ratio, and
 whether the outcomes are equal bit for bit. Then callgrind's instructions per RK4 substep per
 trajectory of each (a C driver; valgrind has no AVX-512, so it is compiled for x86-64-v3, AVX2 +
-FMA, with the same flags otherwise), and the 10,000-start safeguarded rigid-body sweep to T = 1000 (``--sweep``).
-Prints Markdown; ``--json FILE`` keeps the figures.
+FMA, with the same flags otherwise), and the 10,000-start safeguarded rigid-body sweep to
+T = 1000 (``--sweep``). Prints Markdown; ``--json FILE`` keeps the figures.
 """
 from __future__ import annotations
 
