@@ -170,3 +170,78 @@ def test_generate_lanes_option(tmp_path, capsys):
     assert cli.main(["generate", str(EXAMPLES / "rigid_body.toml"), "-o", str(out),
                      "--lanes", "4"]) == 0
     assert "#define LANES 4\n" in (out / "rigid_body_lanes.c").read_text()
+
+
+LU_HARNESS = r"""
+#include "%(p)s.c"
+#include "%(p)s_lanes.c"
+#include <stdio.h>
+#include <stdlib.h>
+int main(void)
+{
+    static const double tied[6] = { -0.7, 0.7, 1.1, -1.1, 0.3, -0.3 };
+    int trial, i, l, bad = 0, singular = 0, swaps = 0;
+    srand(7);
+    for (trial = 0; trial < 2000; ++trial) {
+        real F[%(P)s_NX * %(P)s_NX][LANES], g[%(P)s_NX][LANES];
+        flag status[LANES];
+        for (l = 0; l < LANES; ++l) {
+            status[l] = %(P)s_OK;
+            for (i = 0; i < %(P)s_NX * %(P)s_NX; ++i) {
+                F[i][l] = trial %% 2 ? tied[rand() %% 6]   /* equal |F_ik|: pivot ties */
+                          : (rand() %% 7 == 0) ? 0.0 : (double)rand() / RAND_MAX - 0.5;
+            }
+            if (trial %% 5 == 0 && l == 0) {   /* singular: two equal rows */
+                for (i = 0; i < %(P)s_NX; ++i) {
+                    F[%(P)s_NX + i][l] = F[i][l];
+                }
+            }
+            for (i = 0; i < %(P)s_NX; ++i) {
+                g[i][l] = (double)rand() / RAND_MAX;
+            }
+        }
+        {
+            real Fs[LANES][%(P)s_NX * %(P)s_NX], gs[LANES][%(P)s_NX];
+            %(p)s_status ss[LANES];
+            for (l = 0; l < LANES; ++l) {
+                for (i = 0; i < %(P)s_NX * %(P)s_NX; ++i) Fs[l][i] = F[i][l];
+                for (i = 0; i < %(P)s_NX; ++i) gs[l][i] = g[i][l];
+                swaps += fabs(F[0][l]) < fabs(F[%(P)s_NX][l]);
+                ss[l] = lu_solve(Fs[l], gs[l]);
+            }
+            lu_lanes(F, g, status);
+            for (l = 0; l < LANES; ++l) {
+                singular += ss[l] != %(P)s_OK;
+                if ((flag)ss[l] != status[l]) { bad++; continue; }
+                if (ss[l] == %(P)s_OK) {
+                    for (i = 0; i < %(P)s_NX; ++i) {
+                        bad += memcmp(&g[i][l], &gs[l][i], sizeof(real)) != 0;
+                    }
+                }
+            }
+        }
+    }
+    printf("%%d %%d %%d\n", bad, singular, swaps);
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("name", ["rigid_body", "rolling_disc"])
+def test_the_lane_lu_is_lu_solve_bit_for_bit(tmp_path, name):
+    """lu_lanes() against lu_solve() of the controller on 2000 x 8 random matrices, half of them
+    with entries of equal magnitude (pivot ties: the first largest wins), the others with zero
+    entries, a singular one in every fifth batch: the same status, the same solution bits (one
+    C11 unit holding both, the host build's flags)."""
+    import subprocess
+    design = generator.design(generator.load_spec(EXAMPLES / f"{name}.toml"))
+    for fname, text in codegen.render(design).items():
+        (tmp_path / fname).write_text(text)
+    (tmp_path / "t.c").write_text(LU_HARNESS % {"p": name, "P": name.upper()})
+    subprocess.run(["cc", "-std=c11", *bindings.LANE_CFLAGS, f"-D{name.upper()}_OMP_SIMD",
+                    *bindings.ARCHES[bindings.arch()], "-I", str(tmp_path), str(tmp_path / "t.c"),
+                    "-lm", "-o", str(tmp_path / "t")], check=True)
+    bad, singular, swaps = map(int, subprocess.run([str(tmp_path / "t")], capture_output=True,
+                                                   text=True, check=True).stdout.split())
+    assert bad == 0
+    assert singular >= 400 and swaps >= 1000      # both branches of the scalar LU exercised
