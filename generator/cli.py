@@ -24,7 +24,7 @@ try:                                    # importing CasADi takes a moment: Ctrl-
     import numpy as np
 
     import generator
-    from generator.spec import expressions
+    from generator.spec import expressions, suggest
     from generator import output
     from generator.output import OutputError, json_text
     from generator.runtime.bindings import BuildError
@@ -47,6 +47,15 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit code 2
         print(f"nhoa-gen: error: {message}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
+
+    def _check_value(self, action: argparse.Action, value: Any) -> None:
+        """argparse's check of a choice, with the closest valid one suggested."""
+        try:
+            super()._check_value(action, value)
+        except argparse.ArgumentError as exc:
+            choices = [str(c) for c in action.choices or ()]
+            raise argparse.ArgumentError(action, exc.message + suggest.hint(str(value), choices)
+                                         ) from None
 
 
 def parser() -> argparse.ArgumentParser:

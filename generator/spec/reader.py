@@ -12,9 +12,9 @@ import tomllib
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import AbstractSet as Set, Any, Mapping
 
-from . import expressions, potentials
+from . import expressions, potentials, suggest
 from .expressions import ExpressionError
 from .potentials import Potential
 
@@ -234,17 +234,145 @@ class Spec:
         return (self.workspace, *self.obstacles)
 
 
-_TOP = {"name", "description", "parameters", "system", "brackets", "navigation", "control",
-        "simulation"}
-_KEYS = {
-    "system": {"states", "fields"},
-    "brackets": {"S1", "S2", "S3"},
-    "navigation": {"target", "workspace", "obstacles", "kappa", "bounds", "waypoints",
-                   "waypoint_tolerance", "stall_window", "stall_decrease"},  # + potentials.keys()
-    "control": {"epsilon", "gamma", "substeps", "coefficients", "safeguard", "floor", "regrowth",
-                "margin", "u_max", "near_boundary"},
-    "simulation": {"x0", "duration"},
-}
+# -- the spec format: every section and key, once --------------------------------------------
+# The reader accepts exactly these keys (plus the [navigation] keys of the potential kinds,
+# generator/spec/potentials.py); generator/spec/schema.py writes the JSON Schema from them.
+KAPPA_DEFAULT = 2
+SUBSTEPS_DEFAULT = 100
+_IDENTIFIER = "^[A-Za-z_][A-Za-z0-9_]*$"
+_NUMBER: dict[str, Any] = {"type": "number"}
+_POSITIVE: dict[str, Any] = {"type": "number", "exclusiveMinimum": 0}
+_CONSTANT: dict[str, Any] = {"type": ["number", "string"],
+                             "description": "a number or a constant expression such as \"pi/4\""}
+_EXPRESSION: dict[str, Any] = {"type": "string",
+                               "description": "an expression in the states and parameters"}
+_INDEX: dict[str, Any] = {"type": "integer", "minimum": 1, "description": "a 1-based input"}
+_K: dict[str, Any] = {"type": "integer", "minimum": 1, "maximum": 10_000}
+
+
+def _array(items: dict[str, Any], size: int | None = None, **more: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "array", "items": items}
+    if size is not None:
+        out |= {"minItems": size, "maxItems": size}
+    return out | more
+
+
+def _entry(key: str, size: int, K: dict[str, Any]) -> dict[str, Any]:
+    """A bracket entry: ``[j1, j2]`` or ``{ pair = [j1, j2], K = 1 }`` (triples alike)."""
+    indices = _array(_INDEX, size)
+    return {"oneOf": [indices, {"type": "object", "properties": {key: indices, "K": K},
+                                "required": [key], "additionalProperties": False}]}
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of the spec format: its name, the JSON Schema of its value, what it means."""
+
+    name: str
+    schema: dict[str, Any]
+    help: str
+    required: bool = False
+    default: Any = None
+
+
+@dataclass(frozen=True)
+class Section:
+    """A table of the spec (``""``: the top level) and its keys; ``free``: any identifier is a
+    key, its value of that schema (``[parameters]``)."""
+
+    name: str
+    help: str
+    keys: tuple[Key, ...] = ()
+    required: bool = False
+    free: dict[str, Any] | None = None
+
+
+_SAFE, _WAY = Safeguard(), Waypoints()
+SECTIONS: tuple[Section, ...] = (
+    Section("", "the top level", (
+        Key("name", {"type": "string", "pattern": _IDENTIFIER, "maxLength": MAX_NAME},
+            "the model name: a C identifier that prefixes every symbol and names the files",
+            required=True),
+        Key("description", {"type": "string"}, "one line on the system", default=""),
+    ), required=True),
+    Section("parameters", "named constants, usable in every expression and constant",
+            free=_CONSTANT),
+    Section("system", "eq. Sigma: x' = sum_k u_k f_k(x)", (
+        Key("states", _array({"type": "string", "pattern": _IDENTIFIER}, minItems=2,
+                             maxItems=MAX_STATES, uniqueItems=True),
+            "the state names, x1 .. xn", required=True),
+        Key("fields", _array(_array(_EXPRESSION), minItems=1, maxItems=MAX_INPUTS),
+            "the vector fields f_1 .. f_m, one array of n expressions per input", required=True),
+    ), required=True),
+    Section("brackets", "the index sets of eq. fmatrix (left out: chosen automatically)", (
+        Key("S1", _array(_INDEX, uniqueItems=True), "the inputs used directly"),
+        Key("S2", _array(_entry("pair", 2, _K)),
+            "first-order brackets [f_j1, f_j2], each optionally with its frequency K"),
+        Key("S3", _array(_entry("triple", 3, _array(_K, 2))),
+            "second-order brackets [[f_l1, f_l2], f_l3], each optionally with K = [K1, K2]"),
+    )),
+    Section("navigation", "the target, the free space and the potential P (eq. p_nav)", (
+        Key("target", _array(_CONSTANT), "the target state x*", required=True),
+        Key("workspace", _EXPRESSION, "beta_0(x), positive inside the workspace",
+            required=True),
+        Key("obstacles", _array(_EXPRESSION, maxItems=MAX_OBSTACLES),
+            "beta_j(x), positive outside obstacle j", default=[]),
+        Key("kappa", _POSITIVE, "the exponent of eq. p_nav", default=KAPPA_DEFAULT),
+        Key("bounds", _array(_array(_CONSTANT, 2)),
+            "a box [[lo, hi], ...] (one row per state) for sampling the free space"),
+        Key("waypoints", {"oneOf": [{"const": "auto"},
+                                    _array(_array(_CONSTANT), minItems=1,
+                                           maxItems=MAX_WAYPOINTS)]},
+            "escape waypoints (states in the free space), or \"auto\": diagnose's chains"),
+        Key("waypoint_tolerance", _POSITIVE, "a waypoint is reached within this distance",
+            default=_WAY.tolerance),
+        Key("stall_window", {"type": "integer", "minimum": 1, "maximum": MAX_STALL_WINDOW},
+            "sampling intervals over which a stall is judged", default=_WAY.stall_window),
+        Key("stall_decrease", {"type": "number", "minimum": 0, "exclusiveMaximum": 1},
+            "a stall: P fell by less than this fraction over the window",
+            default=_WAY.stall_decrease),
+    ), required=True),
+    Section("control", "the controller of eqs. a, cont, phi and the safe step", (
+        Key("epsilon", {"type": "number", "minimum": EPSILON_RANGE[0],
+                        "maximum": EPSILON_RANGE[1]}, "the sampling interval eps",
+            required=True),
+        Key("gamma", {"type": "number", "exclusiveMinimum": 0, "maximum": MAX_GAMMA},
+            "the gain gamma", required=True),
+        Key("substeps", {"type": "integer", "minimum": 1, "maximum": MAX_SUBSTEPS},
+            "RK4 substeps per sampling interval", default=SUBSTEPS_DEFAULT),
+        Key("coefficients", {"enum": list(COEFFICIENTS)},
+            "a = -gamma F^-1 grad P (inverse) or -gamma F^T grad P (transpose)",
+            default=COEFFICIENTS[0]),
+        Key("safeguard", {"enum": list(SAFEGUARDS)},
+            "the safe step: shrink lambda through eps or gamma, or off (the paper's plain "
+            "controller)", default=_SAFE.mode),
+        Key("floor", {"type": "integer", "minimum": 0, "maximum": MAX_FLOOR},
+            "lambda stops at eps gamma 2^-floor", default=_SAFE.floor),
+        Key("regrowth", {"type": "integer", "minimum": 1, "maximum": MAX_REGROWTH},
+            "lambda doubles after that many accepted intervals", default=_SAFE.regrowth),
+        Key("margin", {"type": "number", "minimum": 0, "exclusiveMaximum": 1},
+            "every substep's clearance stays at least this fraction of the start's",
+            default=_SAFE.margin),
+        Key("u_max", _POSITIVE, "every |u_i| at most u_max (left out: no limit)"),
+        Key("near_boundary", {"enum": list(NEAR_BOUNDARY)},
+            "at the floor: try a first-order S1 descent (s1) or hold", default=_SAFE.near_boundary),
+    ), required=True),
+    Section("simulation", "the closed-loop run", (
+        Key("x0", _array(_CONSTANT), "the initial state", required=True),
+        Key("duration", {"type": "number", "exclusiveMinimum": 0, "maximum": MAX_DURATION},
+            "the simulated time (left out: 100 eps)"),
+    ), required=True),
+)
+_SECTION = {s.name: s for s in SECTIONS}
+
+
+def keys_of(section: str) -> frozenset[str]:
+    """The keys a section accepts: the table's, and for ``navigation`` every key some potential
+    kind reads (asked at call time: a kind may be registered later)."""
+    if section == "":
+        return frozenset(k.name for k in SECTIONS[0].keys) | {s.name for s in SECTIONS[1:]}
+    own = frozenset(k.name for k in _SECTION[section].keys)
+    return own | potentials.keys() if section == "navigation" else own
 
 
 def load_spec(path: str | Path) -> Spec:
@@ -285,11 +413,11 @@ class _Reader:
 
     # -- the document ---------------------------------------------------------------------
     def spec(self, doc: dict[str, Any], sha256: str) -> Spec:
-        self.known_keys(doc, _TOP, "")
-        for table, keys in _KEYS.items():
-            if table in doc:
-                allowed = keys | potentials.keys() if table == "navigation" else keys
-                self.known_keys(self.table(doc, table, required=False), allowed, table + ".")
+        self.known_keys(doc, keys_of(""), "")
+        for section in SECTIONS[1:]:
+            if section.name in doc and section.free is None:
+                self.known_keys(self.table(doc, section.name, required=False),
+                                keys_of(section.name), section.name + ".")
         name = self.c_name(self.require(doc, "name", "name"), "name")
         description = doc.get("description", "")
         if not isinstance(description, str):
@@ -314,7 +442,7 @@ class _Reader:
         workspace = self.expression(self.require(nav, "workspace", "navigation.workspace"),
                                     "navigation.workspace", names)
         obstacles = self.obstacles(nav, names)
-        kappa = self.positive(nav.get("kappa", 2), "navigation.kappa")
+        kappa = self.positive(nav.get("kappa", KAPPA_DEFAULT), "navigation.kappa")
         potential = potentials.read(self, nav, names)
         bounds = self.bounds(nav, n, parameters) if "bounds" in nav else None
 
@@ -327,7 +455,8 @@ class _Reader:
         gamma = self.positive(self.require(control, "gamma", "control.gamma"), "control.gamma")
         if gamma > MAX_GAMMA:
             raise self.fail("control.gamma", f"{gamma:g} exceeds the limit {MAX_GAMMA:g}")
-        substeps = self.integer(control.get("substeps", 100), "control.substeps", 1, MAX_SUBSTEPS)
+        substeps = self.integer(control.get("substeps", SUBSTEPS_DEFAULT), "control.substeps", 1,
+                                MAX_SUBSTEPS)
         coefficients = self.choice(control.get("coefficients", "inverse"), "control.coefficients",
                                    COEFFICIENTS)
         safeguard = self.safeguard(control)
@@ -359,10 +488,20 @@ class _Reader:
             safeguard=safeguard, waypoints=waypoints)
 
     # -- structure --------------------------------------------------------------------------
-    def known_keys(self, table: dict[str, Any], allowed: set[str], prefix: str) -> None:
+    def known_keys(self, table: dict[str, Any], allowed: Set[str], prefix: str) -> None:
+        """Every key of ``table`` is ``allowed``; else an error naming the closest allowed key
+        of this table, or the section that has this key."""
         for key in table:
-            if key not in allowed:
-                raise self.fail(prefix + key, f"unknown key (expected one of {sorted(allowed)})")
+            if key in allowed:
+                continue
+            elsewhere = [s.name for s in SECTIONS[1:] if s.free is None and
+                         key in keys_of(s.name)] if prefix[:-1] in _SECTION else []
+            match = suggest.closest(key, allowed)
+            if elsewhere:
+                raise self.fail(prefix + key, f"unknown key (did you mean {elsewhere[0]}.{key}?)")
+            if match is not None:
+                raise self.fail(prefix + key, f"unknown key (did you mean {prefix}{match}?)")
+            raise self.fail(prefix + key, f"unknown key (expected one of {sorted(allowed)})")
 
     def require(self, table: dict[str, Any], key: str, field: str) -> Any:
         if key not in table:
@@ -449,7 +588,12 @@ class _Reader:
         """A number, or a constant expression string such as ``"pi/4"``."""
         if isinstance(value, str):
             try:
-                return expressions.evaluate_float(expressions.parse(value), parameters)
+                expr = expressions.parse(value)
+            except ExpressionError as exc:
+                raise self.fail(field, str(exc)) from None
+            self.names_known(expr, field, set(parameters))
+            try:
+                return expressions.evaluate_float(expr, parameters)
             except ExpressionError as exc:
                 raise self.fail(field, str(exc)) from None
         return self.number(value, field)
@@ -464,10 +608,16 @@ class _Reader:
             expr = expressions.parse(value)
         except ExpressionError as exc:
             raise self.fail(field, str(exc)) from None
-        unknown = sorted(expr.names - names - set(expressions.CONSTANTS))
-        if unknown:
-            raise self.fail(field, f"unknown name {unknown[0]!r}")
+        self.names_known(expr, field, names)
         return value
+
+    def names_known(self, expr: expressions.Expression, field: str, names: set[str]) -> None:
+        """Every name in ``expr`` is one of ``names`` or a constant; else an error with the
+        closest of them."""
+        valid = names | set(expressions.CONSTANTS)
+        unknown = sorted(expr.names - valid)
+        if unknown:
+            raise self.fail(field, f"unknown name {unknown[0]!r}{suggest.hint(unknown[0], valid)}")
 
     # -- sections ---------------------------------------------------------------------------
     def safeguard(self, control: dict[str, Any]) -> Safeguard:
