@@ -139,6 +139,7 @@ def parser() -> argparse.ArgumentParser:
     cache.add_argument("action", choices=["info", "clear"],
                        help="info: the entries, their size and the cap; clear: remove them")
     cache.add_argument("--json", action="store_true", help="print the result as JSON")
+    _spec_tools_parsers(sub)
     return p
 
 
@@ -249,7 +250,8 @@ def _command(args: argparse.Namespace) -> int:
     commands = {"check": cmd_check, "generate": cmd_generate, "verify": cmd_verify,
                 "run": cmd_run, "diagnose": cmd_diagnose, "bench": cmd_bench,
                 "target-test": cmd_target_test, "sweep": cmd_sweep, "simulate": cmd_simulate,
-                "cache": cmd_cache}
+                "cache": cmd_cache, "schema": cmd_schema, "init": cmd_init,
+                "completion": cmd_completion}
     return commands[args.command](args)
 
 
@@ -685,6 +687,32 @@ def _sweep_lines(s: dict[str, Any]) -> None:
         for p in s["grid"]:
             print(f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps {p['substeps']:<4}: "
                   f"reached {p['reached']}/{p['samples']}, left the free space {p['collisions']}")
+
+
+# -- schema, init, completion -------------------------------------------------------------------
+def _spec_tools_parsers(sub: Any) -> None:
+    sub.add_parser("schema", help="print the JSON Schema of the spec format (for editors)")
+    init = sub.add_parser("init", help="write a commented spec skeleton NAME.toml")
+    init.add_argument("name", help="the model name: a C identifier (the file is NAME.toml)")
+    init.add_argument("-o", "--output", help="the file to write (default: NAME.toml)")
+    init.add_argument("--force", action="store_true", help="overwrite an existing file")
+    comp = sub.add_parser("completion", help="print a shell completion script")
+    comp.add_argument("shell", choices=["bash", "zsh", "fish"])
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    from generator.spec.schema import json_schema
+
+    print(json_text(json_schema()))
+    return EXIT_OK
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    raise NotImplementedError
+
+
+def cmd_completion(args: argparse.Namespace) -> int:
+    raise NotImplementedError
 
 
 if __name__ == "__main__":

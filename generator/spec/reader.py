@@ -239,7 +239,7 @@ class Spec:
 # generator/spec/potentials.py); generator/spec/schema.py writes the JSON Schema from them.
 KAPPA_DEFAULT = 2
 SUBSTEPS_DEFAULT = 100
-_IDENTIFIER = "^[A-Za-z_][A-Za-z0-9_]*$"
+IDENTIFIER = "^[A-Za-z_][A-Za-z0-9_]*$"
 _NUMBER: dict[str, Any] = {"type": "number"}
 _POSITIVE: dict[str, Any] = {"type": "number", "exclusiveMinimum": 0}
 _CONSTANT: dict[str, Any] = {"type": ["number", "string"],
@@ -290,7 +290,7 @@ class Section:
 _SAFE, _WAY = Safeguard(), Waypoints()
 SECTIONS: tuple[Section, ...] = (
     Section("", "the top level", (
-        Key("name", {"type": "string", "pattern": _IDENTIFIER, "maxLength": MAX_NAME},
+        Key("name", {"type": "string", "pattern": IDENTIFIER, "maxLength": MAX_NAME},
             "the model name: a C identifier that prefixes every symbol and names the files",
             required=True),
         Key("description", {"type": "string"}, "one line on the system", default=""),
@@ -298,7 +298,7 @@ SECTIONS: tuple[Section, ...] = (
     Section("parameters", "named constants, usable in every expression and constant",
             free=_CONSTANT),
     Section("system", "eq. Sigma: x' = sum_k u_k f_k(x)", (
-        Key("states", _array({"type": "string", "pattern": _IDENTIFIER}, minItems=2,
+        Key("states", _array({"type": "string", "pattern": IDENTIFIER}, minItems=2,
                              maxItems=MAX_STATES, uniqueItems=True),
             "the state names, x1 .. xn", required=True),
         Key("fields", _array(_array(_EXPRESSION), minItems=1, maxItems=MAX_INPUTS),
