@@ -694,7 +694,8 @@ def _spec_tools_parsers(sub: Any) -> None:
     sub.add_parser("schema", help="print the JSON Schema of the spec format (for editors)")
     init = sub.add_parser("init", help="write a commented spec skeleton NAME.toml")
     init.add_argument("name", help="the model name: a C identifier (the file is NAME.toml)")
-    init.add_argument("-o", "--output", help="the file to write (default: NAME.toml)")
+    init.add_argument("-o", "--output", help="the file to write (default: NAME.toml; - for "
+                                             "stdout)")
     init.add_argument("--force", action="store_true", help="overwrite an existing file")
     comp = sub.add_parser("completion", help="print a shell completion script")
     comp.add_argument("shell", choices=["bash", "zsh", "fish"])
@@ -708,7 +709,34 @@ def cmd_schema(args: argparse.Namespace) -> int:
 
 
 def cmd_init(args: argparse.Namespace) -> int:
-    raise NotImplementedError
+    from generator.spec.reader import validate_name
+    from generator.spec.skeleton import skeleton
+
+    problem = validate_name(args.name)
+    if problem:
+        return _init_error(f"NAME: {problem}")
+    if args.output == "-":
+        output.write_file("-", skeleton(args.name))
+        return EXIT_OK
+    path = Path(args.output or f"{args.name}.toml")
+    if not path.parent.is_dir():
+        return _init_error(f"-o: directory {path.parent} does not exist")
+    try:
+        resolved = output.resolve(path)
+    except OutputError as exc:
+        return _init_error(f"-o: {exc}")
+    if resolved.is_dir():
+        return _init_error(f"{path}: is a directory, not a file name")
+    if resolved.exists() and not args.force:
+        return _init_error(f"{path}: exists; use --force to overwrite it")
+    output.write_file(resolved, skeleton(args.name))
+    print(f"wrote {path}: edit it, then nhoa-gen check {path}")
+    return EXIT_OK
+
+
+def _init_error(message: str) -> int:
+    print(f"nhoa-gen: error: init: {one_line(message)}", file=sys.stderr)
+    return EXIT_BAD_INPUT
 
 
 def cmd_completion(args: argparse.Namespace) -> int:

@@ -801,6 +801,15 @@ class _Reader:
             raise self.fail(field, problem)
 
 
+def validate_name(name: str) -> str | None:
+    """Why ``name`` cannot be a model name (spec key ``name``), or None."""
+    try:
+        _Reader("").c_name(name, "")
+    except SpecError as exc:
+        return exc.message
+    return None
+
+
 def outside_free_space(point: tuple[float, ...], states: tuple[str, ...],
                        parameters: dict[str, float], betas: tuple[str, ...]) -> str | None:
     """Why ``point`` is not in the interior of the free space (some beta_j <= 0), or None."""
