@@ -698,7 +698,9 @@ def _spec_tools_parsers(sub: Any) -> None:
                                              "stdout)")
     init.add_argument("--force", action="store_true", help="overwrite an existing file")
     comp = sub.add_parser("completion", help="print a shell completion script")
-    comp.add_argument("shell", choices=["bash", "zsh", "fish"])
+    comp.add_argument("shell", choices=["bash", "zsh", "fish"],
+                      help="bash: eval \"$(nhoa-gen completion bash)\" in ~/.bashrc; zsh: the same "
+                           "in ~/.zshrc; fish: nhoa-gen completion fish | source")
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
@@ -740,7 +742,10 @@ def _init_error(message: str) -> int:
 
 
 def cmd_completion(args: argparse.Namespace) -> int:
-    raise NotImplementedError
+    from generator.completion import script
+
+    print(script(parser(), args.shell), end="")
+    return EXIT_OK
 
 
 if __name__ == "__main__":
