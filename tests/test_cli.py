@@ -33,8 +33,15 @@ def test_check_reports_the_assumption_1_violation_of_the_rigid_body(capsys):
     assert cli.main(["check", RIGID]) == 0
     out = capsys.readouterr().out
     assert "S3 = [[1, 2, 1]]" in out
-    assert "warning: Assumption 1 does not hold literally: K1121 + K1121 = K4121" in out
-    assert "exact frequency check: ok" in out          # harmless: docs/paper-notes.md#rigid-body
+    assert ("warning: Assumption 1 does not hold literally: in the S3 triple (1, 2, 1), the "
+            "cosine on input 1 at K1 = 1 twice equals the product on input 1 at K4 = K2 - K1 = 2 "
+            "(K1121 + K1121 = K4121: 1 + 1 = 2)") in out
+    assert ("the product on input 1 at K3 = K1 + K2 = 4 minus the product on input 1 at "
+            "K4 = K2 - K1 = 2 equals the product on input 1 at K4 = K2 - K1 = 2") in out
+    # why it may matter, and that it does not here: docs/paper-notes.md#rigid-body
+    assert ("can average to a motion along an unintended bracket; harmless here: the exact "
+            "frequency check finds no unintended bracket term") in out
+    assert "exact frequency check: ok" in out
 
 
 def test_check_flags_the_resonance_of_the_paper_disc(capsys):
@@ -43,6 +50,15 @@ def test_check_flags_the_resonance_of_the_paper_disc(capsys):
     assert report["resonance"]["ok"] is False
     (term,) = report["resonance"]["harmful"]
     assert term["kinds"] == "S2-S3-S3" and term["order"] == "7/6"
+    # in words: which inputs, which frequencies, why (docs/paper-notes.md#rolling-disc)
+    (warning,) = [w for w in report["warnings"] if w.startswith("harmful resonance")]
+    assert warning.startswith(
+        "harmful resonance: the S2 pair (1, 2) at K = 1 (cosine on input 1, sine on input 2) "
+        "and the S3 triple (1, 2, 2) at (K1, K2) = (3, 7) (cosine on input 1 at 3, sine on "
+        "input 2 at 7, their product on input 2 at 10 and 4) twice excite the unintended "
+        "bracket [[f1, f2], f2] through the frequencies 1 + 3 = 4 (the sine on input 2 at 1, "
+        "the cosine on input 1 at 3, the product on input 2 at 4), at order eps^(7/6)")
+    assert "lowering the one-step accuracy to eps^(1/6)" in warning
 
 
 def test_simulate_json_and_csv(tmp_path, capsys):

@@ -102,8 +102,16 @@ def test_disc_paper_frequencies_resonate_at_7_6() -> None:
     assert bad.monomial == "|a12|^(1/2) cbrt(a122)^2"            # no sign(a12): the sin letter
     assert bad.coefficient == pytest.approx(0.95884490, rel=1e-7)
     assert "eps^(1/6)" in bad.severity
-    assert bad.describe() == ("S2-S3-S3 (S2[0] (1, 2), S3[0] (1, 2, 2), S3[0] (1, 2, 2)) "
-                              "excites [[f1, f2], f2] at order eps^(7/6)")
+    assert bad.relation == ("1 + 3 = 4 (the sine on input 2 at 1, the cosine on input 1 at 3, "
+                            "the product on input 2 at 4)")
+    assert bad.describe().startswith(
+        "the S2 pair (1, 2) at K = 1 (cosine on input 1, sine on input 2) and the S3 triple "
+        "(1, 2, 2) at (K1, K2) = (3, 7) (cosine on input 1 at 3, sine on input 2 at 7, their "
+        "product on input 2 at 10 and 4) twice excite the unintended bracket [[f1, f2], f2] "
+        "through the frequencies 1 + 3 = 4")
+    assert bad.describe().endswith(f"at order eps^(7/6) (S2-S3-S3): it {bad.severity} (for "
+                                   "small eps the state drifts along it faster than the "
+                                   "theorem allows, so P decreases less reliably)")
     js = json.loads(json.dumps(rep.to_json()))
     assert js["ok"] is False
     assert js["harmful"][0]["order"] == "7/6" and js["harmful"][0]["kinds"] == "S2-S3-S3"
@@ -442,3 +450,19 @@ def test_choose_three_rigid_bodies_under_a_slow_clock(monkeypatch) -> None:
     _slow_clock(monkeypatch)
     K2, K3 = r.choose(**COPIES_3)
     assert (K2, K3) == ((), ((1, 4), (11, 24), (33, 74))) == r.choose(**COPIES_3, budget=0)
+
+
+def test_assumption1_says_which_inputs_and_frequencies() -> None:
+    """Each violation in words: the entries, the inputs their oscillations drive, the
+    frequencies, and the paper's K notation (eq. phi: cosine to l1, sine to l2, product to l3)."""
+    assert assumption1(((1, 2), (1, 3)), (2, -2), (), ()) == [
+        "the S2 pairs (1, 2) and (1, 3) oscillate at the same frequency |K| = 2 (inputs 1, 2 "
+        "and 1, 3)"]
+    # (1, 2, 3) at (1, 2): cos at 1 on input 1, sin at 2 on input 2; (2, 3, 1) at (1, 3): cos
+    # at 1 on input 2, sin at 3 on input 3, the product at 4 and 2 on input 1
+    first, second, *_ = assumption1((), (), ((1, 2, 3), (2, 3, 1)), ((1, 2), (1, 3)))
+    assert first == ("in the S3 triple (1, 2, 3), the cosine on input 1 at K1 = 1 twice equals "
+                     "the sine on input 2 at K2 = 2 (K1123 + K1123 = K2123: 1 + 1 = 2)")
+    assert second == ("the cosine on input 1 at K1 = 1 of the S3 triple (1, 2, 3) twice equals "
+                      "the product on input 1 at K4 = K2 - K1 = 2 of the S3 triple (2, 3, 1) "
+                      "(K1123 + K1123 = K4231: 1 + 1 = 2)")

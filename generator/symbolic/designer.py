@@ -238,8 +238,11 @@ def _warnings(columns: Columns, report: ResonanceReport, rank: RankReport
         out.append("det F(x) changes sign over the free-space samples: F is singular somewhere "
                    "between them unless the free space is disconnected")
     c = columns
-    out += [f"Assumption 1 does not hold literally: {p} (the exact check decides whether it "
-           f"matters)" for p in frequencies.assumption1(c.S2, c.K2, c.S3, c.K3)]
+    verdict = ("harmless here: the exact frequency check finds no unintended bracket term"
+               if report.ok else "the exact frequency check decides: see its result")
+    out += [f"Assumption 1 does not hold literally: {p}; oscillations whose frequencies add up "
+            f"like this can average to a motion along an unintended bracket; {verdict}"
+            for p in frequencies.assumption1(c.S2, c.K2, c.S3, c.K3)]
     out += [f"harmful resonance: {t.describe()}" for t in report.harmful]
     return tuple(out)
 

@@ -318,6 +318,31 @@ class _Entry:
         _, _, k3, k4 = s3_components(*self.freqs)
         return 2.0 * math.copysign(abs(2 * math.pi ** 2 * k3 * k4) ** (1 / 3), k4)
 
+    @property
+    def letter_names(self) -> tuple[str, ...]:
+        """What each of :attr:`letters` is, in words (eq. phi), aligned with them."""
+        if self.kind == "S1":
+            return (f"the constant on input {self.indices[0]}",)
+        if self.kind == "S2":
+            return (f"the cosine on input {self.indices[0]}",
+                    f"the sine on input {self.indices[1]}")
+        l1, l2, l3 = self.indices
+        return (f"the cosine on input {l1}", f"the sine on input {l2}",
+                f"the product on input {l3}")
+
+    def words(self) -> str:
+        """The entry, its frequencies and where its oscillations go, in words (eq. phi)."""
+        if self.kind == "S1":
+            return f"the S1 input {self.indices[0]} (constant)"
+        if self.kind == "S2":
+            (j1, j2), (K,) = self.indices, self.freqs
+            return (f"the S2 pair {self.indices} at K = {K} (cosine on input {j1}, sine on "
+                    f"input {j2})")
+        (l1, l2, l3), (k1, k2) = self.indices, self.freqs
+        return (f"the S3 triple {self.indices} at (K1, K2) = ({k1}, {k2}) (cosine on input {l1} "
+                f"at {k1}, sine on input {l2} at {k2}, their product on input {l3} at "
+                f"{k1 + k2} and {k2 - k1})")
+
     def exact_power(self, n: int) -> Optional[PiNum]:
         """``amplitude^n`` exactly, when it is rational times a power of pi."""
         if self.kind == "S1":
@@ -502,8 +527,41 @@ def _group_terms(m: int, entries: Sequence[tuple[str, _Entry]], group: tuple[int
                                   False, monomial))
         for b, c in part.others:
             terms.append(Term(labels, kinds, order, bracket_str(b), _float(c) * amp, False,
-                              monomial))
+                              monomial, _group_words(members),
+                              _relation([entries[p][1] for p in group], _letters_of(b))))
     return terms, problems
+
+
+def _group_words(members: Sequence[tuple[_Entry, int]]) -> str:
+    """The entries of a group in words: ``the S2 pair .. and the S3 triple .. twice``."""
+    times = {1: "", 2: " twice", 3: " three times"}
+    return " and ".join(e.words() + times[n] for e, n in members)
+
+
+def _letters_of(b: Bracket) -> list[int]:
+    """The inputs of a bracket's letters, sorted: ``[[f1, f2], f2]`` has (1, 2, 2)."""
+    return sorted(_expand(b).popitem()[0])
+
+
+def _relation(slots: Sequence[_Entry], inputs: list[int]) -> str:
+    """One coincidence of frequencies through which the group's letters on ``inputs`` can
+    excite the bracket (``1 + 3 = 4 (the sine on input 2, ...)``), or ``""``: a product of
+    oscillations has a nonzero mean over one interval only if its frequencies add up to 0."""
+    for picks in product(*(tuple(zip(e.letters, e.letter_names)) for e in slots)):
+        if sorted(x.input for x, _ in picks) != inputs:
+            continue
+        moving = [(x, name) for x, name in picks if 0 not in x.freqs]
+        if len(moving) < 2:
+            continue
+        for nus in product(*(sorted(x.freqs) for x, _ in moving)):
+            for signs in product((1, -1), repeat=len(nus)):
+                if signs[0] < 0 or sum(c * v for c, v in zip(signs, nus)) != 0:
+                    continue
+                left = [str(v) for c, v in zip(signs, nus) if c > 0]
+                right = [str(v) for c, v in zip(signs, nus) if c < 0]
+                names = ", ".join(f"{name} at {v}" for (_, name), v in zip(moving, nus))
+                return f"{' + '.join(left)} = {' + '.join(right)} ({names})"
+    return ""
 
 
 # ---------------------------------------------------------------------------------- reports
@@ -519,10 +577,23 @@ class Term:
     coefficient: float
     intended: bool
     monomial: str = ""
+    words: str = ""                   # the entries, their frequencies and inputs, in words
+    relation: str = ""                # a coincidence of frequencies that excites the bracket
 
     def describe(self) -> str:
-        return (f"{self.kinds} ({', '.join(self.entries)}) excites {self.bracket} "
-                f"at order eps^({self.order})")
+        """The term in words: which entries (inputs, frequencies), the coincidence of their
+        frequencies, the bracket and its order, and why it matters."""
+        who = self.words or f"{self.kinds} ({', '.join(self.entries)})"
+        through = f" through the frequencies {self.relation}" if self.relation else ""
+        what = self.bracket if self.intended else f"the unintended bracket {self.bracket}"
+        text = (f"{who} excite{'' if ' and ' in who else 's'} {what}{through}, at order "
+                f"eps^({self.order}) ({self.kinds})")
+        if self.intended:
+            return text
+        why = ("one interval moves the state along it as much as down the gradient of P, so P "
+               "may not decrease" if self.order <= 1 else "for small eps the state drifts along "
+               "it faster than the theorem allows, so P decreases less reliably")
+        return f"{text}: it {self.severity} ({why})"
 
     @property
     def severity(self) -> str:
