@@ -57,6 +57,25 @@ class _Parser(argparse.ArgumentParser):
             raise argparse.ArgumentError(action, exc.message + suggest.hint(str(value), choices)
                                          ) from None
 
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """argparse's, with the closest option of the command suggested for an unknown one."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            options = [o for a in self._command_parser(parsed)._actions for o in a.option_strings]
+            unknown = next((e.split("=")[0] for e in extras if e.startswith("-")), "")
+            self.error(f"unrecognized arguments: {' '.join(extras)}"
+                       f"{suggest.hint(unknown, options) if unknown else ''}")
+        return parsed
+
+    def _command_parser(self, parsed: argparse.Namespace) -> argparse.ArgumentParser:
+        """The subcommand's parser (this one without a subcommand)."""
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                found = action.choices.get(getattr(parsed, "command", None) or "")
+                if isinstance(found, argparse.ArgumentParser):
+                    return found
+        return self
+
 
 def parser() -> argparse.ArgumentParser:
     p = _Parser(prog="nhoa-gen", description="Obstacle-avoiding oscillating feedback for "

@@ -71,3 +71,16 @@ def test_suggest_is_difflib_closest_and_none_when_far():
     from generator.spec.suggest import closest
     assert closest("epsilom", ["gamma", "epsilon", "substeps"]) == "epsilon"
     assert closest("zzzz", ["gamma", "epsilon"]) is None
+
+
+def test_a_misspelt_option_suggests_the_closest_of_its_command(capsys):
+    spec = str(EXAMPLES / "rigid_body.toml")
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["simulate", spec, "--epss", "0.1"])
+    assert exc.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == ["nhoa-gen: error: unrecognized arguments: --epss 0.1 (did you mean "
+                     "'--eps'?)"], lines
+    with pytest.raises(SystemExit):
+        cli.main(["generate", spec, "--froce"])          # generate's options, not simulate's
+    assert capsys.readouterr().err.strip().endswith("(did you mean '--force'?)")
