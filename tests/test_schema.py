@@ -57,6 +57,8 @@ REFUSED = [
     ('states = ["x1", "x2", "x3"]', 'states = ["x1", "x1", "x3"]'),
     ("S1 = [1, 2]", "S1 = [0, 2]"),                       # inputs are 1-based
     ("triple = [1, 2, 1], K = [1, 3]", "triple = [1, 2, 1], K = 3"),
+    ("triple = [1, 2, 1], K = [1, 3]", "triple = [1, 2, 1], K = [3, 3]"),
+    ("S2 = []", "S2 = [[2, 2]]"),
     ("triple = [1, 2, 1]", "tripel = [1, 2, 1]"),
     ("kappa = 2 ", "kappa = -2 "),
     ("kappa = 2 ", 'kappa = 2\nwaypoints = "some"'),

@@ -238,16 +238,16 @@ class Spec:
 # The reader accepts exactly these keys (plus the [navigation] keys of the potential kinds,
 # generator/spec/potentials.py); generator/spec/schema.py writes the JSON Schema from them.
 KAPPA_DEFAULT = 2
+MAX_K = 10_000                    # a bracket frequency K
 SUBSTEPS_DEFAULT = 100
 IDENTIFIER = "^[A-Za-z_][A-Za-z0-9_]*$"
-_NUMBER: dict[str, Any] = {"type": "number"}
 _POSITIVE: dict[str, Any] = {"type": "number", "exclusiveMinimum": 0}
 _CONSTANT: dict[str, Any] = {"type": ["number", "string"],
                              "description": "a number or a constant expression such as \"pi/4\""}
 _EXPRESSION: dict[str, Any] = {"type": "string",
                                "description": "an expression in the states and parameters"}
 _INDEX: dict[str, Any] = {"type": "integer", "minimum": 1, "description": "a 1-based input"}
-_K: dict[str, Any] = {"type": "integer", "minimum": 1, "maximum": 10_000}
+_K: dict[str, Any] = {"type": "integer", "minimum": 1, "maximum": MAX_K}
 
 
 def _array(items: dict[str, Any], size: int | None = None, **more: Any) -> dict[str, Any]:
@@ -258,8 +258,9 @@ def _array(items: dict[str, Any], size: int | None = None, **more: Any) -> dict[
 
 
 def _entry(key: str, size: int, K: dict[str, Any]) -> dict[str, Any]:
-    """A bracket entry: ``[j1, j2]`` or ``{ pair = [j1, j2], K = 1 }`` (triples alike)."""
-    indices = _array(_INDEX, size)
+    """A bracket entry: ``[j1, j2]`` or ``{ pair = [j1, j2], K = 1 }`` (triples alike; a pair's
+    inputs differ)."""
+    indices = _array(_INDEX, size, **({"uniqueItems": True} if size == 2 else {}))
     return {"oneOf": [indices, {"type": "object", "properties": {key: indices, "K": K},
                                 "required": [key], "additionalProperties": False}]}
 
@@ -308,7 +309,7 @@ SECTIONS: tuple[Section, ...] = (
         Key("S1", _array(_INDEX, uniqueItems=True), "the inputs used directly"),
         Key("S2", _array(_entry("pair", 2, _K)),
             "first-order brackets [f_j1, f_j2], each optionally with its frequency K"),
-        Key("S3", _array(_entry("triple", 3, _array(_K, 2))),
+        Key("S3", _array(_entry("triple", 3, _array(_K, 2, uniqueItems=True))),
             "second-order brackets [[f_l1, f_l2], f_l3], each optionally with K = [K1, K2]"),
     )),
     Section("navigation", "the target, the free space and the potential P (eq. p_nav)", (
@@ -737,7 +738,7 @@ class _Reader:
                 raise self.fail(f"brackets.S2[{i}]",
                                 f"[f{pair[0]}, f{pair[1]}] is identically zero")
             S2.append(pair)
-            K2.append(None if K is None else self.integer(K, f"brackets.S2[{i}].K", 1, 10_000))
+            K2.append(None if K is None else self.integer(K, f"brackets.S2[{i}].K", 1, MAX_K))
         S3, K3 = [], []
         for i, entry in enumerate(self.array(table.get("S3", []), "brackets.S3")):
             triple, K = self.entry(entry, f"brackets.S3[{i}]", "triple", 3, m)
@@ -767,7 +768,7 @@ class _Reader:
         return tuple(self.index(v, f"{field}[{i}]", m) for i, v in enumerate(items)), K
 
     def k_pair(self, value: Any, field: str) -> tuple[int, int]:
-        K1, K2 = (self.integer(v, f"{field}[{i}]", 1, 10_000)
+        K1, K2 = (self.integer(v, f"{field}[{i}]", 1, MAX_K)
                   for i, v in enumerate(self.array(value, field, 2)))
         if K1 == K2:
             raise self.fail(field, "K1 and K2 must differ (the amplitude has K2^2 - K1^2)")
