@@ -9,7 +9,7 @@ import sys
 import pytest
 
 import cli
-from conftest import ROOT
+from conftest import ROOT, missing_tool
 from generator.targets import TARGETS
 
 
@@ -76,8 +76,38 @@ def test_zsh_and_fish_scripts(capsys):
     fish = capsys.readouterr().out
     assert "complete -c nhoa-gen -n __fish_use_subcommand -f -a check" in fish
     assert "-l backend -x -a 'c casadi reference'" in fish
-    for shell, flag in (("zsh", "-n"), ("fish", "--no-execute")):
-        if shutil.which(shell):         # a syntax check where the shell is installed
-            text = zsh if shell == "zsh" else fish
-            proc = subprocess.run([shell, flag], input=text, capture_output=True, text=True)
-            assert proc.returncode == 0, proc.stderr
+
+
+def test_zsh_completes_through_bashcompinit(tmp_path, capsys):
+    """zsh runs the bash function as bashcompinit does (emulate sh: arrays from 0)."""
+    if shutil.which("zsh") is None:
+        missing_tool("zsh is not installed (apt-get install zsh)")
+    assert cli.main(["completion", "zsh"]) == 0
+    script = tmp_path / "nhoa-gen.zsh"
+    script.write_text(capsys.readouterr().out)
+    (tmp_path / "a.toml").write_text("")
+    program = (f"source {script}\nemulate -L sh\nsetopt kshglob noshglob braceexpand\n"
+               "COMP_WORDS=(nhoa-gen simulate a.toml --backend ''); COMP_CWORD=4; _nhoa_gen\n"
+               'printf "%s\\n" "${COMPREPLY[@]}"\n'
+               "COMP_WORDS=(nhoa-gen check ''); COMP_CWORD=2; _nhoa_gen\n"
+               'printf "%s\\n" "${COMPREPLY[@]}"\n')
+    proc = subprocess.run(["zsh", "-f", "-c", program], cwd=tmp_path, capture_output=True,
+                          text=True, env={"HOME": str(tmp_path), "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["c", "casadi", "reference", "a.toml"]
+
+
+def test_fish_completes(tmp_path, capsys):
+    if shutil.which("fish") is None:
+        missing_tool("fish is not installed (apt-get install fish)")
+    assert cli.main(["completion", "fish"]) == 0
+    script = tmp_path / "nhoa-gen.fish"
+    script.write_text(capsys.readouterr().out)
+    program = (f"source {script}; complete -C 'nhoa-gen sim'; "
+               "complete -C 'nhoa-gen simulate a.toml --backend '; complete -C 'nhoa-gen cache '")
+    proc = subprocess.run(["fish", "--no-config", "-c", program], cwd=tmp_path,
+                          capture_output=True, text=True, env={"HOME": str(tmp_path),
+                                                               "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 0, proc.stderr
+    offered = [line.split("\t")[0] for line in proc.stdout.splitlines()]
+    assert offered == ["simulate", "c", "casadi", "reference", "clear", "info"]
