@@ -26,8 +26,8 @@ def _key(key: Key) -> dict[str, Any]:
 
 def _potential_keys() -> dict[str, dict[str, Any]]:
     """The [navigation] keys of the potential kinds (their values are validated by the kind)."""
-    return {key: {"description": f"selects the {kind.name!r} potential: "
-                                 f"{kind.name} (generator/spec/potentials.py)"}
+    return {key: {"description": f"selects the {kind.name!r} potential instead of eq. p_nav "
+                                 f"(generator/spec/potentials.py validates it)"}
             for kind in potentials.KINDS.values() for key in sorted(kind.keys)}
 
 
