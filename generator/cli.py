@@ -24,7 +24,7 @@ try:                                    # importing CasADi takes a moment: Ctrl-
     import numpy as np
 
     import generator
-    from generator.spec import expressions
+    from generator.spec import expressions, suggest
     from generator import output
     from generator.output import OutputError, json_text
     from generator.runtime.bindings import BuildError
@@ -47,6 +47,34 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit code 2
         print(f"nhoa-gen: error: {message}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
+
+    def _check_value(self, action: argparse.Action, value: Any) -> None:
+        """argparse's check of a choice, with the closest valid one suggested."""
+        try:
+            super()._check_value(action, value)
+        except argparse.ArgumentError as exc:
+            choices = [str(c) for c in action.choices or ()]
+            raise argparse.ArgumentError(action, exc.message + suggest.hint(str(value), choices)
+                                         ) from None
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """argparse's, with the closest option of the command suggested for an unknown one."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            options = [o for a in self._command_parser(parsed)._actions for o in a.option_strings]
+            unknown = next((e.split("=")[0] for e in extras if e.startswith("-")), "")
+            self.error(f"unrecognized arguments: {' '.join(extras)}"
+                       f"{suggest.hint(unknown, options) if unknown else ''}")
+        return parsed
+
+    def _command_parser(self, parsed: argparse.Namespace) -> argparse.ArgumentParser:
+        """The subcommand's parser (this one without a subcommand)."""
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                found = action.choices.get(getattr(parsed, "command", None) or "")
+                if isinstance(found, argparse.ArgumentParser):
+                    return found
+        return self
 
 
 def parser() -> argparse.ArgumentParser:
@@ -130,6 +158,7 @@ def parser() -> argparse.ArgumentParser:
     cache.add_argument("action", choices=["info", "clear"],
                        help="info: the entries, their size and the cap; clear: remove them")
     cache.add_argument("--json", action="store_true", help="print the result as JSON")
+    _spec_tools_parsers(sub)
     return p
 
 
@@ -240,7 +269,8 @@ def _command(args: argparse.Namespace) -> int:
     commands = {"check": cmd_check, "generate": cmd_generate, "verify": cmd_verify,
                 "run": cmd_run, "diagnose": cmd_diagnose, "bench": cmd_bench,
                 "target-test": cmd_target_test, "sweep": cmd_sweep, "simulate": cmd_simulate,
-                "cache": cmd_cache}
+                "cache": cmd_cache, "schema": cmd_schema, "init": cmd_init,
+                "completion": cmd_completion}
     return commands[args.command](args)
 
 
@@ -676,6 +706,65 @@ def _sweep_lines(s: dict[str, Any]) -> None:
         for p in s["grid"]:
             print(f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps {p['substeps']:<4}: "
                   f"reached {p['reached']}/{p['samples']}, left the free space {p['collisions']}")
+
+
+# -- schema, init, completion -------------------------------------------------------------------
+def _spec_tools_parsers(sub: Any) -> None:
+    sub.add_parser("schema", help="print the JSON Schema of the spec format (for editors)")
+    init = sub.add_parser("init", help="write a commented spec skeleton NAME.toml")
+    init.add_argument("name", help="the model name: a C identifier (the file is NAME.toml)")
+    init.add_argument("-o", "--output", help="the file to write (default: NAME.toml; - for "
+                                             "stdout)")
+    init.add_argument("--force", action="store_true", help="overwrite an existing file")
+    comp = sub.add_parser("completion", help="print a shell completion script")
+    comp.add_argument("shell", choices=["bash", "zsh", "fish"],
+                      help="bash: eval \"$(nhoa-gen completion bash)\" in ~/.bashrc; zsh: the same "
+                           "in ~/.zshrc; fish: nhoa-gen completion fish | source")
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    from generator.spec.schema import json_schema
+
+    print(json_text(json_schema()))
+    return EXIT_OK
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from generator.spec.reader import validate_name
+    from generator.spec.skeleton import skeleton
+
+    problem = validate_name(args.name)
+    if problem:
+        return _init_error(f"NAME: {problem}")
+    if args.output == "-":
+        output.write_file("-", skeleton(args.name))
+        return EXIT_OK
+    path = Path(args.output or f"{args.name}.toml")
+    if not path.parent.is_dir():
+        return _init_error(f"-o: directory {path.parent} does not exist")
+    try:
+        resolved = output.resolve(path)
+    except OutputError as exc:
+        return _init_error(f"-o: {exc}")
+    if resolved.is_dir():
+        return _init_error(f"{path}: is a directory, not a file name")
+    if resolved.exists() and not args.force:
+        return _init_error(f"{path}: exists; use --force to overwrite it")
+    output.write_file(resolved, skeleton(args.name))
+    print(f"wrote {path}: edit it, then nhoa-gen check {path}")
+    return EXIT_OK
+
+
+def _init_error(message: str) -> int:
+    print(f"nhoa-gen: error: init: {one_line(message)}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def cmd_completion(args: argparse.Namespace) -> int:
+    from generator.completion import script
+
+    print(script(parser(), args.shell), end="")
+    return EXIT_OK
 
 
 if __name__ == "__main__":
