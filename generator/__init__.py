@@ -1,25 +1,39 @@
 """nhoa-gen: obstacle-avoiding oscillating feedback for second-degree nonholonomic systems.
 
-The flow runs one way: ``load_spec`` (TOML -> Spec) -> ``design`` (CasADi symbolics) -> the
-generated C package -> build, simulate, verify; ``run`` does all of it and reports how the run
-ended (:mod:`generator.pipeline`). :mod:`generator.reference` is an independent
-sympy/numpy oracle and imports nothing from the CasADi side; importing this package does not
-import CasADi either.
+The flow runs one way: ``load_spec`` (a TOML file; ``loads`` a TOML string, ``spec_from_dict``
+a dict -> Spec) -> ``design`` (CasADi symbolics; ``Design.with_`` changes eps, gamma, ...) ->
+``build`` (the generated C package, compiled: a ``Controller``) -> ``Controller.simulate`` (a
+``Simulation``: t, x, P, clearance, status, reached, plot()); ``run`` does all of it, with
+verify and diagnose, and reports how the run ended (:mod:`generator.pipeline`).
+:mod:`generator.checks.reference` is an independent sympy/numpy oracle and imports nothing from
+the CasADi side; importing this package does not import CasADi either.
 """
 from __future__ import annotations
 
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .spec.reader import Spec, SpecError, load_spec
+from .spec.reader import Spec, SpecError, load_spec, loads, spec_from_dict
 
 if TYPE_CHECKING:
-    from .pipeline import RunResult
+    from .pipeline import RunResult, Simulation, Status
     from .runtime.bindings import Controller
     from .symbolic.designer import Design
 
 __version__ = "0.1.0"
-__all__ = ["Spec", "SpecError", "load_spec", "design", "build", "run", "__version__"]
+__all__ = ["Spec", "SpecError", "load_spec", "loads", "spec_from_dict", "design", "build", "run",
+           "Design", "Controller", "Simulation", "Status", "RunResult", "__version__"]
+
+#: the public classes whose modules import CasADi or cffi: imported when first named
+_LAZY = {"Design": "symbolic.designer", "Controller": "runtime.bindings",
+         "Simulation": "pipeline", "Status": "pipeline", "RunResult": "pipeline"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def design(spec: Spec, samples: int = 2000, seed: int = 0) -> "Design":

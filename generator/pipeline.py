@@ -8,6 +8,7 @@ offers the same two methods: ``to_json()`` (strict-JSON-safe data, through
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -173,8 +174,25 @@ class DesignReport:
 
 
 @dataclass(frozen=True)
+class Status:
+    """How a simulated run stopped: the C status ``code`` (0: it ran to the end), its ``name``
+    in the C API table (``OK``, ``STEP_LEFT_FREE_SPACE``, ...) and ``message``, what happened
+    (``ok`` or why the run stopped)."""
+
+    code: int
+    name: str
+    message: str
+
+    @property
+    def ok(self) -> bool:
+        return self.code == 0
+
+
+@dataclass(frozen=True)
 class Simulation:
-    """What ``simulate`` shows: a trajectory and the backend that integrated it."""
+    """A simulated run, as ``simulate`` and :meth:`generator.Controller.simulate` return it:
+    the samples ``t`` ``(k+1,)`` and ``x`` ``(k+1, n)`` (rows), ``P`` and ``clearance``
+    (min_j beta_j, not a distance) at each sample, ``status``, ``reached``, ``plot()``."""
 
     design: Design
     trajectory: Any                      # generator.tools.simulate.Trajectory
@@ -183,6 +201,59 @@ class Simulation:
     @property
     def ok(self) -> bool:
         return bool(self.trajectory.ok)
+
+    @property
+    def t(self) -> np.ndarray:
+        """The sample times t_j (interval ends; the safe step's intervals may be shorter)."""
+        return np.asarray(self.trajectory.t)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The states x(t_j), one row per sample."""
+        return np.asarray(self.trajectory.x)
+
+    @functools.cached_property
+    def P(self) -> np.ndarray:
+        """P(x(t_j)) (eq. ``p_nav`` or the spec's potential)."""
+        return np.asarray(self.design.potential(self.x))
+
+    @functools.cached_property
+    def clearance(self) -> np.ndarray:
+        """min_j beta_j(x(t_j)), beta_0 included: positive inside the free space (not a
+        distance; ``trajectory.min_clearance`` is the least over every RK4 substep)."""
+        return np.asarray(self.design.clearance(self.x))
+
+    @property
+    def status(self) -> Status:
+        from .codegen.api import C_API
+
+        code = int(self.trajectory.code)
+        name = next((s.name for s in C_API.statuses if s.value == code), str(code))
+        return Status(code, name, self.trajectory.status)
+
+    @functools.cached_property
+    def outcome(self) -> Outcome:
+        """How the run ended (:func:`outcome`, without diagnose's critical points)."""
+        return outcome(self.design, self.trajectory)
+
+    @property
+    def reached(self) -> bool:
+        """It ran to the end within the tolerance of the target (1 % of the sampling box's
+        diagonal, as in ``sweep``)."""
+        return self.outcome.reached
+
+    def plot(self, states: Sequence[int | str] | None = None) -> Any:
+        """The report's figure of this run (a :class:`matplotlib.figure.Figure`, the object
+        API: the pyplot state and the backend are left alone): the trajectory on ``states``
+        (two or three names or 0-based indices; default: the states the obstacles depend on)
+        with the obstacles, the distance to the target and ln(1 + prod beta)."""
+        from .tools import report
+
+        chosen = None
+        if states is not None:
+            chosen = (report.state_indices([str(s) for s in states], self.design.spec.states)
+                      if all(isinstance(s, str) for s in states) else tuple(int(s) for s in states))
+        return report.figure(self.design, self.trajectory, chosen)
 
     def to_json(self) -> dict[str, Any]:
         return trajectory_json(self.design, self.trajectory) | {"backend": self.backend}

@@ -139,13 +139,13 @@ def test_controls_match_the_reference(case):
 # -- 3. trajectories -------------------------------------------------------------------------------
 def test_trajectory_from_x0_matches_the_reference(case):
     expected = case.ref.simulate(case.spec.x0, 100)
-    got = case.c.simulate(case.spec.x0, 100)
-    assert got.shape == (101, case.design.n)
-    err = float(np.max(np.abs(got - expected)) / np.max(np.abs(expected)))
+    got = case.c.simulate(case.spec.x0, intervals=100)
+    assert got.x.shape == (101, case.design.n) and got.status.code == 0
+    err = float(np.max(np.abs(got.x - expected)) / np.max(np.abs(expected)))
     print(f"\n{case.name}: trajectory error over 100 intervals {err:.3g}")
     assert err <= TOL_TRAJ, err
     traj, least, completed, status = case.c.run(case.spec.x0, 100)
-    assert (completed, status) == (100, 0) and np.array_equal(traj, got) and least > 0
+    assert (completed, status) == (100, 0) and np.array_equal(traj, got.x) and least > 0
 
 
 # -- 4. bad input (the status contract of every entry point is tests/test_status.py) -------------
@@ -169,9 +169,9 @@ def test_a_failing_step_leaves_the_callers_array_alone(case, precision):
     traj, least, completed, status = ctl.run(x0, 10)
     assert (completed, status) == (0, STEP_LEFT_FREE_SPACE) and least <= 0
     assert traj.shape == (1, case.design.n) and np.array_equal(traj[0], np.array(x0, ctl.dtype))
-    with pytest.raises(ControllerError) as info:
-        ctl.simulate(x0, 10)
-    assert info.value.status == STEP_LEFT_FREE_SPACE
+    result = ctl.simulate(x0, intervals=10)
+    assert (result.status.code, len(result.x)) == (STEP_LEFT_FREE_SPACE, 1)
+    assert np.array_equal(result.x[0], np.array(x0, ctl.dtype)) and not result.reached
 
 
 # -- 5. threads ----------------------------------------------------------------------------------

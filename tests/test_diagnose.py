@@ -272,7 +272,7 @@ def est_u_first_line(design, a) -> float:
 @pytest.mark.parametrize("example", ["rigid_body", "rolling_disc"])
 def test_control_effort_within_est_u(example, request):
     design = request.getfixturevalue(example)
-    traj = generator.build(design).simulate(design.spec.x0, 200)[::10]
+    traj = generator.build(design).simulate(design.spec.x0, intervals=200).x[::10]
     T = 128
     effort = dg.control_effort(design, traj, tau_points=T)
     taus = np.arange(T) * design.epsilon / T

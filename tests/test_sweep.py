@@ -111,7 +111,7 @@ def test_batch_first_within_and_max_control_from_control_calls(planted, planted_
     assert len(ok) >= 5 and np.any(out["first_within"][ok] > 0)
     taus = np.arange(2 * d.substeps) * d.epsilon / (2 * d.substeps)   # tau = eps is tau = 0
     for i in ok[:8]:
-        traj = ctl.simulate(starts[i], intervals)
+        traj = ctl.simulate(starts[i], intervals=intervals).x
         dist = np.linalg.norm(traj - np.array(d.spec.target), axis=1)
         within = np.flatnonzero(dist < tol)
         assert out["first_within"][i] == (within[0] if len(within) else -1)

@@ -28,7 +28,7 @@ import sysconfig
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import cffi
 import numpy as np
@@ -37,6 +37,9 @@ from ..codegen import package as codegen
 from ..codegen.api import C_API, Api
 from ..output import OutputError, json_text
 from ..symbolic.designer import Design
+
+if TYPE_CHECKING:
+    from ..pipeline import Simulation
 
 #: ``{code: text}``, as ``<name>_status_string`` returns it; the codes by name below
 STATUS = C_API.texts()
@@ -118,11 +121,12 @@ def cdef(name: str, real: str, n: int, api: Api = C_API) -> str:
 
 def build(design: Design, precision: str = "double") -> "Controller":
     """Generate, compile (or reuse the cached build) and load the C controller of a design."""
-    return build_package(codegen.render(design, precision))
+    return build_package(codegen.render(design, precision), design)
 
 
-def build_package(files: dict[str, str]) -> "Controller":
-    """Compile (or reuse the cached build of) a rendered package, ``{file name: text}``."""
+def build_package(files: dict[str, str], design: Design | None = None) -> "Controller":
+    """Compile (or reuse the cached build of) a rendered package, ``{file name: text}``;
+    ``design``, the one it was rendered from, is what :meth:`Controller.simulate` needs."""
     meta = json.loads(files["manifest.json"])
     name, precision = meta["name"], meta["precision"]
     key = f"{name}-{precision}-{meta['package_sha256'][:16]}-{abi_tag()}"
@@ -142,7 +146,7 @@ def build_package(files: dict[str, str]) -> "Controller":
         os.utime(target / MARKER)                     # last use, for the eviction
         module = _load(module_file, _module_name(key))
     evict(keep=key)
-    return Controller(module.ffi, module.lib, meta, target / "package")
+    return Controller(module.ffi, module.lib, meta, target / "package", design)
 
 
 def _module_name(key: str) -> str:
@@ -409,8 +413,10 @@ class Controller:
 
     backend = "c"
 
-    def __init__(self, ffi: Any, lib: Any, manifest: dict[str, Any], package: Path) -> None:
+    def __init__(self, ffi: Any, lib: Any, manifest: dict[str, Any], package: Path,
+                 design: Design | None = None) -> None:
         self.ffi, self.lib, self.manifest, self.package = ffi, lib, manifest, package
+        self.design = design
         self.name = manifest["name"]
         self.n, self.m = manifest["n"], manifest["m"]
         self.epsilon = manifest["epsilon"]
@@ -502,11 +508,37 @@ class Controller:
         status = self._fn["simulate"](self._buf(xs), intervals, self._buf(traj.ravel()), c, done)
         return traj[: done[0] + 1].astype(float), float(c[0]), int(done[0]), int(status)
 
-    def simulate(self, x0: Any, intervals: int) -> np.ndarray:
-        """``(intervals + 1, n)`` samples x(t_j); raises :class:`ControllerError` on failure."""
-        traj, _, _, status = self.run(x0, intervals)
-        self._check("simulate", status)
-        return traj
+    def simulate(self, x0: Any = None, *, duration: float | None = None,
+                 intervals: int | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> "Simulation":
+        """The closed loop from ``x0`` (default: the spec's) for ``duration`` (default: the
+        spec's) or a number of ``intervals`` of eps, as ``nhoa-gen simulate`` runs it (the
+        safe step when the spec's safeguard is on, else ``<name>_simulate``): a
+        :class:`generator.pipeline.Simulation` (``.t``, ``.x``, ``.P``, ``.clearance``,
+        ``.status``, ``.reached``, ``.plot()``). A run that stops early says so in its status;
+        bad arguments raise ValueError."""
+        from ..pipeline import Simulation
+        from ..spec.reader import duration_error, interval_count
+        from ..tools.simulate import simulate_compiled
+
+        d = self.design
+        if d is None:
+            raise ValueError("this Controller was built from package files, not from a design: "
+                             "simulate needs generator.build(design)")
+        if duration is not None and intervals is not None:
+            raise ValueError("give duration or intervals, not both")
+        if intervals is None:
+            length = d.spec.duration if duration is None else float(duration)
+            problem = duration_error(length, d.epsilon) if length > 0 else \
+                f"must be positive, got {length:g}"
+            if problem:
+                raise ValueError(f"duration: {problem}")
+            intervals = interval_count(length, d.epsilon)
+        elif isinstance(intervals, bool) or not isinstance(intervals, int) or intervals < 0:
+            raise ValueError(f"intervals must be an integer >= 0, got {intervals!r}")
+        start = self._vector(d.spec.x0 if x0 is None else x0, self.n, "x0").astype(float)
+        traj = simulate_compiled(d, self, start, intervals, progress=progress)
+        return Simulation(d, traj, self.backend)
 
     def simulate_batch(self, starts: Any, intervals: int, epsilon: float | None = None,
                        gamma: float | None = None, substeps: int | None = None,

@@ -249,15 +249,73 @@ _KEYS = {
 
 def load_spec(path: str | Path) -> Spec:
     """Read and validate a spec file; raises :class:`SpecError` on any problem."""
-    path_str = str(path)
-    if not Path(path).name.isprintable():    # it is printed into every generated file's banner
-        raise SpecError(path_str, "", "the file name has a non-printable character (a line "
-                                      "break, a control or format character); rename the file")
+    path_str = _source_name(str(path), Path(path).name, "the file name", "rename the file")
     try:
         with open(path, "rb") as file:
             raw = file.read(MAX_SPEC_BYTES + 1)
     except OSError as exc:
         raise SpecError(path_str, "", f"cannot read: {exc.strerror or exc}") from None
+    return _from_bytes(raw, path_str)
+
+
+def loads(text: str, name: str = "<string>") -> Spec:
+    """Validate a spec given as TOML text; errors name ``name`` as the file."""
+    name = _source_name(name, name, "the name", "choose another")
+    if not isinstance(text, str):
+        raise SpecError(name, "", f"must be TOML text (a str), got {_kind(text)}")
+    try:
+        raw = text.encode("utf-8")
+    except UnicodeEncodeError:          # a lone surrogate
+        raise SpecError(name, "", "not UTF-8 text") from None
+    return _from_bytes(raw, name)
+
+
+def spec_from_dict(doc: Mapping[str, Any], name: str = "<dict>") -> Spec:
+    """Validate a spec given as the document a TOML file would parse to (tables as mappings,
+    arrays as lists or tuples; NumPy arrays and scalars are read as their values); errors name
+    ``name`` as the file. The spec's sha256 is that of its canonical content."""
+    name = _source_name(name, name, "the name", "choose another")
+    try:
+        plain = _plain(doc, "", name)
+    except RecursionError:           # a mapping that contains itself, or nested thousands deep
+        raise SpecError(name, "", "nested too deeply") from None
+    if not isinstance(plain, dict):
+        raise SpecError(name, "", f"must be a table (a dict), got {_kind(plain)}")
+    spec = _Reader(name).spec(plain, "")
+    content = spec.content_sha256
+    return dataclasses.replace(spec, sha256=content, read_as=content)
+
+
+def _source_name(name: Any, shown: str, what: str, fix: str) -> str:
+    """``name`` (a spec's file name or pseudo file name), printed into every generated file's
+    banner: printable, else a SpecError."""
+    if not isinstance(name, str) or not shown.isprintable():
+        raise SpecError(one_line(str(name)), "", f"{what} has a non-printable character (a line "
+                                                 f"break, a control or format character); {fix}")
+    return name
+
+
+def _plain(value: Any, field: str, name: str) -> Any:
+    """A mapping document as TOML data: mappings as dicts with string keys, tuples and NumPy
+    arrays as lists, NumPy scalars as Python numbers; anything else as it is (the reader says
+    what it expected)."""
+    if isinstance(value, Mapping):
+        out = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise SpecError(name, f"{field}{key!r}" if isinstance(key, str) else
+                                f"{field}{key}", f"keys must be strings, got {_kind(key)}")
+            out[key] = _plain(item, f"{field}{key}.", name)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(item, field, name) for item in value]
+    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):   # ndarray, np.float64
+        return _plain(value.tolist(), field, name)
+    return value
+
+
+def _from_bytes(raw: bytes, path_str: str) -> Spec:
+    """A spec file's bytes, parsed and validated; errors name ``path_str``."""
     if len(raw) > MAX_SPEC_BYTES:
         raise SpecError(path_str, "", f"larger than {MAX_SPEC_BYTES} bytes")
     try:

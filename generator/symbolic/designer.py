@@ -7,6 +7,7 @@ leaves out, builds F(x) (eq. ``fmatrix``), the potential and its gradient and th
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -24,7 +25,8 @@ from .lie import SINGULAR, fmatrix
 from ..spec.potentials import Inputs, kind_of
 from .potentials import gradient
 from .resonance import ResonanceReport
-from ..spec.reader import Spec, SpecError
+from ..spec.reader import (EPSILON_RANGE, MAX_GAMMA, MAX_SUBSTEPS, Spec, SpecError, _Reader,
+                           duration_error)
 
 MAX_INPUT_NODES = 200_000        # SX nodes of the fields, and of the betas, as the spec writes them
 SAMPLING_BUDGET = 1_000_000_000  # beta nodes evaluated while sampling the free space: draws
@@ -122,12 +124,50 @@ class Design:
     def grad_P(self, x: Any) -> np.ndarray:
         return np.array(self.symbolic.grad_fun(np.asarray(x, float)), dtype=float).ravel()
 
-    def potential(self, x: Any) -> float:
-        return float(self.symbolic.P_fun(np.asarray(x, float)))
+    def potential(self, x: Any) -> Any:
+        """P(x) (eq. ``p_nav`` or the spec's potential): a float for one state, an array
+        ``(k,)`` for rows ``(k, n)``."""
+        values = self._rows(self.symbolic.P_fun, x)
+        return float(values[0]) if values.ndim == 1 else values[:, 0]
 
-    def clearance(self, x: Any) -> float:
-        """min_j beta_j(x), beta_0 included: positive inside the free space."""
-        return float(np.min(np.array(self.symbolic.betas_fun(np.asarray(x, float)))))
+    def betas(self, x: Any) -> np.ndarray:
+        """beta_0 (workspace), beta_1 .. beta_N (obstacles): ``(N + 1,)`` for one state,
+        ``(k, N + 1)`` for rows ``(k, n)``."""
+        return self._rows(self.symbolic.betas_fun, x)
+
+    def clearance(self, x: Any) -> Any:
+        """min_j beta_j(x), beta_0 included (not a distance): positive inside the free space,
+        NaN if a beta is; a float for one state, an array ``(k,)`` for rows."""
+        values = self.betas(x).min(axis=-1)
+        return float(values) if values.ndim == 0 else values
+
+    def in_free_space(self, x: Any) -> Any:
+        """Every beta_j(x) > 0 (a NaN beta is not free): a bool for one state, a boolean array
+        ``(k,)`` for rows."""
+        free = np.asarray(self.clearance(x)) > 0
+        return bool(free) if free.ndim == 0 else free
+
+    def _rows(self, fun: ca.Function, x: Any) -> np.ndarray:
+        """``fun`` of x at one state (its outputs, 1-D) or at rows ``(k, n)`` (``(k, outputs)``,
+        through ``Function.map``)."""
+        arr = np.asarray(x, dtype=float)
+        if arr.shape == (self.n,):
+            return np.array(fun(arr), dtype=float).ravel()
+        if arr.ndim != 2 or arr.shape[1] != self.n:
+            raise ValueError(f"x must be a state ({self.n} entries) or rows of states (k, "
+                             f"{self.n} entries each), got shape {arr.shape}")
+        if len(arr) == 0:
+            return np.zeros((0, fun.numel_out(0)))
+        return np.array(fun.map(len(arr))(arr.T), dtype=float).T
+
+    def with_(self, **changes: Any) -> "Design":
+        """The same design with other runtime values: ``epsilon``, ``gamma``, ``substeps``,
+        ``target``, ``x0``, ``duration``, ``kappa`` (the navigation function's), each checked
+        as the reader checks the spec's own (a :class:`SpecError` naming it; an unknown name is
+        a TypeError naming every one). The index sets and frequencies are kept, not chosen again
+        (:func:`with_runtime`); the spec's other values are the same."""
+        checked = runtime_changes(self.spec, changes)
+        return with_runtime(self, **checked) if checked else self
 
     def coefficients(self, x: Any) -> np.ndarray:
         """``a(x) = -gamma F(x)^-1 grad P(x)`` (eq. ``a``), by an LU solve, or with the spec's
@@ -204,6 +244,66 @@ def with_runtime(d: Design, **changes: Any) -> Design:
     """The same design with other runtime constants (epsilon, gamma, substeps): the index sets
     and frequencies are kept, not chosen again."""
     return design(dataclasses.replace(d.spec, **changes), samples=200, columns=d.columns)
+
+
+#: what :meth:`Design.with_` changes: its argument -> the spec's field
+RUNTIME = {"epsilon": "control.epsilon", "gamma": "control.gamma",
+           "substeps": "control.substeps", "target": "navigation.target",
+           "x0": "simulation.x0", "duration": "simulation.duration", "kappa": "navigation.kappa"}
+
+
+def runtime_changes(spec: Spec, changes: dict[str, Any]) -> dict[str, Any]:
+    """``changes`` (keyword arguments of :meth:`Design.with_`) checked as the reader checks the
+    spec's values, as Spec fields; SpecError (pseudo file ``with_()``, the argument as the
+    field) or TypeError for unknown names."""
+    unknown = sorted(set(changes) - set(RUNTIME))
+    if unknown:
+        def named(name: str) -> str:
+            close = difflib.get_close_matches(name, RUNTIME, n=1)
+            return repr(name) + (f" (did you mean {close[0]!r}?)" if close else "")
+        raise TypeError(f"with_() got unexpected keyword argument{'s' * (len(unknown) > 1)} "
+                        f"{', '.join(map(named, unknown))}; accepted: {', '.join(RUNTIME)}")
+    check = _Reader("with_()")
+    out: dict[str, Any] = {}
+    if "epsilon" in changes:
+        out["epsilon"] = check.positive(changes["epsilon"], "epsilon")
+        low, high = EPSILON_RANGE
+        if not low <= out["epsilon"] <= high:
+            raise check.fail("epsilon", f"{out['epsilon']:g} is outside [{low:g}, {high:g}]")
+    if "gamma" in changes:
+        out["gamma"] = check.positive(changes["gamma"], "gamma")
+        if out["gamma"] > MAX_GAMMA:
+            raise check.fail("gamma", f"{out['gamma']:g} exceeds the limit {MAX_GAMMA:g}")
+    if "substeps" in changes:
+        out["substeps"] = check.integer(changes["substeps"], "substeps", 1, MAX_SUBSTEPS)
+    if "kappa" in changes:
+        if not kind_of(spec).navigation_function:
+            raise check.fail("kappa", f"the spec's potential ({spec.potential.kind}) has no kappa")
+        out["kappa"] = check.positive(changes["kappa"], "kappa")
+    if "duration" in changes:
+        out["duration"] = check.positive(changes["duration"], "duration")
+    if "duration" in out or "epsilon" in out:
+        problem = duration_error(out.get("duration", spec.duration),
+                                 out.get("epsilon", spec.epsilon))
+        if problem:
+            field = "duration" if "duration" in out else "epsilon"
+            raise check.fail(field, problem if "duration" in out else f"the duration {problem}")
+    for field in ("x0", "target"):
+        if field in changes:
+            point = check.vector(_listed(changes[field]), field, spec.n, spec.parameters)
+            check.inside(point, field, spec.states, spec.parameters, spec.betas)
+            if spec.bounds is not None and any(not lo <= v <= hi
+                                               for v, (lo, hi) in zip(point, spec.bounds)):
+                raise check.fail(field, f"{list(point)} is outside navigation.bounds")
+            out[field] = point
+    return out
+
+
+def _listed(value: Any) -> Any:
+    """A vector argument as the reader's array: a tuple or NumPy array as a list."""
+    if isinstance(value, (tuple, np.ndarray)):
+        return [v.item() if isinstance(v, np.generic) else v for v in list(value)]
+    return value
 
 
 def _finite_at(spec: Spec, sym: Symbolic) -> None:

@@ -21,6 +21,9 @@ if TYPE_CHECKING:
     from ..runtime.bindings import Controller
 
 
+TIME_ROUNDOFF = 1e-12    # relative: a run within this of its duration has reached it
+
+
 class Stepper(Protocol):
     def step_with_clearance(self, x: np.ndarray) -> tuple[np.ndarray, float]: ...
 
@@ -93,23 +96,26 @@ def simulate(design: Design, stepper: Stepper, x0: ArrayLike, intervals: int) ->
     """Run up to ``intervals`` pi_eps intervals; stop at the first one that fails."""
     xs = [np.asarray(x0, dtype=float)]
     min_clearance = design.clearance(xs[0])
-    status = "ok"
+    status, code = "ok", 0
     start = time.perf_counter()
     for j in range(intervals):
         try:
             x_next, clearance = stepper.step_with_clearance(xs[-1])
         except np.linalg.LinAlgError:
-            status = f"F(x) is singular at the start of interval {j}"
+            status, code = f"F(x) is singular at the start of interval {j}", _code("SINGULAR")
             break
         except ValueError as exc:       # the reference's math functions outside their domain
             status = f"a computed value is undefined in interval {j} ({exc})"
+            code = _code("NONFINITE_RESULT")
             break
         min_clearance = least(min_clearance, clearance)
         if not np.all(np.isfinite(x_next)):
             status = f"the state became non-finite in interval {j}"
+            code = _code("NONFINITE_RESULT")
             break
         if not clearance > 0:           # NaN too: a NaN beta is never free
             status = f"left the free space in interval {j} (clearance {clearance:.3g})"
+            code = _code("STEP_LEFT_FREE_SPACE")
             break
         xs.append(x_next)
     wall = time.perf_counter() - start
@@ -117,7 +123,13 @@ def simulate(design: Design, stepper: Stepper, x0: ArrayLike, intervals: int) ->
     return Trajectory(backend=getattr(stepper, "backend", type(stepper).__name__),
                       t=design.epsilon * np.arange(len(xs)), x=x,
                       min_clearance=float(min_clearance), intervals=len(xs) - 1,
-                      requested=intervals, status=status, wall_s=wall)
+                      requested=intervals, status=status, wall_s=wall, code=code)
+
+
+def _code(name: str) -> int:
+    """The C status code of ``name`` (the C API table)."""
+    from ..codegen.api import C_API
+    return C_API.status(name).value
 
 
 def simulate_compiled(design: Design, controller: "Controller", x0: ArrayLike,
@@ -155,7 +167,7 @@ def simulate_compiled(design: Design, controller: "Controller", x0: ArrayLike,
     x = np.vstack(pieces)
     return Trajectory(backend="c", t=design.epsilon * np.arange(len(x)), x=x,
                       min_clearance=float(min_clearance), intervals=done, requested=intervals,
-                      status=text, wall_s=wall)
+                      status=text, wall_s=wall, code=int(status))
 
 
 def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, duration: float,
@@ -174,7 +186,11 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
     min_clearance = design.clearance(xs[0])
     level = streak = substeps = 0
     status, text = OK, "ok"
-    while ts[-1] < duration:
+    # The time in intervals of eps: the safe step's intervals are eps 2^-k, so the sum is exact
+    # (a sum of the intervals' eps would drift: ten of eps = 0.2 end at 1.9999999999999998 and
+    # a run to t = 2 would take an eleventh).
+    elapsed, horizon = 0.0, duration / design.epsilon * (1 - TIME_ROUNDOFF)
+    while elapsed < horizon:
         if substeps > limit:
             text = f"the work budget ({limit} RK4 substeps) ran out at t = {ts[-1]:.6g}"
             status = WORK_BUDGET
@@ -186,11 +202,12 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
             break
         min_clearance = least(min_clearance, report["min_clearance"])
         xs.append(x)
-        ts.append(ts[-1] + report["epsilon"])
+        elapsed += 2.0 ** round(math.log2(report["epsilon"] / design.epsilon))
+        ts.append(design.epsilon * elapsed)
         if progress and len(xs) % 256 == 0:
-            progress(min(requested, int(ts[-1] / design.epsilon)), requested)
+            progress(min(requested, int(elapsed)), requested)
     if progress:
-        progress(min(requested, int(ts[-1] / design.epsilon)), requested)
+        progress(min(requested, int(elapsed)), requested)
     return Trajectory(backend="c", t=np.array(ts), x=np.array(xs),
                       min_clearance=float(min_clearance), intervals=len(xs) - 1,
                       requested=requested, status=text, wall_s=time.perf_counter() - start,
