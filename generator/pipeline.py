@@ -17,6 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .codegen.api import C_API
 from .spec.potentials import kind_of
 from .spec.reader import Spec, load_spec
 from .symbolic.designer import Design
@@ -24,6 +25,7 @@ from .symbolic.designer import Design
 REACHED, LEFT, SPURIOUS, STALLED, TIMEOUT, ERROR = (
     "reached", "left the free space", "spurious minimum", "stalled", "timeout", "error")
 STALL_WINDOW = 0.25      # the last quarter of the run: no progress of P there is a stall
+NO_SAFE_STEP = C_API.status("NO_SAFE_STEP").value     # a held safe step
 
 
 class Result(Protocol):
@@ -63,7 +65,7 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
             tolerance: float | None = None) -> Outcome:
     """Classify the end of ``traj`` (a :class:`generator.tools.simulate.Trajectory`): reached
     (within ``tolerance`` of the target, default 1 % of the sampling box's diagonal as in
-    ``sweep``), left the free space, at a critical point of P other than the target (from
+    ``sweep``; also when the safe step holds there, NO_SAFE_STEP, as verify counts it), left the free space, at a critical point of P other than the target (from
     ``diagnose``, within the tolerance), stalled (no progress of P over the last quarter of the
     run) or timed out (P still decreasing)."""
     from .checks.diagnose import ROUNDOFF
@@ -78,6 +80,9 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
         return Outcome(kind, message, advice, distance, tol)
 
     if traj.status != "ok":
+        if traj.code == NO_SAFE_STEP and distance < tol:      # held where no step lowers P
+            return made(REACHED, f"the run reached the target: {far} (tolerance {tol:.3g}); the "
+                                 f"safe step holds it there from t = {traj.t[-1]:g}", "")
         if traj.status.startswith(LEFT):
             safe = ("the safe step (control.safeguard = \"eps\")"
                     if design.spec.safeguard.mode == "off" else "a larger control.floor")
@@ -225,8 +230,6 @@ class Simulation:
 
     @property
     def status(self) -> Status:
-        from .codegen.api import C_API
-
         code = int(self.trajectory.code)
         name = next((s.name for s in C_API.statuses if s.value == code), str(code))
         return Status(code, name, self.trajectory.status)

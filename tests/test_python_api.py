@@ -149,6 +149,8 @@ def with_epsilon(value) -> dict:
 @pytest.mark.parametrize("doc,message", [
     ([1, 2], "<dict>: must be a table (a dict), got an array"),
     ({"name": "u", 3: "x"}, "<dict>: 3: keys must be strings, got an integer"),
+    ({**unicycle_dict(), "brackets": {"S2": [{"pair": [1, 2], 5: 1}]}},
+     "<dict>: brackets.S2[0].5: keys must be strings, got an integer"),
     (with_epsilon(object()), "<dict>: control.epsilon: must be a number, got object"),
     (with_epsilon({1.5}), "<dict>: control.epsilon: must be a number, got set"),
     (with_epsilon(np.array([0.1, 0.2])), "<dict>: control.epsilon: must be a number, got an "
@@ -384,3 +386,14 @@ def test_the_readme_example_runs(tmp_path, monkeypatch):
     result = namespace["result"]
     assert isinstance(result, generator.Simulation) and result.reached
     assert (tmp_path / "unicycle.png").stat().st_size > 10_000
+
+
+def test_held_at_the_target_is_reached():
+    """The safe step holds (NO_SAFE_STEP) once no interval lowers P: at the target that is an
+    arrival, as verify counts it, not an error."""
+    d = generator.design(generator.load_spec(ROOT / "examples" / "chained_form.toml"))
+    r = generator.build(d).simulate(duration=5 * d.spec.duration)
+    assert r.status.name == "NO_SAFE_STEP" and r.status.code == 8
+    assert np.linalg.norm(r.x[-1] - np.array(d.spec.target)) < 1e-9
+    assert r.reached and r.outcome.kind == "reached"
+    assert "holds" in r.outcome.message

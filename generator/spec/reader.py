@@ -286,12 +286,14 @@ def spec_from_dict(doc: Mapping[str, Any], name: str = "<dict>") -> Spec:
     return dataclasses.replace(spec, sha256=content, read_as=content)
 
 
-def _source_name(name: Any, shown: str, what: str, fix: str) -> str:
+def _source_name(name: str, shown: str, what: str, fix: str) -> str:
     """``name`` (a spec's file name or pseudo file name), printed into every generated file's
-    banner: printable, else a SpecError."""
-    if not isinstance(name, str) or not shown.isprintable():
-        raise SpecError(one_line(str(name)), "", f"{what} has a non-printable character (a line "
-                                                 f"break, a control or format character); {fix}")
+    banner: its ``shown`` part printable, else a SpecError."""
+    if not isinstance(name, str):
+        raise TypeError(f"name must be a str, got {type(name).__name__}")
+    if not shown.isprintable():
+        raise SpecError(name, "", f"{what} has a non-printable character (a line break, a "
+                                  f"control or format character); {fix}")
     return name
 
 
@@ -302,13 +304,13 @@ def _plain(value: Any, field: str, name: str) -> Any:
     if isinstance(value, Mapping):
         out = {}
         for key, item in value.items():
+            path = f"{field}.{key}" if field else str(key)
             if not isinstance(key, str):
-                raise SpecError(name, f"{field}{key!r}" if isinstance(key, str) else
-                                f"{field}{key}", f"keys must be strings, got {_kind(key)}")
-            out[key] = _plain(item, f"{field}{key}.", name)
+                raise SpecError(name, path, f"keys must be strings, got {_kind(key)}")
+            out[key] = _plain(item, path, name)
         return out
     if isinstance(value, (list, tuple)):
-        return [_plain(item, field, name) for item in value]
+        return [_plain(item, f"{field}[{i}]", name) for i, item in enumerate(value)]
     if type(value).__module__ == "numpy" and hasattr(value, "tolist"):   # ndarray, np.float64
         return _plain(value.tolist(), field, name)
     return value
