@@ -397,3 +397,13 @@ def test_held_at_the_target_is_reached():
     assert np.linalg.norm(r.x[-1] - np.array(d.spec.target)) < 1e-9
     assert r.reached and r.outcome.kind == "reached"
     assert "holds" in r.outcome.message
+
+
+def test_held_away_from_the_target_is_not_reached(unicycle):
+    from generator.pipeline import outcome
+    from generator.tools.simulate import Trajectory
+
+    x = np.array([unicycle.spec.x0, [-1.9, -0.5, 0.0]])
+    held = Trajectory("c", np.array([0.0, 0.2]), x, 0.5, 1, 200,
+                      "no safe step at the floor: state held at t = 0.2", 0.0, code=8)
+    assert outcome(unicycle, held).kind == "error" and not outcome(unicycle, held).reached

@@ -409,7 +409,10 @@ def _load(module_file: Path, module_name: str) -> Any:
 
 
 class Controller:
-    """The compiled controller, with the same methods as :class:`generator.reference.Reference`."""
+    """The compiled controller: the point methods of
+    :class:`generator.checks.reference.Reference` (coefficients, control, potential, step),
+    the C entry points as they are (``run``, ``safe_step``, ``simulate_batch``) and
+    :meth:`simulate`, the Python API's result object (needs the design it was built from)."""
 
     backend = "c"
 
