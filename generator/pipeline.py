@@ -65,8 +65,9 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
             tolerance: float | None = None) -> Outcome:
     """Classify the end of ``traj`` (a :class:`generator.tools.simulate.Trajectory`): reached
     (within ``tolerance`` of the target, default 1 % of the sampling box's diagonal as in
-    ``sweep``; also when the safe step holds there, NO_SAFE_STEP, as verify counts it), left the free space, at a critical point of P other than the target (from
-    ``diagnose``, within the tolerance), stalled (no progress of P over the last quarter of the
+    ``sweep``; also when the safe step holds there, NO_SAFE_STEP, as verify counts it), left
+    the free space, at a critical point of P other than the target (from ``diagnose``, within
+    the tolerance), stalled (no progress of P over the last quarter of the
     run) or timed out (P still decreasing)."""
     from .checks.diagnose import ROUNDOFF
     from .tools.sweep import default_tolerance
@@ -257,6 +258,10 @@ class Simulation:
             chosen = (report.state_indices([str(s) for s in states], self.design.spec.states)
                       if all(isinstance(s, str) for s in states) else tuple(int(s) for s in states))
         return report.figure(self.design, self.trajectory, chosen)
+
+    def __repr__(self) -> str:
+        return (f"<Simulation of {self.design.name} ({self.backend}): {len(self.t)} samples to "
+                f"t = {self.t[-1]:g}, status {self.status.name}, reached {self.reached}>")
 
     def to_json(self) -> dict[str, Any]:
         return trajectory_json(self.design, self.trajectory) | {"backend": self.backend}

@@ -368,6 +368,8 @@ def test_plot_is_a_figure_and_leaves_the_backend_alone(unicycle_c):
 def test_the_result_follows_the_result_protocol(unicycle_c):
     r = unicycle_c.simulate(duration=1.0)
     assert r.to_json()["status"] == "ok" and r.summary()[0].startswith("unicycle: 5 of 5 ")
+    assert repr(r) == ("<Simulation of unicycle (c): 6 samples to t = 1, status OK, reached "
+                       "False>")
 
 
 # -- the README's worked example ---------------------------------------------------------------

@@ -174,7 +174,9 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
                   progress: Callable[[int, int], None] | None = None,
                   budget: int | None = None) -> Trajectory:
     """``<name>_safe_step`` from x0 (the zero state) until the time reaches ``duration``, as a
-    :class:`Trajectory` whose ``t`` are the interval ends (intervals may be shorter than eps).
+    :class:`Trajectory` whose ``t`` are the interval ends (intervals may be shorter than eps;
+    the time is counted exactly in intervals of eps, so a run of whole intervals ends at the
+    duration, not one interval past a round-off).
     Stops when no safe step exists at the floor (held) or past ``budget`` RK4 substeps (default:
     the batch's, BUDGET_PER_INTERVAL x SUBSTEPS per interval of the horizon)."""
     from ..runtime.bindings import BUDGET_PER_INTERVAL, OK, STATUS, WORK_BUDGET
