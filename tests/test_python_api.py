@@ -12,7 +12,11 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from matplotlib.figure import Figure
+
+import test_fuzz_spec as fuzz_spec
 
 import generator
 from generator.checks.reference import Reference
@@ -186,6 +190,53 @@ def test_a_name_with_a_line_break_is_refused():
     with pytest.raises(generator.SpecError) as info:
         generator.loads(UNICYCLE.read_text(), name="a\nb")
     assert "\n" not in str(info.value) and "non-printable" in str(info.value)
+
+
+def toml_text(value) -> str:
+    """``value`` as TOML (inline tables), strings written as they are (escaping only what TOML
+    must: quotes, backslashes, control characters)."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{toml_text(k)} = {toml_text(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(map(toml_text, value)) + "]"
+    if isinstance(value, str):
+        return '"' + "".join(f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F or c in '"\\'
+                             else c for c in value) + '"'
+    return fuzz_spec.toml_value(value)
+
+
+@settings(max_examples=150, derandomize=True, deadline=None, database=None)
+@given(st.lists(fuzz_spec.mutation, min_size=1, max_size=3))
+def test_mutated_examples_read_alike_from_a_dict_and_a_string(mutations):
+    """The fuzzer's mutations of the examples: the dict and its TOML text give the same spec
+    or the same error (a string that is not UTF-8, a lone surrogate, is an error of both)."""
+    doc = copy.deepcopy(fuzz_spec.EXAMPLE_DOCS[mutations[0][0]])
+    for _, pick, how, new, junk in mutations:
+        paths = fuzz_spec._paths(doc)
+        if paths:
+            fuzz_spec._mutate(doc, paths[pick % len(paths)], how, new, junk)
+    text = "".join(f"{toml_text(k)} = {toml_text(v)}\n" for k, v in doc.items())
+    outcomes = []
+    for read in (lambda: generator.spec_from_dict(doc, name="x"),
+                 lambda: generator.loads(text, name="x")):
+        try:
+            outcomes.append(read().content_sha256)
+        except generator.SpecError as exc:
+            outcomes.append(str(exc))
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        assert all(o.startswith("x: ") and "not UTF-8" in o for o in outcomes), outcomes
+    else:
+        assert outcomes[0] == outcomes[1]
+
+
+def test_a_lone_surrogate_in_a_dict_is_refused():
+    d = unicycle_dict()
+    d["description"] = "bad \ud800"
+    with pytest.raises(generator.SpecError) as info:
+        generator.spec_from_dict(d)
+    assert str(info.value) == "<dict>: description: not UTF-8 text (a lone surrogate)"
 
 
 # -- design.with_ ---------------------------------------------------------------------------------

@@ -298,17 +298,24 @@ def _source_name(name: str, shown: str, what: str, fix: str) -> str:
 
 
 def _plain(value: Any, field: str, name: str) -> Any:
-    """A mapping document as TOML data: mappings as dicts with string keys, tuples and NumPy
-    arrays as lists, NumPy scalars as Python numbers; anything else as it is (the reader says
-    what it expected)."""
+    """A mapping document as TOML data: mappings as dicts with string keys, strings that UTF-8
+    can hold, tuples and NumPy arrays as lists, NumPy scalars as Python numbers; anything else
+    as it is (the reader says what it expected)."""
     if isinstance(value, Mapping):
         out = {}
         for key, item in value.items():
             path = f"{field}.{key}" if field else str(key)
             if not isinstance(key, str):
                 raise SpecError(name, path, f"keys must be strings, got {_kind(key)}")
+            _plain(key, path, name)
             out[key] = _plain(item, path, name)
         return out
+    if isinstance(value, str):           # what a file holds is UTF-8: so must this be
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            raise SpecError(name, field, "not UTF-8 text (a lone surrogate)") from None
+        return value
     if isinstance(value, (list, tuple)):
         return [_plain(item, f"{field}[{i}]", name) for i, item in enumerate(value)]
     if type(value).__module__ == "numpy" and hasattr(value, "tolist"):   # ndarray, np.float64
