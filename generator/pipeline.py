@@ -8,6 +8,7 @@ offers the same two methods: ``to_json()`` (strict-JSON-safe data, through
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -16,6 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .codegen.api import C_API
 from .spec.potentials import kind_of
 from .spec.reader import Spec, load_spec
 from .symbolic.designer import Design
@@ -23,6 +25,7 @@ from .symbolic.designer import Design
 REACHED, LEFT, SPURIOUS, STALLED, TIMEOUT, ERROR = (
     "reached", "left the free space", "spurious minimum", "stalled", "timeout", "error")
 STALL_WINDOW = 0.25      # the last quarter of the run: no progress of P there is a stall
+NO_SAFE_STEP = C_API.status("NO_SAFE_STEP").value     # a held safe step
 
 
 class Result(Protocol):
@@ -62,8 +65,9 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
             tolerance: float | None = None) -> Outcome:
     """Classify the end of ``traj`` (a :class:`generator.tools.simulate.Trajectory`): reached
     (within ``tolerance`` of the target, default 1 % of the sampling box's diagonal as in
-    ``sweep``), left the free space, at a critical point of P other than the target (from
-    ``diagnose``, within the tolerance), stalled (no progress of P over the last quarter of the
+    ``sweep``; also when the safe step holds there, NO_SAFE_STEP, as verify counts it), left
+    the free space, at a critical point of P other than the target (from ``diagnose``, within
+    the tolerance), stalled (no progress of P over the last quarter of the
     run) or timed out (P still decreasing)."""
     from .checks.diagnose import ROUNDOFF
     from .tools.sweep import default_tolerance
@@ -77,6 +81,9 @@ def outcome(design: Design, traj: Any, critical_points: Sequence[Any] = (),
         return Outcome(kind, message, advice, distance, tol)
 
     if traj.status != "ok":
+        if traj.code == NO_SAFE_STEP and distance < tol:      # held where no step lowers P
+            return made(REACHED, f"the run reached the target: {far} (tolerance {tol:.3g}); the "
+                                 f"safe step holds it there from t = {traj.t[-1]:g}", "")
         if traj.status.startswith(LEFT):
             safe = ("the safe step (control.safeguard = \"eps\")"
                     if design.spec.safeguard.mode == "off" else "a larger control.floor")
@@ -173,8 +180,25 @@ class DesignReport:
 
 
 @dataclass(frozen=True)
+class Status:
+    """How a simulated run stopped: the C status ``code`` (0: it ran to the end), its ``name``
+    in the C API table (``OK``, ``STEP_LEFT_FREE_SPACE``, ...) and ``message``, what happened
+    (``ok`` or why the run stopped)."""
+
+    code: int
+    name: str
+    message: str
+
+    @property
+    def ok(self) -> bool:
+        return self.code == 0
+
+
+@dataclass(frozen=True)
 class Simulation:
-    """What ``simulate`` shows: a trajectory and the backend that integrated it."""
+    """A simulated run, as ``simulate`` and :meth:`generator.Controller.simulate` return it:
+    the samples ``t`` ``(k+1,)`` and ``x`` ``(k+1, n)`` (rows), ``P`` and ``clearance``
+    (min_j beta_j, not a distance) at each sample, ``status``, ``reached``, ``plot()``."""
 
     design: Design
     trajectory: Any                      # generator.tools.simulate.Trajectory
@@ -183,6 +207,61 @@ class Simulation:
     @property
     def ok(self) -> bool:
         return bool(self.trajectory.ok)
+
+    @property
+    def t(self) -> np.ndarray:
+        """The sample times t_j (interval ends; the safe step's intervals may be shorter)."""
+        return np.asarray(self.trajectory.t)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The states x(t_j), one row per sample."""
+        return np.asarray(self.trajectory.x)
+
+    @functools.cached_property
+    def P(self) -> np.ndarray:
+        """P(x(t_j)) (eq. ``p_nav`` or the spec's potential)."""
+        return np.asarray(self.design.potential(self.x))
+
+    @functools.cached_property
+    def clearance(self) -> np.ndarray:
+        """min_j beta_j(x(t_j)), beta_0 included: positive inside the free space (not a
+        distance; ``trajectory.min_clearance`` is the least over every RK4 substep)."""
+        return np.asarray(self.design.clearance(self.x))
+
+    @property
+    def status(self) -> Status:
+        code = int(self.trajectory.code)
+        name = next((s.name for s in C_API.statuses if s.value == code), str(code))
+        return Status(code, name, self.trajectory.status)
+
+    @functools.cached_property
+    def outcome(self) -> Outcome:
+        """How the run ended (:func:`outcome`, without diagnose's critical points)."""
+        return outcome(self.design, self.trajectory)
+
+    @property
+    def reached(self) -> bool:
+        """It ran to the end within the tolerance of the target (1 % of the sampling box's
+        diagonal, as in ``sweep``)."""
+        return self.outcome.reached
+
+    def plot(self, states: Sequence[int | str] | None = None) -> Any:
+        """The report's figure of this run (a :class:`matplotlib.figure.Figure`, the object
+        API: the pyplot state and the backend are left alone): the trajectory on ``states``
+        (two or three names or 0-based indices; default: the states the obstacles depend on)
+        with the obstacles, the distance to the target and ln(1 + prod beta)."""
+        from .tools import report
+
+        chosen = None
+        if states is not None:
+            chosen = (report.state_indices([str(s) for s in states], self.design.spec.states)
+                      if all(isinstance(s, str) for s in states) else tuple(int(s) for s in states))
+        return report.figure(self.design, self.trajectory, chosen)
+
+    def __repr__(self) -> str:
+        return (f"<Simulation of {self.design.name} ({self.backend}): {len(self.t)} samples to "
+                f"t = {self.t[-1]:g}, status {self.status.name}, reached {self.reached}>")
 
     def to_json(self) -> dict[str, Any]:
         return trajectory_json(self.design, self.trajectory) | {"backend": self.backend}
