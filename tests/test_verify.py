@@ -140,3 +140,35 @@ def test_a_state_above_the_floor_still_needs_the_slope(rolling_disc):
 def with_eps(d, eps):
     from generator.symbolic.designer import with_runtime
     return with_runtime(d, epsilon=eps, substeps=max(400, d.substeps))
+
+
+def _transpose(d):
+    return generator.design(dataclasses.replace(d.spec, coefficients="transpose"))
+
+
+def test_the_order_check_uses_the_transpose_rules_averaged_field(rigid_body):
+    """With a = -gamma F^T grad P one interval moves x by eps F a = -eps gamma F F^T grad P
+    (+ O(eps^(4/3))): the check passes against that field, and fed the inverse rule's
+    -gamma grad P (the wrong averaged field for this rule) it fails."""
+    d = _transpose(rigid_body)
+    points = V._states(d, 48, 1)
+    x = points[0]
+    F, g = d.fmatrix(x), d.grad_P(x)
+    assert np.linalg.norm(F @ F.T @ g - g) > 0.1 * np.linalg.norm(g)   # the fields differ here
+    right = V.check_order(d, points, 12)
+    assert right.ok and right.details["slope"] >= V.ORDER_SLOPE, right.summary
+    assert "F F^T" in right.summary and right.details["field"] == "-gamma F F^T grad P"
+    wrong = V.check_order(d, points, 12, averaged=lambda x: -d.gamma * d.grad_P(x))
+    assert not wrong.ok and wrong.details["slope"] < V.ORDER_SLOPE
+
+
+def test_the_averaged_field_of_each_rule_in_closed_form(rigid_body):
+    """The rigid body: f1 = (1, 0, -x2^2), f2 = (0, 1, x1^2), F = (f1, f2, [[f1, f2], f1]) with
+    [[f1, f2], f1] = (0, 0, -2) (the bracket convention of docs/paper-notes.md): the averaged
+    fields written out by hand at one state."""
+    x = np.array([0.3, -0.7, 1.1])
+    F = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-x[1] ** 2, x[0] ** 2, -2.0]])
+    g = rigid_body.grad_P(x)
+    gamma = rigid_body.gamma
+    assert np.allclose(V.averaged_field(rigid_body, x), -gamma * g)
+    assert np.allclose(V.averaged_field(_transpose(rigid_body), x), -gamma * F @ F.T @ g)

@@ -7,6 +7,7 @@ interval from x0 at the spec's eps (Step 3 of the proof), and that run reaching 
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -113,15 +114,32 @@ def check_frequencies(d: Design) -> Check:
     return Check("frequencies", report.ok, summary, details)
 
 
-def check_order(d: Design, points: np.ndarray, count: int) -> Check:
-    """The one-step property on the C controller.
+#: the averaged field F(x) a(x) of each coefficient rule (spec ``control.coefficients``)
+AVERAGED_FIELDS = {"inverse": "-gamma grad P", "transpose": "-gamma F F^T grad P"}
 
-    ``x(eps) - x0 = -eps gamma grad P + O(eps^(4/3))``."""
+
+def averaged_field(d: Design, x: np.ndarray) -> np.ndarray:
+    """The averaged motion ``F(x) a(x)`` of the spec's coefficient rule in closed form: the
+    inverse's ``-gamma grad P`` (eq. ``a``), the transpose's ``-gamma F F^T grad P``."""
+    g = d.grad_P(x)
+    if d.spec.coefficients == "transpose":
+        F = d.fmatrix(x)
+        return -d.gamma * (F @ (F.T @ g))
+    return -d.gamma * g
+
+
+def check_order(d: Design, points: np.ndarray, count: int,
+                averaged: Callable[[np.ndarray], np.ndarray] | None = None) -> Check:
+    """The one-step property on the C controller:
+    ``x(eps) - x0 = eps F(x0) a(x0) + O(eps^(4/3))``, against the averaged field of the spec's
+    coefficient rule (:func:`averaged_field`; ``averaged`` replaces it)."""
+    field_of = averaged or (lambda x: averaged_field(d, x))
+    name = AVERAGED_FIELDS[d.spec.coefficients] if averaged is None else "the given field"
     errors: list[list[float]] = [[] for _ in points]
     for eps in ORDER_EPS:
         ctl = build(with_runtime(d, epsilon=eps, substeps=max(400, d.substeps)))
         for i, x in enumerate(points):
-            target = -d.gamma * d.grad_P(x)
+            target = field_of(x)
             try:
                 moved = (ctl.step(x) - x) / eps
             except ControllerError:
@@ -137,14 +155,14 @@ def check_order(d: Design, points: np.ndarray, count: int) -> Check:
     # O(eps^(1/3)), orders of magnitude above it at these eps).
     exact = [e for e in finite if max(e) <= ORDER_FLOOR]
     good = [e for e in finite if max(e) > ORDER_FLOOR]
-    details: dict[str, Any] = {"eps": list(ORDER_EPS), "states": len(finite),
+    details: dict[str, Any] = {"field": name, "eps": list(ORDER_EPS), "states": len(finite),
                                "exact_states": len(exact), "floor": ORDER_FLOOR,
                                "rule": "states with relative error <= floor at every eps are "
                                        "exact and pass; the median slope is over the others"}
     if not good:
         worst = max(max(e) for e in exact)
         return Check("order", True,
-                     f"exact one-step map: relative error of (x(eps)-x0)/eps vs -gamma grad P "
+                     f"exact one-step map: relative error of (x(eps)-x0)/eps vs {name} "
                      f"at most {worst:.2g} (round-off; floor {ORDER_FLOOR:g}) over eps in "
                      f"{list(ORDER_EPS)} at {len(exact)} states",
                      {**details, "slope": None, "slopes": [], "max_error": worst})
@@ -152,7 +170,7 @@ def check_order(d: Design, points: np.ndarray, count: int) -> Check:
     slopes = [float(np.polyfit(logs, np.log(np.maximum(e, 1e-300)), 1)[0]) for e in good]
     slope = float(np.median(slopes))
     return Check("order", slope >= ORDER_SLOPE,
-                 f"relative error of (x(eps)-x0)/eps vs -gamma grad P: median log-log slope "
+                 f"relative error of (x(eps)-x0)/eps vs {name}: median log-log slope "
                  f"{slope:.3f} over eps in {list(ORDER_EPS)} at {len(good)} states "
                  f"(need >= {ORDER_SLOPE}; Theorem 1: 1/3)"
                  + (f"; {len(exact)} more exact to round-off" if exact else ""),
