@@ -123,6 +123,66 @@ def left_at(traj: Any) -> dict[str, Any] | None:
     return {"interval": k, "t": float(traj.t[k]), "x": [float(v) for v in traj.x[k]]}
 
 
+@dataclass(frozen=True)
+class Actuators:
+    """What a safeguarded run demanded of the actuators, from each safe step's report: the
+    shortest interval applied (``min_epsilon``), the highest control frequency (the largest
+    harmonic K_max of eqs. ``cont``/``phi``, K2 or K1 + K2, over the shortest oscillating
+    interval: ``K_max / eps`` cycles per time unit, Hz when t is in seconds, and ``2 pi K_max /
+    eps`` rad per time unit), the largest |u_i| at the RK4 stage times, the floor (level and
+    lambda = eps gamma 2^-floor) and the counts: steps applied (oscillating intervals and S1
+    descents), held at the floor (0 or 1: it ends the run) and predictions (intervals
+    integrated, rejected ones included)."""
+
+    min_epsilon: float
+    max_frequency: float
+    max_angular_frequency: float
+    max_abs_u: float
+    floor: int
+    floor_lambda: float
+    steps: int
+    oscillating: int
+    descents: int
+    held: int
+    predictions: int
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def summary(self) -> list[str]:
+        return [f"actuators: smallest eps {self.min_epsilon:.4g}, highest control frequency "
+                f"{self.max_frequency:.4g} per time unit ({self.max_angular_frequency:.4g} "
+                f"rad per time unit), largest |u_i| {self.max_abs_u:.4g}",
+                f"safe steps: {self.steps} applied ({self.oscillating} oscillating, "
+                f"{self.descents} S1 descents), {self.held} held, {self.predictions} "
+                f"predictions; floor 2^-{self.floor}: lambda = eps gamma 2^-{self.floor} = "
+                f"{self.floor_lambda:.4g}"]
+
+
+def actuators(design: Design, traj: Any) -> Actuators | None:
+    """The :class:`Actuators` of a safeguarded run (``traj.steps`` from
+    :func:`generator.tools.simulate.simulate_safe`); None for a plain run."""
+    steps = getattr(traj, "steps", None)
+    if steps is None:
+        return None
+    applied = steps["applied"].astype(bool)
+    kind = steps["kind"][applied]
+    eps = steps["epsilon"][applied].astype(float)
+    c = design.columns
+    k_max = max((*c.K2, *(k1 + k2 for k1, k2 in c.K3)), default=0)
+    shortest = float(np.min(eps[kind == 0], initial=math.inf))
+    frequency = k_max / shortest if k_max and math.isfinite(shortest) else 0.0
+    floor = design.spec.safeguard.floor
+    return Actuators(
+        min_epsilon=float(np.min(eps, initial=math.inf)), max_frequency=frequency,
+        max_angular_frequency=2 * math.pi * frequency,
+        max_abs_u=float(np.max(steps["max_control"][applied], initial=0.0)), floor=floor,
+        floor_lambda=design.epsilon * design.gamma * 2.0 ** -floor, steps=int(applied.sum()),
+        oscillating=int(np.count_nonzero(kind == 0)),
+        descents=int(np.count_nonzero(kind == 1)), held=int(np.count_nonzero(~applied)),
+        predictions=int(np.sum(steps["attempts"])))
+
+
 def point_text(x: Sequence[float] | np.ndarray) -> str:
     """``[1, 0.25, 0]``: 4 significant digits, round-off below 1e-9 shown as 0."""
     return "[" + ", ".join(f"{v if abs(v) > 1e-9 else 0.0:.4g}" for v in x) + "]"
@@ -224,9 +284,11 @@ class RunResult:
         plain = None
         if self.plain is not None:
             plain = trajectory_json(self.design, self.plain) | {"left": left_at(self.plain)}
+        act = actuators(self.design, self.trajectory)
         return {"nhoa_gen": __version__, "name": self.design.name, "ok": self.ok,
                 "verify": self.checks.to_json(), "diagnosis": self.diagnosis.to_json(),
-                "result": trajectory_json(self.design, self.trajectory) | self.outcome.to_json(),
+                "result": trajectory_json(self.design, self.trajectory) | self.outcome.to_json()
+                | {"actuators": None if act is None else act.to_json()},
                 "plain": plain, "files": sorted({*self.files, "run.json"})}
 
     def summary(self) -> list[str]:
@@ -238,6 +300,8 @@ class RunResult:
                  f"{traj.wall_s:.2f} s: {traj.status}",
                  f"  final distance to the target {self.outcome.final_distance:.4g}, min "
                  f"clearance {traj.min_clearance:.4g}"]
+        act = actuators(self.design, traj)
+        lines += [f"  {line}" for line in (act.summary() if act else [])]
         if self.plain is not None:
             lines.append(f"  the paper's plain controller (safeguard off): {self.plain.status}")
         lines += [f"  {line}" for line in self.outcome.summary()]

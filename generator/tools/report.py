@@ -270,6 +270,22 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
             f"{plain.intervals} of {plain.requested} intervals, distance to the target "
             f"{math.dist(plain.x[-1], spec.target):.4g}, smallest clearance "
             f"{plain.min_clearance:.4g}.{where}")
+    act = pipeline.actuators(d, traj)
+    if act is not None:
+        lines += ["", "## Actuators (safe step)", "",
+                  f"- Smallest eps used: {act.min_epsilon:.4g} (the spec's {d.epsilon:g}).",
+                  f"- Highest control frequency: {act.max_frequency:.4g} per time unit (Hz when "
+                  f"t is in seconds; {act.max_angular_frequency:.4g} rad per time unit): the "
+                  f"controls' highest harmonic over the shortest oscillating interval.",
+                  f"- Largest |u_i| at the RK4 stage times: {act.max_abs_u:.4g}"
+                  + (f" (bound u_max = {spec.safeguard.u_max:g})."
+                     if math.isfinite(spec.safeguard.u_max) else "."),
+                  f"- Floor: lambda = eps gamma 2^-{act.floor} = {act.floor_lambda:.4g} "
+                  f"(control.floor = {act.floor}, mode {md_text(spec.safeguard.mode)}).",
+                  f"- Safe steps: {act.steps} applied ({act.oscillating} oscillating intervals, "
+                  f"{act.descents} S1 descents near a boundary), {act.held} held at the floor, "
+                  f"{act.predictions} predictions ({act.predictions / max(act.steps, 1):.3g} per "
+                  f"step applied)."]
     lines += [
         "",
         "## Design", "",

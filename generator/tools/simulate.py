@@ -83,10 +83,16 @@ class Trajectory:
     status: str                # "ok" or why the run stopped
     wall_s: float
     code: int = 0              # the C status that stopped the run (0: none)
+    steps: dict[str, np.ndarray] | None = None   # safe step: SAFE_STEP_FIELDS per call
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+
+#: what :func:`simulate_safe` keeps of each ``<name>_safe_step`` call's report, and ``applied``
+#: (False only for a last call that did not advance x, e.g. held at the floor)
+SAFE_STEP_FIELDS = ("kind", "epsilon", "gamma", "attempts", "substeps", "max_control")
 
 
 def simulate(design: Design, stepper: Stepper, x0: ArrayLike, intervals: int) -> Trajectory:
@@ -164,8 +170,9 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
     """``<name>_safe_step`` from x0 (the zero state) until the time reaches ``duration``, as a
     :class:`Trajectory` whose ``t`` are the interval ends (intervals may be shorter than eps).
     Stops when no safe step exists at the floor (held) or past ``budget`` RK4 substeps (default:
-    the batch's, BUDGET_PER_INTERVAL x SUBSTEPS per interval of the horizon)."""
-    from ..runtime.bindings import BUDGET_PER_INTERVAL, OK, STATUS, WORK_BUDGET
+    the batch's, BUDGET_PER_INTERVAL x SUBSTEPS per interval of the horizon). ``steps`` keeps
+    each call's report (:data:`SAFE_STEP_FIELDS`)."""
+    from ..runtime.bindings import BUDGET_PER_INTERVAL, NO_SAFE_STEP, OK, STATUS, WORK_BUDGET
 
     requested = max(1, round(duration / design.epsilon))
     limit = requested * design.substeps * BUDGET_PER_INTERVAL if budget is None else budget
@@ -174,6 +181,7 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
     min_clearance = design.clearance(xs[0])
     level = streak = substeps = 0
     status, text = OK, "ok"
+    record: dict[str, list[Any]] = {key: [] for key in (*SAFE_STEP_FIELDS, "applied")}
     while ts[-1] < duration:
         if substeps > limit:
             text = f"the work budget ({limit} RK4 substeps) ran out at t = {ts[-1]:.6g}"
@@ -181,6 +189,10 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
             break
         x, level, streak, status, report = controller.safe_step(xs[-1], level, streak)
         substeps += report["substeps"]
+        if status in (OK, NO_SAFE_STEP):
+            for key in SAFE_STEP_FIELDS:
+                record[key].append(report[key])
+            record["applied"].append(status == OK)
         if status != OK:
             text = f"{STATUS.get(status, 'status ' + str(status))} at t = {ts[-1]:.6g}"
             break
@@ -191,10 +203,11 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
             progress(min(requested, int(ts[-1] / design.epsilon)), requested)
     if progress:
         progress(min(requested, int(ts[-1] / design.epsilon)), requested)
+    steps = {key: np.array(values) for key, values in record.items()}
     return Trajectory(backend="c", t=np.array(ts), x=np.array(xs),
                       min_clearance=float(min_clearance), intervals=len(xs) - 1,
                       requested=requested, status=text, wall_s=time.perf_counter() - start,
-                      code=status)
+                      code=status, steps=steps)
 
 
 def trajectory_csv(design: Design, traj: Trajectory) -> str:
