@@ -313,8 +313,9 @@ class RunResult:
 
 LISTING = {"c/": "the generated C package (see c/README.md)",
            "trajectory.csv": "t, states, distance, P, clearance at every sample",
-           "figure.png": "trajectory (with the critical points of P), distance to the target, "
-                         "ln(1 + prod beta)",
+           "figure.png": "trajectory (with the critical points of P, and the paper's plain "
+                         "controller beside it when the safeguard is on), distance to the "
+                         "target, ln(1 + prod beta)",
            "report.html": "this report as one page, with a 3D view to rotate",
            "run.json": "everything above as JSON"}
 ANIMATION = {"trajectory.gif": "the trajectory drawn point by point"}
@@ -367,9 +368,10 @@ def run(spec_or_path: Spec | str | Path, output: str | Path | None = None, *,
     listing = LISTING | (ANIMATION if animate else {})
     text = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings),
                            outcome=ending, plain=plain)
-    figure = report.figure_png(d, traj, states, diagnosis.critical_points)
+    figure = report.figure_png(d, traj, states, diagnosis.critical_points, plain)
     files["report.md"], files["figure.png"] = text, figure
-    files["report.html"] = html.page(d, traj, text, figure, states, diagnosis.critical_points)
+    files["report.html"] = html.page(d, traj, text, figure, states, diagnosis.critical_points,
+                                     plain)
     if animate:
         files["trajectory.gif"] = report.animation_gif(d, traj, states, diagnosis.critical_points)
     result = RunResult(d, checks, traj, plain, diagnosis, ending, files, directory)

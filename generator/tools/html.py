@@ -29,9 +29,9 @@ SURFACE_POINTS = 1500           # points drawn on each obstacle's surface
 
 def page(d: Design, traj: Trajectory, markdown: str, figure_png: bytes,
          states: Sequence[int] | None = None,
-         critical_points: Sequence[CriticalPoint] = ()) -> str:
-    """The whole page as text."""
-    view = view_data(d, traj, states, critical_points)
+         critical_points: Sequence[CriticalPoint] = (), plain: Trajectory | None = None) -> str:
+    """The whole page as text; ``plain``: the paper's plain controller, drawn beside the run."""
+    view = view_data(d, traj, states, critical_points, plain)
     data = json_text(view, indent=None).replace("<", "\\u003c")
     image = base64.b64encode(figure_png).decode("ascii")
     title = html.escape(f"{d.name}: nhoa-gen report")
@@ -39,8 +39,10 @@ def page(d: Design, traj: Trajectory, markdown: str, figure_png: bytes,
             + _body(markdown)
             + '<h2>3D view</h2>\n<p>Drag to rotate. Blue: x(t_j); small black square: x0; '
               'red: the target; magenta: critical points of P other than the target; large '
-              'black square: where a failed run stopped; dots: the obstacles\' surfaces '
-              '(sliced through the target in the other states).</p>\n'
+              'black square: where a failed run stopped; orange: the paper\'s plain controller '
+              '(safeguard off) from the same x0, and a red square where it left the free '
+              'space; dots: the obstacles\' surfaces (sliced through the target in the other '
+              'states).</p>\n'
             + '<canvas id="view3d" width="640" height="560" data-yaw="0" data-pitch="0">'
               '</canvas>\n'
             + '<h2>Figure</h2>\n'
@@ -50,9 +52,13 @@ def page(d: Design, traj: Trajectory, markdown: str, figure_png: bytes,
 
 
 def view_data(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
-              critical_points: Sequence[CriticalPoint] = ()) -> dict[str, Any]:
+              critical_points: Sequence[CriticalPoint] = (), plain: Trajectory | None = None
+              ) -> dict[str, Any]:
     """What the 3D view draws, on three states: ``states`` if three, else the figure's default
-    if three, else the first three (a zero third coordinate for n = 2)."""
+    if three, else the first three (a zero third coordinate for n = 2); ``plain`` and
+    ``plain_left``: the plain controller's trajectory and its last state inside (or None)."""
+    from ..pipeline import left_at
+
     chosen = tuple(report.plot_states(d) if states is None else states)
     axes = list(chosen if len(chosen) == 3 else range(min(d.n, 3)))
 
@@ -63,11 +69,16 @@ def view_data(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
             out = np.hstack([out, np.zeros((len(x), 3 - len(axes)))])
         return [[float(v) for v in row] for row in out]
 
-    step = max(1, -(-len(traj.x) // MAX_TRAJECTORY_POINTS))
-    rows = np.unique(np.r_[np.arange(0, len(traj.x), step), len(traj.x) - 1])
+    def thinned(x: np.ndarray) -> list[list[float]]:
+        step = max(1, -(-len(x) // MAX_TRAJECTORY_POINTS))
+        return coords(x[np.unique(np.r_[np.arange(0, len(x), step), len(x) - 1])])
+
+    left = None if plain is None else left_at(plain)
     surfaces = report.obstacle_surfaces(d, axes, draws=SURFACE_POINTS) if len(axes) == 3 else []
     names = [d.spec.states[i] for i in axes] + [""] * (3 - len(axes))
-    return {"axes": names, "trajectory": coords(traj.x[rows]), "x0": coords(traj.x[0])[0],
+    return {"axes": names, "trajectory": thinned(traj.x), "x0": coords(traj.x[0])[0],
+            "plain": None if plain is None else thinned(plain.x),
+            "plain_left": None if left is None else coords(np.array(left["x"]))[0],
             "target": coords(np.array(d.spec.target, dtype=float))[0],
             "obstacles": [coords(p) for p in surfaces],
             "critical_points": [{"kind": c.kind, "x": coords(np.array(c.x))[0]}
@@ -146,7 +157,7 @@ _VIEWER = r"""
   var data = JSON.parse(document.getElementById("view-data").textContent);
   var canvas = document.getElementById("view3d");
   var ctx = canvas.getContext("2d");
-  var all = data.trajectory.concat([data.target, data.x0]);
+  var all = data.trajectory.concat([data.target, data.x0], data.plain || []);
   data.obstacles.forEach(function (pts) { all = all.concat(pts); });
   var lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
   all.forEach(function (p) {
@@ -186,6 +197,15 @@ _VIEWER = r"""
       if (i === 0) { ctx.moveTo(q[0], q[1]); } else { ctx.lineTo(q[0], q[1]); }
     });
     ctx.stroke();
+    if (data.plain) {                           // the paper's plain controller, dashed
+      ctx.strokeStyle = "#ff8c00"; ctx.setLineDash([4, 3]); ctx.beginPath();
+      data.plain.forEach(function (p, i) {
+        var q = project(p);
+        if (i === 0) { ctx.moveTo(q[0], q[1]); } else { ctx.lineTo(q[0], q[1]); }
+      });
+      ctx.stroke(); ctx.setLineDash([]);
+    }
+    if (data.plain_left) { marker(data.plain_left, "#f00", 9); }
     marker(data.x0, "#000", 7);
     marker(data.target, "#e00", 9);
     data.critical_points.forEach(function (c) { marker(c.x, "#f0f", 7); });

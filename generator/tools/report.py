@@ -34,6 +34,9 @@ CRITICAL_MARKERS = {"saddle": ("x", "magenta", "saddle of P"),
                     "maximum": ("^", "olive", "maximum of P"),
                     "degenerate": ("d", "dimgray", "degenerate critical point of P")}
 STOPPED_MARKER = ("X", "black")         # where a run that failed stopped
+PLAIN_LABEL = "the paper's plain controller (safeguard off)"
+PLAIN_COLOR = "darkorange"
+PLAIN_LEFT_MARKER = ("P", "red")        # the plain controller's last state inside
 
 
 def state_indices(names: Sequence[str], states: Sequence[str]) -> tuple[int, ...]:
@@ -58,21 +61,32 @@ def plot_states(d: Design) -> tuple[int, ...]:
 
 
 def figure(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
-           critical_points: Sequence[CriticalPoint] = ()) -> Figure:
+           critical_points: Sequence[CriticalPoint] = (), plain: Trajectory | None = None
+           ) -> Figure:
     """The paper's three panels as a :class:`matplotlib.figure.Figure` (the object API: the
     pyplot state and the user's backend are left alone): the trajectory on ``states`` (see
     :func:`plot_states`; 3D for three) with equal axes, the obstacles (sliced through the target
     in the other states), the critical points of P other than the target and, for a run that
     stopped, the point where it stopped; ``|x(t) - x*|`` on a log scale; and
-    ``ln(1 + prod_j beta_j(x(t)))``."""
+    ``ln(1 + prod_j beta_j(x(t)))``. ``plain``: the paper's plain controller from the same x0,
+    drawn beside the run in every panel, with the point where it left the free space."""
+    from ..pipeline import left_at
+
     states = tuple(plot_states(d) if states is None else states)
     x = traj.x
-    betas = np.array(d.symbolic.betas_fun.map(len(x))(x.T), dtype=float)     # (N+1 betas, k)
+    runs = [(traj, None)] + ([] if plain is None else [(plain, PLAIN_LABEL)])
     fig = Figure(figsize=(9, 13), layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(3, 1, height_ratios=(2.2, 1, 1))
     ax = fig.add_subplot(grid[0], projection="3d" if len(states) == 3 else None)
-    trajectory_axes(d, ax, x, states, critical_points)
+    trajectory_axes(d, ax, x, states, critical_points,
+                    None if plain is None else plain.x)
+    left = None if plain is None else left_at(plain)
+    if left is not None:
+        marker, color = PLAIN_LEFT_MARKER
+        ax.plot(*[[left["x"][i]] for i in states], marker, color=color, ms=10, ls="",
+                label=f"where the plain controller left the free space "
+                      f"(interval {left['interval']})")
     if not traj.ok:
         marker, color = STOPPED_MARKER
         ax.plot(*[[x[-1, i]] for i in states], marker, color=color, ms=11, ls="",
@@ -81,23 +95,38 @@ def figure(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
 
     ax = fig.add_subplot(grid[1])
-    ax.semilogy(traj.t, np.maximum(np.linalg.norm(x - np.array(d.spec.target), axis=1), 1e-300))
+    for run, label in runs:
+        distance = np.linalg.norm(run.x - np.array(d.spec.target), axis=1)
+        ax.semilogy(run.t, np.maximum(distance, 1e-300), **_plain_style(label))
     ax.set_xlabel("t")
     ax.set_ylabel("|x(t) - x*|")
     ax.grid(True, which="both", alpha=0.3)
 
     ax = fig.add_subplot(grid[2])
-    ax.plot(traj.t, np.log1p(np.maximum(np.prod(betas, axis=0), -1 + 1e-300)))
+    for run, label in runs:
+        betas = np.array(d.symbolic.betas_fun.map(len(run.x))(run.x.T), dtype=float)
+        ax.plot(run.t, np.log1p(np.maximum(np.prod(betas, axis=0), -1 + 1e-300)),
+                **_plain_style(label))
     ax.set_xlabel("t")
     ax.set_ylabel("ln(1 + prod_j beta_j(x(t)))")
     ax.grid(True, alpha=0.3)
+    if plain is not None:
+        fig.axes[1].legend(fontsize=7)
     return fig
 
 
+def _plain_style(label: str | None) -> dict[str, Any]:
+    """The line style of the run (label None) or of the plain controller beside it."""
+    if label is None:
+        return {"color": "C0", "label": "safeguarded run"}
+    return {"color": PLAIN_COLOR, "ls": "--", "lw": 0.8, "label": label}
+
+
 def figure_png(d: Design, traj: Trajectory, states: Sequence[int] | None = None,
-               critical_points: Sequence[CriticalPoint] = ()) -> bytes:
+               critical_points: Sequence[CriticalPoint] = (), plain: Trajectory | None = None
+               ) -> bytes:
     """:func:`figure` as PNG bytes."""
-    return png(figure(d, traj, states, critical_points))
+    return png(figure(d, traj, states, critical_points, plain))
 
 
 def png(fig: Figure, dpi: int = 110) -> bytes:
@@ -108,13 +137,15 @@ def png(fig: Figure, dpi: int = 110) -> bytes:
 
 
 def trajectory_axes(d: Design, ax: Any, x: np.ndarray, states: Sequence[int],
-                    critical_points: Sequence[CriticalPoint] = ()) -> Any:
+                    critical_points: Sequence[CriticalPoint] = (),
+                    plain_x: np.ndarray | None = None) -> Any:
     """The obstacles, the trajectory ``x`` (rows), x0, the target and the critical points on
-    ``ax`` (3D when ``states`` are three), with equal axes; returns the trajectory's line."""
+    ``ax`` (3D when ``states`` are three), with equal axes; ``plain_x``: the plain controller's
+    trajectory beside it. Returns the trajectory's line."""
     names, target = d.spec.states, np.array(d.spec.target, dtype=float)
     states = list(states)
     if len(states) == 3:
-        shown = [x[:, states]]
+        shown = [x[:, states]] + ([] if plain_x is None else [plain_x[:, states]])
         for j, pts in enumerate(obstacle_surfaces(d, states)):
             if len(pts):
                 ax.scatter(*pts[:, states].T, s=1, alpha=0.15, color=f"C{j + 1}")
@@ -123,6 +154,8 @@ def trajectory_axes(d: Design, ax: Any, x: np.ndarray, states: Sequence[int],
     else:
         obstacle_contours(d, ax, states)
     line, = ax.plot(*x[:, states].T, color="C0", lw=0.8, label="x(t_j)")
+    if plain_x is not None:
+        ax.plot(*plain_x[:, states].T, **_plain_style(PLAIN_LABEL))
     ax.plot(*[[v] for v in x[0, states]], "ko", ls="", label="x0")
     ax.plot(*[[v] for v in target[states]], "r*", ms=12, ls="", label="target")
     for kind, (marker, color, label) in CRITICAL_MARKERS.items():
