@@ -188,13 +188,25 @@ def point_text(x: Sequence[float] | np.ndarray) -> str:
     return "[" + ", ".join(f"{v if abs(v) > 1e-9 else 0.0:.4g}" for v in x) + "]"
 
 
+def min_boundary_distance(design: Design, traj: Any) -> float:
+    """The smallest first-order distance to the nearest boundary over the samples x(t_j)
+    (:func:`generator.tools.simulate.boundary_distance`)."""
+    from .tools.simulate import boundary_distance
+
+    return float(np.min(boundary_distance(design, traj.x)))
+
+
 def trajectory_json(design: Design, traj: Any) -> dict[str, Any]:
-    """The figures of a simulated run that ``run.json`` and ``simulate --json`` show."""
+    """The figures of a simulated run that ``run.json`` and ``simulate --json`` show:
+    ``min_beta`` is min_j beta_j over every RK4 substep (a value of the betas, not a distance),
+    ``min_boundary_distance`` the first-order distance to the nearest boundary, min_j beta_j /
+    |grad beta_j|, smallest over the samples x(t_j)."""
     final = traj.x[-1]
     return {"backend": traj.backend, "final_x": [float(v) for v in final],
             "final_distance": float(math.dist(final, design.spec.target)),
-            "min_clearance": traj.min_clearance, "intervals": traj.intervals,
-            "wall_s": traj.wall_s, "status": traj.status}
+            "min_beta": traj.min_clearance,
+            "min_boundary_distance": min_boundary_distance(design, traj),
+            "intervals": traj.intervals, "wall_s": traj.wall_s, "status": traj.status}
 
 
 @dataclass(frozen=True)
@@ -254,8 +266,9 @@ class Simulation:
                 f"with the {self.backend} backend in {traj.wall_s:.2f} s: {traj.status}",
                 f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
                 f"{math.dist(final, d.spec.target):.4g}, P = {d.potential(final):.4g}",
-                f"  smallest clearance min_j beta_j over all substeps: "
-                f"{traj.min_clearance:.4g}"]
+                f"  smallest min_j beta_j over all substeps: {traj.min_clearance:.4g}; "
+                f"smallest distance to the nearest boundary at the samples x(t_j), to first "
+                f"order (min_j beta_j / |grad beta_j|): {min_boundary_distance(d, traj):.4g}"]
 
 
 @dataclass(frozen=True)
@@ -298,8 +311,10 @@ class RunResult:
         lines = [f"{self.design.name}: {sum(c.ok for c in self.checks.checks)} of "
                  f"{len(self.checks.checks)} checks pass; simulated {steps} in "
                  f"{traj.wall_s:.2f} s: {traj.status}",
-                 f"  final distance to the target {self.outcome.final_distance:.4g}, min "
-                 f"clearance {traj.min_clearance:.4g}"]
+                 f"  final distance to the target {self.outcome.final_distance:.4g}; smallest "
+                 f"min_j beta_j {traj.min_clearance:.4g} (every RK4 substep); smallest "
+                 f"distance to the nearest boundary at the samples x(t_j) "
+                 f"{min_boundary_distance(self.design, traj):.4g} (first order)"]
         act = actuators(self.design, traj)
         lines += [f"  {line}" for line in (act.summary() if act else [])]
         if self.plain is not None:
@@ -312,7 +327,8 @@ class RunResult:
 
 
 LISTING = {"c/": "the generated C package (see c/README.md)",
-           "trajectory.csv": "t, states, distance, P, clearance at every sample",
+           "trajectory.csv": "t, states, distance to the target, P, min_beta (min_j beta_j), "
+                             "boundary_distance (first order) at every sample",
            "figure.png": "trajectory (with the critical points of P, and the paper's plain "
                          "controller beside it when the safeguard is on), distance to the "
                          "target, ln(1 + prod beta)",

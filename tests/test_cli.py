@@ -49,17 +49,19 @@ def test_simulate_json_and_csv(tmp_path, capsys):
     out = tmp_path / "traj.csv"
     assert cli.main(["simulate", RIGID, "--duration", "5", "--json", "-o", str(out)]) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ["backend", "final_x", "final_distance", "min_clearance", "intervals", "wall_s"]:
+    for key in ["backend", "final_x", "final_distance", "min_beta", "min_boundary_distance",
+                "intervals", "wall_s"]:
         assert key in result
     assert result["intervals"] == 10
     rows = list(csv.DictReader(out.open()))
-    assert list(rows[0]) == ["t", "x1", "x2", "x3", "distance", "P", "clearance"]
+    assert list(rows[0]) == ["t", "x1", "x2", "x3", "distance", "P", "min_beta",
+                             "boundary_distance"]
     assert len(rows) == 11
     assert [float(r["x3"]) for r in rows][0] == -3.0
     last = rows[-1]
     assert math.isclose(float(last["distance"]), result["final_distance"], rel_tol=1e-12)
-    # min_clearance covers every substep, so it cannot exceed the clearance at the samples
-    assert result["min_clearance"] <= min(float(r["clearance"]) for r in rows)
+    # min_beta covers every substep, so it cannot exceed min_j beta_j at the samples
+    assert result["min_beta"] <= min(float(r["min_beta"]) for r in rows)
 
 
 def test_simulate_x0_override_and_text_output(capsys):
@@ -115,8 +117,8 @@ def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
         assert result["status"] != "ok"
         stopped[backend] = result["intervals"]
         if backend != "reference":                    # the reference raises a domain error
-            assert result["min_clearance"] is None, result          # strict JSON: null,
-            assert result["non_finite"]["min_clearance"] == "nan"   # and why
+            assert result["min_beta"] is None, result               # strict JSON: null,
+            assert result["non_finite"]["min_beta"] == "nan"        # and why
     assert len(set(stopped.values())) == 1, stopped   # the same interval everywhere
 
 

@@ -20,7 +20,7 @@ def test_run_writes_package_trajectory_report_and_figure(tmp_path, capsys):
     assert summary["verify"]["ok"] is True
     result = summary["result"]
     assert result["status"] == "ok" and result["final_distance"] < 1e-3
-    assert result["min_clearance"] > 0
+    assert result["min_beta"] > 0 and result["min_boundary_distance"] > 0
     rows = list(csv.DictReader((out / "trajectory.csv").open()))
     assert len(rows) == result["intervals"] + 1
     assert abs(float(rows[-1]["distance"]) - result["final_distance"]) < 1e-12

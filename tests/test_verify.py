@@ -53,12 +53,12 @@ def test_the_rigid_body_leaves_the_free_space_at_the_papers_eps(rigid_body_plain
     assert not check.ok
     assert check.details["status"] == 5                     # STEP_LEFT_FREE_SPACE
     assert check.details["first_increase"] is None          # P fell until it left (Step 1 fails)
-    assert check.details["min_clearance"] <= 0
+    assert check.details["min_beta"] <= 0
 
 
 def test_the_safe_step_passes_the_monotone_check_on_the_rigid_body(rigid_body):
     check = V.check_monotone(rigid_body, generator.build(rigid_body))
-    assert check.ok and check.details["status"] == 0 and check.details["min_clearance"] > 0
+    assert check.ok and check.details["status"] == 0 and check.details["min_beta"] > 0
 
 
 def test_a_system_needing_a_fourth_order_bracket_is_refused(capsys):

@@ -867,7 +867,7 @@ def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
         flags = decrease_flags(P)
         rows.append({
             "epsilon": e, "intervals": intervals, "capped": intervals < wanted,
-            "completed": completed, "status": status, "min_clearance": min_clearance,
+            "completed": completed, "status": status, "min_beta": min_clearance,
             "simulated_time": completed * e, "P_start": float(P[0]), "P_end": float(P[-1]),
             "final_distance": float(np.linalg.norm(traj[-1] - np.array(design.spec.target))),
             **flags, "decreasing": flags["increases"] == 0 and status == "ok",

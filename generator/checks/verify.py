@@ -261,7 +261,7 @@ def check_monotone(d: Design, controller: Controller, run: Run | None = None) ->
                    f"interval {first} (from {P[first]:.6g} to {P[first + 1]:.6g})")
     return Check("monotone", ok, summary,
                  {"intervals": intervals, "completed": completed, "status": status,
-                  **flags, "min_clearance": clearance})
+                  **flags, "min_beta": clearance})
 
 
 def check_reaches(d: Design, controller: Controller, run: Run | None = None) -> Check:

@@ -291,8 +291,11 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         f"- How the run ended ({outcome.kind}): {md_text(outcome.message)}."
         + (f" Try {md_text(outcome.advice)}." if outcome.advice else ""),
         f"- Run status: {traj.status}.",
-        f"- Smallest clearance min_j beta_j over every RK4 substep: {traj.min_clearance:.4g}"
-        f" ({stayed}).",
+        f"- Smallest min_j beta_j over every RK4 substep: {traj.min_clearance:.4g}"
+        f" ({stayed}). Smallest distance to the nearest boundary at the samples x(t_j), to "
+        f"first order (min_j beta_j / |grad beta_j|, the boundary's linearisation): "
+        f"{pipeline.min_boundary_distance(d, traj):.4g}; within an interval the oscillation "
+        f"comes closer (min_j beta_j above is over every substep).",
     ]
     if plain is not None:
         left = pipeline.left_at(plain)
@@ -301,7 +304,7 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         lines.append(
             f"- The paper's plain controller (safeguard off) from the same x0: {plain.status}; "
             f"{plain.intervals} of {plain.requested} intervals, distance to the target "
-            f"{math.dist(plain.x[-1], spec.target):.4g}, smallest clearance "
+            f"{math.dist(plain.x[-1], spec.target):.4g}, smallest min_j beta_j "
             f"{plain.min_clearance:.4g}.{where}")
     act = pipeline.actuators(d, traj)
     if act is not None:

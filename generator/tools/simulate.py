@@ -115,7 +115,7 @@ def simulate(design: Design, stepper: Stepper, x0: ArrayLike, intervals: int) ->
             status = f"the state became non-finite in interval {j}"
             break
         if not clearance > 0:           # NaN too: a NaN beta is never free
-            status = f"left the free space in interval {j} (clearance {clearance:.3g})"
+            status = f"left the free space in interval {j} (min_j beta_j {clearance:.3g})"
             break
         xs.append(x_next)
     wall = time.perf_counter() - start
@@ -155,7 +155,7 @@ def simulate_compiled(design: Design, controller: "Controller", x0: ArrayLike,
     if status == OK:
         text = "ok"
     elif status == STEP_LEFT_FREE_SPACE:
-        text = f"left the free space in interval {done} (clearance {min_clearance:.3g})"
+        text = f"left the free space in interval {done} (min_j beta_j {min_clearance:.3g})"
     else:
         text = f"{STATUS.get(status, 'status ' + str(status))} in interval {done}"
     x = np.vstack(pieces)
@@ -210,15 +210,33 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
                       code=status, steps=steps)
 
 
+def boundary_distance(design: Design, x: ArrayLike) -> np.ndarray:
+    """The first-order distance to the nearest boundary at each row of ``x``:
+    ``min_j beta_j(x) / |grad beta_j(x)|`` over the workspace (j = 0) and the obstacles. It is
+    the distance to the zero set of the linearised beta_j; inf where every gradient is 0."""
+    sym = design.symbolic
+    rows = np.atleast_2d(np.asarray(x, dtype=float))
+    grad = ca.jacobian(sym.betas, sym.x)                               # (N + 1, n)
+    norms = ca.sqrt(ca.sum2(grad * grad))
+    fun = ca.Function("boundary", [sym.x], [sym.betas, norms]).map(len(rows))
+    betas, size = (np.array(v, dtype=float) for v in fun(rows.T))     # (N + 1, k) each
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(size > 0, betas / size, np.inf)
+    return np.min(ratio, axis=0)
+
+
 def trajectory_csv(design: Design, traj: Trajectory) -> str:
-    """Columns ``t, <states>, distance, P, clearance``, one row per sample x(t_j)."""
+    """Columns ``t, <states>, distance, P, min_beta, boundary_distance``, one row per sample
+    x(t_j): the distance to the target, P, min_j beta_j and :func:`boundary_distance`."""
     sym = design.symbolic
     count = len(traj.x)
     P = np.array(sym.P_fun.map(count)(traj.x.T), dtype=float).ravel()
-    clearance = np.array(sym.betas_fun.map(count)(traj.x.T), dtype=float).min(axis=0)
+    min_beta = np.array(sym.betas_fun.map(count)(traj.x.T), dtype=float).min(axis=0)
+    boundary = boundary_distance(design, traj.x)
     distance = np.linalg.norm(traj.x - np.array(design.spec.target), axis=1)
-    rows = [",".join(["t", *design.spec.states, "distance", "P", "clearance"])]
+    rows = [",".join(["t", *design.spec.states, "distance", "P", "min_beta",
+                      "boundary_distance"])]
     for j in range(count):
-        values = [traj.t[j], *traj.x[j], distance[j], P[j], clearance[j]]
+        values = [traj.t[j], *traj.x[j], distance[j], P[j], min_beta[j], boundary[j]]
         rows.append(",".join(repr(float(v)) for v in values))
     return "\n".join(rows) + "\n"
