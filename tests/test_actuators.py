@@ -100,4 +100,7 @@ def test_run_shows_the_figures_in_every_output(tmp_path, capsys):
     assert f"{act['max_frequency']:.4g}" in text and f"{act['max_abs_u']:.4g}" in text
     report = (out / "report.md").read_text()
     assert "## Actuators" in report and f"{act['max_abs_u']:.4g}" in report
+    # a safe run counts safe steps, not the plain controller's intervals (was "9496 of 4000")
+    assert f"after {act['steps']} safe steps (t = " in report and " of 4000 intervals" not in \
+        report.split("## Actuators")[0].split("plain controller")[0]
     assert f"{act['max_frequency']:.4g}" in (out / "report.html").read_text()

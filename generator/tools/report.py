@@ -278,6 +278,8 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
     final = traj.x[-1]
     stayed = ("the trajectory stayed in the free space" if traj.min_clearance > 0
               else "it LEFT the free space")
+    steps = (f"{traj.intervals} of {traj.requested} intervals" if traj.steps is None
+             else f"{traj.intervals} safe steps")
     origin = ("from the spec" if spec.has_brackets
               else "chosen automatically where the spec left them out")
     lines = [
@@ -285,7 +287,7 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
         md_text(spec.description), "",
         "## Result", "",
         f"- {'The target was reached' if outcome.reached else 'The target was NOT reached'}: "
-        f"after {traj.intervals} of {traj.requested} intervals (t = {traj.t[-1]:g}) the distance "
+        f"after {steps} (t = {traj.t[-1]:g}) the distance "
         f"to the target is {outcome.final_distance:.4g} (tolerance {outcome.tolerance:.3g}, "
         f"P = {d.potential(final):.4g}).",
         f"- How the run ended ({outcome.kind}): {md_text(outcome.message)}."
