@@ -104,3 +104,19 @@ def test_run_shows_the_figures_in_every_output(tmp_path, capsys):
     assert f"after {act['steps']} safe steps (t = " in report and " of 4000 intervals" not in \
         report.split("## Actuators")[0].split("plain controller")[0]
     assert f"{act['max_frequency']:.4g}" in (out / "report.html").read_text()
+
+
+def test_a_held_last_call_counts_as_held_not_applied(rigid_body, window):
+    """A run that ends held at the floor: its last call's eps (the floor's) is not an interval
+    applied, its predictions are counted; S1 descents have no oscillation (no frequency)."""
+    import dataclasses
+
+    steps = {"kind": np.array([0, 1, 2]), "epsilon": np.array([0.25, 0.125, 0.5 / 1024]),
+             "gamma": np.full(3, 0.5), "attempts": np.array([2, 7, 22]),
+             "substeps": np.array([200, 700, 2200]), "max_control": np.array([3.0, 0.5, 1.0]),
+             "applied": np.array([True, True, False])}
+    held = dataclasses.replace(window, steps=steps)
+    act = pipeline.actuators(rigid_body, held)
+    assert (act.steps, act.oscillating, act.descents, act.held) == (2, 1, 1, 1)
+    assert act.predictions == 31 and act.min_epsilon == 0.125 and act.max_abs_u == 3.0
+    assert act.max_frequency == 4 / 0.25                   # the descent does not oscillate
