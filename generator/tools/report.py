@@ -278,7 +278,8 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
     final = traj.x[-1]
     stayed = ("the trajectory stayed in the free space" if traj.min_clearance > 0
               else "it LEFT the free space")
-    steps = (f"{traj.intervals} of {traj.requested} intervals" if traj.steps is None
+    act = pipeline.actuators(d, traj)
+    steps = (f"{traj.intervals} of {traj.requested} intervals" if act is None
              else f"{traj.intervals} safe steps")
     origin = ("from the spec" if spec.has_brackets
               else "chosen automatically where the spec left them out")
@@ -308,7 +309,6 @@ def markdown(d: Design, checks: Any, traj: Trajectory, diagnosis: Any, files: di
             f"{plain.intervals} of {plain.requested} intervals, distance to the target "
             f"{math.dist(plain.x[-1], spec.target):.4g}, smallest min_j beta_j "
             f"{plain.min_clearance:.4g}.{where}")
-    act = pipeline.actuators(d, traj)
     if act is not None:
         lines += ["", "## Actuators (safe step)", "",
                   f"- Smallest eps used: {act.min_epsilon:.4g} (the spec's {d.epsilon:g}).",
