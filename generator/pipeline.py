@@ -130,18 +130,90 @@ def left_at(traj: Any) -> dict[str, Any] | None:
     return {"interval": k, "t": float(traj.t[k]), "x": [float(v) for v in traj.x[k]]}
 
 
+@dataclass(frozen=True)
+class Actuators:
+    """What a safeguarded run demanded of the actuators, from each safe step's report: the
+    shortest interval applied (``min_epsilon``), the highest control frequency (the largest
+    harmonic K_max of eqs. ``cont``/``phi``, K2 or K1 + K2, over the shortest oscillating
+    interval: ``K_max / eps`` cycles per time unit, Hz when t is in seconds, and ``2 pi K_max /
+    eps`` rad per time unit), the largest |u_i| at the RK4 stage times, the floor (level and
+    lambda = eps gamma 2^-floor) and the counts: steps applied (oscillating intervals and S1
+    descents), held at the floor (0 or 1: it ends the run) and predictions (intervals
+    integrated, rejected ones included)."""
+
+    min_epsilon: float
+    max_frequency: float
+    max_angular_frequency: float
+    max_abs_u: float
+    floor: int
+    floor_lambda: float
+    steps: int
+    oscillating: int
+    descents: int
+    held: int
+    predictions: int
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def summary(self) -> list[str]:
+        return [f"actuators: smallest eps {self.min_epsilon:.4g}, highest control frequency "
+                f"{self.max_frequency:.4g} per time unit ({self.max_angular_frequency:.4g} "
+                f"rad per time unit), largest |u_i| {self.max_abs_u:.4g}",
+                f"safe steps: {self.steps} applied ({self.oscillating} oscillating, "
+                f"{self.descents} S1 descents), {self.held} held, {self.predictions} "
+                f"predictions; floor 2^-{self.floor}: lambda = eps gamma 2^-{self.floor} = "
+                f"{self.floor_lambda:.4g}"]
+
+
+def actuators(design: Design, traj: Any) -> Actuators | None:
+    """The :class:`Actuators` of a safeguarded run (``traj.steps`` from
+    :func:`generator.tools.simulate.simulate_safe`); None for a plain run."""
+    steps = getattr(traj, "steps", None)
+    if steps is None:
+        return None
+    applied = steps["applied"].astype(bool)
+    kind = steps["kind"][applied]
+    eps = steps["epsilon"][applied].astype(float)
+    c = design.columns
+    k_max = max((*c.K2, *(k1 + k2 for k1, k2 in c.K3)), default=0)
+    shortest = float(np.min(eps[kind == 0], initial=math.inf))
+    frequency = k_max / shortest if k_max and math.isfinite(shortest) else 0.0
+    floor = design.spec.safeguard.floor
+    return Actuators(
+        min_epsilon=float(np.min(eps, initial=math.inf)), max_frequency=frequency,
+        max_angular_frequency=2 * math.pi * frequency,
+        max_abs_u=float(np.max(steps["max_control"][applied], initial=0.0)), floor=floor,
+        floor_lambda=design.epsilon * design.gamma * 2.0 ** -floor, steps=int(applied.sum()),
+        oscillating=int(np.count_nonzero(kind == 0)),
+        descents=int(np.count_nonzero(kind == 1)), held=int(np.count_nonzero(~applied)),
+        predictions=int(np.sum(steps["attempts"])))
+
+
 def point_text(x: Sequence[float] | np.ndarray) -> str:
     """``[1, 0.25, 0]``: 4 significant digits, round-off below 1e-9 shown as 0."""
     return "[" + ", ".join(f"{v if abs(v) > 1e-9 else 0.0:.4g}" for v in x) + "]"
 
 
+def min_boundary_distance(design: Design, traj: Any) -> float:
+    """The smallest first-order distance to the nearest boundary over the samples x(t_j)
+    (:func:`generator.tools.simulate.boundary_distance`)."""
+    from .tools.simulate import boundary_distance
+
+    return float(np.min(boundary_distance(design, traj.x)))
+
+
 def trajectory_json(design: Design, traj: Any) -> dict[str, Any]:
-    """The figures of a simulated run that ``run.json`` and ``simulate --json`` show."""
+    """The figures of a simulated run that ``run.json`` and ``simulate --json`` show:
+    ``min_beta`` is min_j beta_j over every RK4 substep (a value of the betas, not a distance),
+    ``min_boundary_distance`` the first-order distance to the nearest boundary, min_j beta_j /
+    |grad beta_j|, smallest over the samples x(t_j)."""
     final = traj.x[-1]
     return {"backend": traj.backend, "final_x": [float(v) for v in final],
             "final_distance": float(math.dist(final, design.spec.target)),
-            "min_clearance": traj.min_clearance, "intervals": traj.intervals,
-            "wall_s": traj.wall_s, "status": traj.status}
+            "min_beta": traj.min_clearance,
+            "min_boundary_distance": min_boundary_distance(design, traj),
+            "intervals": traj.intervals, "wall_s": traj.wall_s, "status": traj.status}
 
 
 @dataclass(frozen=True)
@@ -197,8 +269,9 @@ class Status:
 @dataclass(frozen=True)
 class Simulation:
     """A simulated run, as ``simulate`` and :meth:`generator.Controller.simulate` return it:
-    the samples ``t`` ``(k+1,)`` and ``x`` ``(k+1, n)`` (rows), ``P`` and ``clearance``
-    (min_j beta_j, not a distance) at each sample, ``status``, ``reached``, ``plot()``."""
+    the samples ``t`` ``(k+1,)`` and ``x`` ``(k+1, n)`` (rows), ``P``, ``min_beta`` (min_j
+    beta_j, not a distance) and ``boundary_distance`` (a first-order distance) at each sample,
+    ``status``, ``reached``, ``plot()``."""
 
     design: Design
     trajectory: Any                      # generator.tools.simulate.Trajectory
@@ -224,10 +297,17 @@ class Simulation:
         return np.asarray(self.design.potential(self.x))
 
     @functools.cached_property
-    def clearance(self) -> np.ndarray:
+    def min_beta(self) -> np.ndarray:
         """min_j beta_j(x(t_j)), beta_0 included: positive inside the free space (not a
         distance; ``trajectory.min_clearance`` is the least over every RK4 substep)."""
-        return np.asarray(self.design.clearance(self.x))
+        return np.asarray(self.design.min_beta(self.x))
+
+    @functools.cached_property
+    def boundary_distance(self) -> np.ndarray:
+        """The first-order distance to the nearest boundary at each sample,
+        ``min_j beta_j / |grad beta_j|`` (:func:`generator.tools.simulate.boundary_distance`)."""
+        from .tools.simulate import boundary_distance
+        return boundary_distance(self.design, self.x)
 
     @property
     def status(self) -> Status:
@@ -273,8 +353,9 @@ class Simulation:
                 f"with the {self.backend} backend in {traj.wall_s:.2f} s: {traj.status}",
                 f"  final x = [{', '.join(f'{v:.6g}' for v in final)}], distance to target "
                 f"{math.dist(final, d.spec.target):.4g}, P = {d.potential(final):.4g}",
-                f"  smallest clearance min_j beta_j over all substeps: "
-                f"{traj.min_clearance:.4g}"]
+                f"  smallest min_j beta_j over all substeps: {traj.min_clearance:.4g}; "
+                f"smallest distance to the nearest boundary at the samples x(t_j), to first "
+                f"order (min_j beta_j / |grad beta_j|): {min_boundary_distance(d, traj):.4g}"]
 
 
 @dataclass(frozen=True)
@@ -303,9 +384,11 @@ class RunResult:
         plain = None
         if self.plain is not None:
             plain = trajectory_json(self.design, self.plain) | {"left": left_at(self.plain)}
+        act = actuators(self.design, self.trajectory)
         return {"nhoa_gen": __version__, "name": self.design.name, "ok": self.ok,
                 "verify": self.checks.to_json(), "diagnosis": self.diagnosis.to_json(),
-                "result": trajectory_json(self.design, self.trajectory) | self.outcome.to_json(),
+                "result": trajectory_json(self.design, self.trajectory) | self.outcome.to_json()
+                | {"actuators": None if act is None else act.to_json()},
                 "plain": plain, "files": sorted({*self.files, "run.json"})}
 
     def summary(self) -> list[str]:
@@ -315,8 +398,12 @@ class RunResult:
         lines = [f"{self.design.name}: {sum(c.ok for c in self.checks.checks)} of "
                  f"{len(self.checks.checks)} checks pass; simulated {steps} in "
                  f"{traj.wall_s:.2f} s: {traj.status}",
-                 f"  final distance to the target {self.outcome.final_distance:.4g}, min "
-                 f"clearance {traj.min_clearance:.4g}"]
+                 f"  final distance to the target {self.outcome.final_distance:.4g}; smallest "
+                 f"min_j beta_j {traj.min_clearance:.4g} (every RK4 substep); smallest "
+                 f"distance to the nearest boundary at the samples x(t_j) "
+                 f"{min_boundary_distance(self.design, traj):.4g} (first order)"]
+        act = actuators(self.design, traj)
+        lines += [f"  {line}" for line in (act.summary() if act else [])]
         if self.plain is not None:
             lines.append(f"  the paper's plain controller (safeguard off): {self.plain.status}")
         lines += [f"  {line}" for line in self.outcome.summary()]
@@ -327,9 +414,11 @@ class RunResult:
 
 
 LISTING = {"c/": "the generated C package (see c/README.md)",
-           "trajectory.csv": "t, states, distance, P, clearance at every sample",
-           "figure.png": "trajectory (with the critical points of P), distance to the target, "
-                         "ln(1 + prod beta)",
+           "trajectory.csv": "t, states, distance to the target, P, min_beta (min_j beta_j), "
+                             "boundary_distance (first order) at every sample",
+           "figure.png": "trajectory (with the critical points of P, and the paper's plain "
+                         "controller beside it when the safeguard is on), distance to the "
+                         "target, ln(1 + prod beta)",
            "report.html": "this report as one page, with a 3D view to rotate",
            "run.json": "everything above as JSON"}
 ANIMATION = {"trajectory.gif": "the trajectory drawn point by point"}
@@ -382,9 +471,10 @@ def run(spec_or_path: Spec | str | Path, output: str | Path | None = None, *,
     listing = LISTING | (ANIMATION if animate else {})
     text = report.markdown(d, checks, traj, diagnosis, listing, list(d.warnings),
                            outcome=ending, plain=plain)
-    figure = report.figure_png(d, traj, states, diagnosis.critical_points)
+    figure = report.figure_png(d, traj, states, diagnosis.critical_points, plain)
     files["report.md"], files["figure.png"] = text, figure
-    files["report.html"] = html.page(d, traj, text, figure, states, diagnosis.critical_points)
+    files["report.html"] = html.page(d, traj, text, figure, states, diagnosis.critical_points,
+                                     plain)
     if animate:
         files["trajectory.gif"] = report.animation_gif(d, traj, states, diagnosis.critical_points)
     result = RunResult(d, checks, traj, plain, diagnosis, ending, files, directory)

@@ -145,7 +145,7 @@ def test_rigid_body_critical_points(rigid_body):
     assert len(targets) == 1 and targets[0].kind == "minimum" and targets[0].P == 0.0
     for c in cps:
         assert np.linalg.norm(rigid_body.grad_P(c.x)) < 1e-9
-        assert rigid_body.clearance(c.x) > 1e-3
+        assert rigid_body.min_beta(c.x) > 1e-3
         lam = np.linalg.eigvalsh(fd_hessian(rigid_body, c.x))
         assert np.allclose(sorted(c.eigenvalues), lam, atol=1e-5)
         assert dg.classify(lam) == c.kind
@@ -187,7 +187,7 @@ def test_rolling_disc_flow_and_spurious_minima(rolling_disc):
     assert len(minima) >= 2
     assert any(np.allclose(c.x, flow.end, atol=1e-6) for c in minima)
     for c in cps:          # no boundary "corners" where two obstacle surfaces meet (P = 1)
-        assert rolling_disc.clearance(c.x) > 1e-3 and c.P < 1 - 1e-6
+        assert rolling_disc.min_beta(c.x) > 1e-3 and c.P < 1 - 1e-6
         assert np.linalg.norm(rolling_disc.grad_P(c.x)) < 1e-9
 
 

@@ -323,7 +323,7 @@ def test_betas_potential_and_free_space_over_rows_match_the_reference(unicycle, 
     P = unicycle.potential(inside)
     assert P.shape == (len(inside),)
     np.testing.assert_allclose(P, [unicycle_ref.potential(x) for x in inside], rtol=1e-12)
-    np.testing.assert_allclose(unicycle.clearance(inside),
+    np.testing.assert_allclose(unicycle.min_beta(inside),
                                [unicycle_ref.clearance(x) for x in inside], rtol=1e-13)
 
 
@@ -361,7 +361,7 @@ def test_simulate_returns_a_result_object(unicycle, unicycle_c, unicycle_ref):
     assert (r.status.code, r.status.name, r.status.message) == (0, "OK", "ok")
     rows = r.x[::20]
     np.testing.assert_allclose(r.P[::20], [unicycle_ref.potential(x) for x in rows], rtol=1e-11)
-    np.testing.assert_allclose(r.clearance[::20], [unicycle_ref.clearance(x) for x in rows],
+    np.testing.assert_allclose(r.min_beta[::20], [unicycle_ref.clearance(x) for x in rows],
                                rtol=1e-12)
     # reached: within 1 % of the sampling box's diagonal of the target
     tol = 0.01 * np.linalg.norm(np.diff(np.array(unicycle.rank.box), axis=1))
@@ -388,7 +388,7 @@ def test_simulate_reports_a_failure_in_its_status(unicycle):
     assert (r.status.code, r.status.name) == (5, "STEP_LEFT_FREE_SPACE")
     assert r.status.message.startswith("left the free space in interval ")
     assert r.reached is False and len(r.t) < 201
-    assert np.all(r.clearance > 0)          # every sample kept is inside; the next step was not
+    assert np.all(r.min_beta > 0)          # every sample kept is inside; the next step was not
 
 
 @pytest.mark.parametrize("call,error", [

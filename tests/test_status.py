@@ -305,7 +305,7 @@ def test_potential_nan_beta_is_outside_free_space(halfspace):
     skipped the NaN would call the point free)."""
     d, c = halfspace
     x = [-2.5, 0.0, 0.0]
-    assert math.isnan(d.clearance(x))                   # the design: not free
+    assert math.isnan(d.min_beta(x))                   # the design: not free
     status, _, clearance = c.potential(x)
     assert status == OUTSIDE_FREE_SPACE and math.isnan(clearance)
     assert c.coefficients(x)[0] == OUTSIDE_FREE_SPACE
@@ -405,7 +405,7 @@ def test_a_substep_into_a_nan_beta_leaves_the_free_space(halfspace):
     keeps the NaN."""
     d, c = halfspace
     x = [-1.9835507766537424, 1.8697438099747066, 0.7322592892385011]
-    assert d.clearance(x) > 0
+    assert d.min_beta(x) > 0
     status, after, least = c.step(x)
     assert status == STEP_LEFT_FREE_SPACE and math.isnan(least) and np.array_equal(after, x)
     status, after, traj, least, done = c.simulate(x, 3)

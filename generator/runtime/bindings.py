@@ -517,7 +517,7 @@ class Controller:
         """The closed loop from ``x0`` (default: the spec's) for ``duration`` (default: the
         spec's) or a number of ``intervals`` of eps, as ``nhoa-gen simulate`` runs it (the
         safe step when the spec's safeguard is on, else ``<name>_simulate``): a
-        :class:`generator.pipeline.Simulation` (``.t``, ``.x``, ``.P``, ``.clearance``,
+        :class:`generator.pipeline.Simulation` (``.t``, ``.x``, ``.P``, ``.min_beta``,
         ``.status``, ``.reached``, ``.plot()``). A run that stops early says so in its status;
         bad arguments raise ValueError."""
         from ..pipeline import Simulation

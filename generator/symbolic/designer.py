@@ -135,7 +135,7 @@ class Design:
         ``(k, N + 1)`` for rows ``(k, n)``."""
         return self._rows(self.symbolic.betas_fun, x)
 
-    def clearance(self, x: Any) -> Any:
+    def min_beta(self, x: Any) -> Any:
         """min_j beta_j(x), beta_0 included (not a distance): positive inside the free space,
         NaN if a beta is; a float for one state, an array ``(k,)`` for rows."""
         values = self.betas(x).min(axis=-1)
@@ -144,7 +144,7 @@ class Design:
     def in_free_space(self, x: Any) -> Any:
         """Every beta_j(x) > 0 (a NaN beta is not free): a bool for one state, a boolean array
         ``(k,)`` for rows."""
-        free = np.asarray(self.clearance(x)) > 0
+        free = np.asarray(self.min_beta(x)) > 0
         return bool(free) if free.ndim == 0 else free
 
     def _rows(self, fun: ca.Function, x: Any) -> np.ndarray:

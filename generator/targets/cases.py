@@ -138,7 +138,7 @@ def outside_state(design: Design, precision: str) -> np.ndarray | None:
     points = rounded(box[:, 0] + (box[:, 1] - box[:, 0]) * rng.random((2000, design.n)),
                      precision)
     for x in points:
-        if design.clearance(x) < -0.01:
+        if design.min_beta(x) < -0.01:
             return x
     return None
 
