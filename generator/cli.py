@@ -420,14 +420,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if not 1 <= args.repeats <= 1000:
         raise UsageError(f"--repeats: must be between 1 and 1000, got {args.repeats}")
     d = _design(args.spec)
-    say = None if args.json else (lambda text: print(f"  {text} ...", file=sys.stderr))
     result = bench.bench(d, intervals=args.intervals, repeats=args.repeats,
-                         callgrind=not args.no_callgrind, cse=args.casadi_cse, progress=say)
-    if args.json:
-        print(json_text(result))
-    else:
-        print("\n".join(bench.table(result)))
-    return EXIT_OK if result["agree"] else EXIT_FAILED
+                         callgrind=not args.no_callgrind, cse=args.casadi_cse)
+    _show(result, args.json)
+    return EXIT_OK if result.agree else EXIT_FAILED
 
 
 # -- simulate -----------------------------------------------------------------------------------
@@ -594,18 +590,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         finally:
             if client is not None:
                 client.close()
-        rec = sweep.records(result)
-        summary = sweep.summary(result, rec)
+        shown = sweep.SweepResult.of(result)
+        rec = shown.records
         if result.finished:             # an early Ctrl-C must not replace earlier outputs
             if output is not None:
                 write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
                            else sweep.csv_text(rec))
             if plot is not None:
                 write_file(plot, sweep.figure_png(result, rec, pair))
-        if args.json:
-            print(json_text(summary))
-        else:
-            _sweep_lines(summary)
+        _show(shown, args.json)
         kept = f" in {output}" if output is not None and result.finished else ""
         if result.interrupted or stop.requested.is_set():
             if sys.stderr.isatty():
@@ -614,7 +607,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 kept = " (nothing written)"
             how = "terminated" if stop.signum == signal.SIGTERM else "interrupted"
             print(f"nhoa-gen: {how}: kept {result.finished} of {len(result.jobs)} batches "
-                  f"({summary['samples']} trajectories){kept}", file=sys.stderr)
+                  f"({shown.trajectories} trajectories){kept}", file=sys.stderr)
             return EXIT_TERMINATED if stop.signum == signal.SIGTERM else EXIT_INTERRUPTED
         if result.error:
             print(f"nhoa-gen: error: {one_line(result.error)}{kept}", file=sys.stderr)
@@ -629,8 +622,9 @@ def _sweep_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Pat
     if path.suffix.lower() not in suffixes:
         raise UsageError(f"{option}: expected a {' or '.join(suffixes)} file, got {text}")
     resolved = _resolve(text, option)
-    if not resolved.parent.is_dir():
-        raise UsageError(f"{option}: directory {path.parent} does not exist")
+    above = next(p for p in resolved.parents if p.exists())    # a missing rest is created
+    if not above.is_dir():
+        raise UsageError(f"{option}: {above} is not a directory")
     if resolved.is_dir():
         raise UsageError(f"{option}: {text} is a directory, not a file name")
     return resolved
@@ -652,30 +646,6 @@ def _plot_states(text: str | None, spec: Spec) -> tuple[int, int]:
 
 
 _sweep_progress = _bar("trajectories")
-
-
-def _sweep_lines(s: dict[str, Any]) -> None:
-    lo, hi = s["success_ci95"]
-    print(f"{s['name']}: {s['samples']} trajectories ({s['starts']} starts x {len(s['grid'])} "
-          f"grid points, duration {s['duration']:g}) on {s['workers']} worker(s) ({s['backend']}) "
-          f"in {s['wall_s']:.2f} s, {s['trajectories_per_s'] or 0:.0f} trajectories/s")
-    print(f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
-          f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %)")
-    print(f"  left the free space: {s['collisions']}; smallest clearance "
-          f"{s['min_clearance'] if s['min_clearance'] is not None else float('nan'):.4g}; "
-          f"largest |u_i| {s['max_control'] if s['max_control'] is not None else float('nan'):.4g}")
-    for key, what in (("final_distance_quantiles", "final distance"),
-                      ("time_to_target_quantiles", "time to target")):
-        q = s[key]
-        if q:
-            print(f"  {what}: median {q['0.5']:.4g}, 5 % {q['0.05']:.4g}, 95 % {q['0.95']:.4g}, "
-                  f"max {q['1']:.4g}")
-    for g in s["failure_groups"]:
-        print(f"  failed: {g['count']:>7}  {g['outcome']}")
-    if len(s["grid"]) > 1:
-        for p in s["grid"]:
-            print(f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps {p['substeps']:<4}: "
-                  f"reached {p['reached']}/{p['samples']}, left the free space {p['collisions']}")
 
 
 if __name__ == "__main__":

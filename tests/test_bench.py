@@ -20,16 +20,16 @@ INTERVALS = 3
 
 
 @pytest.fixture(scope="module")
-def report(rigid_body):
-    """``nhoa-gen bench examples/rigid_body.toml --intervals 3 --repeats 1 --json``."""
-    import io
-    from contextlib import redirect_stdout
+def result(rigid_body):
+    """``bench.bench`` on the rigid body, 3 intervals, 1 repeat: a :class:`BenchResult`."""
+    return bench.bench(rigid_body, intervals=INTERVALS, repeats=1)
 
-    out = io.StringIO()
-    with redirect_stdout(out):
-        code = cli.main(["bench", str(EXAMPLES / "rigid_body.toml"), "--intervals",
-                         str(INTERVALS), "--repeats", "1", "--json"])
-    return code, json.loads(out.getvalue())
+
+@pytest.fixture(scope="module")
+def report(result):
+    """What ``nhoa-gen bench ... --json`` prints: the result's ``to_json()``, strict JSON."""
+    from generator.output import json_text
+    return (0 if result.agree else 1), json.loads(json_text(result.to_json()))
 
 
 def test_bench_json_has_the_documented_keys(report):
@@ -79,12 +79,36 @@ def test_every_backend_ends_where_ours_does(report):
     assert r["agree"]
 
 
-def test_text_output_warns_about_noise(report, capsys):
-    _, r = report
-    text = "\n".join(bench.table(r))
+def test_text_output_warns_about_noise(result):
+    text = "\n".join(result.summary())
     for name in ("ours", "casadi_vm", "casadi_codegen", "reference", "scipy"):
         assert name in text
     assert "ratio_to_ours" in text and "noisy" in text
+
+
+@pytest.mark.parametrize("as_json", [True, False])
+def test_cli_prints_the_result_and_exits_1_when_a_backend_differs(result, monkeypatch, capsys,
+                                                                   as_json):
+    """The CLI shows the library's result (``to_json()`` with --json, else ``summary()``); a
+    backend ending 1 % away from ours (beyond every tolerance) makes ``agree`` false: exit 1."""
+    import dataclasses
+
+    far = dataclasses.replace(result.results["casadi_vm"],
+                              final_x=[1.01 * v for v in result.results["ours"].final_x])
+    differs = dataclasses.replace(result, results=result.results | {"casadi_vm": far})
+    for shown, code in ((result, 0), (differs, 1)):
+        monkeypatch.setattr(bench, "bench", lambda *a, **k: shown)
+        args = ["bench", str(EXAMPLES / "rigid_body.toml")] + (["--json"] if as_json else [])
+        assert cli.main(args) == code
+        out = capsys.readouterr().out
+        if as_json:
+            got = json.loads(out)
+            assert got["agree"] is (code == 0) and got["results"]["casadi_vm"]["agrees"] is (
+                code == 0)
+            assert set(got) == set(result.to_json())
+        else:
+            assert out.splitlines() == shown.summary()
+            assert ("DIFFERS" in out) is (code == 1)
 
 
 def test_bad_intervals_exit_2(capsys):

@@ -198,7 +198,7 @@ def _assert_same_records(a: sweep.Sweep, b: sweep.Sweep) -> None:
             assert list(ra[key]) == list(rb[key]), key
         else:
             assert _same_bits(ra[key], rb[key]), key
-    sa, sb = sweep.summary(a, ra), sweep.summary(b, rb)
+    sa, sb = sweep.SweepResult(a, ra).to_json(), sweep.SweepResult(b, rb).to_json()
     for key in list(sa)[:7]:
         assert sa[key] == sb[key], key
 
@@ -222,7 +222,7 @@ def test_dask_local_cluster_matches_one_worker(planted, planted_serial):
 
 def test_planted_spurious_minimum_is_a_failure_group(planted, planted_serial):
     rec = sweep.records(planted_serial)
-    summary = sweep.summary(planted_serial, rec)
+    summary = sweep.SweepResult(planted_serial, rec).to_json()
     groups = {g["outcome"]: g["count"] for g in summary["failure_groups"]}
     label = "spurious minimum at (1, 0.25, 0)"
     assert groups.get(label, 0) >= 5
@@ -281,9 +281,9 @@ def test_vary_grid_is_crossed(planted):
 
 
 # -- the command line -----------------------------------------------------------------------------
-JSON_KEYS = ["samples", "reached", "collisions", "min_clearance", "final_distance_quantiles",
-             "time_to_target_quantiles", "failure_groups", "trajectories_per_s", "wall_s",
-             "workers"]
+JSON_KEYS = ["trajectories", "reached", "collisions", "min_clearance",
+             "final_distance_quantiles", "time_to_target_quantiles", "failure_groups",
+             "trajectories_per_s", "wall_s", "workers"]
 
 
 def test_cli_json_keys(capsys):
@@ -291,8 +291,48 @@ def test_cli_json_keys(capsys):
                      "--json"])
     out = json.loads(capsys.readouterr().out)
     assert code == (1 if out["collisions"] else 0)
-    assert list(out)[:10] == JSON_KEYS
-    assert out["samples"] == 70 and out["workers"] == 1
+    assert list(out)[:10] == JSON_KEYS and "samples" not in out
+    assert out["trajectories"] == out["starts"] == 70 and out["workers"] == 1
+
+
+def test_vary_accepts_a_list(planted):
+    points = sweep.parse_vary("eps=0.1,0.2,0.5,gamma=0.3:0.4:2,substeps=25", planted)
+    assert [(p.epsilon, p.gamma, p.substeps) for p in points] == [
+        (e, g, 25) for e in (0.1, 0.2, 0.5) for g in (0.3, 0.4)]
+    assert [p.gamma for p in sweep.parse_vary("gamma = 0.3, 0.5", planted)] == [0.3, 0.5]
+    with pytest.raises(sweep.SweepError, match="0.2 is given more than once"):
+        sweep.parse_vary("eps=0.1,0.2,0.2", planted)
+    for bad in ("0.1,eps=0.2", "eps=0.1,,0.2", "eps=0.1,x"):
+        with pytest.raises(sweep.SweepError, match="--vary"):
+            sweep.parse_vary(bad, planted)
+
+
+def test_cli_starts_and_trajectories_are_named_apart(tmp_path, capsys):
+    """--samples 30 under a list of 2 gammas: 30 starts, 60 trajectories, in the JSON (and per
+    grid point) and in the text summary; -o into a directory that does not exist creates it."""
+    out = tmp_path / "sw" / "deeper" / "u3.csv"
+    args = ["sweep", str(PLANTED), "--samples", "30", "--workers", "1", "--vary",
+            "gamma=0.4,0.5", "--duration", "5"]
+    code = cli.main(args + ["-o", str(out), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert code == (1 if s["collisions"] else 0)
+    assert s["starts"] == 30 and s["trajectories"] == 60
+    assert [(p["gamma"], p["trajectories"]) for p in s["grid"]] == [(0.4, 30), (0.5, 30)]
+    with open(out, newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == 60
+    assert sorted(p.name for p in out.parent.iterdir()) == ["u3.csv", "u3.png"]
+    cli.main(args)
+    text = capsys.readouterr().out.splitlines()
+    assert text[0].startswith("planted: 60 trajectories (30 starts x 2 grid points"), text[0]
+    assert "reached " in text[-1] and "/30, left the free space" in text[-1], text[-1]
+
+
+def test_cli_output_below_a_file_exits_2(tmp_path, capsys):
+    (tmp_path / "f").write_text("a file")
+    code = cli.main(["sweep", str(PLANTED), "--samples", "10", "-o", str(tmp_path / "f" / "r.csv")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "-o" in err[0] and "is not a directory" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]
 
 
 @pytest.mark.parametrize("vary, word", [("kappa=1:3:3", "kappa"), ("obstacles=1", "obstacles"),
@@ -476,7 +516,7 @@ def test_summary_with_nan_clearances_is_strict_json(monkeypatch):
     rec = sweep.records(result)
     nan = int(np.count_nonzero(np.isnan(rec["min_clearance"])))
     assert nan >= 2
-    summary = json.loads(json.dumps(sweep.summary(result, rec), allow_nan=False))
+    summary = json.loads(json.dumps(sweep.SweepResult(result, rec).to_json(), allow_nan=False))
     assert list(summary)[:10] == JSON_KEYS
     assert summary["nan_clearances"] == nan
     assert summary["min_clearance"] == float(np.nanmin(rec["min_clearance"]))

@@ -22,6 +22,7 @@ is installed, callgrind counts the machine instructions per substep of the two c
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import platform
 import shutil
@@ -42,6 +43,8 @@ from ..runtime import bindings
 from ..codegen import package as codegen
 from ..symbolic.designer import Design
 from .simulate import rk4_step
+
+log = logging.getLogger(__name__)
 
 BACKENDS = ("ours", "casadi_vm", "casadi_codegen", "reference", "scipy")
 #: how far each backend's final state may be from ours (relative, norm-wise). The CasADi
@@ -491,9 +494,10 @@ def machine() -> str:
 
 def bench(design: Design, intervals: int = 200, repeats: int = 5, budget_s: float = 3.0,
           callgrind: bool = True, cse: bool = False,
-          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the five backends on ``intervals`` intervals from the spec's x0; the JSON report."""
-    say = progress or (lambda _: None)
+          ) -> "BenchResult":
+    """Run the five backends on ``intervals`` intervals from the spec's x0 (the stages are
+    logged at INFO)."""
+    say = log.info
     x0 = np.array(design.spec.x0, dtype=float)
     N = design.substeps
     with tempfile.TemporaryDirectory(prefix="nhoa-bench-") as tmp:
@@ -554,19 +558,55 @@ def bench(design: Design, intervals: int = 200, repeats: int = 5, budget_s: floa
             if built.binary is not None:
                 counted["casadi_codegen"] = instructions(built.binary, short, long, N)
     ops = ops_per_substep(design)
-    return report(design, intervals, results, ops, counted, cse)
+    return BenchResult(design.name, intervals, N, results, ops, counted, cse, machine(),
+                       time.strftime("%Y-%m-%d"))
 
 
-def report(design: Design, intervals: int, results: dict[str, Result], ops: float,
-           counted: dict[str, float | None], cse: bool) -> dict[str, Any]:
-    N = design.substeps
-    ours = results["ours"]
-    reference_x = np.array(ours.final_x, dtype=float)
-    out: dict[str, Any] = {}
-    agree = True
-    for name in BACKENDS:
-        r = results[name]
-        entry: dict[str, Any] = {
+@dataclass(frozen=True)
+class BenchResult:
+    """What ``bench`` shows: every backend's run (:class:`Result`), the graph's operations and
+    the instruction counts per substep, as ``to_json()`` and ``summary()`` (a table)."""
+
+    name: str
+    intervals: int
+    substeps: int
+    results: dict[str, Result]
+    ops_per_substep: float
+    counted: dict[str, float | None]        # callgrind's instructions per substep
+    cse: bool
+    machine: str
+    date: str
+
+    @property
+    def agree(self) -> bool:
+        """Every backend that ran ends where ours does (within its :data:`TOLERANCE`)."""
+        return self._entries()[1]
+
+    def _entries(self) -> tuple[dict[str, dict[str, Any]], bool]:
+        N, intervals = self.substeps, self.intervals
+        ours = self.results["ours"]
+        reference_x = np.array(ours.final_x, dtype=float)
+        out: dict[str, dict[str, Any]] = {}
+        agree = True
+        for name in BACKENDS:
+            r = self.results[name]
+            entry = self._entry(r, ours, N, intervals)
+            if name != "ours" and r.final_x is not None:
+                diff = float(np.linalg.norm(np.array(r.final_x) - reference_x)
+                             / max(float(np.linalg.norm(reference_x)), 1e-300))
+                entry["rel_diff_to_ours"] = diff
+                entry["tolerance"] = TOLERANCE[name]
+                entry["agrees"] = bool(diff <= TOLERANCE[name] and r.intervals == intervals)
+                agree = agree and entry["agrees"]
+            if name in self.counted:
+                entry["instructions_per_substep"] = self.counted[name]
+            entry.update(r.extra)
+            out[name] = entry
+        return out, agree
+
+    @staticmethod
+    def _entry(r: Result, ours: Result, N: int, intervals: int) -> dict[str, Any]:
+        return {
             "wall_s": r.wall_s,
             "ns_per_substep": None if r.wall_s is None else
             r.wall_s / (max(intervals, 1) * N) * 1e9,
@@ -575,34 +615,29 @@ def report(design: Design, intervals: int, results: dict[str, Result], ops: floa
             "runs": r.runs, "intervals": r.intervals, "status": r.status,
             "final_x": r.final_x,
         }
-        if name != "ours" and r.final_x is not None:
-            diff = float(np.linalg.norm(np.array(r.final_x) - reference_x)
-                         / max(float(np.linalg.norm(reference_x)), 1e-300))
-            entry["rel_diff_to_ours"] = diff
-            entry["tolerance"] = TOLERANCE[name]
-            entry["agrees"] = bool(diff <= TOLERANCE[name] and r.intervals == intervals)
-            agree = agree and entry["agrees"]
-        if name in counted:
-            entry["instructions_per_substep"] = counted[name]
-        entry.update(r.extra)
-        out[name] = entry
-    ours_ops = counted.get("ours")
-    return {
-        "name": design.name, "intervals": intervals, "substeps": N,
-        "results": out, "ops_per_substep": ops,
-        "instructions_per_substep": ours_ops,
-        "instructions_per_op": None if ours_ops is None else ours_ops / ops,
-        "source_bytes": {"ours": out["ours"]["source_bytes"],
-                         "casadi_codegen": out["casadi_codegen"]["source_bytes"]},
-        "compile_s": {"ours": out["ours"]["compile_s"],
-                      "casadi_codegen": out["casadi_codegen"]["compile_s"]},
-        "casadi_cse": cse, "agree": agree, "machine": machine(),
-        "date": time.strftime("%Y-%m-%d"), "warning": WARNING,
-    }
+
+    def to_json(self) -> dict[str, Any]:
+        out, agree = self._entries()
+        ops, ours_ops = self.ops_per_substep, self.counted.get("ours")
+        return {
+            "name": self.name, "intervals": self.intervals, "substeps": self.substeps,
+            "results": out, "ops_per_substep": ops,
+            "instructions_per_substep": ours_ops,
+            "instructions_per_op": None if ours_ops is None else ours_ops / ops,
+            "source_bytes": {"ours": out["ours"]["source_bytes"],
+                             "casadi_codegen": out["casadi_codegen"]["source_bytes"]},
+            "compile_s": {"ours": out["ours"]["compile_s"],
+                          "casadi_codegen": out["casadi_codegen"]["compile_s"]},
+            "casadi_cse": self.cse, "agree": agree, "machine": self.machine,
+            "date": self.date, "warning": WARNING,
+        }
+
+    def summary(self) -> list[str]:
+        """The report as a table, one backend a line."""
+        return _table(self.to_json())
 
 
-def table(result: dict[str, Any]) -> list[str]:
-    """The report as text lines."""
+def _table(result: dict[str, Any]) -> list[str]:
     r = result["results"]
     lines = [f"{result['name']}: {result['intervals']} intervals of {result['substeps']} RK4 "
              f"substeps from x0 ({result['machine']})",

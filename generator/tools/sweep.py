@@ -68,28 +68,36 @@ class Point:
 
 
 def parse_vary(text: str | None, design: Design) -> list[Point]:
-    """``eps=0.25:1.0:4,gamma=0.5`` (``start:stop:count``, or one value) crossed in the order
-    given; the design's own value for what is not varied. Only runtime constants may vary:
-    kappa, the obstacles and the rest change the compiled package."""
+    """``eps=0.25:1.0:4,gamma=0.5`` or ``eps=0.1,0.2,0.5`` (``start:stop:count``, one value, or
+    a list of them, each after the name or a comma) crossed in the order given; the design's
+    own value for what is not varied. Only runtime constants may vary: kappa, the obstacles and
+    the rest change the compiled package."""
     values: dict[str, list[float]] = {}
-    for item in (text.split(",") if text else []):
-        name, sep, rng = item.strip().partition("=")
+    items: list[tuple[str, list[str]]] = []       # (NAME=..., the values' texts)
+    for piece in (text.split(",") if text else []):
+        if "=" in piece or not items:
+            items.append((piece.strip(), [piece.partition("=")[2]]))
+        else:                                     # a further value of the NAME before it
+            items[-1][1].append(piece)
+    for item, texts in items:
+        name, sep, _ = item.partition("=")
         name = name.strip()
         if name in NEEDS_PACKAGE or name in potentials.keys():
             raise SweepError("--vary", f"{name} changes the compiled package (P, its gradient "
                              f"and the betas are printed into it); regenerate with a spec per "
                              f"{name} value instead")
         if not sep or name not in RUNTIME:
-            raise SweepError("--vary", f"expected NAME=start:stop:count with NAME one of eps, "
-                             f"gamma, substeps, got {item.strip()!r}")
+            raise SweepError("--vary", f"expected NAME=start:stop:count or NAME=v1,v2,... with "
+                             f"NAME one of eps, gamma, substeps, got {item!r}")
         key = RUNTIME[name]
         if key in values:
             raise SweepError("--vary", f"{name} is given twice")
-        values[key] = _range(name, rng)
+        values[key] = [v for t in texts for v in _range(name, t.strip())]
         repeated = sorted({v for v in values[key] if values[key].count(v) > 1})
         if repeated:
             raise SweepError("--vary", f"{name} = {repeated[0]:g} is given more than once "
-                             f"(in {item.strip()!r}): each grid point must be distinct")
+                             f"(in {','.join([item, *texts[1:]])!r}): each grid point must be "
+                             f"distinct")
     eps = values.get("epsilon", [design.epsilon])
     gamma = values.get("gamma", [design.gamma])
     subs = values.get("substeps", [float(design.substeps)])
@@ -126,8 +134,8 @@ def _range(name: str, text: str) -> list[float]:
                 return [float(v) for v in np.linspace(start, stop, count)]
     except ValueError:
         pass
-    raise SweepError("--vary", f"{name}={text}: expected start:stop:count (count 1 .. 1000) or "
-                     f"one number")
+    raise SweepError("--vary", f"{name}={text}: expected start:stop:count (count 1 .. 1000), "
+                     f"one number or a list of them (v1,v2,...)")
 
 
 # -- the starts -----------------------------------------------------------------------------------
@@ -525,7 +533,7 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
             groups[label] = groups.get(label, 0) + 1
     lo, hi = wilson(reached, n)
     return {
-        "samples": n,
+        "trajectories": n,
         "reached": reached,
         "collisions": int(np.count_nonzero(rec["status"][rows] == STEP_LEFT_FREE_SPACE)),
         "min_clearance": float(np.min(clearance[~nan])) if np.any(~nan) else None,
@@ -551,29 +559,74 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> float | None:
     return float(np.sum(num)) / total if total > 0 else None
 
 
-def summary(sweep: Sweep, rec: dict[str, np.ndarray]) -> dict[str, Any]:
-    """The sweep's figures: the first ten keys in the order of issue 8, then the details."""
-    every = np.ones(len(rec["status"]), bool)
-    head = _figures(rec, every)
-    done = len(rec["status"])
-    out: dict[str, Any] = {k: head[k] for k in (
-        "samples", "reached", "collisions", "min_clearance", "final_distance_quantiles",
-        "time_to_target_quantiles", "failure_groups")}
-    out["trajectories_per_s"] = done / sweep.wall_s if sweep.wall_s > 0 else None
-    out["wall_s"] = sweep.wall_s
-    out["workers"] = sweep.workers
-    out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control",
-                                 "nan_clearances")}
-    out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
-            "duration": sweep.duration, "tolerance": sweep.tolerance, "backend": sweep.backend,
-            "batch": BATCH, "interrupted": sweep.interrupted,
-            "batches": {"finished": sweep.finished, "total": len(sweep.jobs)}}
-    out["grid"] = [{"epsilon": p.epsilon, "gamma": p.gamma, "substeps": p.substeps,
-                    "intervals": p.intervals(sweep.duration)}
-                   | _figures(rec, (rec["epsilon"] == p.epsilon) & (rec["gamma"] == p.gamma)
-                              & (rec["substeps"] == p.substeps))
-                   for p in sweep.points]
-    return out
+@dataclass(frozen=True)
+class SweepResult:
+    """What ``sweep`` shows: the run and its records (:func:`records`), as ``to_json()`` (the
+    figures: the first ten keys in the order of issue 8, then the details) and ``summary()``
+    (the findings as lines of text)."""
+
+    sweep: Sweep
+    records: dict[str, np.ndarray]
+
+    @classmethod
+    def of(cls, sweep: Sweep) -> "SweepResult":
+        return cls(sweep, records(sweep))
+
+    @property
+    def trajectories(self) -> int:
+        """The finished trajectories: starts x grid points when nothing was cut short."""
+        return len(self.records["status"])
+
+    def to_json(self) -> dict[str, Any]:
+        sweep, rec = self.sweep, self.records
+        head = _figures(rec, np.ones(self.trajectories, bool))
+        out: dict[str, Any] = {k: head[k] for k in (
+            "trajectories", "reached", "collisions", "min_clearance",
+            "final_distance_quantiles", "time_to_target_quantiles", "failure_groups")}
+        out["trajectories_per_s"] = self.trajectories / sweep.wall_s if sweep.wall_s > 0 \
+            else None
+        out["wall_s"] = sweep.wall_s
+        out["workers"] = sweep.workers
+        out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control",
+                                     "nan_clearances")}
+        out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
+                "duration": sweep.duration, "tolerance": sweep.tolerance,
+                "backend": sweep.backend, "batch": BATCH, "interrupted": sweep.interrupted,
+                "batches": {"finished": sweep.finished, "total": len(sweep.jobs)}}
+        out["grid"] = [{"epsilon": p.epsilon, "gamma": p.gamma, "substeps": p.substeps,
+                        "intervals": p.intervals(sweep.duration)}
+                       | _figures(rec, (rec["epsilon"] == p.epsilon)
+                                  & (rec["gamma"] == p.gamma) & (rec["substeps"] == p.substeps))
+                       for p in sweep.points]
+        return out
+
+    def summary(self) -> list[str]:
+        s = self.to_json()
+        lo, hi = s["success_ci95"]
+        nan = float("nan")
+        lines = [
+            f"{s['name']}: {s['trajectories']} trajectories ({s['starts']} starts x "
+            f"{len(s['grid'])} grid points, duration {s['duration']:g}) on {s['workers']} "
+            f"worker(s) ({s['backend']}) in {s['wall_s']:.2f} s, "
+            f"{s['trajectories_per_s'] or 0:.0f} trajectories/s",
+            f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
+            f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. "
+            f"{100 * hi:.1f} %)",
+            f"  left the free space: {s['collisions']}; smallest clearance "
+            f"{nan if s['min_clearance'] is None else s['min_clearance']:.4g}; largest |u_i| "
+            f"{nan if s['max_control'] is None else s['max_control']:.4g}"]
+        for key, what in (("final_distance_quantiles", "final distance"),
+                          ("time_to_target_quantiles", "time to target")):
+            q = s[key]
+            if q:
+                lines.append(f"  {what}: median {q['0.5']:.4g}, 5 % {q['0.05']:.4g}, 95 % "
+                             f"{q['0.95']:.4g}, max {q['1']:.4g}")
+        lines += [f"  failed: {g['count']:>7}  {g['outcome']}" for g in s["failure_groups"]]
+        if len(s["grid"]) > 1:
+            lines += [f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps "
+                      f"{p['substeps']:<4}: reached {p['reached']}/{p['trajectories']}, left the "
+                      f"free space {p['collisions']}" for p in s["grid"]]
+        return lines
 
 
 # -- output ---------------------------------------------------------------------------------------
