@@ -328,3 +328,86 @@ def test_decrease_flags():
     assert flags["increases"] == 1 and flags["first_increase"] == 2
     assert flags["raw_increases"] == 1           # 0.5 + 1e-17 == 0.5 in double
     assert flags["max_increase"] == pytest.approx(0.1)
+
+
+def test_default_eps_grid_searches_both_ways_from_the_spec(planted):
+    """At eps 0.05 (planted's spec: 0.2) the default grid goes up to 16 x and down to 1/16 x;
+    0.1 keeps P decreasing while 0.2 leaves the free space (each row checked by a run made
+    here), so the largest is 0.1, above the spec's eps: a grid going only down would say 0.05."""
+    d = generator.design(dataclasses.replace(planted.spec, epsilon=0.05))
+    result = dg.largest_decreasing_eps(d)
+    rows = result["grid"]
+    assert [r["epsilon"] for r in rows] == [0.05 * 2.0 ** k for k in range(4, -5, -1)]
+    for r in rows[:4]:                      # 0.8 .. 0.1: the runs above the spec's eps
+        traj, _, done, status = _run(d, r["epsilon"], r["intervals"])
+        assert r["completed"] == done
+        assert r["decreasing"] == (status == 0 and _increases(d, traj) == 0)
+    assert [r["decreasing"] for r in rows[:5]] == [False, False, False, True, True]
+    assert result["largest"] == 0.1
+
+
+def _planted_flow(x, t):
+    """x' = -gamma grad P of planted.toml by hand (gamma = 0.2)."""
+    x1, x2, x3 = x
+    g = (3 / 8 * x1 * (x1 - 1) * (x1 + 2) - x1 * (x2 - x1 ** 2 / 4), 2 * (x2 - x1 ** 2 / 4), x3)
+    return [-0.2 * v for v in g]
+
+
+def test_flow_time_to_target_and_a_too_short_duration(planted, planted_diagnosis):
+    """The ideal flow's first time within 1 % of the box diagonal of the target, against
+    scipy's solve_ivp on the gradient written out by hand (an event at that distance); a
+    duration below it is flagged in words, one above it is not."""
+    from scipy.integrate import solve_ivp
+    from generator.tools.sweep import default_tolerance
+
+    start, target = np.array([-1.0, -1.0, 1.0]), np.array([-2.0, 1.0, 0.0])
+    tol = default_tolerance(planted)
+
+    def near(t, x):
+        return float(np.linalg.norm(x - target)) - tol
+    near.terminal = True
+    sol = solve_ivp(lambda t, x: _planted_flow(x, t), (0, 1e4), start, events=near,
+                    rtol=1e-11, atol=1e-13)
+    expected = float(sol.t_events[0][0])
+    flow = dg.gradient_flow(planted, start)
+    assert flow.reaches_target
+    assert flow.time_to_target == pytest.approx(expected, rel=1e-4)
+    assert flow.to_json()["time_to_target"] == flow.time_to_target
+    short = dataclasses.replace(planted_diagnosis, flow=flow, duration=0.5 * expected)
+    long = dataclasses.replace(planted_diagnosis, flow=flow, duration=2 * expected)
+    assert short.duration_too_short and not long.duration_too_short
+    line = [s for s in short.summary() if "duration" in s]
+    assert len(line) == 1 and "too short" in line[0] and f"{0.5 * expected:g}" in line[0]
+    assert f"{flow.time_to_target:.4g}" in line[0] and "--duration" in line[0]
+    assert not any("too short" in s for s in long.summary())
+    assert short.to_json()["duration"] == {"value": 0.5 * expected,
+                                           "flow_time_to_target": flow.time_to_target,
+                                           "too_short": True}
+    assert any("too short" in s for s in short.headlines())    # run's summary shows it too
+
+
+def test_critical_points_outside_the_bounds_are_listed_apart(tmp_path):
+    """planted.toml with x0 = (0.5, 0, 0.3) and navigation.bounds x1 <= 0.6: the flow from x0
+    runs out of the box to the spurious minimum at (1, 1/4, 0). It is not listed among the
+    critical points (nor escaped from) but apart, marked outside; the saddle at the origin,
+    inside, stays listed."""
+    text = (DATA / "planted.toml").read_text()
+    text = text.replace("x0 = [1.5, -0.5, 0.5]", "x0 = [0.5, 0.0, 0.3]").replace(
+        "\n[control]", "bounds = [[-3, 0.6], [-3, 3], [-3, 3]]\n\n[control]")
+    (tmp_path / "pb.toml").write_text(text)
+    d = generator.design(generator.load_spec(tmp_path / "pb.toml"))
+    diagnosis = dg.diagnose(d, grid=(0.2,), trials=0)
+    inside = [(c.kind, c.x) for c in diagnosis.critical_points]
+    assert all(c.x[0] <= 0.6 for c in diagnosis.critical_points), inside
+    assert [k for k, _ in inside] == ["minimum", "saddle"]           # the target, the origin
+    assert np.allclose(inside[1][1], (0, 0, 0), atol=1e-6)
+    [out] = diagnosis.outside_bounds
+    assert out.kind == "minimum" and np.allclose(out.x, (1, 0.25, 0), atol=1e-6)
+    assert diagnosis.escapes == []
+    lines = diagnosis.summary()
+    assert lines[0].startswith("2 critical point(s)")
+    assert any(s.startswith("outside navigation.bounds") and "[1, 0.25, 0]" in s for s in lines)
+    assert any("ends at a minimum at [1, 0.25, 0] (outside navigation.bounds)" in s
+               for s in lines)
+    assert diagnosis.to_json()["outside_bounds"][0]["kind"] == "minimum"
+    assert dg.outside_bounds(d, (0.7, 0, 0)) and not dg.outside_bounds(d, (0.6, 0, 0))

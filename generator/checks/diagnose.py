@@ -25,6 +25,7 @@ needed.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -59,6 +60,9 @@ PERTURBATION = 1e-6
 ROUNDOFF = 1e-12
 #: intervals simulated per eps at most in :func:`largest_decreasing_eps`
 MAX_INTERVALS = 20_000
+#: the default eps grid: the spec's eps times 2^k for these k, both ways from it (a larger eps
+#: simulates fewer intervals, so the upper half costs little)
+EPS_POWERS = (4, 3, 2, 1, 0, -1, -2, -3, -4)
 #: Newton is re-seeded with the ends of this many closed-loop runs from free-space starts ...
 SEED_RUNS = 256
 #: ... of this many intervals each ...
@@ -70,6 +74,7 @@ SEED_EPS_DIVISOR = 16
 SEED_GAINS = (1.0, 1e2, 1e4)
 
 KINDS = ("minimum", "saddle", "maximum", "degenerate")
+log = logging.getLogger(__name__)
 
 
 # -- batched evaluation ---------------------------------------------------------------------------
@@ -252,7 +257,8 @@ def _dedup(ev: _Evaluator, X: np.ndarray) -> list[np.ndarray]:
 def critical_points(design: Design, samples: int = 400, seed: int = 0,
                     extra_starts: Sequence[Sequence[float]] | None = None,
                     runs: int = SEED_RUNS) -> list[CriticalPoint]:
-    """The critical points of P found in the free space, sorted by P.
+    """The critical points of P found in the free space (inside ``navigation.bounds`` when the
+    spec sets them), sorted by P.
 
     Multi-start damped Newton from a space-filling sample of the free space, x0, the target,
     the end of the ideal gradient flow from x0 (or ``extra_starts`` instead of that flow end)
@@ -263,6 +269,16 @@ def critical_points(design: Design, samples: int = 400, seed: int = 0,
     with 1 - P <= 1e-13) are not critical points of the interior and are left out."""
     ev = _Evaluator(design, seed=seed)
     return _critical_points(ev, samples, seed, extra_starts, runs)[0]
+
+
+def outside_bounds(design: Design, x: Sequence[float] | np.ndarray) -> bool:
+    """Whether x lies outside ``navigation.bounds`` (by more than 1e-9 of a bound's width);
+    False without bounds."""
+    bounds = design.spec.bounds
+    if bounds is None:
+        return False
+    return any(not lo - 1e-9 * (hi - lo) <= v <= hi + 1e-9 * (hi - lo)
+               for v, (lo, hi) in zip(x, bounds))
 
 
 def run_ends(design: Design, runs: int = SEED_RUNS, intervals: int = SEED_INTERVALS,
@@ -292,10 +308,13 @@ def run_ends(design: Design, runs: int = SEED_RUNS, intervals: int = SEED_INTERV
 
 def _critical_points(ev: _Evaluator, samples: int, seed: int,
                      extra_starts: Sequence[Sequence[float]] | None, runs: int = SEED_RUNS
-                     ) -> tuple[list[CriticalPoint], int]:
-    """The critical points, and how many starts converged onto the boundary (set aside)."""
+                     ) -> tuple[list[CriticalPoint], int, list[CriticalPoint]]:
+    """The critical points inside the bounds, how many starts converged onto the boundary (set
+    aside), and the critical points outside ``navigation.bounds`` (set apart: Newton may run
+    out of the box, e.g. where P is flat near 1 far from the obstacles)."""
     if extra_starts is None:
-        end, _, _ = _integrate(ev, ev.x0[None, :], ev.design.gamma, _default_t_max(ev.design),
+        end, _, _, _ = _integrate(ev, ev.x0[None, :], ev.design.gamma,
+                                  _default_t_max(ev.design),
                                FLOW_TOL * ev.gscale)
         extra_starts = [end[0]]
     starts = [free_sample(ev, samples, seed), ev.x0[None, :], ev.target[None, :]]
@@ -311,7 +330,9 @@ def _critical_points(ev: _Evaluator, samples: int, seed: int,
     if kind_of(ev.design.spec).navigation_function:
         near |= 1.0 - P <= FLAT_TOL
     artifacts = int(np.count_nonzero(near))
-    return [_critical_point(ev, x) for x in _dedup(ev, found[~near])], artifacts
+    points = [_critical_point(ev, x) for x in _dedup(ev, found[~near])]
+    return ([c for c in points if not outside_bounds(ev.design, c.x)], artifacts,
+            [c for c in points if outside_bounds(ev.design, c.x)])
 
 
 # -- the ideal gradient flow ----------------------------------------------------------------------
@@ -330,15 +351,18 @@ def _default_t_max(design: Design) -> float:
 
 
 def _integrate(ev: _Evaluator, X0: np.ndarray, gamma: float, t_max: float, gtol: float,
-               rtol: float = 1e-12, max_steps: int = 200_000
-               ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+               rtol: float = 1e-12, max_steps: int = 200_000, radius: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
     """Integrate ``x' = -gamma grad P(x)`` for a batch of starts with a shared adaptive step.
 
     Each member stops when |grad P| <= gtol ("converged"), when it leaves the free space or at
-    ``t_max``. Returns the end points, the end times and the statuses."""
+    ``t_max``. Returns the end points, the end times, the statuses and the arrival times: the
+    first time within ``radius`` of the target (the distance interpolated linearly over the
+    step that crosses it), inf for none."""
     X = np.array(X0, dtype=float, copy=True)
     N = len(X)
     T = np.zeros(N)
+    arrival = np.where(np.linalg.norm(X - ev.target, axis=1) <= radius, 0.0, np.inf)
     status = ["running"] * N
     atol = rtol * ev.diag
     _, g, c = ev.grad(X)
@@ -374,6 +398,9 @@ def _integrate(ev: _Evaluator, X0: np.ndarray, gamma: float, t_max: float, gtol:
             X[idx], K1[idx] = x_new, -gamma * g_new
             for r, i in enumerate(idx.tolist()):
                 T[i] = t
+                far, near = (float(np.linalg.norm(y - ev.target)) for y in (x[r], x_new[r]))
+                if arrival[i] == np.inf and near <= radius:     # linear in the distance
+                    arrival[i] = t - h * (radius - near) / max(far - near, 1e-300)
                 if not c_new[r] > 0:
                     status[i] = "left the free space"
                 elif np.linalg.norm(g_new[r]) <= gtol:
@@ -389,7 +416,7 @@ def _integrate(ev: _Evaluator, X0: np.ndarray, gamma: float, t_max: float, gtol:
     for i in np.flatnonzero(act).tolist():
         status[i] = "t_max reached"
         T[i] = t
-    return X, T, status
+    return X, T, status, arrival
 
 
 @dataclass(frozen=True)
@@ -404,11 +431,14 @@ class Flow:
     P: float = float("nan")
     status: str = ""
     start: tuple[float, ...] = ()
+    #: the first time within the run's tolerance of the target (1 % of the box diagonal, as
+    #: ``run`` and ``sweep`` count arrival), None if the flow never comes that close
+    time_to_target: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"reaches_target": self.reaches_target, "end": list(self.end), "kind": self.kind,
                 "time": self.time, "P": self.P, "status": self.status, "start": list(self.start),
-                "perturbed": self.perturbed}
+                "time_to_target": self.time_to_target, "perturbed": self.perturbed}
 
 
 def _end_of_flow(ev: _Evaluator, x: np.ndarray, status: str) -> tuple[np.ndarray, str, float]:
@@ -440,7 +470,10 @@ def _gradient_flow(ev: _Evaluator, x0: Sequence[float] | None, t_max: float | No
     start = ev.x0 if x0 is None else np.asarray(x0, float)
     t_max = _default_t_max(design) if t_max is None else float(t_max)
     gtol = tol * ev.gscale
-    X, T, status = _integrate(ev, start[None, :], design.gamma, t_max, gtol)
+    from ..tools.sweep import default_tolerance
+
+    X, T, status, arrival = _integrate(ev, start[None, :], design.gamma, t_max, gtol,
+                                       radius=default_tolerance(design))
     end, kind, P = _end_of_flow(ev, X[0], status[0])
     perturbed: list[dict] = []
     if kind == "saddle" and directions > 0:
@@ -448,7 +481,7 @@ def _gradient_flow(ev: _Evaluator, x0: Sequence[float] | None, t_max: float | No
         u = rng.standard_normal((directions, ev.n))
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         delta = PERTURBATION * ev.diag
-        Xp, Tp, sp = _integrate(ev, start[None, :] + delta * u, design.gamma, t_max, gtol)
+        Xp, Tp, sp, _ = _integrate(ev, start[None, :] + delta * u, design.gamma, t_max, gtol)
         for i in range(directions):
             e, k, p = _end_of_flow(ev, Xp[i], sp[i])
             perturbed.append({
@@ -459,7 +492,8 @@ def _gradient_flow(ev: _Evaluator, x0: Sequence[float] | None, t_max: float | No
     return Flow(reaches_target=bool(np.linalg.norm(end - ev.target) <= DEDUP_TOL * ev.diag),
                 end=tuple(float(v) for v in end), kind=kind, time=float(T[0]),
                 perturbed=perturbed, P=P, status=status[0],
-                start=tuple(float(v) for v in start))
+                start=tuple(float(v) for v in start),
+                time_to_target=None if arrival[0] == np.inf else float(arrival[0]))
 
 
 # -- kappa ----------------------------------------------------------------------------------------
@@ -485,7 +519,7 @@ def kappa_scan(design: Design, kappas: Sequence[float] = (1, 2, 3, 4, 6, 8),
         d = with_kappa(design, kappa)
         ev = _Evaluator(d, seed=seed)
         flow = _gradient_flow(ev, None, t_max, FLOW_TOL, 0, seed)
-        cps, artifacts = _critical_points(ev, samples, seed, [flow.end])
+        cps, artifacts, _ = _critical_points(ev, samples, seed, [flow.end])
         P0, g0, _ = ev.grad(ev.x0[None, :])
         Ps = ev.grad(free_sample(ev, samples, seed + 1))[0]
 
@@ -608,7 +642,7 @@ def _unstable(c: CriticalPoint, ev: _Evaluator) -> np.ndarray | None:
 
 def _flow_to(ev: _Evaluator, starts: np.ndarray) -> list[tuple[np.ndarray, str, float]]:
     """The ideal flow of ``ev``'s P from each start: (polished end, kind, time)."""
-    X, T, status = _integrate(ev, starts, ev.design.gamma, _default_t_max(ev.design),
+    X, T, status, _ = _integrate(ev, starts, ev.design.gamma, _default_t_max(ev.design),
                               FLOW_TOL * ev.gscale)
     return [(*_end_of_flow(ev, X[i], status[i])[:2], float(T[i])) for i in range(len(starts))]
 
@@ -847,13 +881,19 @@ def decrease_flags(P: np.ndarray) -> dict:
 def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
                            duration: float | None = None, max_intervals: int = MAX_INTERVALS,
                            _keep: dict | None = None) -> dict:
-    """For each eps of a descending grid (default: the spec's eps times 1, 1/2, 1/4, 1/8, 1/16),
-    simulate from x0 with the generated C and report whether P decreased over every interval
-    (Step 3 of the proof) and the run stayed in the free space; the largest such eps.
+    """For each eps of a descending grid (default: the spec's eps times 16, 8, ..., 1/16, both
+    ways from it, within the reader's eps range), simulate from x0 with the generated C and
+    report whether P decreased over every interval (Step 3 of the proof) and the run stayed in
+    the free space; the largest such eps.
 
     Each run simulates min(duration/eps, max_intervals) intervals (duration: the spec's)."""
+    from ..spec.reader import EPSILON_RANGE
+
     eps0 = design.epsilon
-    grid = sorted({float(e) for e in (grid or [eps0 / 2 ** k for k in range(5)])}, reverse=True)
+    low, high = EPSILON_RANGE
+    grid = sorted({float(e) for e in (grid or [eps0 * 2.0 ** k for k in EPS_POWERS
+                                               if low <= eps0 * 2.0 ** k <= high])},
+                  reverse=True)
     duration = float(duration or design.spec.duration)
     rows = []
     for e in grid:
@@ -899,11 +939,24 @@ class Diagnosis:
     timings: dict = field(default_factory=dict)
     escapes: list[Escape] = field(default_factory=list)
     given_chain: list[Escape] = field(default_factory=list)   # the spec's waypoints, checked
+    #: critical points Newton found outside ``navigation.bounds``: not listed with the others
+    outside_bounds: list[CriticalPoint] = field(default_factory=list)
+    duration: float = float("nan")                            # simulation.duration
+
+    @property
+    def duration_too_short(self) -> bool:
+        """The ideal flow from x0 needs longer than the duration to come near the target."""
+        t = self.flow.time_to_target
+        return t is not None and self.duration < t
 
     def to_json(self) -> dict:
         return {"name": self.name, "epsilon": self.epsilon,
                 "boundary_artifacts": self.boundary_artifacts,
                 "critical_points": [c.to_json() for c in self.critical_points],
+                "outside_bounds": [c.to_json() for c in self.outside_bounds],
+                "duration": {"value": self.duration,
+                             "flow_time_to_target": self.flow.time_to_target,
+                             "too_short": self.duration_too_short},
                 "escapes": [e.to_json() for e in self.escapes],
                 "given_chain": [e.to_json() for e in self.given_chain],
                 "flow": self.flow.to_json(), "kappa": self.kappa, "effort": self.effort,
@@ -920,6 +973,14 @@ class Diagnosis:
         """The few lines a terminal summary shows: what P has, where the flow goes, which eps."""
         return self._point_lines()[:1] + self._flow_lines() + self._eps_lines()
 
+    def _outside_lines(self) -> list[str]:
+        if not self.outside_bounds:
+            return []
+        return [f"outside navigation.bounds, not listed above: {len(self.outside_bounds)} "
+                f"critical point(s) Newton ran out to: " + "; ".join(
+                    f"a {c.kind} at {_fmt(c.x)} (P = {c.P:.4g})" for c in self.outside_bounds)
+                + "."]
+
     def _point_lines(self) -> list[str]:
         lines = []
         cps = self.critical_points
@@ -935,7 +996,7 @@ class Diagnosis:
                     "maximum": "a local maximum", "degenerate": "a degenerate critical point"}
             lines.append(f"{what[c.kind]} at {_fmt(c.x)} (P = {c.P:.4g}, Hessian eigenvalues "
                          f"{_fmt(c.eigenvalues, 3)})")
-        return lines
+        return lines + self._outside_lines()
 
     def _flow_lines(self) -> list[str]:
         lines = []
@@ -958,12 +1019,20 @@ class Diagnosis:
                              f"{len(f.perturbed)} random directions sends "
                              + "; ".join(f"{k} of them to {w}" for w, k in groups.items()) + ".")
         elif f.kind in KINDS:
-            lines.append(f"the ideal gradient flow from x0 ends at a {f.kind} at {_fmt(f.end)} "
-                         f"(P = {f.P:.4g}), not at the target: Theorem 1 allows the controlled "
-                         f"system to converge there, and for small eps it does.")
+            where = (" (outside navigation.bounds)" if any(
+                np.allclose(c.x, f.end, rtol=0, atol=1e-6) for c in self.outside_bounds) else "")
+            lines.append(f"the ideal gradient flow from x0 ends at a {f.kind} at {_fmt(f.end)}"
+                         f"{where} (P = {f.P:.4g}), not at the target: Theorem 1 allows the "
+                         f"controlled system to converge there, and for small eps it does.")
         else:
             lines.append(f"the ideal gradient flow from x0 did not settle ({f.status}); it "
                          f"was at {_fmt(f.end)} (P = {f.P:.4g}) at t = {f.time:.4g}.")
+        if self.duration_too_short:
+            lines.append(f"simulation.duration {self.duration:g} is too short: the ideal flow "
+                         f"from x0, which the closed loop follows on average, needs t = "
+                         f"{f.time_to_target:.4g} to come within 1 % of the box diagonal of "
+                         f"the target; a run of {self.duration:g} stops on its way (a longer "
+                         f"--duration, or a larger control.gamma).")
         return lines
 
     def _kappa_lines(self) -> list[str]:
@@ -1000,9 +1069,12 @@ class Diagnosis:
         tested = ", ".join(f"{row['epsilon']:g}" + ("" if row["decreasing"] else
                                                      f" ({_why(row)})") for row in r["grid"])
         largest = r["largest"]
+        top = largest is not None and largest == max(row["epsilon"] for row in r["grid"])
         lines.append(
             (f"the largest eps of the grid for which P decreased over every simulated interval "
-             f"inside the free space is {largest:g}" if largest is not None else
+             f"inside the free space is {largest:g}" + (" (the top of the grid: a larger eps "
+                                                        "may work too)" if top else "")
+             if largest is not None else
              "P did not decrease over every interval inside the free space for any eps of the "
              "grid") + f" (grid: {tested}).")
         capped = [row for row in r["grid"] if row["capped"]]
@@ -1035,13 +1107,21 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
     (:func:`generator.tools.waypoints.trial`; not with ``safeguard = "off"``)."""
     timings: dict[str, float] = {}
     clock = time.perf_counter()
+
+    def stage(name: str, next_stage: str | None) -> None:
+        nonlocal clock
+        timings[name] = time.perf_counter() - clock
+        log.debug("%s: %s took %.3f s", design.name, name, timings[name])
+        if next_stage:
+            log.info("%s: %s ...", design.name, next_stage)
+        clock = time.perf_counter()
+
+    log.info("%s: the ideal gradient flow from x0 ...", design.name)
     ev = _Evaluator(design, seed=seed)
     flow = _gradient_flow(ev, None, None, FLOW_TOL, 6, seed)
-    timings["flow"] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    cps, artifacts = _critical_points(ev, samples, seed, [flow.end])
-    timings["critical_points"] = time.perf_counter() - clock
-    clock = time.perf_counter()
+    stage("flow", "the critical points of P")
+    cps, artifacts, outside = _critical_points(ev, samples, seed, [flow.end])
+    stage("critical_points", "escape chains from the spurious minima")
     escapes = escape_chains(design, cps, seed)
     if trials > 0 and design.spec.safeguard.mode != "off":
         from ..tools.waypoints import trial
@@ -1049,22 +1129,20 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
                    for e in escapes]
     given = [check_chain(design, c.x, design.spec.waypoints.points, seed) for c in cps
              if c.kind == "minimum" and not c.is_target] if design.spec.waypoints.points else []
-    timings["escapes"] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    kappa = (kappa_scan(design, kappas, samples, seed) if kind_of(design.spec).navigation_function
-             else None)
-    timings["kappa"] = time.perf_counter() - clock
-    clock = time.perf_counter()
+    navigation = kind_of(design.spec).navigation_function
+    stage("escapes", "the kappa scan" if navigation else None)
+    kappa = kappa_scan(design, kappas, samples, seed) if navigation else None
+    stage("kappa", "the eps grid")
     keep: dict = {}
     grid = list(grid) if grid is not None else None
     if grid is not None and trajectory_x is None and design.epsilon not in grid:
         grid.append(design.epsilon)
     eps = largest_decreasing_eps(design, grid, duration, max_intervals, _keep=keep)
-    timings["eps"] = time.perf_counter() - clock
-    clock = time.perf_counter()
+    stage("eps", "the control effort")
     traj = trajectory_x if trajectory_x is not None else keep["trajectory"]
     effort = control_effort(design, traj)
-    timings["effort"] = time.perf_counter() - clock
+    stage("effort", None)
     return Diagnosis(critical_points=cps, flow=flow, kappa=kappa, effort=effort, eps=eps,
                      name=design.name, epsilon=design.epsilon, boundary_artifacts=artifacts,
-                     timings=timings, escapes=escapes, given_chain=given)
+                     timings=timings, escapes=escapes, given_chain=given,
+                     outside_bounds=outside, duration=float(design.spec.duration))
