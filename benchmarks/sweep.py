@@ -67,7 +67,7 @@ def main() -> int:
         else rec["local"][c].tobytes() == rec["dask"][c].tobytes() for c in rec["local"])
     rate = {k: [len(r.starts) / r.wall_s for r in v] for k, v in runs.items()}
     med = {k: statistics.median(v) for k, v in rate.items()}
-    first = sweep.summary(runs["local"][0], rec["local"])
+    first = sweep.SweepResult(runs["local"][0], rec["local"]).to_json()
     result = {
         "spec": Path(args.spec).name, "samples": args.samples, "duration": args.duration,
         "intervals": round(args.duration / d.epsilon), "substeps": d.substeps,

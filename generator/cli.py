@@ -12,14 +12,16 @@ import sys
 
 try:                                    # importing CasADi takes a moment: Ctrl-C may come here
     import argparse
+    import contextlib
     import dataclasses
     import json
+    import logging
     import math
     import os
     import signal
     import threading
     from pathlib import Path
-    from typing import Any, Callable, NoReturn, Sequence
+    from typing import Any, Callable, Iterator, NoReturn, Sequence
 
     import numpy as np
 
@@ -130,7 +132,40 @@ def parser() -> argparse.ArgumentParser:
     cache.add_argument("action", choices=["info", "clear"],
                        help="info: the entries, their size and the cap; clear: remove them")
     cache.add_argument("--json", action="store_true", help="print the result as JSON")
+    _verbosity(p, 0, False)
+    for command in sub.choices.values():         # also after the command: nhoa-gen run x -v
+        _verbosity(command, argparse.SUPPRESS, argparse.SUPPRESS)
     return p
+
+
+def _verbosity(p: argparse.ArgumentParser, count: Any, flag: Any) -> None:
+    """-v (repeatable) and -q: the level of the ``generator`` loggers (see :func:`_logging`)."""
+    p.add_argument("-v", "--verbose", action="count", default=count,
+                   help="say what is being done (-vv: also the details and timings), on stderr")
+    p.add_argument("-q", "--quiet", action="store_true", default=flag,
+                   help="only errors on stderr: no progress bar, no warnings")
+
+
+LEVELS = {0: logging.WARNING, 1: logging.INFO}      # -v, -vv and more: DEBUG
+
+
+@contextlib.contextmanager
+def _logging(args: argparse.Namespace) -> Iterator[None]:
+    """The ``generator`` loggers (one per module) to stderr for one command, as
+    ``nhoa-gen: message``: warnings by default, INFO with -v, DEBUG with -vv, errors only with
+    -q; the logger's previous level and handlers come back afterwards."""
+    logger = logging.getLogger("generator")
+    level = logging.ERROR if args.quiet else LEVELS.get(args.verbose, logging.DEBUG)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("nhoa-gen: %(message)s"))
+    previous = logger.level
+    logger.setLevel(level)
+    logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(previous)
 
 
 def _overrides(p: argparse.ArgumentParser) -> None:
@@ -193,7 +228,8 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
         return _interrupted(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
 
     try:
-        return _command(args)
+        with _logging(args):
+            return _command(args)
     except SpecError as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -228,7 +264,7 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
 def _interrupted(signum: int = signal.SIGINT) -> int:
     """Ctrl-C (or SIGTERM): every file is renamed into place whole, so none is left
     half-written."""
-    newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
+    newline = "" if _end_bars() or not sys.stderr.isatty() else "\n"
     if signum == signal.SIGTERM:
         print(f"{newline}nhoa-gen: terminated", file=sys.stderr)
         return EXIT_TERMINATED
@@ -345,27 +381,26 @@ def cmd_run(args: argparse.Namespace) -> int:
             [s.strip() for s in args.plot_states.split(",")], spec.states)
     except ValueError as exc:
         raise UsageError(f"--plot-states: {exc}") from None
-    result = generator.run(spec, outdir, force=args.force, progress=_progress, say=print,
-                           states=states, animate=args.animate)
+    result = generator.run(spec, outdir, force=args.force, progress=_bar("intervals"),
+                           say=print, states=states, animate=args.animate)
     for line in result.summary():
         print(line)
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
+def _end_bars() -> int:
+    """End the lines of the progress bars still drawing (after Ctrl-C); how many there were."""
+    progress = sys.modules.get("generator.tools.progress")
+    return progress.close_all() if progress is not None else 0
+
+
 def _bar(unit: str) -> Callable[[int, int], None]:
-    """A progress bar on stderr, when it is a terminal: ``[####....] done/total <unit>``."""
-    def progress(done: int, total: int) -> None:
-        if not sys.stderr.isatty():
-            return
-        width = 40
-        filled = width * done // max(total, 1)
-        end = "\n" if done >= total else ""
-        print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {unit}",
-              end=end, file=sys.stderr, flush=True)
-    return progress
+    """A progress bar on stderr (tqdm, with the rate and the time left), drawn only when stderr
+    is a terminal and not with -q (which sets the log level to ERROR)."""
+    from generator.tools.progress import bar
 
-
-_progress = _bar("intervals")
+    quiet = not logging.getLogger("generator").isEnabledFor(logging.WARNING)
+    return bar(unit, disable=quiet or not sys.stderr.isatty())
 
 
 # -- generate -----------------------------------------------------------------------------------
@@ -445,7 +480,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     intervals = spec.intervals()
     if args.backend == "c":
         from generator.tools.simulate import simulate_compiled
-        traj = simulate_compiled(d, generator.build(d), x0, intervals, progress=_progress)
+        traj = simulate_compiled(d, generator.build(d), x0, intervals,
+                                 progress=_bar("intervals"))
     else:
         if args.backend == "reference":
             from generator.checks.reference import Reference
@@ -583,7 +619,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     with sweep.StopFlag() as stop:      # Ctrl-C is a flag until every output is written
         try:
             result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
-                               workers=workers, client=client, progress=_sweep_progress,
+                               workers=workers, client=client, progress=_bar("trajectories"),
                                stop=stop)
         except FreeSpaceError as exc:
             raise UsageError(f"--samples: cannot draw {args.samples} starts: {exc}") from None
@@ -601,8 +637,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         _show(shown, args.json)
         kept = f" in {output}" if output is not None and result.finished else ""
         if result.interrupted or stop.requested.is_set():
-            if sys.stderr.isatty():
-                print(file=sys.stderr)          # end the progress bar's line
+            _end_bars()
             if not result.finished:
                 kept = " (nothing written)"
             how = "terminated" if stop.signum == signal.SIGTERM else "interrupted"
@@ -644,8 +679,6 @@ def _plot_states(text: str | None, spec: Spec) -> tuple[int, int]:
         raise UsageError(f"--plot-states: expected two of {', '.join(spec.states)}, got {text}")
     return spec.states.index(names[0]), spec.states.index(names[1])
 
-
-_sweep_progress = _bar("trajectories")
 
 
 if __name__ == "__main__":

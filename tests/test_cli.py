@@ -191,3 +191,87 @@ def test_command_results_share_to_json_and_summary(rigid_body):
         assert data
     assert DesignReport(rigid_body).to_json()["S3"] == [[1, 2, 1]]       # the paper's S3
     assert Simulation(rigid_body, traj, "c").to_json()["intervals"] == 2
+
+
+# -- progress and logging -------------------------------------------------------------------------
+class _Terminal:
+    """A stderr that says it is a terminal (so the CLI draws its progress bar)."""
+
+    def __init__(self) -> None:
+        import io
+        self.buffer = io.StringIO()
+
+    def isatty(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        return self.buffer.write(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def _sweep(monkeypatch, before: tuple[str, ...] = (), after: tuple[str, ...] = (),
+           terminal: bool = True) -> tuple[int, str]:
+    """A small sweep with options ``before`` and ``after`` the command; the exit code and what
+    went to the fake terminal (empty with ``terminal=False``: stderr is then capsys')."""
+    import sys
+    err = _Terminal()
+    if terminal:
+        monkeypatch.setattr(sys, "stderr", err)
+    code = cli.main([*before, "sweep", PLANTED, "--samples", "70", "--workers", "1",
+                     "--duration", "5", *after])
+    return code, err.buffer.getvalue()
+
+
+def test_progress_bar_on_a_terminal_has_a_rate_and_the_time_left(monkeypatch, capsys):
+    import re
+    code, err = _sweep(monkeypatch)
+    assert code in (0, 1)
+    assert re.search(r"\| 70/70 \[\d\d:\d\d<\d\d:\d\d, [^\]]*trajectories", err), err
+    assert "nhoa-gen:" not in err                  # no log lines by default (level WARNING)
+
+
+def test_no_progress_bar_off_a_terminal_or_with_q(monkeypatch, capsys):
+    _, err = _sweep(monkeypatch, after=("-q",))
+    assert err == ""
+    _, err = _sweep(monkeypatch, terminal=False)
+    assert capsys.readouterr().err == "" and err == ""
+
+
+def test_verbose_logs_the_stages_and_vv_the_details(monkeypatch, capsys):
+    """-v: INFO lines of the sweep module's logger on stderr (before or after the command);
+    -vv: DEBUG too; nothing of it without -v."""
+    for where in ({"before": ("-v",)}, {"after": ("--verbose",)}):
+        _sweep(monkeypatch, **where, terminal=False)
+        err = capsys.readouterr().err.splitlines()
+        assert "nhoa-gen: planted: drawing 70 starts in the free space (seed 0)" in err
+        assert "nhoa-gen: planted: 70 trajectories (70 starts x 1 grid points) in 2 batches " \
+               "of up to 64" in err
+        assert not any("batches on 1 worker(s)" in line for line in err)
+    _sweep(monkeypatch, before=("-vv",), terminal=False)
+    err = capsys.readouterr().err
+    assert "nhoa-gen: planted: 2 of 2 batches on 1 worker(s) (serial) in " in err
+    assert "drawing 70 starts" in err
+    import logging
+    assert logging.getLogger("generator").handlers == []     # the CLI's handler is gone
+
+
+def test_progress_bar_for_a_library_caller():
+    """generator.tools.progress.bar: the callback the library's progress= takes; it closes at
+    the total and starts a new bar when a new run begins."""
+    import io
+    from generator.tools import progress
+
+    out = io.StringIO()
+    bar = progress.bar("intervals", file=out)
+    for done in (0, 5, 10):
+        bar(done, 10)
+    for done in (0, 3):
+        bar(done, 3)
+    text = out.getvalue()
+    assert "10/10 [" in text and "3/3 [" in text and text.count("\n") == 2
+    assert progress.close_all() == 0
+    half = progress.bar("intervals", file=out)
+    half(1, 4)
+    assert progress.close_all() == 1 and progress.close_all() == 0

@@ -15,8 +15,9 @@ import time
 
 from conftest import EXAMPLES, ROOT
 
-PROGRESS = re.compile(rb"\] (\d+)/(\d+) intervals")
-SWEEP_PROGRESS = re.compile(rb"\] (\d+)/(\d+) trajectories")
+# tqdm's bar: " 5%|#    | 50/1000 [00:01<00:19, 48.2 intervals/s]" (or "2.00s/ intervals")
+PROGRESS = re.compile(rb"\| (\d+)/(\d+) \[[^\]]*intervals")
+SWEEP_PROGRESS = re.compile(rb"\| (\d+)/(\d+) \[[^\]]*trajectories")
 WAIT_S = 300          # a generous bound on waiting for the child, not an assertion on speed
 
 

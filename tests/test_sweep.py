@@ -393,7 +393,7 @@ def test_cli_ctrl_c_writes_the_finished_batches(tmp_path, capsys, monkeypatch, h
             else:
                 raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "_sweep_progress", interrupt)
+    monkeypatch.setattr(cli, "_bar", lambda unit: interrupt)
     out = tmp_path / "r.csv"
     code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
@@ -413,7 +413,7 @@ def test_cli_ctrl_c_before_any_batch_keeps_the_earlier_outputs(tmp_path, capsys,
     out, png = tmp_path / "r.csv", tmp_path / "r.png"
     out.write_text("an earlier sweep\n")
     png.write_bytes(b"an earlier figure")
-    monkeypatch.setattr(cli, "_sweep_progress", interrupt)
+    monkeypatch.setattr(cli, "_bar", lambda unit: interrupt)
     code = cli.main(["sweep", str(PLANTED), "--samples", "300", "--workers", "1", "-o", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 130

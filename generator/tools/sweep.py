@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import signal
 import threading
@@ -44,6 +45,7 @@ QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 RUNTIME = {"eps": "epsilon", "epsilon": "epsilon", "gamma": "gamma", "substeps": "substeps"}
 NEEDS_PACKAGE = ("kappa", "obstacles", "workspace", "target", "fields", "bounds")  # + potentials
 Progress = Callable[[int, int], None]
+log = logging.getLogger(__name__)
 
 
 class SweepError(ValueError):
@@ -250,6 +252,8 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
     check_size(samples, len(points))
     files = codegen.render(design)
     with contextlib.nullcontext(stop) if stop is not None else StopFlag() as flag:
+        log.info("%s: drawing %d starts in the free space (seed %d)", design.name, samples,
+                 seed)
         with flag.raising():        # Ctrl-C while sampling: KeyboardInterrupt, nothing to keep
             starts = sample_starts(design, samples, seed)
         sweep = Sweep(design=design, starts=starts, points=points,
@@ -257,6 +261,9 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
                       tolerance=default_tolerance(design) if tolerance is None else tolerance,
                       seed=seed, jobs=jobs(samples, len(points)))
         sweep.done = [None] * len(sweep.jobs)
+        log.info("%s: %d trajectories (%d starts x %d grid points) in %d batches of up to %d",
+                 design.name, samples * len(points), samples, len(points), len(sweep.jobs),
+                 BATCH)
         clock = time.perf_counter()
         try:
             flag.check()
@@ -273,6 +280,8 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
         except KeyboardInterrupt:
             sweep.interrupted = True
     sweep.wall_s = time.perf_counter() - clock
+    log.debug("%s: %d of %d batches on %d worker(s) (%s) in %.3f s", design.name,
+              sweep.finished, len(sweep.jobs), sweep.workers, sweep.backend, sweep.wall_s)
     return sweep
 
 
