@@ -294,8 +294,11 @@ def test_control_effort_within_est_u(example, request):
 
 # -- eps ------------------------------------------------------------------------------------------
 def _run(design, eps, intervals):
-    d = design if eps == design.epsilon else \
-        generator.design(dataclasses.replace(design.spec, epsilon=eps))
+    """The paper's plain controller at eps (the eps grid's; the safe step would never let P
+    rise)."""
+    from generator.spec.reader import Safeguard
+    d = generator.design(dataclasses.replace(design.spec, epsilon=eps,
+                                             safeguard=Safeguard(mode="off")))
     return generator.build(d).run(design.spec.x0, intervals)
 
 
@@ -306,6 +309,8 @@ def _increases(design, traj) -> int:
 
 
 def test_largest_decreasing_eps_consistent_with_the_runs(rigid_body):
+    """The rigid body's spec has the safe step on; the grid runs the plain controller, whose P
+    rises at eps 0.5 (it leaves the free space in interval 2333) but not at 0.125."""
     grid, duration = (0.5, 0.125), 1200.0
     result = dg.largest_decreasing_eps(rigid_body, grid, duration=duration, max_intervals=10_000)
     rows = result["grid"]
@@ -319,6 +324,7 @@ def test_largest_decreasing_eps_consistent_with_the_runs(rigid_body):
         assert r["decreasing"] == (status == 0 and r["increases"] == 0)
         assert r["P_end"] == pytest.approx(rigid_body.potential(traj[-1]), rel=1e-12)
     assert result["largest"] == max([r["epsilon"] for r in rows if r["decreasing"]], default=None)
+    assert [r["decreasing"] for r in rows] == [False, True], rows
     capped = dg.largest_decreasing_eps(rigid_body, (0.5,), duration=duration, max_intervals=300)
     assert capped["grid"][0]["intervals"] == 300 and capped["grid"][0]["capped"]
 

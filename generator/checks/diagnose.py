@@ -856,11 +856,15 @@ def control_effort(design: Design, trajectory_x: np.ndarray, tau_points: int | N
 
 # -- eps ------------------------------------------------------------------------------------------
 def _eps_run(design: Design, e: float, intervals: int) -> tuple[np.ndarray, int, str, float]:
-    """Simulate ``intervals`` intervals from x0 with the generated C at sampling interval e."""
+    """Simulate ``intervals`` intervals from x0 with the generated C at sampling interval e,
+    the paper's plain controller (``safeguard = "off"``): the safe step accepts only intervals
+    that keep P from rising, so with it every eps would pass."""
     from .. import build
     from ..runtime.bindings import OK, STATUS
 
-    d = design if e == design.epsilon else with_runtime(design, epsilon=e)
+    spec = design.spec
+    d = design if e == design.epsilon and spec.safeguard.mode == "off" else with_runtime(
+        design, epsilon=e, safeguard=dataclasses.replace(spec.safeguard, mode="off"))
     traj, min_clearance, completed, status = build(d).run(design.spec.x0, intervals)
     text = "ok" if status == OK else STATUS.get(status, f"status {status}")
     return traj, completed, text, min_clearance
@@ -882,9 +886,10 @@ def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
                            duration: float | None = None, max_intervals: int = MAX_INTERVALS,
                            _keep: dict | None = None) -> dict:
     """For each eps of a descending grid (default: the spec's eps times 16, 8, ..., 1/16, both
-    ways from it, within the reader's eps range), simulate from x0 with the generated C and
-    report whether P decreased over every interval (Step 3 of the proof) and the run stayed in
-    the free space; the largest such eps.
+    ways from it, within the reader's eps range), simulate from x0 with the generated C (the
+    paper's plain controller, whatever the spec's safeguard) and report whether P decreased
+    over every interval (Step 3 of the proof) and the run stayed in the free space; the
+    largest such eps.
 
     Each run simulates min(duration/eps, max_intervals) intervals (duration: the spec's)."""
     from ..spec.reader import EPSILON_RANGE
@@ -916,7 +921,8 @@ def largest_decreasing_eps(design: Design, grid: Sequence[float] | None = None,
     return {"grid": rows, "largest": max(ok) if ok else None, "duration": duration,
             "max_intervals": max_intervals,
             "note": f"each eps simulated min(duration/eps, {max_intervals}) intervals from x0 "
-                    f"with the generated C (double); 'decreasing' means P(x_(j+1)) <= P(x_j) "
+                    f"with the generated C (double), the paper's plain controller (safeguard "
+                    f"off); 'decreasing' means P(x_(j+1)) <= P(x_j) "
                     f"up to {ROUNDOFF:g} max(|P|, P(x0)) for every interval and the run stayed "
                     f"in the free space"}
 
@@ -1072,7 +1078,7 @@ class Diagnosis:
         top = largest is not None and largest == max(row["epsilon"] for row in r["grid"])
         lines.append(
             (f"the largest eps of the grid for which P decreased over every simulated interval "
-             f"inside the free space is {largest:g}" + (" (the top of the grid: a larger eps "
+             f"of the paper's plain controller inside the free space is {largest:g}" + (" (the top of the grid: a larger eps "
                                                         "may work too)" if top else "")
              if largest is not None else
              "P did not decrease over every interval inside the free space for any eps of the "
@@ -1102,7 +1108,7 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
              duration: float | None = None, max_intervals: int = MAX_INTERVALS,
              seed: int = 0, trials: int = 4) -> Diagnosis:
     """Everything above for one design. Without ``trajectory_x`` the control effort is taken over
-    the simulated run at the spec's eps (which is then added to ``grid``). Each checked escape
+    the plain controller's run at the spec's eps (which is then added to ``grid``). Each checked escape
     is also tried in the closed loop, ``trials`` runs of the safe step from next to its minimum
     (:func:`generator.tools.waypoints.trial`; not with ``safeguard = "off"``)."""
     timings: dict[str, float] = {}
