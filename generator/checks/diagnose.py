@@ -1076,10 +1076,10 @@ class Diagnosis:
                                                      f" ({_why(row)})") for row in r["grid"])
         largest = r["largest"]
         top = largest is not None and largest == max(row["epsilon"] for row in r["grid"])
+        beyond = " (the top of the grid: a larger eps may work too)" if top else ""
         lines.append(
             (f"the largest eps of the grid for which P decreased over every simulated interval "
-             f"of the paper's plain controller inside the free space is {largest:g}" + (" (the top of the grid: a larger eps "
-                                                        "may work too)" if top else "")
+             f"of the paper's plain controller inside the free space is {largest:g}{beyond}"
              if largest is not None else
              "P did not decrease over every interval inside the free space for any eps of the "
              "grid") + f" (grid: {tested}).")
@@ -1108,9 +1108,9 @@ def diagnose(design: Design, trajectory_x: np.ndarray | None = None, samples: in
              duration: float | None = None, max_intervals: int = MAX_INTERVALS,
              seed: int = 0, trials: int = 4) -> Diagnosis:
     """Everything above for one design. Without ``trajectory_x`` the control effort is taken over
-    the plain controller's run at the spec's eps (which is then added to ``grid``). Each checked escape
-    is also tried in the closed loop, ``trials`` runs of the safe step from next to its minimum
-    (:func:`generator.tools.waypoints.trial`; not with ``safeguard = "off"``)."""
+    the plain controller's run at the spec's eps (which is then added to ``grid``). Each checked
+    escape is also tried in the closed loop, ``trials`` runs of the safe step from next to its
+    minimum (:func:`generator.tools.waypoints.trial`; not with ``safeguard = "off"``)."""
     timings: dict[str, float] = {}
     clock = time.perf_counter()
 
