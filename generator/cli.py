@@ -12,14 +12,16 @@ import sys
 
 try:                                    # importing CasADi takes a moment: Ctrl-C may come here
     import argparse
+    import contextlib
     import dataclasses
     import json
+    import logging
     import math
     import os
     import signal
     import threading
     from pathlib import Path
-    from typing import Any, Callable, NoReturn, Sequence
+    from typing import Any, Callable, Iterator, NoReturn, Sequence
 
     import numpy as np
 
@@ -159,7 +161,40 @@ def parser() -> argparse.ArgumentParser:
                        help="info: the entries, their size and the cap; clear: remove them")
     cache.add_argument("--json", action="store_true", help="print the result as JSON")
     _spec_tools_parsers(sub)
+    _verbosity(p, 0, False)
+    for command in sub.choices.values():         # also after the command: nhoa-gen run x -v
+        _verbosity(command, argparse.SUPPRESS, argparse.SUPPRESS)
     return p
+
+
+def _verbosity(p: argparse.ArgumentParser, count: Any, flag: Any) -> None:
+    """-v (repeatable) and -q: the level of the ``generator`` loggers (see :func:`_logging`)."""
+    p.add_argument("-v", "--verbose", action="count", default=count,
+                   help="say what is being done (-vv: also the details and timings), on stderr")
+    p.add_argument("-q", "--quiet", action="store_true", default=flag,
+                   help="only errors on stderr: no progress bar, no warnings")
+
+
+LEVELS = {0: logging.WARNING, 1: logging.INFO}      # -v, -vv and more: DEBUG
+
+
+@contextlib.contextmanager
+def _logging(args: argparse.Namespace) -> Iterator[None]:
+    """The ``generator`` loggers (one per module) to stderr for one command, as
+    ``nhoa-gen: message``: warnings by default, INFO with -v, DEBUG with -vv, errors only with
+    -q; the logger's previous level and handlers come back afterwards."""
+    logger = logging.getLogger("generator")
+    level = logging.ERROR if args.quiet else LEVELS.get(args.verbose, logging.DEBUG)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("nhoa-gen: %(message)s"))
+    previous = logger.level
+    logger.setLevel(level)
+    logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(previous)
 
 
 def _overrides(p: argparse.ArgumentParser) -> None:
@@ -222,7 +257,8 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
         return _interrupted(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
 
     try:
-        return _command(args)
+        with _logging(args):
+            return _command(args)
     except SpecError as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -257,7 +293,7 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
 def _interrupted(signum: int = signal.SIGINT) -> int:
     """Ctrl-C (or SIGTERM): every file is renamed into place whole, so none is left
     half-written."""
-    newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
+    newline = "" if _end_bars() or not sys.stderr.isatty() else "\n"
     if signum == signal.SIGTERM:
         print(f"{newline}nhoa-gen: terminated", file=sys.stderr)
         return EXIT_TERMINATED
@@ -375,27 +411,26 @@ def cmd_run(args: argparse.Namespace) -> int:
             [s.strip() for s in args.plot_states.split(",")], spec.states)
     except ValueError as exc:
         raise UsageError(f"--plot-states: {exc}") from None
-    result = generator.run(spec, outdir, force=args.force, progress=_progress, say=print,
-                           states=states, animate=args.animate)
+    result = generator.run(spec, outdir, force=args.force, progress=_bar("intervals"),
+                           say=print, states=states, animate=args.animate)
     for line in result.summary():
         print(line)
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
+def _end_bars() -> int:
+    """End the lines of the progress bars still drawing (after Ctrl-C); how many there were."""
+    progress = sys.modules.get("generator.tools.progress")
+    return progress.close_all() if progress is not None else 0
+
+
 def _bar(unit: str) -> Callable[[int, int], None]:
-    """A progress bar on stderr, when it is a terminal: ``[####....] done/total <unit>``."""
-    def progress(done: int, total: int) -> None:
-        if not sys.stderr.isatty():
-            return
-        width = 40
-        filled = width * done // max(total, 1)
-        end = "\n" if done >= total else ""
-        print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {unit}",
-              end=end, file=sys.stderr, flush=True)
-    return progress
+    """A progress bar on stderr (tqdm, with the rate and the time left), drawn only when stderr
+    is a terminal and not with -q (which sets the log level to ERROR)."""
+    from generator.tools.progress import bar
 
-
-_progress = _bar("intervals")
+    quiet = not logging.getLogger("generator").isEnabledFor(logging.WARNING)
+    return bar(unit, disable=quiet or not sys.stderr.isatty())
 
 
 # -- generate -----------------------------------------------------------------------------------
@@ -450,14 +485,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if not 1 <= args.repeats <= 1000:
         raise UsageError(f"--repeats: must be between 1 and 1000, got {args.repeats}")
     d = _design(args.spec)
-    say = None if args.json else (lambda text: print(f"  {text} ...", file=sys.stderr))
     result = bench.bench(d, intervals=args.intervals, repeats=args.repeats,
-                         callgrind=not args.no_callgrind, cse=args.casadi_cse, progress=say)
-    if args.json:
-        print(json_text(result))
-    else:
-        print("\n".join(bench.table(result)))
-    return EXIT_OK if result["agree"] else EXIT_FAILED
+                         callgrind=not args.no_callgrind, cse=args.casadi_cse)
+    _show(result, args.json)
+    return EXIT_OK if result.agree else EXIT_FAILED
 
 
 # -- simulate -----------------------------------------------------------------------------------
@@ -479,7 +510,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     intervals = spec.intervals()
     if args.backend == "c":
         from generator.tools.simulate import simulate_compiled
-        traj = simulate_compiled(d, generator.build(d), x0, intervals, progress=_progress)
+        traj = simulate_compiled(d, generator.build(d), x0, intervals,
+                                 progress=_bar("intervals"))
     else:
         if args.backend == "reference":
             from generator.checks.reference import Reference
@@ -617,34 +649,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     with sweep.StopFlag() as stop:      # Ctrl-C is a flag until every output is written
         try:
             result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
-                               workers=workers, client=client, progress=_sweep_progress,
+                               workers=workers, client=client, progress=_bar("trajectories"),
                                stop=stop)
         except FreeSpaceError as exc:
             raise UsageError(f"--samples: cannot draw {args.samples} starts: {exc}") from None
         finally:
             if client is not None:
                 client.close()
-        rec = sweep.records(result)
-        summary = sweep.summary(result, rec)
+        shown = sweep.SweepResult.of(result)
+        rec = shown.records
         if result.finished:             # an early Ctrl-C must not replace earlier outputs
             if output is not None:
                 write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
                            else sweep.csv_text(rec))
             if plot is not None:
                 write_file(plot, sweep.figure_png(result, rec, pair))
-        if args.json:
-            print(json_text(summary))
-        else:
-            _sweep_lines(summary)
+        _show(shown, args.json)
         kept = f" in {output}" if output is not None and result.finished else ""
         if result.interrupted or stop.requested.is_set():
-            if sys.stderr.isatty():
-                print(file=sys.stderr)          # end the progress bar's line
+            _end_bars()
             if not result.finished:
                 kept = " (nothing written)"
             how = "terminated" if stop.signum == signal.SIGTERM else "interrupted"
             print(f"nhoa-gen: {how}: kept {result.finished} of {len(result.jobs)} batches "
-                  f"({summary['samples']} trajectories){kept}", file=sys.stderr)
+                  f"({shown.trajectories} trajectories){kept}", file=sys.stderr)
             return EXIT_TERMINATED if stop.signum == signal.SIGTERM else EXIT_INTERRUPTED
         if result.error:
             print(f"nhoa-gen: error: {one_line(result.error)}{kept}", file=sys.stderr)
@@ -659,8 +687,9 @@ def _sweep_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Pat
     if path.suffix.lower() not in suffixes:
         raise UsageError(f"{option}: expected a {' or '.join(suffixes)} file, got {text}")
     resolved = _resolve(text, option)
-    if not resolved.parent.is_dir():
-        raise UsageError(f"{option}: directory {path.parent} does not exist")
+    above = next(p for p in resolved.parents if p.exists())    # a missing rest is created
+    if not above.is_dir():
+        raise UsageError(f"{option}: {above} is not a directory")
     if resolved.is_dir():
         raise UsageError(f"{option}: {text} is a directory, not a file name")
     return resolved
@@ -680,32 +709,6 @@ def _plot_states(text: str | None, spec: Spec) -> tuple[int, int]:
         raise UsageError(f"--plot-states: expected two of {', '.join(spec.states)}, got {text}")
     return spec.states.index(names[0]), spec.states.index(names[1])
 
-
-_sweep_progress = _bar("trajectories")
-
-
-def _sweep_lines(s: dict[str, Any]) -> None:
-    lo, hi = s["success_ci95"]
-    print(f"{s['name']}: {s['samples']} trajectories ({s['starts']} starts x {len(s['grid'])} "
-          f"grid points, duration {s['duration']:g}) on {s['workers']} worker(s) ({s['backend']}) "
-          f"in {s['wall_s']:.2f} s, {s['trajectories_per_s'] or 0:.0f} trajectories/s")
-    print(f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
-          f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %)")
-    print(f"  left the free space: {s['collisions']}; smallest clearance "
-          f"{s['min_clearance'] if s['min_clearance'] is not None else float('nan'):.4g}; "
-          f"largest |u_i| {s['max_control'] if s['max_control'] is not None else float('nan'):.4g}")
-    for key, what in (("final_distance_quantiles", "final distance"),
-                      ("time_to_target_quantiles", "time to target")):
-        q = s[key]
-        if q:
-            print(f"  {what}: median {q['0.5']:.4g}, 5 % {q['0.05']:.4g}, 95 % {q['0.95']:.4g}, "
-                  f"max {q['1']:.4g}")
-    for g in s["failure_groups"]:
-        print(f"  failed: {g['count']:>7}  {g['outcome']}")
-    if len(s["grid"]) > 1:
-        for p in s["grid"]:
-            print(f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps {p['substeps']:<4}: "
-                  f"reached {p['reached']}/{p['samples']}, left the free space {p['collisions']}")
 
 
 # -- schema, init, completion -------------------------------------------------------------------
