@@ -291,7 +291,14 @@ def run(spec_or_path: Spec | str | Path, output: str | Path | None = None, *,
     package = codegen.render(d)
     intervals = spec.intervals()
     x0 = np.array(spec.x0, dtype=float)
-    traj = simulate_compiled(d, build(d), x0, intervals, progress=progress)
+    if spec.waypoints.any and spec.safeguard.mode != "off":   # the rule over the safe step
+        from .tools import waypoints
+        tell(f"  following the {'chains of diagnose' if spec.waypoints.auto else 'waypoints'} "
+             f"when the run stalls")
+        traj = waypoints.simulate_trajectory(d, build(d), x0, intervals * d.epsilon,
+                                             waypoints.Plan.of(d))
+    else:
+        traj = simulate_compiled(d, build(d), x0, intervals, progress=progress)
     plain = None
     if spec.safeguard.mode != "off":
         off = with_runtime(d, safeguard=dataclasses.replace(spec.safeguard, mode="off"))

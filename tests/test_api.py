@@ -43,13 +43,14 @@ def test_every_artefact_follows_the_table(changed, rolling_disc):
     header, source = changed["rolling_disc.h"], changed["rolling_disc.c"]
     readme, fuzz = changed["README.md"], changed["fuzz_rolling_disc.c"]
     assert "ROLLING_DISC_WATCHDOG = 10" in header
-    assert "Returns OK, NONFINITE_INPUT (x), OUTSIDE_FREE_SPACE, SINGULAR, NONFINITE_RESULT (F, " \
-           "grad P or\n * a), BAD_ARGUMENT, WATCHDOG (late)." in header
+    assert "Returns OK, NONFINITE_INPUT (x or target), OUTSIDE_FREE_SPACE, SINGULAR, " \
+           "NONFINITE_RESULT (F,\n * grad P or a), BAD_ARGUMENT, WATCHDOG (late)." in header
     assert 'case ROLLING_DISC_WATCHDOG:\n        return "the watchdog fired";' in source
     assert 'return "F(x) cannot be inverted";' in source
     assert "F(x) is singular" not in source
     assert "| 10 | `ROLLING_DISC_WATCHDOG` | the test's new code | the watchdog fired |" in readme
-    assert "| `rolling_disc_coefficients` | 0, 1 (x), 2, 3, 6 (F, grad P or a), 7, 10 (late) |" \
+    assert "| `rolling_disc_coefficients` | 0, 1 (x or target), 2, 3, 6 (F, grad P or a), 7, 10 " \
+        "(late) |" \
         in readme
     assert "|| status == ROLLING_DISC_WATCHDOG);" in fuzz      # the coefficients check only
     assert fuzz.count("ROLLING_DISC_WATCHDOG") == 1
@@ -96,7 +97,7 @@ def test_a_cpp_program_links_against_the_package(package, rolling_disc):
     (package / "use.cpp").write_text(
         '#include <cstdio>\n#include "rolling_disc.h"\n'
         "int main()\n{\n    rolling_disc_real x[ROLLING_DISC_NX] = {0}, clearance;\n"
-        "    rolling_disc_status s = rolling_disc_step(x, &clearance);\n"
+        "    rolling_disc_status s = rolling_disc_step(x, rolling_disc_target, &clearance);\n"
         '    std::printf("%s %s\\n", rolling_disc_status_string(s), ROLLING_DISC_SPEC_SHA256);\n'
         "    return s == ROLLING_DISC_OK ? 0 : 1;\n}\n")
     objects = []
@@ -135,7 +136,7 @@ def with_clearance(ctl, x, sentinel=12345.0):
     a = np.full(ctl.n, sentinel, ctl.dtype)
     c = ctl.ffi.new("rolling_disc_real *", sentinel)
     status = ctl.lib.rolling_disc_coefficients_with_clearance(
-        ctl.ffi.from_buffer("rolling_disc_real[]", xs),
+        ctl.ffi.from_buffer("rolling_disc_real[]", xs), ctl.lib.rolling_disc_target,
         ctl.ffi.from_buffer("rolling_disc_real[]", a), c)
     return status, a, float(c[0])
 
@@ -155,5 +156,5 @@ def test_coefficients_with_clearance_is_coefficients_and_the_potentials_clearanc
     assert status == bindings.NONFINITE_INPUT and clearance == 12345.0
     xs = np.zeros(4)
     assert disc.lib.rolling_disc_coefficients_with_clearance(
-        disc.ffi.from_buffer("rolling_disc_real[]", xs),
+        disc.ffi.from_buffer("rolling_disc_real[]", xs), disc.lib.rolling_disc_target,
         disc.ffi.from_buffer("rolling_disc_real[]", xs), disc.ffi.NULL) == bindings.BAD_ARGUMENT

@@ -180,10 +180,11 @@ GIL_INTERVALS = 100_000   # about a second of <name>_simulate: the window the wa
 
 
 def watch_simulate(simulate, n: int, target) -> tuple[int, int, np.ndarray]:
-    """Run simulate(x, intervals, trajectory, least, done) (raw addresses) on a thread for
+    """Run simulate(x, target, intervals, trajectory, least, done) (raw addresses) on a thread for
     GIL_INTERVALS intervals from the target, while this thread watches the trajectory buffer:
     (status, watcher iterations that saw it partly written while the call ran, trajectory)."""
     x = np.array(target, dtype=float)            # a = 0 at the target: every interval is OK
+    goal = np.array(target, dtype=float)
     traj = np.full((GIL_INTERVALS + 1, n), np.nan)
     cells = np.zeros(2)                          # least (a double) and done (a long)
     started, returned = threading.Event(), threading.Event()
@@ -191,7 +192,7 @@ def watch_simulate(simulate, n: int, target) -> tuple[int, int, np.ndarray]:
 
     def call() -> None:
         started.set()
-        result.append(simulate(x.ctypes.data, GIL_INTERVALS, traj.ctypes.data,
+        result.append(simulate(x.ctypes.data, goal.ctypes.data, GIL_INTERVALS, traj.ctypes.data,
                                cells.ctypes.data, cells.ctypes.data + 8))
         returned.set()
 
@@ -217,9 +218,10 @@ def test_c_calls_release_the_gil(cases):
     ctl = case.c
     so = next((ctl.package.parent / "build").glob("*.so"))
 
-    def via_cffi(x, intervals, traj, least, done):
+    def via_cffi(x, target, intervals, traj, least, done):
         cast = ctl.ffi.cast
-        return ctl.lib.rolling_disc_simulate(cast("rolling_disc_real *", x), intervals,
+        return ctl.lib.rolling_disc_simulate(cast("rolling_disc_real *", x),
+                                             cast("rolling_disc_real *", target), intervals,
                                              cast("rolling_disc_real *", traj),
                                              cast("rolling_disc_real *", least),
                                              cast("rolling_disc_count *", done))
@@ -229,8 +231,8 @@ def test_c_calls_release_the_gil(cases):
     print(f"\nwatcher iterations while simulate was half-way: {partial} (cffi)", end="")
     assert partial > 0, "no Python bytecode ran during the C call: the GIL was held"
     held = ctypes.PyDLL(str(so)).rolling_disc_simulate
-    held.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p,
-                     ctypes.c_void_p]
+    held.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p,
+                     ctypes.c_void_p, ctypes.c_void_p]
     status, partial, traj = watch_simulate(held, ctl.n, case.spec.target)
     print(f", {partial} (ctypes.PyDLL, GIL held)")
     assert status == 0 and not np.isnan(traj).any() and partial == 0

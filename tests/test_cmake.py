@@ -32,7 +32,8 @@ int main(void)
     {NAME}_real x[{NAME.upper()}_NX] = {{0.0, 0.0, -3.0}};   /* the spec's x0 */
     {NAME}_real least;
     {NAME}_count done;
-    {NAME}_status status = {NAME}_simulate(x, {INTERVALS}, NULL, &least, &done);
+    {NAME}_status status = {NAME}_simulate(x, {NAME}_target, {INTERVALS}, NULL, &least,
+                                           &done);
     printf("%d %.17g %.17g %.17g\\n", (int)status, x[0], x[1], x[2]);
     return status == {NAME.upper()}_OK ? 0 : 1;
 }}

@@ -64,34 +64,41 @@ def package(design, where: Path, precision: str = "double") -> Path:
     return output.write(codegen.render(design, precision), where)
 
 
-def decode(data: bytes, n: int, box: np.ndarray, dtype: type = np.float64) -> np.ndarray | None:
-    """The harness's state_from() in numpy, for reals of ``dtype`` (float64 or float32)."""
+def decode(data: bytes, n: int, box: np.ndarray, dtype: type = np.float64
+           ) -> tuple[np.ndarray, int] | None:
+    """The harness's state_from() in numpy, for reals of ``dtype`` (float64 or float32): the
+    state and the bytes it used."""
     size = np.dtype(dtype).itemsize
     if len(data) >= 1 + size * n and data[0] % 2 == 0:
-        return np.frombuffer(data[1:1 + size * n], dtype=dtype).copy()
+        return np.frombuffer(data[1:1 + size * n], dtype=dtype).copy(), 1 + size * n
     if len(data) >= 1 + 4 * n and data[0] % 2 == 1:
         words = np.frombuffer(data[1:1 + 4 * n], dtype="<u4")
         lo, width = box[:, 0].astype(dtype), (box[:, 1] - box[:, 0]).astype(dtype)
-        return lo + width * ((words >> 8).astype(dtype) * dtype(2.0 ** -24))
+        return lo + width * ((words >> 8).astype(dtype) * dtype(2.0 ** -24)), 1 + 4 * n
     return None
 
 
 def statuses(ctl, entry: str, inputs: list[bytes], box: np.ndarray) -> list[int]:
     out = []
     for data in inputs:
-        x = decode(data, ctl.n, box, ctl.dtype)
-        if x is None:
+        state = decode(data, ctl.n, box, ctl.dtype)
+        if state is None:
             continue
+        x, used = state
+        second = decode(data[used:], ctl.n, box, ctl.dtype)     # the target, if bytes remain
+        target = None if second is None else second[0]
+        goal = (getattr(ctl.lib, f"{ctl.name}_target") if target is None
+                else ctl.ffi.from_buffer(f"{ctl.name}_real[]", np.array(target, ctl.dtype)))
         xs = np.array(x, dtype=ctl.dtype)
         c = ctl.ffi.new(f"{ctl.name}_real *")
         a = np.zeros(ctl.n, dtype=ctl.dtype)
         buf = ctl.ffi.from_buffer(f"{ctl.name}_real[]", xs)
         fn = getattr(ctl.lib, f"{ctl.name}_{entry}")
         if entry == "safe_step":
-            out.append(ctl.safe_step(xs)[3])
+            out.append(ctl.safe_step(xs, target=target)[3])
             continue
-        out.append(fn(buf, ctl.ffi.from_buffer(f"{ctl.name}_real[]", a)) if entry == "coefficients"
-                   else fn(buf, c))
+        out.append(fn(buf, goal, ctl.ffi.from_buffer(f"{ctl.name}_real[]", a))
+                   if entry == "coefficients" else fn(buf, goal, c))
     return out
 
 
@@ -144,9 +151,10 @@ def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, precisi
 BREAKS = {   # entry: (file, code, broken code, the seed that must now abort); NAME = the prefix
     # the coefficients forget to refuse a non-finite x: NaN reaches the kernels
     "coefficients": ("NAME.c",
-                     "    if (!all_finite(x, NAME_NX)) {\n        return NAME_NONFINITE_INPUT;\n"
-                     "    }\n    potential(x, P, beta);\n    smallest = min_of(",
-                     "    potential(x, P, beta);\n    smallest = min_of(", "nan"),
+                     "    if (!all_finite(x, NAME_NX) || !all_finite(target, NAME_NX)) {\n"
+                     "        return NAME_NONFINITE_INPUT;\n"
+                     "    }\n    potential(x, target, P, beta);\n    smallest = min_of(",
+                     "    potential(x, target, P, beta);\n    smallest = min_of(", "nan"),
     # the step writes x before it reports a substep outside the free space
     "step": ("NAME_sim.c",
              "    if (status == NAME_STEP_LEFT_FREE_SPACE) {\n        *min_clearance = smallest;\n",

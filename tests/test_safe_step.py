@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import generator
-from generator.checks import reference
+from generator.checks import diagnose, reference
 from generator.checks.reference import Reference, SafeState
 from generator.runtime import bindings
 from generator.spec.reader import Safeguard
@@ -88,9 +88,12 @@ class _Slack:
 
 
 def _compare(design: Any, ctl: Any, guard: Safeguard, coefficients: str, starts: np.ndarray,
-             intervals: int, monkeypatch: pytest.MonkeyPatch) -> tuple[int, int, dict[str, int]]:
-    """(equal, ties, decisions) over ``intervals`` safe steps from each start."""
-    ref = Reference(design)
+             intervals: int, monkeypatch: pytest.MonkeyPatch, target: Any = None
+             ) -> tuple[int, int, dict[str, int]]:
+    """(equal, ties, decisions) over ``intervals`` safe steps from each start, towards
+    ``target`` (None: the spec's; else the C's runtime target against the reference built for
+    it)."""
+    ref = Reference(design if target is None else diagnose.with_target(design, target))
     lam_max = design.epsilon * design.gamma
     slack = _Slack(monkeypatch)
     equal = ties = 0
@@ -99,7 +102,8 @@ def _compare(design: Any, ctl: Any, guard: Safeguard, coefficients: str, starts:
         level = streak = 0
         for _ in range(intervals):
             slack.least = math.inf
-            ours, new_level, new_streak, status, report = ctl.safe_step(x, level, streak)
+            ours, new_level, new_streak, status, report = ctl.safe_step(x, level, streak,
+                                                                        target=target)
             theirs = reference.safe_step(ref, x, SafeState(lam_max * 2.0 ** -level, streak),
                                          guard, coefficients)
             same = (KINDS[report["kind"]] == theirs.decision
@@ -167,3 +171,22 @@ def test_the_transpose_coefficients_in_every_backend():
         assert np.allclose(stepper.step(x), y, rtol=1e-10, atol=1e-12)
         compared += 1
     assert compared >= 3
+
+
+# Another target (issue 14, section 2): the C's runtime target against the reference rebuilt for
+# it. The disc's target is the escape waypoint of the issue; the rigid body's a free point.
+TARGET_CASES = [("rigid_body", (1.0, -1.0, 0.5), 20, 20),
+                ("rolling_disc", (1.2, 2.6, 0.0, math.pi / 4), 12, 20)]
+
+
+@pytest.mark.parametrize("name, target, count, intervals", TARGET_CASES)
+def test_the_c_decides_as_the_reference_for_another_target(name, target, count, intervals,
+                                                           monkeypatch, record_property):
+    design, ctl, spec = _package(name)
+    starts = sample_starts(design, count, seed=8)
+    equal, ties, kinds = _compare(design, ctl, spec.safeguard, spec.coefficients, starts,
+                                  intervals, monkeypatch, target=target)
+    record_property("intervals", {"equal": equal, "ties": ties, **kinds})
+    assert ties <= max(1, equal // 100)
+    assert equal >= 0.9 * count * min(intervals, 5)
+    assert kinds["accepted"] > 0

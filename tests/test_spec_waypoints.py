@@ -60,6 +60,11 @@ BAD = [
     ("decrease-one", "stall_decrease = 1", "navigation.stall_decrease: must be in [0, 1), got 1"),
     ("decrease-negative", "stall_decrease = -1e-3", "navigation.stall_decrease: must be in [0, 1)"),
     ("unknown-key", "waypoint = [[1.2, 2.6, 0, 0.7]]", "navigation.waypoint: unknown key"),
+    # a custom potential does not move with the target: no waypoints (issue 14, section 2)
+    ("custom-potential", 'waypoints = "auto"\npotential = "x1 * x1 + x2 * x2"',
+     "navigation.waypoints: need a potential that moves with the target"),
+    ("custom-potential-chain", 'waypoints = [[1.2, 2.6, 0, 0.7]]\npotential = "x1 * x1"',
+     "navigation.waypoints: need a potential that moves with the target"),
 ]
 
 

@@ -65,29 +65,40 @@ class C:
     def fn(self, entry: str) -> Any:
         return getattr(self.ctl.lib, f"{self.ctl.name}_{entry}")
 
-    def coefficients(self, x: Any) -> tuple[int, np.ndarray]:
+    def goal(self, target: Any = None) -> Any:
+        """A target argument: ``target``, or the spec's (``<name>_target``)."""
+        if target is None:
+            return getattr(self.ctl.lib, f"{self.ctl.name}_target")
+        return self.buf(self.arr(target))
+
+    def coefficients(self, x: Any, target: Any = None) -> tuple[int, np.ndarray]:
         a = np.full(self.ctl.n, SENTINEL, self.ctl.dtype)
-        return self.fn("coefficients")(self.buf(self.arr(x)), self.buf(a)), a.astype(float)
+        return (self.fn("coefficients")(self.buf(self.arr(x)), self.goal(target), self.buf(a)),
+                a.astype(float))
 
     def control(self, tau: float, a: Any) -> tuple[int, np.ndarray]:
         u = np.full(self.ctl.m, SENTINEL, self.ctl.dtype)
         return self.fn("control")(tau, self.buf(self.arr(a)), self.buf(u)), u.astype(float)
 
-    def potential(self, x: Any) -> tuple[int, float, float]:
+    def potential(self, x: Any, target: Any = None) -> tuple[int, float, float]:
         P, c = self.scalar(), self.scalar()
-        return self.fn("potential")(self.buf(self.arr(x)), P, c), float(P[0]), float(c[0])
+        return (self.fn("potential")(self.buf(self.arr(x)), self.goal(target), P, c),
+                float(P[0]), float(c[0]))
 
-    def step(self, x: Any) -> tuple[int, np.ndarray, float]:
+    def step(self, x: Any, target: Any = None) -> tuple[int, np.ndarray, float]:
         xs, c = self.arr(x), self.scalar()
-        return self.fn("step")(self.buf(xs), c), xs.astype(float), float(c[0])
+        return (self.fn("step")(self.buf(xs), self.goal(target), c), xs.astype(float),
+                float(c[0]))
 
-    def simulate(self, x: Any, intervals: int) -> tuple[int, np.ndarray, np.ndarray, float, int]:
+    def simulate(self, x: Any, intervals: int, target: Any = None
+                 ) -> tuple[int, np.ndarray, np.ndarray, float, int]:
         """(status, x after, trajectory rows (sentinel where unwritten), min clearance,
         completed)"""
         xs, c = self.arr(x), self.scalar()
         traj = np.full((intervals + 1, self.ctl.n), SENTINEL, self.ctl.dtype)
         done = self.ctl.ffi.new(f"{self.ctl.name}_count *", -99)
-        status = self.fn("simulate")(self.buf(xs), intervals, self.buf(traj.ravel()), c, done)
+        status = self.fn("simulate")(self.buf(xs), self.goal(target), intervals,
+                                     self.buf(traj.ravel()), c, done)
         return status, xs.astype(float), traj.astype(float), float(c[0]), int(done[0])
 
 
@@ -207,8 +218,10 @@ def test_coefficients_bad_argument(pkg):
     name, c = pkg
     x = c.arr(FREE[name])
     a = np.full(c.ctl.n, SENTINEL, c.ctl.dtype)
-    assert c.fn("coefficients")(c.ctl.ffi.NULL, c.buf(a)) == BAD_ARGUMENT
-    assert c.fn("coefficients")(c.buf(x), c.ctl.ffi.NULL) == BAD_ARGUMENT
+    null = c.ctl.ffi.NULL
+    assert c.fn("coefficients")(null, c.goal(), c.buf(a)) == BAD_ARGUMENT
+    assert c.fn("coefficients")(c.buf(x), null, c.buf(a)) == BAD_ARGUMENT
+    assert c.fn("coefficients")(c.buf(x), c.goal(), null) == BAD_ARGUMENT
     assert np.all(a == SENTINEL)
 
 
@@ -326,7 +339,9 @@ def test_potential_bad_argument(pkg):
     x = c.buf(c.arr(FREE[name]))
     P, clearance = c.scalar(), c.scalar()
     null = c.ctl.ffi.NULL
-    for args in ((null, P, clearance), (x, null, clearance), (x, P, null)):
+    t = c.goal()
+    for args in ((null, t, P, clearance), (x, null, P, clearance), (x, t, null, clearance),
+                 (x, t, P, null)):
         assert c.fn("potential")(*args) == BAD_ARGUMENT
     assert P[0] == SENTINEL and clearance[0] == SENTINEL
 
@@ -416,8 +431,10 @@ def test_step_bad_argument(pkg):
     name, c = pkg
     x = c.arr(FREE[name])
     least = c.scalar()
-    assert c.fn("step")(c.ctl.ffi.NULL, least) == BAD_ARGUMENT and least[0] == SENTINEL
-    assert c.fn("step")(c.buf(x), c.ctl.ffi.NULL) == BAD_ARGUMENT
+    null = c.ctl.ffi.NULL
+    assert c.fn("step")(null, c.goal(), least) == BAD_ARGUMENT and least[0] == SENTINEL
+    assert c.fn("step")(c.buf(x), null, least) == BAD_ARGUMENT and least[0] == SENTINEL
+    assert c.fn("step")(c.buf(x), c.goal(), null) == BAD_ARGUMENT
     assert np.array_equal(x, c.arr(FREE[name]))
 
 
@@ -441,13 +458,17 @@ def test_simulate_bad_argument(pkg):
     x = c.arr(FREE[name])
     least, done = c.scalar(), c.ctl.ffi.new(f"{c.ctl.name}_count *", -99)
     null = c.ctl.ffi.NULL
-    assert c.fn("simulate")(null, 3, null, least, done) == BAD_ARGUMENT and done[0] == 0
+    t = c.goal()
+    assert c.fn("simulate")(null, t, 3, null, least, done) == BAD_ARGUMENT and done[0] == 0
     done[0] = -99
-    assert c.fn("simulate")(c.buf(x), 3, null, null, done) == BAD_ARGUMENT and done[0] == 0
+    assert c.fn("simulate")(c.buf(x), t, 3, null, null, done) == BAD_ARGUMENT and done[0] == 0
+    done[0] = -99
+    assert c.fn("simulate")(c.buf(x), null, 3, null, least, done) == BAD_ARGUMENT
+    assert done[0] == 0 and least[0] == SENTINEL
     xs, cell, d = c.arr(FREE[name]), c.scalar(), c.ctl.ffi.new(f"{c.ctl.name}_count *", -99)
-    assert c.fn("simulate")(c.buf(xs), -1, null, cell, d) == BAD_ARGUMENT
+    assert c.fn("simulate")(c.buf(xs), t, -1, null, cell, d) == BAD_ARGUMENT
     assert d[0] == 0 and cell[0] == SENTINEL and np.array_equal(xs, c.arr(FREE[name]))
-    assert c.fn("simulate")(c.buf(xs), 2, null, cell, null) == OK   # completed may be NULL
+    assert c.fn("simulate")(c.buf(xs), t, 2, null, cell, null) == OK   # completed may be NULL
 
 
 def test_simulate_rejects_x(pkg, refs):
@@ -590,8 +611,8 @@ def test_simulate_batch_negative_intervals(pkg):
 
 
 # -- the safe step (issue 14): every code of <name>_safe_step and <name>_coefficients_rule -------
-def _safe_call(c: C, x: Any, level: int = 0, streak: int = 0, null: str = ""
-               ) -> tuple[int, np.ndarray, tuple[int, int], Any]:
+def _safe_call(c: C, x: Any, level: int = 0, streak: int = 0, null: str = "",
+               target: Any = None) -> tuple[int, np.ndarray, tuple[int, int], Any]:
     """Raw <name>_safe_step with a sentinel state (when valid: as given) and report."""
     ffi = c.ctl.ffi
     xs = c.arr(x)
@@ -599,9 +620,9 @@ def _safe_call(c: C, x: Any, level: int = 0, streak: int = 0, null: str = ""
     state.level, state.streak = level, streak
     report = ffi.new(f"{c.ctl.name}_safe_report *")
     report.kind, report.attempts, report.epsilon = -99, -99, SENTINEL
-    args = {"x": c.buf(xs), "state": state, "report": report}
+    args = {"x": c.buf(xs), "target": c.goal(target), "state": state, "report": report}
     args[null] = ffi.NULL if null else args.get(null)
-    status = c.fn("safe_step")(args["x"], args["state"], args["report"])
+    status = c.fn("safe_step")(args["x"], args["target"], args["state"], args["report"])
     return status, xs.astype(float), (state.level, state.streak), report
 
 
@@ -649,8 +670,8 @@ def test_safe_step_singular_and_nonfinite_result(detsign, overflow):
 
 
 @pytest.mark.parametrize("level, streak, null", [
-    (-1, 0, ""), (11, 0, ""), (0, -1, ""), (0, 4, ""), (0, 0, "x"), (0, 0, "state"),
-    (0, 0, "report")])
+    (-1, 0, ""), (11, 0, ""), (0, -1, ""), (0, 4, ""), (0, 0, "x"), (0, 0, "target"),
+    (0, 0, "state"), (0, 0, "report")])
 def test_safe_step_bad_argument(pkg, level, streak, null):
     """FLOOR = 10 and REGROWTH = 4 (the spec's defaults): level 11 and streak 4 are refused."""
     name, c = pkg
@@ -681,12 +702,15 @@ def test_coefficients_rule_codes(pkg, detsign):
     cl = c.scalar()
     for rule in (-1, 3):
         x = c.buf(c.arr(FREE[name]))
-        assert c.fn("coefficients_rule")(x, rule, c.buf(a), cl) == BAD_ARGUMENT
+        assert c.fn("coefficients_rule")(x, c.goal(), rule, c.buf(a), cl) == BAD_ARGUMENT
+    x = c.buf(c.arr(FREE[name]))
+    assert c.fn("coefficients_rule")(x, c.ctl.ffi.NULL, 0, c.buf(a), cl) == BAD_ARGUMENT
     assert np.all(a == SENTINEL) and cl[0] == SENTINEL
     plane = detsign.buf(detsign.arr(DETSIGN_PLANE))
     b, cd = np.full(detsign.ctl.n, SENTINEL, detsign.ctl.dtype), detsign.scalar()
-    assert detsign.fn("coefficients_rule")(plane, 0, detsign.buf(b), cd) == SINGULAR
-    assert detsign.fn("coefficients_rule")(plane, 1, detsign.buf(b), cd) == OK   # no LU
+    t = detsign.goal()
+    assert detsign.fn("coefficients_rule")(plane, t, 0, detsign.buf(b), cd) == SINGULAR
+    assert detsign.fn("coefficients_rule")(plane, t, 1, detsign.buf(b), cd) == OK   # no LU
     assert np.all(np.isfinite(b))
 
 
@@ -713,3 +737,28 @@ def test_simulate_batch_work_budget_and_held_outcomes(tight, leaving):
     status, [o] = _batch_call(tight, [FREE["rigid_body"]], safeguard=1, regrowth=4, floor=0,
                               budget=2 * tight.ctl.manifest["substeps"] - 1)
     assert status == OK and (o.status, o.completed, o.substeps) == (WORK_BUDGET, 0, 0)
+
+
+# -- the target argument (issue 14, section 2): checked like x -----------------------------------
+def test_a_nonfinite_target_is_nonfinite_input_and_writes_nothing(pkg):
+    """Every entry that takes a target returns NONFINITE_INPUT for a NaN or Inf in it, its
+    outputs untouched (x too)."""
+    name, c = pkg
+    x = FREE[name]
+    for target in nonfinite_variants(FREE[name]):
+        status, a = c.coefficients(x, target)
+        assert status == NONFINITE_INPUT and np.all(a == SENTINEL), target
+        assert c.potential(x, target) == (NONFINITE_INPUT, SENTINEL, SENTINEL)
+        status, after, least = c.step(x, target)
+        assert status == NONFINITE_INPUT and least == SENTINEL
+        assert np.array_equal(after, c.arr(x).astype(float))
+        status, after, traj, least, done = c.simulate(x, 3, target)
+        assert (status, done, least) == (NONFINITE_INPUT, 0, SENTINEL)
+        assert np.all(traj == SENTINEL) and np.array_equal(after, c.arr(x).astype(float))
+        status, after, state, report = _safe_call(c, x, 2, 1, target=target)
+        assert status == NONFINITE_INPUT and state == (2, 1) and _report_untouched(report)
+        a = np.full(c.ctl.n, SENTINEL, c.ctl.dtype)
+        cl = c.scalar()
+        assert c.fn("coefficients_rule")(c.buf(c.arr(x)), c.goal(target), 1, c.buf(a),
+                                         cl) == NONFINITE_INPUT
+        assert np.all(a == SENTINEL) and cl[0] == SENTINEL

@@ -339,7 +339,7 @@ def test_readme_has_the_microcontroller_section(designs, precision):
     text = codegen.render(designs["rolling_disc"], precision)["README.md"]
     assert "## On a microcontroller" in text
     section = text[text.index("## On a microcontroller"):text.index("## Status codes")]
-    for needle in ("rolling_disc_coefficients(x, a)", "rolling_disc_control(t - t_j, a, u)",
+    for needle in ("rolling_disc_coefficients(x, target, a)", "rolling_disc_control(t - t_j, a, u)",
                    "ROLLING_DISC_TAU_OUT_OF_RANGE", "ROLLING_DISC_OUTSIDE_FREE_SPACE",
                    "ROLLING_DISC_SINGULAR", "-ffp-contract=off",
                    "nhoa-gen target-test rolling_disc.toml --target cortex-m4f",

@@ -128,7 +128,9 @@ def derive(spec: Spec, S1: Sequence[int], S2: Sequence[Index2], S3: Sequence[Ind
 
     fields = tuple(sympy.Matrix([expr(e) for e in f]) for f in spec.fields)
     betas = tuple(expr(b) for b in spec.betas)
-    P = kind_of(spec).sympy(spec, Inputs(x=x, betas=betas, expr=expr, number=_exact))
+    target = [_exact(t) for t in spec.target]      # exact numbers: a reference per target
+    P = kind_of(spec).sympy(spec, Inputs(x=x, target=target, betas=betas, expr=expr,
+                                         number=_exact))
     grad_P = sympy.Matrix([sympy.diff(P, xi) for xi in x])
     F = sympy.Matrix.hstack(*fmatrix_columns(fields, x, S1, S2, S3))
     return Derivation(x=x, fields=fields, F=F, P=P, grad_P=grad_P, betas=betas)

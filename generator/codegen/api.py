@@ -129,20 +129,25 @@ class Api:
         for struct in self.structs:
             fields = "".join(f"    {f.declare(p, {'NX': str(n)})};\n" for f in struct.fields)
             out.append(f"typedef struct {{\n{fields}}} {p}_{struct.name};")
+        out.append(f"extern const {p}_real {p}_target[{n}];")   # the spec's target
         out += [e.prototype(p, {}) + ";" for e in self.entries]
         return "\n".join(out) + "\n"
 
 
 _X = Param("x", "const {p}_real", "the state", "NX")
+#: P's target x*, right after x in every entry whose result depends on P (issue 14)
+_TARGET = Param("target", "const {p}_real", "the target x* of P ({p}_target is the spec's; a "
+                "custom potential does not depend on it)", "NX")
 _COEFFICIENT_CODES = (
-    Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "x"), Code("OUTSIDE_FREE_SPACE"),
+    Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "x or target"),
+    Code("OUTSIDE_FREE_SPACE"),
     Code("SINGULAR"), Code("NONFINITE_RESULT", "F, grad P or a"),
 )
 
 C_API = Api(
     statuses=(
         Status("OK", 0, "ok", "success"),
-        Status("NONFINITE_INPUT", 1, "non-finite input", "NaN or Inf in x, a or tau"),
+        Status("NONFINITE_INPUT", 1, "non-finite input", "NaN or Inf in x, the target, a or tau"),
         Status("OUTSIDE_FREE_SPACE", 2, "state outside the free space", "some beta_j(x) <= 0"),
         Status("SINGULAR", 3, "F(x) is singular or ill-conditioned",
                "F(x) singular or ill-conditioned (LU pivot)"),
@@ -164,7 +169,7 @@ C_API = Api(
             Param("epsilon", "{p}_real", "sampling interval eps > 0"),
             Param("gamma", "{p}_real", "gain gamma > 0 of eq. (a)"),
             Param("substeps", "{p}_count", "RK4 steps per interval, a divisor of SUBSTEPS"),
-            Param("target", "{p}_real", "x*", "NX"),
+            Param("target", "{p}_real", "x*: the target of P and of tolerance", "NX"),
             Param("tolerance", "{p}_real", "reached: |x(t_j) - x*| < tolerance"),
             Param("safeguard", "int32_t", "0 off (the plain step; the fields below are not "
                   "read), 1 eps, 2 gain: how the safe step shrinks lambda = eps gamma"),
@@ -223,12 +228,13 @@ C_API = Api(
               (Param("status", "int", "a {p}_status, or any other value (an outcome's int32_t)"),),
               (), returns="const char *"),
         Entry("coefficients", "a = -gamma F(x)^-1 grad P(x) (eq. a), by LU with partial "
-              "pivoting; call it once per sampling interval with the measured state.",
-              (_X, Param("a", "{p}_real", "out: the coefficients a(x)", "NX")),
+              "pivoting, P with the target x* = target; call it once per sampling interval with "
+              "the measured state (a new target needs no other call).",
+              (_X, _TARGET, Param("a", "{p}_real", "out: the coefficients a(x)", "NX")),
               _COEFFICIENT_CODES, "`a` unchanged"),
         Entry("coefficients_with_clearance", "As {p}_coefficients, and the clearance "
               "min_j beta_j(x) of {p}_potential from the same evaluation of the betas.",
-              (_X, Param("a", "{p}_real", "out: the coefficients a(x)", "NX"),
+              (_X, _TARGET, Param("a", "{p}_real", "out: the coefficients a(x)", "NX"),
                Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
               _COEFFICIENT_CODES, "`a` and `*clearance` unchanged"),
         Entry("coefficients_rule", "As {p}_coefficients_with_clearance with the coefficient "
@@ -236,7 +242,7 @@ C_API = Api(
               "(averaged motion -gamma F F^T grad P: a descent of P, no LU), 2 s1: the "
               "transpose's S1 entries, the others 0 (first-order descent along the S1 fields, no "
               "oscillation).",
-              (_X, Param("rule", "int", "0 inverse, 1 transpose, 2 s1"),
+              (_X, _TARGET, Param("rule", "int", "0 inverse, 1 transpose, 2 s1"),
                Param("a", "{p}_real", "out: the coefficients a(x)", "NX"),
                Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
               (*_COEFFICIENT_CODES[:2], Code("BAD_ARGUMENT", "NULL, rule not 0, 1 or 2"),
@@ -253,24 +259,26 @@ C_API = Api(
                Param("u", "{p}_real", "out: the controls", "NU")),
               (Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "tau or a"),
                Code("TAU_OUT_OF_RANGE")), "`u` unchanged"),
-        Entry("potential", "The potential P(x) and the clearance min_j beta_j(x) (positive in "
-              "the free space).",
-              (_X, Param("P", "{p}_real", "out: P(x)", "*"),
+        Entry("potential", "The potential P(x) with the target x* = target and the clearance "
+              "min_j beta_j(x) (positive in the free space).",
+              (_X, _TARGET, Param("P", "{p}_real", "out: P(x)", "*"),
                Param("clearance", "{p}_real", "out: min_j beta_j(x)", "*")),
-              (Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "x"),
+              (Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "x or target"),
                Code("OUTSIDE_FREE_SPACE"), Code("NONFINITE_RESULT", "P or the clearance")),
               "1, 7: nothing written; 2: `*clearance` set (<= 0, or NaN where a beta_j is NaN), "
               "`*P` undefined; 6: both set, `*clearance` > 0"),
-        Entry("step", "One pi_eps interval: a = a(x), then SUBSTEPS RK4 steps over [0, eps). "
+        Entry("step", "One pi_eps interval towards target: a = a(x), then SUBSTEPS RK4 steps "
+              "over [0, eps). "
               "On success x holds x(t_j + eps) and *min_clearance is min_j beta_j over the start "
               "and every substep state.",
-              (Param("x", "{p}_real", "in: x(t_j), out: x(t_j + eps)", "NX"),
+              (Param("x", "{p}_real", "in: x(t_j), out: x(t_j + eps)", "NX"), _TARGET,
                Param("min_clearance", "{p}_real", "out: the smallest clearance", "*")),
               (*_COEFFICIENT_CODES[:5], Code("STEP_LEFT_FREE_SPACE"),
                Code("NONFINITE_RESULT", "F, grad P or a at x, or an RK4 substep")),
               "`x` unchanged; `*min_clearance` unchanged, except 5: the clearance of the "
               "substep that left (<= 0 or NaN)"),
-        Entry("safe_step", "The safe step of one sampling interval from x (issue 14): predict "
+        Entry("safe_step", "The safe step of one sampling interval from x towards target "
+              "(issue 14; a new target needs no new state): predict "
               "the interval with the model, apply it only if every RK4 substep stays in the free "
               "space (clearance > 0 and >= MARGIN times x's) and P does not grow; else retry with "
               "lambda = eps gamma halved (SAFEGUARD: 1 shorter eps, 2 smaller gamma), down to "
@@ -279,9 +287,9 @@ C_API = Api(
               "U_MAX (if not 0) bounds every |u_i|. Coefficients as COEFFICIENTS. At most "
               "2 (FLOOR + 1) SUBSTEPS RK4 substeps.",
               (Param("x", "{p}_real", "in: x(t_j), out: x(t_j + report->epsilon)", "NX"),
-               Param("state", "{p}_safe_state", "in/out: lambda and streak", "*"),
+               _TARGET, Param("state", "{p}_safe_state", "in/out: lambda and streak", "*"),
                Param("report", "{p}_safe_report", "out: what the step did", "*")),
-              (Code("OK", "x advanced"), Code("NONFINITE_INPUT", "x"),
+              (Code("OK", "x advanced"), Code("NONFINITE_INPUT", "x or target"),
                Code("OUTSIDE_FREE_SPACE"), Code("SINGULAR"),
                Code("NONFINITE_RESULT", "F, grad P, a or P at x"),
                Code("BAD_ARGUMENT", "NULL; level outside 0 .. FLOOR, streak outside "
@@ -289,18 +297,19 @@ C_API = Api(
                Code("NO_SAFE_STEP", "x unchanged, the state at the floor")),
               "`x` unchanged; `*state` and `*report` unchanged, except 8: the state at the "
               "floor, the report of the attempts (kind 2)"),
-        Entry("simulate", "`intervals` steps from x. trajectory (may be NULL) receives "
+        Entry("simulate", "`intervals` steps from x towards target. trajectory (may be NULL) "
+              "receives "
               "(intervals + 1) * NX values, row j = x(t_j). Each step is {p}_step (SAFEGUARD 0) or "
               "{p}_safe_step from the zero state (its intervals may be shorter than eps). Stops "
               "at the first failing interval and returns its status (the codes of {p}_potential "
               "at x, then those of {p}_step or {p}_safe_step).",
-              (Param("x", "{p}_real", "in: x(0), out: the last state reached", "NX"),
+              (Param("x", "{p}_real", "in: x(0), out: the last state reached", "NX"), _TARGET,
                Param("intervals", "{p}_count", "intervals to simulate, >= 0"),
                Param("trajectory", "{p}_real", "out: the rows x(t_j), or NULL", "*"),
                Param("min_clearance", "{p}_real", "out: the smallest clearance", "*"),
                Param("completed", "{p}_count", "out: intervals completed, or NULL", "*")),
-              (Code("OK"), Code("BAD_ARGUMENT", "NULL x or min_clearance, intervals < 0"),
-               Code("NONFINITE_INPUT"), Code("OUTSIDE_FREE_SPACE"), Code("SINGULAR"),
+              (Code("OK"), Code("BAD_ARGUMENT", "NULL x, target or min_clearance, intervals < 0"),
+               Code("NONFINITE_INPUT", "x or target"), Code("OUTSIDE_FREE_SPACE"), Code("SINGULAR"),
                Code("STEP_LEFT_FREE_SPACE", "SAFEGUARD 0"), Code("NONFINITE_RESULT"),
                Code("NO_SAFE_STEP", "SAFEGUARD 1, 2")),
               "`x` at the start of the failing interval, `*completed` (if not NULL) the "

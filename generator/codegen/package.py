@@ -27,10 +27,14 @@ from ..symbolic.designer import Design, sampling_box
 
 def kernels(design: Design, prec: Precision, backend: Backend = C) -> dict[str, Kernel]:
     """The printed SX kernels: F (row-major), grad P, F^T grad P (the transpose coefficients),
-    (P, betas), the betas alone (the integrator's clearance) and the dynamics."""
+    (P, betas), the betas alone (the integrator's clearance) and the dynamics. grad P, F^T grad P
+    and P take the target x* as their second input (``xstar``: the C's runtime target)."""
     sym = design.symbolic
-    x, u = ca.SX.sym("x", design.n), ca.SX.sym("u", design.m)
-    F, grad, P, betas = (ca.substitute(e, sym.x, x) for e in (sym.F, sym.grad_P, sym.P, sym.betas))
+    x, xs, u = (ca.SX.sym(s, k) for s, k in (("x", design.n), ("xstar", design.n),
+                                             ("u", design.m)))
+    F, betas = (ca.substitute(e, sym.x, x) for e in (sym.F, sym.betas))
+    grad, P = (ca.substitute(e, ca.vertcat(sym.x, sym.xstar), ca.vertcat(x, xs))
+               for e in (sym.grad_of, sym.P_of))
     xdot = sym.dynamics_fun(x, u)
 
     def fun(name: str, ins: list[ca.SX], outs: list[ca.SX]) -> ca.Function:
@@ -39,11 +43,12 @@ def kernels(design: Design, prec: Precision, backend: Backend = C) -> dict[str, 
     print_kernel = backend.printer
     return {
         "fmatrix": print_kernel("fmatrix", fun("fmatrix", [x], [ca.vec(F.T)]), ["x"], ["F"], prec),
-        "grad_P": print_kernel("grad_P", fun("grad_P", [x], [grad]), ["x"], ["g"], prec),
-        "descent": print_kernel("descent", fun("descent", [x], [ca.mtimes(F.T, grad)]), ["x"],
-                                ["g"], prec),
-        "potential": print_kernel("potential", fun("potential", [x], [P, betas]), ["x"],
-                                  ["P", "beta"], prec),
+        "grad_P": print_kernel("grad_P", fun("grad_P", [x, xs], [grad]), ["x", "xstar"], ["g"],
+                               prec),
+        "descent": print_kernel("descent", fun("descent", [x, xs], [ca.mtimes(F.T, grad)]),
+                                ["x", "xstar"], ["g"], prec),
+        "potential": print_kernel("potential", fun("potential", [x, xs], [P, betas]),
+                                  ["x", "xstar"], ["P", "beta"], prec),
         "betas": print_kernel("betas", fun("betas", [x], [betas]), ["x"], ["beta"], prec),
         "dynamics": print_kernel("dynamics", fun("dynamics", [x, u], [xdot]), ["x", "u"],
                                  ["xdot"], prec),
@@ -66,6 +71,7 @@ def manifest(design: Design, precision: str) -> dict[str, Any]:
         "columns": [e.label for e in cols],
         "epsilon": design.epsilon, "gamma": design.gamma, "substeps": design.substeps,
         "kappa": spec.kappa, "potential_kind": kind_of(spec).describe(spec),
+        "moves_with_target": kind_of(spec).moves_with_target,
         "target": list(spec.target), "x0": list(spec.x0),
         "intervals": interval_count(spec.duration, design.epsilon),
         "coefficients": spec.coefficients,

@@ -440,9 +440,17 @@ class Controller:
         if status != OK:
             raise ControllerError(f"{self.name}_{function}", status)
 
-    def coefficients(self, x: Any) -> np.ndarray:
+    def _target(self, target: Any) -> Any:
+        """The C target argument: ``target``, or the spec's (``<name>_target``) when None."""
+        if target is None:
+            return getattr(self.lib, f"{self.name}_target")
+        return self._buf(self._vector(target, self.n, "target"))
+
+    def coefficients(self, x: Any, target: Any = None) -> np.ndarray:
+        """``a(x)`` with P's target ``target`` (None: the spec's)."""
         xs, a = self._vector(x, self.n, "x"), np.zeros(self.n, self.dtype)
-        self._check("coefficients", self._fn["coefficients"](self._buf(xs), self._buf(a)))
+        self._check("coefficients", self._fn["coefficients"](self._buf(xs), self._target(target),
+                                                             self._buf(a)))
         return a.astype(float)
 
     def control(self, tau: float, a: Any) -> np.ndarray:
@@ -450,61 +458,68 @@ class Controller:
         self._check("control", self._fn["control"](float(tau), self._buf(arr), self._buf(u)))
         return u.astype(float)
 
-    def coefficients_rule(self, x: Any, rule: str) -> tuple[np.ndarray, float]:
+    def coefficients_rule(self, x: Any, rule: str, target: Any = None
+                          ) -> tuple[np.ndarray, float]:
         """``<name>_coefficients_rule``: (a, clearance) with rule ``inverse``, ``transpose`` or
-        ``s1``."""
+        ``s1`` (target None: the spec's)."""
         xs, a = self._vector(x, self.n, "x"), np.zeros(self.n, self.dtype)
         c = self.ffi.new(f"{self.name}_real *")
         fn = getattr(self.lib, f"{self.name}_coefficients_rule")
-        self._check("coefficients_rule", fn(self._buf(xs), RULE_CODES[rule], self._buf(a), c))
+        self._check("coefficients_rule", fn(self._buf(xs), self._target(target), RULE_CODES[rule],
+                                            self._buf(a), c))
         return a.astype(float), float(c[0])
 
-    def safe_step(self, x: Any, level: int = 0, streak: int = 0
+    def safe_step(self, x: Any, level: int = 0, streak: int = 0, target: Any = None
                   ) -> tuple[np.ndarray, int, int, int, dict[str, Any]]:
-        """``<name>_safe_step`` from x and the state (level, streak): (x after it, level,
-        streak, status, the report's fields). x, the state and the report are unchanged unless
-        the status is OK or NO_SAFE_STEP."""
+        """``<name>_safe_step`` from x towards ``target`` (None: the spec's) and the state
+        (level, streak): (x after it, level, streak, status, the report's fields). x, the state
+        and the report are unchanged unless the status is OK or NO_SAFE_STEP."""
         xs = self._vector(x, self.n, "x").copy()
+        goal = self._target(target)
         state = self.ffi.new(f"{self.name}_safe_state *")
         state.level, state.streak = level, streak
         report = self.ffi.new(f"{self.name}_safe_report *")
-        status = int(getattr(self.lib, f"{self.name}_safe_step")(self._buf(xs), state, report))
+        status = int(getattr(self.lib, f"{self.name}_safe_step")(self._buf(xs), goal, state,
+                                                                 report))
         fields = next(s for s in C_API.structs if s.name == "safe_report").fields
         out = {f.name: (np.array(list(getattr(report, f.name)), dtype=float) if f.length
                         else getattr(report, f.name)) for f in fields}
         return xs.astype(float), int(state.level), int(state.streak), status, out
 
-    def potential(self, x: Any) -> tuple[float, float]:
-        """``(P(x), min_j beta_j(x))``."""
+    def potential(self, x: Any, target: Any = None) -> tuple[float, float]:
+        """``(P(x), min_j beta_j(x))``, P with the target ``target`` (None: the spec's)."""
         xs = self._vector(x, self.n, "x")
         P, c = self.ffi.new(f"{self.name}_real *"), self.ffi.new(f"{self.name}_real *")
-        self._check("potential", self._fn["potential"](self._buf(xs), P, c))
+        self._check("potential", self._fn["potential"](self._buf(xs), self._target(target), P, c))
         return float(P[0]), float(c[0])
 
-    def step_with_clearance(self, x: Any) -> tuple[np.ndarray, float]:
+    def step_with_clearance(self, x: Any, target: Any = None) -> tuple[np.ndarray, float]:
         xs = self._vector(x, self.n, "x").copy()
         c = self.ffi.new(f"{self.name}_real *")
-        self._check("step", self._fn["step"](self._buf(xs), c))
+        self._check("step", self._fn["step"](self._buf(xs), self._target(target), c))
         return xs.astype(float), float(c[0])
 
-    def step(self, x: Any) -> np.ndarray:
-        return self.step_with_clearance(x)[0]
+    def step(self, x: Any, target: Any = None) -> np.ndarray:
+        return self.step_with_clearance(x, target)[0]
 
-    def run(self, x0: Any, intervals: int) -> tuple[np.ndarray, float, int, int]:
-        """``<name>_simulate``: (trajectory rows completed + 1, min clearance, completed,
-        status)."""
+    def run(self, x0: Any, intervals: int, target: Any = None
+            ) -> tuple[np.ndarray, float, int, int]:
+        """``<name>_simulate`` towards ``target`` (None: the spec's): (trajectory rows
+        completed + 1, min clearance, completed, status)."""
         if intervals < 0:
             raise ValueError("intervals must be >= 0")
         xs = self._vector(x0, self.n, "x0").copy()
+        goal = self._target(target)
         traj = np.zeros((intervals + 1, self.n), self.dtype)
         c = self.ffi.new(f"{self.name}_real *")
         done = self.ffi.new(f"{self.name}_count *")
-        status = self._fn["simulate"](self._buf(xs), intervals, self._buf(traj.ravel()), c, done)
+        status = self._fn["simulate"](self._buf(xs), goal, intervals, self._buf(traj.ravel()), c,
+                                      done)
         return traj[: done[0] + 1].astype(float), float(c[0]), int(done[0]), int(status)
 
-    def simulate(self, x0: Any, intervals: int) -> np.ndarray:
+    def simulate(self, x0: Any, intervals: int, target: Any = None) -> np.ndarray:
         """``(intervals + 1, n)`` samples x(t_j); raises :class:`ControllerError` on failure."""
-        traj, _, _, status = self.run(x0, intervals)
+        traj, _, _, status = self.run(x0, intervals, target)
         self._check("simulate", status)
         return traj
 

@@ -36,6 +36,8 @@ class Inputs:
     """What a builder gets, in one algebra (CasADi SX or sympy)."""
 
     x: Any                            # the state: an SX column or a sympy Matrix
+    target: Any                       # the target x*: an SX column (the C's runtime input) or
+                                      # sympy numbers (the reference, built per target)
     betas: Sequence[Any]              # beta_0 (workspace), then the obstacles' beta_j
     expr: Callable[[str], Any]        # a spec text in this algebra (states and parameters bound)
     number: Callable[[float], Any]    # a spec number in this algebra (sympy: exact)
@@ -55,6 +57,8 @@ class Kind:
     sympy: Builder                    # P(x) in sympy, for the reference
     describe: Callable[[Spec], str]  # one line: manifest, package README and report
     navigation_function: bool         # P = 1 on the free space's boundary, shaped by kappa
+    moves_with_target: bool = False   # P reads Inputs.target (its minimum moves with x*): only
+                                      # such a kind can follow waypoints or a runtime target
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,7 @@ def _navigation_casadi(spec: Spec, i: Inputs) -> Any:
     """Eq. ``p_nav``: ``P = d^2 / (d^(2 kappa) + prod_j beta_j)^(1/kappa)``, ``d = |x - x*|``."""
     import casadi as ca
 
-    d2 = ca.sumsqr(i.x - ca.DM(list(spec.target)))
+    d2 = ca.sumsqr(i.x - i.target)
     prod = i.betas[0]
     for beta in i.betas[1:]:
         prod = prod * beta
@@ -86,7 +90,7 @@ def _navigation_sympy(spec: Spec, i: Inputs) -> Any:
     import sympy
 
     k = i.number(spec.kappa)
-    d2 = sum(((xi - i.number(ti)) ** 2 for xi, ti in zip(i.x, spec.target)), sympy.Integer(0))
+    d2 = sum(((xi - ti) ** 2 for xi, ti in zip(i.x, i.target)), sympy.Integer(0))
     return d2 / (d2 ** k + sympy.Mul(*i.betas)) ** (1 / k)
 
 
@@ -95,10 +99,12 @@ NAVIGATION = Kind(
     read=lambda reader, nav, names: {},
     casadi=_navigation_casadi, sympy=_navigation_sympy,
     describe=lambda spec: f"the navigation function of eq. p_nav with kappa = {spec.kappa:g}",
-    navigation_function=True)
+    navigation_function=True, moves_with_target=True)
 
 
 # -- a custom expression: navigation.potential = "..." ------------------------------------------
+# It is written in the states and parameters only, so it does not move with the target: the
+# target argument of the generated C does not change it, and waypoints are refused.
 def _custom(spec: Spec, i: Inputs) -> Any:
     return i.expr(spec.potential.values["potential"])
 
@@ -110,7 +116,7 @@ CUSTOM = Kind(
     casadi=_custom, sympy=_custom,
     describe=lambda spec: "the custom potential " + expressions.canonical(   # from the tree
         expressions.parse(spec.potential.values["potential"])),
-    navigation_function=False)
+    navigation_function=False, moves_with_target=False)
 
 
 KINDS: dict[str, Kind] = {kind.name: kind for kind in (NAVIGATION, CUSTOM)}

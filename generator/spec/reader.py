@@ -348,6 +348,10 @@ class _Reader:
                 if any(not lo <= v <= hi for v, (lo, hi) in zip(point, bounds)):
                     raise self.fail("navigation.bounds", f"do not contain {field} = {list(point)}")
         waypoints = self.waypoints(nav, states, parameters, betas, bounds)
+        if waypoints.any and not potential.entry.moves_with_target:
+            raise self.fail("navigation.waypoints", "need a potential that moves with the "
+                                                    "target; the custom navigation.potential "
+                                                    "does not depend on it")
         return Spec(
             path=self.path, sha256=sha256, name=name, description=description,
             parameters=parameters, states=states, fields=fields,

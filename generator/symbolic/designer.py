@@ -59,12 +59,18 @@ class RankReport:
 @dataclass(frozen=True)
 class Symbolic:
     """The CasADi side of a design: SX expressions and the Functions built from them, on the
-    spec's :class:`Geometry` (the states ``x``, the fields and the betas, built once)."""
+    spec's :class:`Geometry` (the states ``x``, the fields and the betas, built once).
+
+    ``P_of``/``grad_of`` are P and grad P in ``x`` and the target ``xstar`` (the generated
+    C's runtime input); ``P``/``grad_P`` and their Functions are those at the spec's target."""
 
     geometry: Geometry = field(repr=False)
     F: ca.SX
     P: ca.SX
     grad_P: ca.SX
+    xstar: ca.SX
+    P_of: ca.SX
+    grad_of: ca.SX
     betas: ca.SX
     tau: ca.SX
     a: ca.SX
@@ -283,16 +289,19 @@ def build_symbolic(spec: Spec, geometry: Geometry, columns: Columns, F: ca.SX) -
     """The potential, its gradient, the controls and the dynamics on a spec's geometry and F."""
     n, m = spec.n, spec.m
     x, fields = geometry.x, geometry.fields
-    P = kind_of(spec).casadi(spec, Inputs(x=x, betas=list(geometry.betas), expr=_reader(spec, x),
-                                          number=float))
-    grad_P = gradient(P, x)
+    xstar = ca.SX.sym("xstar", n)
+    P_of = kind_of(spec).casadi(spec, Inputs(x=x, target=xstar, betas=list(geometry.betas),
+                                             expr=_reader(spec, x), number=float))
+    grad_of = gradient(P_of, x)
+    P, grad_P = (ca.substitute(e, xstar, ca.DM(list(spec.target))) for e in (P_of, grad_of))
     tau = ca.SX.sym("tau")
     a = ca.SX.sym("a", n)
     u = controls(tau, a, columns, spec.epsilon)
     uu = ca.SX.sym("u", m)
     xdot = sum((uu[i] * fields[i] for i in range(m)), ca.SX.zeros(n))
     return Symbolic(
-        geometry=geometry, F=F, P=P, grad_P=grad_P, betas=ca.vertcat(*geometry.betas),
+        geometry=geometry, F=F, P=P, grad_P=grad_P, xstar=xstar, P_of=P_of, grad_of=grad_of,
+        betas=ca.vertcat(*geometry.betas),
         tau=tau, a=a, u=u, F_fun=ca.Function("F", [x], [F]),
         grad_fun=ca.Function("grad_P", [x], [grad_P]),
         P_fun=ca.Function("P", [x], [P]),

@@ -110,6 +110,8 @@ def probes(design: Design, precision: str, host: Any, x: np.ndarray, a: np.ndarr
         {"label": "control(tau < 0)", "call": "control", "tau": -eps / 4, "a": list(a)},
         {"label": "control(a = Inf)", "call": "control", "tau": 0.0, "a": inf_a},
     ]
+    out += [{"label": f"{call}(NaN target)", "call": call, "x": list(x), "target": nan}
+            for call in ("coefficients", "potential", "step")]
     outside = outside_state(design, precision)
     if outside is not None:
         out += [{"label": f"{call}(x outside)", "call": call, "x": list(outside)}
@@ -119,11 +121,11 @@ def probes(design: Design, precision: str, host: Any, x: np.ndarray, a: np.ndarr
             if probe["call"] == "control":
                 host.control(rounded([probe["tau"]], precision)[0], probe["a"])
             elif probe["call"] == "coefficients":
-                host.coefficients(probe["x"])
+                host.coefficients(probe["x"], probe.get("target"))
             elif probe["call"] == "potential":
-                host.potential(probe["x"])
+                host.potential(probe["x"], probe.get("target"))
             else:
-                host.step(probe["x"])
+                host.step(probe["x"], probe.get("target"))
             probe["host"] = 0
         except ControllerError as exc:
             probe["host"] = exc.status

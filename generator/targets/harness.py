@@ -39,6 +39,7 @@ def render_target(design: Design, target: Target, precision: str, cases: Cases,
         "probes": [{"label": pr["label"], "call": pr["call"],
                     "x": hexes(rounded(pr.get("x", []), precision)),
                     "a": hexes(rounded(pr.get("a", []), precision)),
+                    "target": hexes(rounded(pr.get("target", []), precision)),
                     "tau": c_hex(float(rounded([pr.get("tau", 0.0)], precision)[0]), precision)}
                    for pr in cases.probes],
     }

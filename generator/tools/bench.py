@@ -288,7 +288,7 @@ int main(int argc, char **argv)
     for (r = 0; r < rounds; ++r) {
         t = now();
         for (c = 0; c < 20 * calls && (what & 1); ++c) {
-            status[0] |= %(p)s_coefficients(x0, a);
+            status[0] |= %(p)s_coefficients(x0, %(p)s_target, a);
             sink += a[0];
         }
         t = (now() - t) / 20;
@@ -296,7 +296,7 @@ int main(int argc, char **argv)
         t = now();
         for (c = 0; c < calls && (what & 2); ++c) {
             for (i = 0; i < %(P)s_NX; ++i) x[i] = x0[i];
-            status[1] |= %(p)s_step(x, &clearance);
+            status[1] |= %(p)s_step(x, %(p)s_target, &clearance);
             sink += x[0];
         }
         t = now() - t;
@@ -304,7 +304,8 @@ int main(int argc, char **argv)
         for (i = 0; i < %(P)s_NX; ++i) x[i] = x0[i];
         t = now();
         if (what & 4) {
-            status[2] = %(p)s_simulate(x, intervals, NULL, &clearance, &completed);
+            status[2] = %(p)s_simulate(x, %(p)s_target, intervals, NULL, &clearance,
+                                       &completed);
         }
         t = now() - t;
         best[2] = t < best[2] ? t : best[2];

@@ -171,9 +171,19 @@ def _controller(files: dict[str, str]) -> bindings.Controller:
 
 
 def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: int,
-            target: Sequence[float], tolerance: float) -> dict[str, np.ndarray]:
+            target: Sequence[float], tolerance: float, plan: Any = None
+            ) -> dict[str, np.ndarray]:
     """One batch on the compiled C (runs in a worker)."""
-    ctl = _controller(files)
+    return _batch(_controller(files), starts, point, intervals, target, tolerance, plan)
+
+
+def _batch(ctl: bindings.Controller, starts: np.ndarray, point: Point, intervals: int,
+           target: Sequence[float], tolerance: float, plan: Any) -> dict[str, np.ndarray]:
+    """``<name>_simulate_batch``, or with a waypoint plan (:class:`waypoints.Plan`) the
+    switching rule over the C safe step (the package's eps, gamma and substeps)."""
+    if plan is not None:
+        from . import waypoints
+        return waypoints.simulate_batch(ctl, starts, intervals, plan, target, tolerance)
     return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
                               substeps=point.substeps, target=target, tolerance=tolerance)
 
@@ -185,10 +195,9 @@ def _ignore_sigint(files: dict[str, str]) -> None:
 
 
 def run_pooled(starts: np.ndarray, point: Point, intervals: int, target: Sequence[float],
-               tolerance: float) -> dict[str, np.ndarray]:
+               tolerance: float, plan: Any = None) -> dict[str, np.ndarray]:
     """One batch in a pool worker, on the controller its initializer built (no files sent)."""
-    return _WORKER[0].simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
-                                     substeps=point.substeps, target=target, tolerance=tolerance)
+    return _batch(_WORKER[0], starts, point, intervals, target, tolerance, plan)
 
 
 @contextlib.contextmanager
@@ -222,6 +231,7 @@ class Sweep:
     backend: str = "serial"
     interrupted: bool = False
     error: str | None = None            # a worker process died (not Ctrl-C): what happened
+    plan: Any = None                    # the waypoint plan (waypoints.Plan) the runs follow
 
     @property
     def finished(self) -> int:
@@ -231,15 +241,18 @@ class Sweep:
 def run(design: Design, samples: int, seed: int = 0, duration: float | None = None,
         points: list[Point] | None = None, tolerance: float | None = None, workers: int = 1,
         client: Any = None, progress: Progress | None = None,
-        stop: "StopFlag | None" = None) -> Sweep:
+        stop: "StopFlag | None" = None, waypoints: Any = None) -> Sweep:
     """Run a sweep: in this process (``workers == 1``), on a local process pool of ``workers``,
     or on the dask.distributed ``client``. Ctrl-C (KeyboardInterrupt) stops it: the finished
     batches are kept and ``interrupted`` is set. ``stop``: a caller's :class:`StopFlag` that
-    stays installed after the run (Ctrl-C while it writes the outputs is then a flag too)."""
+    stays installed after the run (Ctrl-C while it writes the outputs is then a flag too).
+    ``waypoints``: a :class:`generator.tools.waypoints.Plan`, ``False`` for none; by default the
+    spec's (``navigation.waypoints``, with the safe step on)."""
     from ..codegen import package as codegen
 
     points = points or [Point(design.epsilon, design.gamma, design.substeps)]
     check_size(samples, len(points))
+    plan = _plan(design, points, waypoints)
     files = codegen.render(design)
     with contextlib.nullcontext(stop) if stop is not None else StopFlag() as flag:
         with flag.raising():        # Ctrl-C while sampling: KeyboardInterrupt, nothing to keep
@@ -247,7 +260,7 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
         sweep = Sweep(design=design, starts=starts, points=points,
                       duration=float(design.spec.duration if duration is None else duration),
                       tolerance=default_tolerance(design) if tolerance is None else tolerance,
-                      seed=seed, jobs=jobs(samples, len(points)))
+                      seed=seed, jobs=jobs(samples, len(points)), plan=plan)
         sweep.done = [None] * len(sweep.jobs)
         clock = time.perf_counter()
         try:
@@ -355,7 +368,22 @@ def default_tolerance(design: Design) -> float:
 def _args(sweep: Sweep, job: Job) -> tuple[Any, ...]:
     point = sweep.points[job.point]
     return (sweep.starts[job.lo:job.hi], point, point.intervals(sweep.duration),
-            tuple(sweep.design.spec.target), sweep.tolerance)
+            tuple(sweep.design.spec.target), sweep.tolerance, sweep.plan)
+
+
+def _plan(design: Design, points: list[Point], waypoints: Any) -> Any:
+    """The waypoint plan of a sweep (None: the C batch alone): given, or the spec's."""
+    if waypoints is False or (waypoints is None and not (
+            design.spec.waypoints.any and design.spec.safeguard.mode != "off")):
+        return None
+    own = Point(design.epsilon, design.gamma, design.substeps)
+    if any(p != own for p in points):
+        raise SweepError("--vary", "waypoints follow the package's eps, gamma and substeps "
+                         "(its safe step); vary them in the spec, or sweep without waypoints")
+    if waypoints is None:
+        from . import waypoints as wp
+        return wp.Plan.of(design)
+    return waypoints
 
 
 def _serial(sweep: Sweep, files: dict[str, str]) -> Iterator[tuple[int, dict]]:

@@ -5,8 +5,11 @@ The controller is reached through one interface, :class:`Stepper` (``step_toward
 one sampling interval towards any target), so the runner does not depend on how the target gets
 into the controller. :class:`ReferenceStepper` implements it with the safe step of the sympy
 reference (:func:`generator.checks.reference.safe_step`), on a design rebuilt per target
-(:func:`generator.checks.diagnose.with_target`): slow, but the rule itself. The generated C takes
-over once the target is a runtime input of its kernels.
+(:func:`generator.checks.diagnose.with_target`): slow, but the rule itself.
+:class:`CompiledStepper` implements it with the generated C's ``<name>_safe_step`` and its
+runtime target (one compiled package for every goal): C speed, the same decisions.
+:func:`simulate_batch` runs the rule from many starts and returns what ``<name>_simulate_batch``
+returns, so ``run`` and ``sweep`` take either.
 
 The switching rule is the spec's (:class:`generator.spec.reader.Waypoints`): a waypoint is
 passed within ``tolerance``; a run stalls when P, with its current goal as the target, fell by
@@ -43,6 +46,11 @@ class Step:
     held: bool
     P: float
     free: bool = True
+    status: int = 0                 # a C status other than OK or NO_SAFE_STEP ends the run
+    attempts: int = 0               # the work and the extremes of the interval (C stepper)
+    substeps: int = 0
+    min_clearance: float = math.inf
+    max_control: float = 0.0
 
 
 class Stepper(Protocol):
@@ -85,6 +93,35 @@ class ReferenceStepper:
                     free=ref.clearance(r.x) > 0)
 
 
+class CompiledStepper:
+    """The generated C's safe step (``<name>_safe_step``) with the goal as its runtime target:
+    one caller-owned safe-step state (level, streak) for the one system, kept across target
+    switches, as :class:`ReferenceStepper`'s."""
+
+    def __init__(self, controller: Any) -> None:
+        if controller.manifest["safeguard"]["mode"] == "off":
+            raise ValueError("the waypoint runner needs the safe step (control.safeguard is off)")
+        self.controller = controller
+        self.level = self.streak = 0
+
+    def reset(self) -> None:
+        """A new run: lambda back to eps gamma, no streak."""
+        self.level = self.streak = 0
+
+    def step_towards(self, x: np.ndarray, target: Sequence[float]) -> Step:
+        from ..runtime.bindings import NO_SAFE_STEP, OK
+
+        ctl = self.controller
+        y, level, streak, status, r = ctl.safe_step(x, self.level, self.streak, target=target)
+        if status not in (OK, NO_SAFE_STEP):
+            return Step(x=np.asarray(x, float), time=0.0, held=True, P=math.nan, status=status)
+        self.level, self.streak = level, streak
+        return Step(x=y, time=float(r["epsilon"]), held=status == NO_SAFE_STEP,
+                    P=ctl.potential(y, target)[0], status=OK if status == OK else NO_SAFE_STEP,
+                    attempts=int(r["attempts"]), substeps=int(r["substeps"]),
+                    min_clearance=float(r["min_clearance"]), max_control=float(r["max_control"]))
+
+
 @dataclass(frozen=True)
 class Chains:
     """The chains a stalled run may follow: one fixed chain (the spec's waypoints), or one per
@@ -111,10 +148,37 @@ class Chains:
 
 
 @dataclass
+class Work:
+    """What a run cost and its extremes, summed over its steps (the C stepper reports them)."""
+
+    attempts: int = 0
+    substeps: int = 0
+    min_clearance: float = math.inf
+    max_control: float = 0.0
+    min_epsilon: float = math.inf
+    held: bool = False              # the last step was held (no safe step at the floor)
+    status: int = 0                 # the C status that ended the run (0: none)
+
+    def add(self, step: Step) -> None:
+        self.attempts += step.attempts
+        self.substeps += step.substeps
+        self.min_clearance = min(self.min_clearance, step.min_clearance)
+        self.max_control = max(self.max_control, step.max_control)
+        if not step.held and step.status == 0:
+            self.min_epsilon = min(self.min_epsilon, step.time)
+        self.held = step.held
+        self.status = step.status if step.status not in (0, NO_SAFE_STEP_CODE) else 0
+
+
+NO_SAFE_STEP_CODE = 8                # generator.runtime.bindings.NO_SAFE_STEP (no CasADi here)
+
+
+@dataclass
 class Outcome:
     """How one run ended: ``reached`` (within the tolerance of the target), ``stalled`` (at
-    a state that is not the target, no chain left to follow), ``left the free space`` or
-    ``timeout``; the time, the intervals, the escapes begun, and where it first stalled."""
+    a state that is not the target, no chain left to follow), ``left the free space``,
+    ``timeout`` or ``failed`` (a C status: ``work.status``); the time, the intervals, the
+    escapes begun, where it first stalled, the goals in turn and the work."""
 
     outcome: str
     x: np.ndarray
@@ -124,14 +188,17 @@ class Outcome:
     first_stall: np.ndarray | None = None
     first_stall_time: float = math.nan
     goals: list[Point] = field(default_factory=list)
+    work: Work = field(default_factory=Work)
 
 
 def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Chains,
            rule: Waypoints, epsilon: float, duration: float, tolerance: float,
-           max_escapes: int = 3, max_intervals: int = 1_000_000) -> Outcome:
+           max_escapes: int = 3, max_intervals: int = 1_000_000,
+           record: list[tuple[float, np.ndarray]] | None = None) -> Outcome:
     """Run from x0 towards the target for ``duration`` (time, not intervals), escaping through
     ``chains`` when stalled away from the target, at most ``max_escapes`` times. The stall
-    window is ``rule.stall_window * epsilon`` of time."""
+    window is ``rule.stall_window * epsilon`` of time. ``record`` (if given) receives (t, x)
+    after every applied interval."""
     x = np.array(x0, dtype=float)
     goal: Point = tuple(float(v) for v in target)
     final = goal
@@ -141,13 +208,20 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
     t, escapes, goals = 0.0, 0, [goal]
     first: np.ndarray | None = None
     first_t = math.nan
+    work = Work()
+    j = 0
     for j in range(1, max_intervals + 1):
         step = stepper.step_towards(x, goal)
+        work.add(step)
+        if work.status:
+            return Outcome("failed", x, t, j - 1, escapes, first, first_t, goals, work)
         x, t = step.x, t + step.time
+        if record is not None and not step.held:
+            record.append((t, x))
         if not step.free:
-            return Outcome("left the free space", x, t, j, escapes, first, first_t, goals)
+            return Outcome("left the free space", x, t, j, escapes, first, first_t, goals, work)
         if np.linalg.norm(x - np.array(final)) < tolerance:
-            return Outcome("reached", x, t, j, escapes, first, first_t, goals)
+            return Outcome("reached", x, t, j, escapes, first, first_t, goals, work)
         if t >= duration:
             break
         passed = goal != final and np.linalg.norm(x - np.array(goal)) <= rule.tolerance
@@ -164,13 +238,13 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
                 first, first_t = x.copy(), t
             chain = chains.for_state(x)
             if escapes >= max_escapes or not chain:
-                return Outcome("stalled", x, t, j, escapes, first, first_t, goals)
+                return Outcome("stalled", x, t, j, escapes, first, first_t, goals, work)
             escapes += 1
             queue = list(chain)
         goal = queue.pop(0) if queue else final
         goals.append(goal)
         history.clear()
-    return Outcome("timeout", x, t, j, escapes, first, first_t, goals)
+    return Outcome("timeout", x, t, j, escapes, first, first_t, goals, work)
 
 
 def trial(design: Design, escape: diagnose.Escape, runs: int = 4, seed: int = 0,
@@ -238,3 +312,95 @@ def measure(design: Design, starts: np.ndarray, duration: float, tolerance: floa
                        "by_minimum": [{"minimum": list(m), "waypoints": [list(w) for w in c]}
                                       for m, c in chains.by_minimum]},
             "rows": rows}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a batch of waypoint runs follows: the chains, the switching rule, the escapes
+    allowed per run (picklable: a sweep ships it to its workers)."""
+
+    chains: Chains
+    rule: Waypoints
+    max_escapes: int = 3
+
+    @classmethod
+    def of(cls, design: Design, rule: Waypoints | None = None) -> "Plan":
+        rule = rule or design.spec.waypoints
+        return cls(Chains.of(design, rule), rule)
+
+
+def simulate_batch(controller: Any, starts: np.ndarray, intervals: int, plan: Plan,
+                   target: Sequence[float] | None = None, tolerance: float = 0.0
+                   ) -> dict[str, np.ndarray]:
+    """:func:`follow` with :class:`CompiledStepper` from each row of ``starts`` for the time
+    ``intervals`` x the package's eps, as ``<name>_simulate_batch`` with the safe step returns
+    it (the same keys; the package's eps, gamma and substeps): status OK (reached, stalled
+    while moving or timed out), NO_SAFE_STEP (stalled on a held step), or the C status that
+    ended a run; plus ``escapes``, the chains begun."""
+    from ..runtime.bindings import NO_SAFE_STEP, OK, STEP_LEFT_FREE_SPACE
+
+    ctl = controller
+    eps = float(ctl.manifest["epsilon"])
+    goal = tuple(float(v) for v in (ctl.manifest["target"] if target is None else target))
+    stepper = CompiledStepper(ctl)
+    rows: dict[str, list[Any]] = {k: [] for k in (
+        "status", "completed", "first_within", "x", "distance", "min_clearance", "max_control",
+        "time", "time_within", "attempts", "substeps", "min_epsilon", "escapes")}
+    for x0 in np.asarray(starts, float).reshape(-1, ctl.n):
+        stepper.reset()
+        try:
+            clearance = ctl.potential(x0, goal)[1]
+        except Exception as exc:        # a start outside the free space or not finite
+            status = getattr(exc, "status", None)
+            if status is None:
+                raise
+            _append(rows, status, 0, -1, x0, goal, math.nan, 0.0, 0.0, -1.0, 0, 0, eps, 0)
+            continue
+        o = follow(stepper, x0, goal, plan.chains, plan.rule, eps, intervals * eps, tolerance,
+                   plan.max_escapes)
+        w = o.work
+        status = {"reached": OK, "timeout": OK, "left the free space": STEP_LEFT_FREE_SPACE,
+                  "stalled": NO_SAFE_STEP if w.held else OK}.get(o.outcome, w.status)
+        reached = o.outcome == "reached"
+        _append(rows, status, o.intervals, o.intervals if reached else -1, o.x, goal,
+                min(clearance, w.min_clearance), w.max_control, o.time,
+                o.time if reached else -1.0, w.attempts, w.substeps, min(eps, w.min_epsilon),
+                o.escapes)
+    ints = {"status", "completed", "first_within", "attempts", "substeps", "escapes"}
+    return {k: np.array(v, dtype=np.int32 if k in ints else float).reshape(
+        (len(v), ctl.n) if k == "x" else (len(v),)) for k, v in rows.items()}
+
+
+def _append(rows: dict[str, list[Any]], status: int, completed: int, first_within: int,
+            x: np.ndarray, goal: Sequence[float], min_clearance: float, max_control: float,
+            t: float, time_within: float, attempts: int, substeps: int, min_epsilon: float,
+            escapes: int) -> None:
+    values = (status, completed, first_within, np.asarray(x, float),
+              float(np.linalg.norm(np.asarray(x, float) - np.array(goal))), min_clearance,
+              max_control, t, time_within, attempts, substeps, min_epsilon, escapes)
+    for key, value in zip(rows, values):
+        rows[key].append(value)
+
+
+def simulate_trajectory(design: Design, controller: Any, x0: ArrayLike, duration: float,
+                        plan: Plan, tolerance: float | None = None) -> Any:
+    """One run of :func:`follow` with :class:`CompiledStepper` from x0 for ``duration``, as the
+    :class:`generator.tools.simulate.Trajectory` that ``run`` reports (``t``: the ends of the
+    applied intervals; the run ends on arrival within ``tolerance``, default the sweep's)."""
+    from ..runtime.bindings import STATUS
+    from .simulate import Trajectory
+    from .sweep import default_tolerance
+
+    tol = default_tolerance(design) if tolerance is None else tolerance
+    rows: list[tuple[float, np.ndarray]] = [(0.0, np.asarray(x0, float))]
+    clock = time.perf_counter()
+    o = follow(CompiledStepper(controller), x0, design.spec.target, plan.chains, plan.rule,
+               design.epsilon, duration, tol, plan.max_escapes, record=rows)
+    status = {"failed": f"{STATUS.get(o.work.status, 'unknown')} at t = {o.time:.6g}",
+              "left the free space": f"left the free space at t = {o.time:.6g}"}.get(
+                  o.outcome, "ok")
+    return Trajectory(backend="c", t=np.array([r[0] for r in rows]),
+                      x=np.array([r[1] for r in rows]),
+                      min_clearance=min(design.clearance(x0), o.work.min_clearance),
+                      intervals=len(rows) - 1, requested=max(1, round(duration / design.epsilon)),
+                      status=status, wall_s=time.perf_counter() - clock, code=o.work.status)

@@ -1,0 +1,107 @@
+"""Waypoints at C speed (issue 14, section 2): the switching rule of ``tools/waypoints.py`` over
+the generated C's safe step with its runtime target (``CompiledStepper``), checked against the
+same rule over the sympy reference's safe step rebuilt per target (``ReferenceStepper``) on the
+same runs, and the batch runner that ``run`` and ``sweep`` use."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from generator.runtime import bindings
+from generator.spec.reader import Waypoints
+from generator.tools import waypoints as wp
+from generator.tools.sweep import sample_starts
+
+Q = math.pi / 4
+HAND = ((0.3, 1.3, 0.0, Q), (0.5, 2.3, 0.0, Q), (1.2, 2.6, 0.0, Q))   # the issue's chain
+T = 300.0                                                             # the disc's protocol
+
+
+@pytest.fixture(scope="module")
+def disc(rolling_disc):
+    return rolling_disc, bindings.build(rolling_disc)
+
+
+@pytest.fixture(scope="module")
+def stalling(disc):
+    """Starts from which the C safe step alone stalls away from the target (without a chain)."""
+    design, ctl = disc
+    stepper = wp.CompiledStepper(ctl)
+    rule, target = design.spec.waypoints, design.spec.target
+    found = []
+    for x0 in sample_starts(design, 40, seed=1):
+        stepper.reset()
+        o = wp.follow(stepper, x0, target, wp.Chains(), rule, design.epsilon, T, 0.05)
+        if o.outcome == "stalled":
+            found.append(x0)
+    assert len(found) >= 10           # most of the disc's starts stall (issue 14: 72.6 %)
+    return found
+
+
+def test_the_c_stepper_follows_the_chain_as_the_reference_does(disc, stalling):
+    """Same starts, same rule, same chain: the same outcome, goals in the same order, the same
+    number of intervals and escapes, and end states that agree to round-off."""
+    design, ctl = disc
+    rule, target = design.spec.waypoints, design.spec.target
+    chains = wp.Chains(fixed=HAND)
+    ours, theirs = wp.CompiledStepper(ctl), wp.ReferenceStepper(design)
+    reached = 0
+    for x0 in stalling[:3]:
+        ours.reset()
+        theirs.reset()
+        a = wp.follow(ours, x0, target, chains, rule, design.epsilon, T, 0.05)
+        b = wp.follow(theirs, x0, target, chains, rule, design.epsilon, T, 0.05)
+        assert (a.outcome, a.escapes, a.intervals) == (b.outcome, b.escapes, b.intervals), x0
+        assert a.goals == b.goals and len(a.goals) > 1            # the chain was followed
+        assert np.allclose(a.x, b.x, rtol=1e-7, atol=1e-9)
+        assert a.time == pytest.approx(b.time, rel=1e-12)
+        reached += a.outcome == "reached"
+    assert reached >= 2
+
+
+def test_a_step_towards_a_waypoint_is_the_safe_step_with_that_target(disc, stalling):
+    design, ctl = disc
+    stepper = wp.CompiledStepper(ctl)
+    x0 = stalling[0]
+    step = stepper.step_towards(x0, HAND[0])
+    y, level, streak, status, report = ctl.safe_step(x0, 0, 0, target=HAND[0])
+    assert status == bindings.OK and np.array_equal(step.x, y)
+    assert (stepper.level, stepper.streak) == (level, streak)
+    assert step.time == report["epsilon"] and step.P == ctl.potential(y, HAND[0])[0]
+    assert not np.array_equal(y, ctl.safe_step(x0)[0])                  # the target mattered
+
+
+def test_the_batch_runner_reaches_where_the_plain_batch_stalls(disc, stalling):
+    """simulate_batch with the chain: the outcome fields of <name>_simulate_batch; the starts
+    that stall without waypoints reach the target with them, in the free space."""
+    design, ctl = disc
+    starts = np.array(stalling[:8])
+    intervals = round(T / design.epsilon)
+    tol = 0.05
+    plain = ctl.simulate_batch(starts, intervals, tolerance=tol)
+    assert np.all(plain["distance"] >= tol)
+    plan = wp.Plan(wp.Chains(fixed=HAND), design.spec.waypoints)
+    out = wp.simulate_batch(ctl, starts, intervals, plan, tolerance=tol)
+    assert set(plain) <= set(out)
+    assert all(out[k].shape == plain[k].shape for k in plain)
+    reached = (out["status"] == bindings.OK) & (out["distance"] < tol)
+    assert reached.sum() >= 6
+    assert np.all(out["first_within"][reached] > 0) and np.all(out["escapes"][reached] >= 1)
+    assert np.all(out["min_clearance"] > 0) and np.all(out["time"] <= T + design.epsilon)
+    assert np.all(out["time_within"][reached] <= out["time"][reached])
+    assert np.all(out["attempts"] >= out["completed"]) and np.all(out["substeps"] > 0)
+
+
+def test_the_runner_needs_the_safe_step(rolling_disc_plain):
+    ctl = bindings.build(rolling_disc_plain)
+    with pytest.raises(ValueError, match="safe step"):
+        wp.CompiledStepper(ctl)
+
+
+def test_a_plan_of_a_spec_chain(rolling_disc):
+    spec = dataclasses.replace(rolling_disc.spec, waypoints=Waypoints(points=HAND))
+    plan = wp.Plan.of(dataclasses.replace(rolling_disc, spec=spec))
+    assert plan.chains.fixed == HAND and plan.rule.points == HAND
