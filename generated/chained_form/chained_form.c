@@ -542,6 +542,42 @@ chained_form_status chained_form_control(real tau, const real a[CHAINED_FORM_NX]
     return CHAINED_FORM_OK;
 }
 
+chained_form_status chained_form_control_interval(real tau, real eps, const real a[CHAINED_FORM_NX], real u[CHAINED_FORM_NU])
+{
+    real v[CHAINED_FORM_NU];
+    real c[3], ratio;
+    real w;
+    int i;
+    if (!a || !u) {
+        return CHAINED_FORM_BAD_ARGUMENT;
+    }
+    if (!isfinite(tau) || !isfinite(eps) || !all_finite(a, CHAINED_FORM_NX)) {
+        return CHAINED_FORM_NONFINITE_INPUT;
+    }
+    if (!(eps > 0.0)) {
+        return CHAINED_FORM_BAD_ARGUMENT;
+    }
+    if (!(tau >= 0.0 && tau <= eps)) {
+        return CHAINED_FORM_TAU_OUT_OF_RANGE;
+    }
+    w = 6.283185307179586 / eps;   /* w = 2 pi / eps of eq. phi */
+    amplitudes(a, c);
+    ratio = CHAINED_FORM_EPSILON / eps;
+    scale_amplitudes(c, sqrt(ratio), cbrt(ratio * ratio));
+    controls(a, c,
+             cos(2.0 * w * tau),
+             sin(2.0 * w * tau),
+             cos(1.0 * w * tau),
+             sin(5.0 * w * tau), v);
+    if (!all_finite(v, CHAINED_FORM_NU)) {   /* a very short eps: the amplitudes overflowed */
+        return CHAINED_FORM_NONFINITE_RESULT;
+    }
+    for (i = 0; i < CHAINED_FORM_NU; ++i) {
+        u[i] = v[i];
+    }
+    return CHAINED_FORM_OK;
+}
+
 chained_form_status chained_form_potential(const real x[CHAINED_FORM_NX], const real target[CHAINED_FORM_NX], real *P,
                                real *clearance)
 {

@@ -25,6 +25,15 @@ static inline void amplitudes(const chained_form_real a[CHAINED_FORM_NX], chaine
     c[2] = 34.79067221245943 * cbrt(a[3]);
 }
 
+/* The amplitudes of an interval of length eps from those of amplitudes() at EPSILON (eq. phi):
+ * the S2 ones times s2 = (EPSILON / eps)^(1/2), the S3 ones times s3 = (EPSILON / eps)^(2/3). */
+static inline void scale_amplitudes(chained_form_real c[3], chained_form_real s2, chained_form_real s3)
+{
+    c[0] *= s2;   /* eps^(-1/2) */
+    c[1] *= s2;
+    c[2] *= s3;   /* eps^(-2/3) */
+}
+
 /* The controls u^eps of eqs. cont/phi from a, the amplitudes c of amplitudes() and the factors
  * cosK = cos(2 pi K tau / eps), sinK = sin(2 pi K tau / eps) at the time tau. */
 static inline void controls(const chained_form_real a[CHAINED_FORM_NX], const chained_form_real c[3],

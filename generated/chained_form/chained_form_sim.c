@@ -226,9 +226,7 @@ static chained_form_status hold(const real a0[CHAINED_FORM_NX], const constants 
         }
     }
     amplitudes(a, c);
-    c[0] *= k->s2_scale;   /* eps^(-1/2) */
-    c[1] *= k->s2_scale;
-    c[2] *= k->s3_scale;   /* eps^(-2/3) */
+    scale_amplitudes(c, k->s2_scale, k->s3_scale);
     return CHAINED_FORM_OK;
 }
 

@@ -516,6 +516,40 @@ rigid_body_status rigid_body_control(real tau, const real a[RIGID_BODY_NX], real
     return RIGID_BODY_OK;
 }
 
+rigid_body_status rigid_body_control_interval(real tau, real eps, const real a[RIGID_BODY_NX], real u[RIGID_BODY_NU])
+{
+    real v[RIGID_BODY_NU];
+    real c[1], ratio;
+    real w;
+    int i;
+    if (!a || !u) {
+        return RIGID_BODY_BAD_ARGUMENT;
+    }
+    if (!isfinite(tau) || !isfinite(eps) || !all_finite(a, RIGID_BODY_NX)) {
+        return RIGID_BODY_NONFINITE_INPUT;
+    }
+    if (!(eps > 0.0)) {
+        return RIGID_BODY_BAD_ARGUMENT;
+    }
+    if (!(tau >= 0.0 && tau <= eps)) {
+        return RIGID_BODY_TAU_OUT_OF_RANGE;
+    }
+    w = 6.283185307179586 / eps;   /* w = 2 pi / eps of eq. phi */
+    amplitudes(a, c);
+    ratio = RIGID_BODY_EPSILON / eps;
+    scale_amplitudes(c, cbrt(ratio * ratio));
+    controls(a, c,
+             cos(1.0 * w * tau),
+             sin(3.0 * w * tau), v);
+    if (!all_finite(v, RIGID_BODY_NU)) {   /* a very short eps: the amplitudes overflowed */
+        return RIGID_BODY_NONFINITE_RESULT;
+    }
+    for (i = 0; i < RIGID_BODY_NU; ++i) {
+        u[i] = v[i];
+    }
+    return RIGID_BODY_OK;
+}
+
 rigid_body_status rigid_body_potential(const real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX], real *P,
                              real *clearance)
 {

@@ -178,6 +178,17 @@ rigid_body_status rigid_body_coefficients_rule(const rigid_body_real x[RIGID_BOD
 rigid_body_status rigid_body_control(rigid_body_real tau, const rigid_body_real a[RIGID_BODY_NX],
                                      rigid_body_real u[RIGID_BODY_NU]);
 
+/* The controls of eqs. (cont)/(phi) of an interval of length eps (w = 2 pi / eps, the
+ * amplitudes at eps) at tau in [0, eps]: those of a rigid_body_safe_step report
+ * (report.epsilon, report.a), whose intervals may be shorter than EPSILON; at eps = EPSILON
+ * they are rigid_body_control's up to round-off.
+ * Returns OK, NONFINITE_INPUT (tau, eps or a), TAU_OUT_OF_RANGE (outside [0, eps]),
+ * NONFINITE_RESULT (amplitudes overflow at a tiny eps), BAD_ARGUMENT (NULL, eps <= 0). On
+ * failure: `u` unchanged. */
+rigid_body_status rigid_body_control_interval(rigid_body_real tau, rigid_body_real eps,
+                                              const rigid_body_real a[RIGID_BODY_NX],
+                                              rigid_body_real u[RIGID_BODY_NU]);
+
 /* The potential P(x) with the target x* = target and the clearance min_j beta_j(x) (positive in
  * the free space).
  * Returns OK, NONFINITE_INPUT (x or target), OUTSIDE_FREE_SPACE, NONFINITE_RESULT (P or the
@@ -214,11 +225,11 @@ rigid_body_status rigid_body_safe_step(rigid_body_real x[RIGID_BODY_NX],
                                        const rigid_body_real target[RIGID_BODY_NX],
                                        rigid_body_safe_state *state, rigid_body_safe_report *report);
 
-/* `intervals` steps from x towards target. trajectory (may be NULL) receives (intervals + 1) *
- * NX values, row j = x(t_j). Each step is rigid_body_step (SAFEGUARD 0) or rigid_body_safe_step
- * from the zero state (its intervals may be shorter than eps). Stops at the first failing
- * interval and returns its status (the codes of rigid_body_potential at x, then those of
- * rigid_body_step or rigid_body_safe_step).
+/* `intervals` steps (safe steps, not time: the batch has a time horizon) from x towards target.
+ * trajectory (may be NULL) receives (intervals + 1) * NX values, row j = x(t_j). Each step is
+ * rigid_body_step (SAFEGUARD 0) or rigid_body_safe_step from the zero state (its intervals may
+ * be shorter than eps). Stops at the first failing interval and returns its status (the codes
+ * of rigid_body_potential at x, then those of rigid_body_step or rigid_body_safe_step).
  * Returns OK, NONFINITE_INPUT (x or target), OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE
  * (SAFEGUARD 0), NONFINITE_RESULT, BAD_ARGUMENT (NULL x, target or min_clearance, intervals <
  * 0), NO_SAFE_STEP (SAFEGUARD 1, 2). On failure: `x` at the start of the failing interval,

@@ -516,6 +516,40 @@ rigid_body_status rigid_body_control(real tau, const real a[RIGID_BODY_NX], real
     return RIGID_BODY_OK;
 }
 
+rigid_body_status rigid_body_control_interval(real tau, real eps, const real a[RIGID_BODY_NX], real u[RIGID_BODY_NU])
+{
+    real v[RIGID_BODY_NU];
+    real c[1], ratio;
+    real w;
+    int i;
+    if (!a || !u) {
+        return RIGID_BODY_BAD_ARGUMENT;
+    }
+    if (!isfinite(tau) || !isfinite(eps) || !all_finite(a, RIGID_BODY_NX)) {
+        return RIGID_BODY_NONFINITE_INPUT;
+    }
+    if (!(eps > 0.0f)) {
+        return RIGID_BODY_BAD_ARGUMENT;
+    }
+    if (!(tau >= 0.0f && tau <= eps)) {
+        return RIGID_BODY_TAU_OUT_OF_RANGE;
+    }
+    w = 6.28318531f / eps;   /* w = 2 pi / eps of eq. phi */
+    amplitudes(a, c);
+    ratio = RIGID_BODY_EPSILON / eps;
+    scale_amplitudes(c, cbrtf(ratio * ratio));
+    controls(a, c,
+             cosf(1.0f * w * tau),
+             sinf(3.0f * w * tau), v);
+    if (!all_finite(v, RIGID_BODY_NU)) {   /* a very short eps: the amplitudes overflowed */
+        return RIGID_BODY_NONFINITE_RESULT;
+    }
+    for (i = 0; i < RIGID_BODY_NU; ++i) {
+        u[i] = v[i];
+    }
+    return RIGID_BODY_OK;
+}
+
 rigid_body_status rigid_body_potential(const real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX], real *P,
                              real *clearance)
 {

@@ -16,6 +16,12 @@ static inline void amplitudes(const rigid_body_real a[RIGID_BODY_NX], rigid_body
     c[0] = 17.1602352f * cbrtf(a[2]);
 }
 
+/* The amplitudes of an interval of length eps from those of amplitudes() at EPSILON (eq. phi): the S3 ones times s3 = (EPSILON / eps)^(2/3). */
+static inline void scale_amplitudes(rigid_body_real c[1], rigid_body_real s3)
+{
+    c[0] *= s3;   /* eps^(-2/3) */
+}
+
 /* The controls u^eps of eqs. cont/phi from a, the amplitudes c of amplitudes() and the factors
  * cosK = cos(2 pi K tau / eps), sinK = sin(2 pi K tau / eps) at the time tau. */
 static inline void controls(const rigid_body_real a[RIGID_BODY_NX], const rigid_body_real c[1],

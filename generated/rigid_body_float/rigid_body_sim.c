@@ -221,7 +221,7 @@ static rigid_body_status hold(const real a0[RIGID_BODY_NX], const constants *k, 
         }
     }
     amplitudes(a, c);
-    c[0] *= k->s3_scale;   /* eps^(-2/3) */
+    scale_amplitudes(c, k->s3_scale);
     return RIGID_BODY_OK;
 }
 

@@ -623,6 +623,42 @@ rolling_disc_status rolling_disc_control(real tau, const real a[ROLLING_DISC_NX]
     return ROLLING_DISC_OK;
 }
 
+rolling_disc_status rolling_disc_control_interval(real tau, real eps, const real a[ROLLING_DISC_NX], real u[ROLLING_DISC_NU])
+{
+    real v[ROLLING_DISC_NU];
+    real c[3], ratio;
+    real w;
+    int i;
+    if (!a || !u) {
+        return ROLLING_DISC_BAD_ARGUMENT;
+    }
+    if (!isfinite(tau) || !isfinite(eps) || !all_finite(a, ROLLING_DISC_NX)) {
+        return ROLLING_DISC_NONFINITE_INPUT;
+    }
+    if (!(eps > 0.0)) {
+        return ROLLING_DISC_BAD_ARGUMENT;
+    }
+    if (!(tau >= 0.0 && tau <= eps)) {
+        return ROLLING_DISC_TAU_OUT_OF_RANGE;
+    }
+    w = 6.283185307179586 / eps;   /* w = 2 pi / eps of eq. phi */
+    amplitudes(a, c);
+    ratio = ROLLING_DISC_EPSILON / eps;
+    scale_amplitudes(c, sqrt(ratio), cbrt(ratio * ratio));
+    controls(a, c,
+             cos(1.0 * w * tau),
+             sin(1.0 * w * tau),
+             cos(3.0 * w * tau),
+             sin(7.0 * w * tau), v);
+    if (!all_finite(v, ROLLING_DISC_NU)) {   /* a very short eps: the amplitudes overflowed */
+        return ROLLING_DISC_NONFINITE_RESULT;
+    }
+    for (i = 0; i < ROLLING_DISC_NU; ++i) {
+        u[i] = v[i];
+    }
+    return ROLLING_DISC_OK;
+}
+
 rolling_disc_status rolling_disc_potential(const real x[ROLLING_DISC_NX], const real target[ROLLING_DISC_NX], real *P,
                                real *clearance)
 {

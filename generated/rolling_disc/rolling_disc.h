@@ -183,6 +183,17 @@ rolling_disc_status rolling_disc_control(rolling_disc_real tau,
                                          const rolling_disc_real a[ROLLING_DISC_NX],
                                          rolling_disc_real u[ROLLING_DISC_NU]);
 
+/* The controls of eqs. (cont)/(phi) of an interval of length eps (w = 2 pi / eps, the
+ * amplitudes at eps) at tau in [0, eps]: those of a rolling_disc_safe_step report
+ * (report.epsilon, report.a), whose intervals may be shorter than EPSILON; at eps = EPSILON
+ * they are rolling_disc_control's up to round-off.
+ * Returns OK, NONFINITE_INPUT (tau, eps or a), TAU_OUT_OF_RANGE (outside [0, eps]),
+ * NONFINITE_RESULT (amplitudes overflow at a tiny eps), BAD_ARGUMENT (NULL, eps <= 0). On
+ * failure: `u` unchanged. */
+rolling_disc_status rolling_disc_control_interval(rolling_disc_real tau, rolling_disc_real eps,
+                                                  const rolling_disc_real a[ROLLING_DISC_NX],
+                                                  rolling_disc_real u[ROLLING_DISC_NU]);
+
 /* The potential P(x) with the target x* = target and the clearance min_j beta_j(x) (positive in
  * the free space).
  * Returns OK, NONFINITE_INPUT (x or target), OUTSIDE_FREE_SPACE, NONFINITE_RESULT (P or the
@@ -220,11 +231,12 @@ rolling_disc_status rolling_disc_safe_step(rolling_disc_real x[ROLLING_DISC_NX],
                                            rolling_disc_safe_state *state,
                                            rolling_disc_safe_report *report);
 
-/* `intervals` steps from x towards target. trajectory (may be NULL) receives (intervals + 1) *
- * NX values, row j = x(t_j). Each step is rolling_disc_step (SAFEGUARD 0) or
- * rolling_disc_safe_step from the zero state (its intervals may be shorter than eps). Stops at
- * the first failing interval and returns its status (the codes of rolling_disc_potential at x,
- * then those of rolling_disc_step or rolling_disc_safe_step).
+/* `intervals` steps (safe steps, not time: the batch has a time horizon) from x towards target.
+ * trajectory (may be NULL) receives (intervals + 1) * NX values, row j = x(t_j). Each step is
+ * rolling_disc_step (SAFEGUARD 0) or rolling_disc_safe_step from the zero state (its intervals
+ * may be shorter than eps). Stops at the first failing interval and returns its status (the
+ * codes of rolling_disc_potential at x, then those of rolling_disc_step or
+ * rolling_disc_safe_step).
  * Returns OK, NONFINITE_INPUT (x or target), OUTSIDE_FREE_SPACE, SINGULAR, STEP_LEFT_FREE_SPACE
  * (SAFEGUARD 0), NONFINITE_RESULT, BAD_ARGUMENT (NULL x, target or min_clearance, intervals <
  * 0), NO_SAFE_STEP (SAFEGUARD 1, 2). On failure: `x` at the start of the failing interval,

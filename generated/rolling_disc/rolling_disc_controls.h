@@ -25,6 +25,15 @@ static inline void amplitudes(const rolling_disc_real a[ROLLING_DISC_NX], rollin
     c[2] = 22.393349802949093 * cbrt(a[3]);
 }
 
+/* The amplitudes of an interval of length eps from those of amplitudes() at EPSILON (eq. phi):
+ * the S2 ones times s2 = (EPSILON / eps)^(1/2), the S3 ones times s3 = (EPSILON / eps)^(2/3). */
+static inline void scale_amplitudes(rolling_disc_real c[3], rolling_disc_real s2, rolling_disc_real s3)
+{
+    c[0] *= s2;   /* eps^(-1/2) */
+    c[1] *= s2;
+    c[2] *= s3;   /* eps^(-2/3) */
+}
+
 /* The controls u^eps of eqs. cont/phi from a, the amplitudes c of amplitudes() and the factors
  * cosK = cos(2 pi K tau / eps), sinK = sin(2 pi K tau / eps) at the time tau. */
 static inline void controls(const rolling_disc_real a[ROLLING_DISC_NX], const rolling_disc_real c[3],

@@ -259,6 +259,18 @@ C_API = Api(
                Param("u", "{p}_real", "out: the controls", "NU")),
               (Code("OK"), Code("BAD_ARGUMENT"), Code("NONFINITE_INPUT", "tau or a"),
                Code("TAU_OUT_OF_RANGE")), "`u` unchanged"),
+        Entry("control_interval", "The controls of eqs. (cont)/(phi) of an interval of length "
+              "eps (w = 2 pi / eps, the amplitudes at eps) at tau in [0, eps]: those of a "
+              "{p}_safe_step report (report.epsilon, report.a), whose intervals may be shorter "
+              "than EPSILON; at eps = EPSILON they are {p}_control's up to round-off.",
+              (Param("tau", "{p}_real", "time since t_j"),
+               Param("eps", "{p}_real", "the interval's length, > 0"),
+               Param("a", "const {p}_real", "the interval's coefficients", "NX"),
+               Param("u", "{p}_real", "out: the controls", "NU")),
+              (Code("OK"), Code("BAD_ARGUMENT", "NULL, eps <= 0"),
+               Code("NONFINITE_INPUT", "tau, eps or a"), Code("TAU_OUT_OF_RANGE", "outside "
+                    "[0, eps]"), Code("NONFINITE_RESULT", "amplitudes overflow at a tiny eps")),
+              "`u` unchanged"),
         Entry("potential", "The potential P(x) with the target x* = target and the clearance "
               "min_j beta_j(x) (positive in the free space).",
               (_X, _TARGET, Param("P", "{p}_real", "out: P(x)", "*"),
@@ -297,7 +309,8 @@ C_API = Api(
                Code("NO_SAFE_STEP", "x unchanged, the state at the floor")),
               "`x` unchanged; `*state` and `*report` unchanged, except 8: the state at the "
               "floor, the report of the attempts (kind 2)"),
-        Entry("simulate", "`intervals` steps from x towards target. trajectory (may be NULL) "
+        Entry("simulate", "`intervals` steps (safe steps, not time: the batch has a time "
+              "horizon) from x towards target. trajectory (may be NULL) "
               "receives "
               "(intervals + 1) * NX values, row j = x(t_j). Each step is {p}_step (SAFEGUARD 0) or "
               "{p}_safe_step from the zero state (its intervals may be shorter than eps). Stops "
