@@ -105,3 +105,22 @@ def test_a_plan_of_a_spec_chain(rolling_disc):
     spec = dataclasses.replace(rolling_disc.spec, waypoints=Waypoints(points=HAND))
     plan = wp.Plan.of(dataclasses.replace(rolling_disc, spec=spec))
     assert plan.chains.fixed == HAND and plan.rule.points == HAND
+
+
+def test_the_sweep_follows_the_spec_waypoints_at_c_speed(rolling_disc):
+    """sweep.run on a spec with waypoints uses the runner (no regeneration per goal): the
+    batches carry the chains begun; with waypoints=False the same sweep is the plain batch."""
+    from generator.tools import sweep
+
+    spec = dataclasses.replace(rolling_disc.spec, duration=T, waypoints=Waypoints(points=HAND))
+    design = dataclasses.replace(rolling_disc, spec=spec)
+    with_chain = sweep.run(design, 16, seed=1)
+    without = sweep.run(design, 16, seed=1, waypoints=False)
+    assert with_chain.plan is not None and without.plan is None
+    a = np.concatenate([r["distance"] for r in with_chain.done])
+    b = np.concatenate([r["distance"] for r in without.done])
+    tol = with_chain.tolerance
+    assert "escapes" in with_chain.done[0] and "escapes" not in without.done[0]
+    assert np.count_nonzero(a < tol) > np.count_nonzero(b < tol)
+    with pytest.raises(sweep.SweepError, match="waypoints follow the package's eps"):
+        sweep.run(design, 4, points=[sweep.Point(0.5, design.gamma, design.substeps)])

@@ -458,6 +458,13 @@ class Controller:
         self._check("control", self._fn["control"](float(tau), self._buf(arr), self._buf(u)))
         return u.astype(float)
 
+    def control_interval(self, tau: float, eps: float, a: Any) -> np.ndarray:
+        """``<name>_control_interval``: the controls of an interval of length eps at tau."""
+        arr, u = self._vector(a, self.n, "a"), np.zeros(self.m, self.dtype)
+        fn = getattr(self.lib, f"{self.name}_control_interval")
+        self._check("control_interval", fn(float(tau), float(eps), self._buf(arr), self._buf(u)))
+        return u.astype(float)
+
     def coefficients_rule(self, x: Any, rule: str, target: Any = None
                           ) -> tuple[np.ndarray, float]:
         """``<name>_coefficients_rule``: (a, clearance) with rule ``inverse``, ``transpose`` or

@@ -88,6 +88,8 @@ def select_cases(design: Design, precision: str, host: Any, ref: Any,
         refr["potential"].append((ref.potential(x), ref.clearance(x)))
         refr["step"].append((y, least))
     hst["safe"] = [host.safe_step(x) for x in [*states, *near]]
+    hst["safe_control"] = [host.control_interval(r["epsilon"] * 0.5, r["epsilon"], r["a"])
+                           if status == 0 else None for _, _, _, status, r in hst["safe"]]
     return Cases(np.array(states), np.array(held), taus, hst, refr,
                  probes(design, precision, host, states[0], held[0], float(eps_c)),
                  np.array(near).reshape(len(near), design.n))
@@ -110,7 +112,7 @@ def probes(design: Design, precision: str, host: Any, x: np.ndarray, a: np.ndarr
         {"label": "control(tau < 0)", "call": "control", "tau": -eps / 4, "a": list(a)},
         {"label": "control(a = Inf)", "call": "control", "tau": 0.0, "a": inf_a},
     ]
-    out += [{"label": f"{call}(NaN target)", "call": call, "x": list(x), "target": nan}
+    out += [{"label": f"{call}(NaN target)", "call": call, "x": list(x), "goal": nan}
             for call in ("coefficients", "potential", "step")]
     outside = outside_state(design, precision)
     if outside is not None:
@@ -121,11 +123,11 @@ def probes(design: Design, precision: str, host: Any, x: np.ndarray, a: np.ndarr
             if probe["call"] == "control":
                 host.control(rounded([probe["tau"]], precision)[0], probe["a"])
             elif probe["call"] == "coefficients":
-                host.coefficients(probe["x"], probe.get("target"))
+                host.coefficients(probe["x"], probe.get("goal"))
             elif probe["call"] == "potential":
-                host.potential(probe["x"], probe.get("target"))
+                host.potential(probe["x"], probe.get("goal"))
             else:
-                host.step(probe["x"], probe.get("target"))
+                host.step(probe["x"], probe.get("goal"))
             probe["host"] = 0
         except ControllerError as exc:
             probe["host"] = exc.status

@@ -26,6 +26,12 @@ def compare_safe(cases: Cases, got: dict[str, Any], precision: str
                             f"on the target, {expected} on the host")
             continue
         worst = max(worst, rel_err(values, x))
+        u = cases.host["safe_control"][c]
+        if u is not None:
+            got_status, got_u = got["safe_control"].get(c, (None, []))
+            if got_status != 0 or not rel_err(got_u, u) <= bounds(precision)["host"]["control"]:
+                failures.append(f"safe step {c}: control_interval status {got_status}, "
+                                f"controls {got_u} on the target, {list(u)} on the host")
     if not worst <= bounds(precision)["host"]["step"]:
         failures.append(f"safe_step: relative error {worst:.3g} against the host build exceeds "
                         f"{bounds(precision)['host']['step']:.3g}")

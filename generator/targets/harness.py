@@ -39,7 +39,7 @@ def render_target(design: Design, target: Target, precision: str, cases: Cases,
         "probes": [{"label": pr["label"], "call": pr["call"],
                     "x": hexes(rounded(pr.get("x", []), precision)),
                     "a": hexes(rounded(pr.get("a", []), precision)),
-                    "target": hexes(rounded(pr.get("target", []), precision)),
+                    "goal": hexes(rounded(pr.get("goal", []), precision)),
                     "tau": c_hex(float(rounded([pr.get("tau", 0.0)], precision)[0]), precision)}
                    for pr in cases.probes],
     }
@@ -56,7 +56,8 @@ def render_target(design: Design, target: Target, precision: str, cases: Cases,
 def parse_output(text: str, precision: str) -> dict[str, Any]:
     """The harness's lines, decoded: {"coefficients": {case: (status, a)}, ...}."""
     out: dict[str, Any] = {"coefficients": {}, "control": {}, "potential": {}, "step": {},
-                           "safe": {}, "probe": {}, "end": False, "header": None}
+                           "safe": {}, "safe_control": {}, "probe": {}, "end": False,
+                           "header": None}
 
     def vals(items: list[str]) -> list[float]:
         return [from_hex(h, precision) for h in items]
@@ -83,6 +84,8 @@ def parse_output(text: str, precision: str) -> dict[str, Any]:
         elif kind == "safe":     # case status kind attempts level streak x... depth
             out["safe"][int(rest[0])] = (tuple(int(v) for v in rest[1:6]), vals(rest[6:-1]),
                                          int(rest[-1]))
+        elif kind == "safe_control":     # case status u...
+            out["safe_control"][int(rest[0])] = (int(rest[1]), vals(rest[2:]))
         elif kind == "probe":
             out["probe"][int(rest[0])] = int(rest[1])
     return out
