@@ -124,3 +124,30 @@ def test_the_sweep_follows_the_spec_waypoints_at_c_speed(rolling_disc):
     assert np.count_nonzero(a < tol) > np.count_nonzero(b < tol)
     with pytest.raises(sweep.SweepError, match="waypoints follow the package's eps"):
         sweep.run(design, 4, points=[sweep.Point(0.5, design.gamma, design.substeps)])
+
+
+def test_run_s_trajectory_follows_the_chain(disc, stalling):
+    """What `nhoa-gen run` reports for a spec with waypoints: the applied intervals' ends from
+    x0 to the arrival, times increasing, the end within the tolerance of the target."""
+    design, ctl = disc
+    plan = wp.Plan(wp.Chains(fixed=HAND), design.spec.waypoints)
+    traj = wp.simulate_trajectory(design, ctl, stalling[0], T, plan, tolerance=0.05)
+    assert traj.ok and traj.code == 0 and len(traj.x) == traj.intervals + 1 == len(traj.t)
+    assert np.array_equal(traj.x[0], stalling[0]) and np.all(np.diff(traj.t) > 0)
+    assert np.linalg.norm(traj.x[-1] - np.array(design.spec.target)) < 0.05
+    assert 0 < traj.min_clearance <= design.clearance(stalling[0])
+
+
+def test_verify_s_reaches_check_follows_the_spec_waypoints(rolling_disc, disc):
+    """With waypoints in the spec the "reaches" check runs the rule from x0 (the paper's x0
+    stalls at a spurious minimum without them, 3.4 from the target)."""
+    from generator.checks import verify
+
+    _, ctl = disc
+    spec = dataclasses.replace(rolling_disc.spec, duration=T, waypoints=Waypoints(points=HAND))
+    design = dataclasses.replace(rolling_disc, spec=spec)
+    assert verify.following(rolling_disc, ctl) is None          # no waypoints: the plain run
+    plain = verify.check_reaches(design, ctl, verify.from_x0(design, ctl))
+    chained = verify.check_reaches(design, ctl, verify.following(design, ctl))
+    assert not plain.ok and plain.details["final_distance"] > 3
+    assert chained.ok and chained.details["status"] == 0

@@ -69,8 +69,19 @@ def verify(d: Design, states: int = 12, seed: int = 1) -> Verification:
         check_equivalence(d, controller, staying),
         check_substeps(d, controller, staying),
         check_monotone(d, controller, run),
-        check_reaches(d, controller, run),
+        check_reaches(d, controller, following(d, controller) or run),
     ))
+
+
+def following(d: Design, controller: Controller) -> Run | None:
+    """With the spec's waypoints (and the safe step): the run from x0 that follows them (the
+    switching rule over the C safe step, until arrival or the duration); else None."""
+    if not d.spec.waypoints.any or d.spec.safeguard.mode == "off":
+        return None
+    from ..tools import waypoints
+    traj = waypoints.simulate_trajectory(d, controller, d.spec.x0, d.spec.duration,
+                                         waypoints.Plan.of(d))
+    return traj.x, traj.min_clearance, traj.intervals, traj.code
 
 
 def _staying(controller: Controller, points: np.ndarray, count: int) -> np.ndarray:

@@ -325,8 +325,17 @@ class Plan:
 
     @classmethod
     def of(cls, design: Design, rule: Waypoints | None = None) -> "Plan":
+        """The spec's waypoints or ``rule``'s; ``"auto"`` chains computed once per design
+        object (``verify`` and ``run`` ask for the same)."""
         rule = rule or design.spec.waypoints
-        return cls(Chains.of(design, rule), rule)
+        key = (id(design), rule)
+        kept = _PLANS.get(key)
+        if kept is None or kept[0] is not design:
+            kept = _PLANS[key] = (design, cls(Chains.of(design, rule), rule))
+        return kept[1]
+
+
+_PLANS: dict[tuple[int, Waypoints], tuple[Design, Plan]] = {}
 
 
 def simulate_batch(controller: Any, starts: np.ndarray, intervals: int, plan: Plan,
