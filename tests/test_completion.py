@@ -46,7 +46,9 @@ def complete(script, words: list[str], cwd) -> list[str]:
     (["cache", ""], ["clear", "info"]),
     (["completion", ""], ["bash", "fish", "zsh"]),
     (["run", "a.toml", "--an"], ["--animate"]),
-    (["--ver"], ["--version"]),
+    (["--vers"], ["--version"]),
+    (["--ver"], ["--verbose", "--version"]),
+    (["sweep", "a.toml", "--qu"], ["--quiet"]),
 ])
 def test_bash_completes_commands_options_and_choices(bash_script, tmp_path, words, offered):
     assert complete(bash_script, words, tmp_path) == offered
