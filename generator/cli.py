@@ -12,19 +12,21 @@ import sys
 
 try:                                    # importing CasADi takes a moment: Ctrl-C may come here
     import argparse
+    import contextlib
     import dataclasses
     import json
+    import logging
     import math
     import os
     import signal
     import threading
     from pathlib import Path
-    from typing import Any, Callable, NoReturn, Sequence
+    from typing import Any, Callable, Iterator, NoReturn, Sequence
 
     import numpy as np
 
     import generator
-    from generator.spec import expressions
+    from generator.spec import expressions, suggest
     from generator import output
     from generator.output import OutputError, json_text
     from generator.runtime.bindings import BuildError
@@ -47,6 +49,34 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit code 2
         print(f"nhoa-gen: error: {message}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
+
+    def _check_value(self, action: argparse.Action, value: Any) -> None:
+        """argparse's check of a choice, with the closest valid one suggested."""
+        try:
+            super()._check_value(action, value)
+        except argparse.ArgumentError as exc:
+            choices = [str(c) for c in action.choices or ()]
+            raise argparse.ArgumentError(action, exc.message + suggest.hint(str(value), choices)
+                                         ) from None
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """argparse's, with the closest option of the command suggested for an unknown one."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            options = [o for a in self._command_parser(parsed)._actions for o in a.option_strings]
+            unknown = next((e.split("=")[0] for e in extras if e.startswith("-")), "")
+            self.error(f"unrecognized arguments: {' '.join(extras)}"
+                       f"{suggest.hint(unknown, options) if unknown else ''}")
+        return parsed
+
+    def _command_parser(self, parsed: argparse.Namespace) -> argparse.ArgumentParser:
+        """The subcommand's parser (this one without a subcommand)."""
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                found = action.choices.get(getattr(parsed, "command", None) or "")
+                if isinstance(found, argparse.ArgumentParser):
+                    return found
+        return self
 
 
 def parser() -> argparse.ArgumentParser:
@@ -133,7 +163,41 @@ def parser() -> argparse.ArgumentParser:
     cache.add_argument("action", choices=["info", "clear"],
                        help="info: the entries, their size and the cap; clear: remove them")
     cache.add_argument("--json", action="store_true", help="print the result as JSON")
+    _spec_tools_parsers(sub)
+    _verbosity(p, 0, False)
+    for command in sub.choices.values():         # also after the command: nhoa-gen run x -v
+        _verbosity(command, argparse.SUPPRESS, argparse.SUPPRESS)
     return p
+
+
+def _verbosity(p: argparse.ArgumentParser, count: Any, flag: Any) -> None:
+    """-v (repeatable) and -q: the level of the ``generator`` loggers (see :func:`_logging`)."""
+    p.add_argument("-v", "--verbose", action="count", default=count,
+                   help="say what is being done (-vv: also the details and timings), on stderr")
+    p.add_argument("-q", "--quiet", action="store_true", default=flag,
+                   help="only errors on stderr: no progress bar, no warnings")
+
+
+LEVELS = {0: logging.WARNING, 1: logging.INFO}      # -v, -vv and more: DEBUG
+
+
+@contextlib.contextmanager
+def _logging(args: argparse.Namespace) -> Iterator[None]:
+    """The ``generator`` loggers (one per module) to stderr for one command, as
+    ``nhoa-gen: message``: warnings by default, INFO with -v, DEBUG with -vv, errors only with
+    -q; the logger's previous level and handlers come back afterwards."""
+    logger = logging.getLogger("generator")
+    level = logging.ERROR if args.quiet else LEVELS.get(args.verbose, logging.DEBUG)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("nhoa-gen: %(message)s"))
+    previous = logger.level
+    logger.setLevel(level)
+    logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(previous)
 
 
 def _overrides(p: argparse.ArgumentParser) -> None:
@@ -196,7 +260,8 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
         return _interrupted(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
 
     try:
-        return _command(args)
+        with _logging(args):
+            return _command(args)
     except SpecError as exc:
         print(f"nhoa-gen: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -231,7 +296,7 @@ def _main(argv: Sequence[str] | None, done: Any) -> int:
 def _interrupted(signum: int = signal.SIGINT) -> int:
     """Ctrl-C (or SIGTERM): every file is renamed into place whole, so none is left
     half-written."""
-    newline = "\n" if sys.stderr.isatty() else ""     # after a progress bar
+    newline = "" if _end_bars() or not sys.stderr.isatty() else "\n"
     if signum == signal.SIGTERM:
         print(f"{newline}nhoa-gen: terminated", file=sys.stderr)
         return EXIT_TERMINATED
@@ -243,7 +308,8 @@ def _command(args: argparse.Namespace) -> int:
     commands = {"check": cmd_check, "generate": cmd_generate, "verify": cmd_verify,
                 "run": cmd_run, "diagnose": cmd_diagnose, "bench": cmd_bench,
                 "target-test": cmd_target_test, "sweep": cmd_sweep, "simulate": cmd_simulate,
-                "cache": cmd_cache}
+                "cache": cmd_cache, "schema": cmd_schema, "init": cmd_init,
+                "completion": cmd_completion}
     return commands[args.command](args)
 
 
@@ -348,27 +414,26 @@ def cmd_run(args: argparse.Namespace) -> int:
             [s.strip() for s in args.plot_states.split(",")], spec.states)
     except ValueError as exc:
         raise UsageError(f"--plot-states: {exc}") from None
-    result = generator.run(spec, outdir, force=args.force, progress=_progress, say=print,
-                           states=states, animate=args.animate)
+    result = generator.run(spec, outdir, force=args.force, progress=_bar("intervals"),
+                           say=print, states=states, animate=args.animate)
     for line in result.summary():
         print(line)
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
+def _end_bars() -> int:
+    """End the lines of the progress bars still drawing (after Ctrl-C); how many there were."""
+    progress = sys.modules.get("generator.tools.progress")
+    return progress.close_all() if progress is not None else 0
+
+
 def _bar(unit: str) -> Callable[[int, int], None]:
-    """A progress bar on stderr, when it is a terminal: ``[####....] done/total <unit>``."""
-    def progress(done: int, total: int) -> None:
-        if not sys.stderr.isatty():
-            return
-        width = 40
-        filled = width * done // max(total, 1)
-        end = "\n" if done >= total else ""
-        print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {unit}",
-              end=end, file=sys.stderr, flush=True)
-    return progress
+    """A progress bar on stderr (tqdm, with the rate and the time left), drawn only when stderr
+    is a terminal and not with -q (which sets the log level to ERROR)."""
+    from generator.tools.progress import bar
 
-
-_progress = _bar("intervals")
+    quiet = not logging.getLogger("generator").isEnabledFor(logging.WARNING)
+    return bar(unit, disable=quiet or not sys.stderr.isatty())
 
 
 # -- generate -----------------------------------------------------------------------------------
@@ -427,14 +492,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if not 1 <= args.repeats <= 1000:
         raise UsageError(f"--repeats: must be between 1 and 1000, got {args.repeats}")
     d = _design(args.spec)
-    say = None if args.json else (lambda text: print(f"  {text} ...", file=sys.stderr))
     result = bench.bench(d, intervals=args.intervals, repeats=args.repeats,
-                         callgrind=not args.no_callgrind, cse=args.casadi_cse, progress=say)
-    if args.json:
-        print(json_text(result))
-    else:
-        print("\n".join(bench.table(result)))
-    return EXIT_OK if result["agree"] else EXIT_FAILED
+                         callgrind=not args.no_callgrind, cse=args.casadi_cse)
+    _show(result, args.json)
+    return EXIT_OK if result.agree else EXIT_FAILED
 
 
 # -- simulate -----------------------------------------------------------------------------------
@@ -456,7 +517,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     intervals = spec.intervals()
     if args.backend == "c":
         from generator.tools.simulate import simulate_compiled
-        traj = simulate_compiled(d, generator.build(d), x0, intervals, progress=_progress)
+        traj = simulate_compiled(d, generator.build(d), x0, intervals,
+                                 progress=_bar("intervals"))
     else:
         if args.backend == "reference":
             from generator.checks.reference import Reference
@@ -594,34 +656,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     with sweep.StopFlag() as stop:      # Ctrl-C is a flag until every output is written
         try:
             result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
-                               workers=workers, client=client, progress=_sweep_progress,
+                               workers=workers, client=client, progress=_bar("trajectories"),
                                stop=stop)
         except FreeSpaceError as exc:
             raise UsageError(f"--samples: cannot draw {args.samples} starts: {exc}") from None
         finally:
             if client is not None:
                 client.close()
-        rec = sweep.records(result)
-        summary = sweep.summary(result, rec)
+        shown = sweep.SweepResult.of(result)
+        rec = shown.records
         if result.finished:             # an early Ctrl-C must not replace earlier outputs
             if output is not None:
                 write_file(output, sweep.parquet_bytes(rec) if output.suffix == ".parquet"
                            else sweep.csv_text(rec))
             if plot is not None:
                 write_file(plot, sweep.figure_png(result, rec, pair))
-        if args.json:
-            print(json_text(summary))
-        else:
-            _sweep_lines(summary)
+        _show(shown, args.json)
         kept = f" in {output}" if output is not None and result.finished else ""
         if result.interrupted or stop.requested.is_set():
-            if sys.stderr.isatty():
-                print(file=sys.stderr)          # end the progress bar's line
+            _end_bars()
             if not result.finished:
                 kept = " (nothing written)"
             how = "terminated" if stop.signum == signal.SIGTERM else "interrupted"
             print(f"nhoa-gen: {how}: kept {result.finished} of {len(result.jobs)} batches "
-                  f"({summary['samples']} trajectories){kept}", file=sys.stderr)
+                  f"({shown.trajectories} trajectories){kept}", file=sys.stderr)
             return EXIT_TERMINATED if stop.signum == signal.SIGTERM else EXIT_INTERRUPTED
         if result.error:
             print(f"nhoa-gen: error: {one_line(result.error)}{kept}", file=sys.stderr)
@@ -636,8 +694,9 @@ def _sweep_path(text: str | None, option: str, suffixes: tuple[str, ...]) -> Pat
     if path.suffix.lower() not in suffixes:
         raise UsageError(f"{option}: expected a {' or '.join(suffixes)} file, got {text}")
     resolved = _resolve(text, option)
-    if not resolved.parent.is_dir():
-        raise UsageError(f"{option}: directory {path.parent} does not exist")
+    above = next(p for p in resolved.parents if p.exists())    # a missing rest is created
+    if not above.is_dir():
+        raise UsageError(f"{option}: {above} is not a directory")
     if resolved.is_dir():
         raise UsageError(f"{option}: {text} is a directory, not a file name")
     return resolved
@@ -658,31 +717,64 @@ def _plot_states(text: str | None, spec: Spec) -> tuple[int, int]:
     return spec.states.index(names[0]), spec.states.index(names[1])
 
 
-_sweep_progress = _bar("trajectories")
+
+# -- schema, init, completion -------------------------------------------------------------------
+def _spec_tools_parsers(sub: Any) -> None:
+    sub.add_parser("schema", help="print the JSON Schema of the spec format (for editors)")
+    init = sub.add_parser("init", help="write a commented spec skeleton NAME.toml")
+    init.add_argument("name", help="the model name: a C identifier (the file is NAME.toml)")
+    init.add_argument("-o", "--output", help="the file to write (default: NAME.toml; - for "
+                                             "stdout)")
+    init.add_argument("--force", action="store_true", help="overwrite an existing file")
+    comp = sub.add_parser("completion", help="print a shell completion script")
+    comp.add_argument("shell", choices=["bash", "zsh", "fish"],
+                      help="bash: eval \"$(nhoa-gen completion bash)\" in ~/.bashrc; zsh: the same "
+                           "in ~/.zshrc; fish: nhoa-gen completion fish | source")
 
 
-def _sweep_lines(s: dict[str, Any]) -> None:
-    lo, hi = s["success_ci95"]
-    print(f"{s['name']}: {s['samples']} trajectories ({s['starts']} starts x {len(s['grid'])} "
-          f"grid points, duration {s['duration']:g}) on {s['workers']} worker(s) ({s['backend']}) "
-          f"in {s['wall_s']:.2f} s, {s['trajectories_per_s'] or 0:.0f} trajectories/s")
-    print(f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
-          f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %)")
-    print(f"  left the free space: {s['collisions']}; smallest clearance "
-          f"{s['min_clearance'] if s['min_clearance'] is not None else float('nan'):.4g}; "
-          f"largest |u_i| {s['max_control'] if s['max_control'] is not None else float('nan'):.4g}")
-    for key, what in (("final_distance_quantiles", "final distance"),
-                      ("time_to_target_quantiles", "time to target")):
-        q = s[key]
-        if q:
-            print(f"  {what}: median {q['0.5']:.4g}, 5 % {q['0.05']:.4g}, 95 % {q['0.95']:.4g}, "
-                  f"max {q['1']:.4g}")
-    for g in s["failure_groups"]:
-        print(f"  failed: {g['count']:>7}  {g['outcome']}")
-    if len(s["grid"]) > 1:
-        for p in s["grid"]:
-            print(f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps {p['substeps']:<4}: "
-                  f"reached {p['reached']}/{p['samples']}, left the free space {p['collisions']}")
+def cmd_schema(args: argparse.Namespace) -> int:
+    from generator.spec.schema import json_schema
+
+    print(json_text(json_schema()))
+    return EXIT_OK
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from generator.spec.reader import validate_name
+    from generator.spec.skeleton import skeleton
+
+    problem = validate_name(args.name)
+    if problem:
+        return _init_error(f"NAME: {problem}")
+    if args.output == "-":
+        output.write_file("-", skeleton(args.name))
+        return EXIT_OK
+    path = Path(args.output or f"{args.name}.toml")
+    if not path.parent.is_dir():
+        return _init_error(f"-o: directory {path.parent} does not exist")
+    try:
+        resolved = output.resolve(path)
+    except OutputError as exc:
+        return _init_error(f"-o: {exc}")
+    if resolved.is_dir():
+        return _init_error(f"{path}: is a directory, not a file name")
+    if resolved.exists() and not args.force:
+        return _init_error(f"{path}: exists; use --force to overwrite it")
+    output.write_file(resolved, skeleton(args.name))
+    print(f"wrote {path}: edit it, then nhoa-gen check {path}")
+    return EXIT_OK
+
+
+def _init_error(message: str) -> int:
+    print(f"nhoa-gen: error: init: {one_line(message)}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def cmd_completion(args: argparse.Namespace) -> int:
+    from generator.completion import script
+
+    print(script(parser(), args.shell), end="")
+    return EXIT_OK
 
 
 if __name__ == "__main__":

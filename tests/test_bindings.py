@@ -139,13 +139,13 @@ def test_controls_match_the_reference(case):
 # -- 3. trajectories -------------------------------------------------------------------------------
 def test_trajectory_from_x0_matches_the_reference(case):
     expected = case.ref.simulate(case.spec.x0, 100)
-    got = case.c.simulate(case.spec.x0, 100)
-    assert got.shape == (101, case.design.n)
-    err = float(np.max(np.abs(got - expected)) / np.max(np.abs(expected)))
+    got = case.c.simulate(case.spec.x0, intervals=100)
+    assert got.x.shape == (101, case.design.n) and got.status.code == 0
+    err = float(np.max(np.abs(got.x - expected)) / np.max(np.abs(expected)))
     print(f"\n{case.name}: trajectory error over 100 intervals {err:.3g}")
     assert err <= TOL_TRAJ, err
     traj, least, completed, status = case.c.run(case.spec.x0, 100)
-    assert (completed, status) == (100, 0) and np.array_equal(traj, got) and least > 0
+    assert (completed, status) == (100, 0) and np.array_equal(traj, got.x) and least > 0
 
 
 # -- 4. bad input (the status contract of every entry point is tests/test_status.py) -------------
@@ -169,9 +169,9 @@ def test_a_failing_step_leaves_the_callers_array_alone(case, precision):
     traj, least, completed, status = ctl.run(x0, 10)
     assert (completed, status) == (0, STEP_LEFT_FREE_SPACE) and least <= 0
     assert traj.shape == (1, case.design.n) and np.array_equal(traj[0], np.array(x0, ctl.dtype))
-    with pytest.raises(ControllerError) as info:
-        ctl.simulate(x0, 10)
-    assert info.value.status == STEP_LEFT_FREE_SPACE
+    result = ctl.simulate(x0, intervals=10)
+    assert (result.status.code, len(result.x)) == (STEP_LEFT_FREE_SPACE, 1)
+    assert np.array_equal(result.x[0], np.array(x0, ctl.dtype)) and not result.reached
 
 
 # -- 5. threads ----------------------------------------------------------------------------------
@@ -180,10 +180,11 @@ GIL_INTERVALS = 100_000   # about a second of <name>_simulate: the window the wa
 
 
 def watch_simulate(simulate, n: int, target) -> tuple[int, int, np.ndarray]:
-    """Run simulate(x, intervals, trajectory, least, done) (raw addresses) on a thread for
+    """Run simulate(x, target, intervals, trajectory, least, done) (raw addresses) on a thread for
     GIL_INTERVALS intervals from the target, while this thread watches the trajectory buffer:
     (status, watcher iterations that saw it partly written while the call ran, trajectory)."""
     x = np.array(target, dtype=float)            # a = 0 at the target: every interval is OK
+    goal = np.array(target, dtype=float)
     traj = np.full((GIL_INTERVALS + 1, n), np.nan)
     cells = np.zeros(2)                          # least (a double) and done (a long)
     started, returned = threading.Event(), threading.Event()
@@ -191,7 +192,7 @@ def watch_simulate(simulate, n: int, target) -> tuple[int, int, np.ndarray]:
 
     def call() -> None:
         started.set()
-        result.append(simulate(x.ctypes.data, GIL_INTERVALS, traj.ctypes.data,
+        result.append(simulate(x.ctypes.data, goal.ctypes.data, GIL_INTERVALS, traj.ctypes.data,
                                cells.ctypes.data, cells.ctypes.data + 8))
         returned.set()
 
@@ -217,9 +218,10 @@ def test_c_calls_release_the_gil(cases):
     ctl = case.c
     so = next((ctl.package.parent / "build").glob("*.so"))
 
-    def via_cffi(x, intervals, traj, least, done):
+    def via_cffi(x, target, intervals, traj, least, done):
         cast = ctl.ffi.cast
-        return ctl.lib.rolling_disc_simulate(cast("rolling_disc_real *", x), intervals,
+        return ctl.lib.rolling_disc_simulate(cast("rolling_disc_real *", x),
+                                             cast("rolling_disc_real *", target), intervals,
                                              cast("rolling_disc_real *", traj),
                                              cast("rolling_disc_real *", least),
                                              cast("rolling_disc_count *", done))
@@ -229,8 +231,8 @@ def test_c_calls_release_the_gil(cases):
     print(f"\nwatcher iterations while simulate was half-way: {partial} (cffi)", end="")
     assert partial > 0, "no Python bytecode ran during the C call: the GIL was held"
     held = ctypes.PyDLL(str(so)).rolling_disc_simulate
-    held.argtypes = [ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p,
-                     ctypes.c_void_p]
+    held.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p,
+                     ctypes.c_void_p, ctypes.c_void_p]
     status, partial, traj = watch_simulate(held, ctl.n, case.spec.target)
     print(f", {partial} (ctypes.PyDLL, GIL held)")
     assert status == 0 and not np.isnan(traj).any() and partial == 0

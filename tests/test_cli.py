@@ -33,8 +33,15 @@ def test_check_reports_the_assumption_1_violation_of_the_rigid_body(capsys):
     assert cli.main(["check", RIGID]) == 0
     out = capsys.readouterr().out
     assert "S3 = [[1, 2, 1]]" in out
-    assert "warning: Assumption 1 does not hold literally: K1121 + K1121 = K4121" in out
-    assert "exact frequency check: ok" in out          # harmless: docs/paper-notes.md#rigid-body
+    assert ("warning: Assumption 1 does not hold literally: in the S3 triple (1, 2, 1), the "
+            "cosine on input 1 at K1 = 1 twice equals the product on input 1 at K4 = K2 - K1 = 2 "
+            "(K1121 + K1121 = K4121: 1 + 1 = 2)") in out
+    assert ("the product on input 1 at K3 = K1 + K2 = 4 minus the product on input 1 at "
+            "K4 = K2 - K1 = 2 equals the product on input 1 at K4 = K2 - K1 = 2") in out
+    # why it may matter, and that it does not here: docs/paper-notes.md#rigid-body
+    assert ("can average to a motion along an unintended bracket; harmless here: the exact "
+            "frequency check finds no unintended bracket term") in out
+    assert "exact frequency check: ok" in out
 
 
 def test_check_flags_the_resonance_of_the_paper_disc(capsys):
@@ -43,23 +50,34 @@ def test_check_flags_the_resonance_of_the_paper_disc(capsys):
     assert report["resonance"]["ok"] is False
     (term,) = report["resonance"]["harmful"]
     assert term["kinds"] == "S2-S3-S3" and term["order"] == "7/6"
+    # in words: which inputs, which frequencies, why (docs/paper-notes.md#rolling-disc)
+    (warning,) = [w for w in report["warnings"] if w.startswith("harmful resonance")]
+    assert warning.startswith(
+        "harmful resonance: the S2 pair (1, 2) at K = 1 (cosine on input 1, sine on input 2) "
+        "and the S3 triple (1, 2, 2) at (K1, K2) = (3, 7) (cosine on input 1 at 3, sine on "
+        "input 2 at 7, their product on input 2 at 10 and 4) twice excite the unintended "
+        "bracket [[f1, f2], f2] through the frequencies 1 + 3 = 4 (the sine on input 2 at 1, "
+        "the cosine on input 1 at 3, the product on input 2 at 4), at order eps^(7/6)")
+    assert "lowering the one-step accuracy to eps^(1/6)" in warning
 
 
 def test_simulate_json_and_csv(tmp_path, capsys):
     out = tmp_path / "traj.csv"
     assert cli.main(["simulate", RIGID, "--duration", "5", "--json", "-o", str(out)]) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ["backend", "final_x", "final_distance", "min_clearance", "intervals", "wall_s"]:
+    for key in ["backend", "final_x", "final_distance", "min_beta", "min_boundary_distance",
+                "intervals", "wall_s"]:
         assert key in result
     assert result["intervals"] == 10
     rows = list(csv.DictReader(out.open()))
-    assert list(rows[0]) == ["t", "x1", "x2", "x3", "distance", "P", "clearance"]
+    assert list(rows[0]) == ["t", "x1", "x2", "x3", "distance", "P", "min_beta",
+                             "boundary_distance"]
     assert len(rows) == 11
     assert [float(r["x3"]) for r in rows][0] == -3.0
     last = rows[-1]
     assert math.isclose(float(last["distance"]), result["final_distance"], rel_tol=1e-12)
-    # min_clearance covers every substep, so it cannot exceed the clearance at the samples
-    assert result["min_clearance"] <= min(float(r["clearance"]) for r in rows)
+    # min_beta covers every substep, so it cannot exceed min_j beta_j at the samples
+    assert result["min_beta"] <= min(float(r["min_beta"]) for r in rows)
 
 
 def test_simulate_x0_override_and_text_output(capsys):
@@ -115,8 +133,8 @@ def test_a_nan_beta_along_the_run_stops_every_backend(tmp_path, capsys):
         assert result["status"] != "ok"
         stopped[backend] = result["intervals"]
         if backend != "reference":                    # the reference raises a domain error
-            assert result["min_clearance"] is None, result          # strict JSON: null,
-            assert result["non_finite"]["min_clearance"] == "nan"   # and why
+            assert result["min_beta"] is None, result               # strict JSON: null,
+            assert result["non_finite"]["min_beta"] == "nan"        # and why
     assert len(set(stopped.values())) == 1, stopped   # the same interval everywhere
 
 
@@ -191,3 +209,87 @@ def test_command_results_share_to_json_and_summary(rigid_body):
         assert data
     assert DesignReport(rigid_body).to_json()["S3"] == [[1, 2, 1]]       # the paper's S3
     assert Simulation(rigid_body, traj, "c").to_json()["intervals"] == 2
+
+
+# -- progress and logging -------------------------------------------------------------------------
+class _Terminal:
+    """A stderr that says it is a terminal (so the CLI draws its progress bar)."""
+
+    def __init__(self) -> None:
+        import io
+        self.buffer = io.StringIO()
+
+    def isatty(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        return self.buffer.write(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def _sweep(monkeypatch, before: tuple[str, ...] = (), after: tuple[str, ...] = (),
+           terminal: bool = True) -> tuple[int, str]:
+    """A small sweep with options ``before`` and ``after`` the command; the exit code and what
+    went to the fake terminal (empty with ``terminal=False``: stderr is then capsys')."""
+    import sys
+    err = _Terminal()
+    if terminal:
+        monkeypatch.setattr(sys, "stderr", err)
+    code = cli.main([*before, "sweep", PLANTED, "--samples", "70", "--workers", "1",
+                     "--duration", "5", *after])
+    return code, err.buffer.getvalue()
+
+
+def test_progress_bar_on_a_terminal_has_a_rate_and_the_time_left(monkeypatch, capsys):
+    import re
+    code, err = _sweep(monkeypatch)
+    assert code in (0, 1)
+    assert re.search(r"\| 70/70 \[\d\d:\d\d<\d\d:\d\d, [^\]]*trajectories", err), err
+    assert "nhoa-gen:" not in err                  # no log lines by default (level WARNING)
+
+
+def test_no_progress_bar_off_a_terminal_or_with_q(monkeypatch, capsys):
+    _, err = _sweep(monkeypatch, after=("-q",))
+    assert err == ""
+    _, err = _sweep(monkeypatch, terminal=False)
+    assert capsys.readouterr().err == "" and err == ""
+
+
+def test_verbose_logs_the_stages_and_vv_the_details(monkeypatch, capsys):
+    """-v: INFO lines of the sweep module's logger on stderr (before or after the command);
+    -vv: DEBUG too; nothing of it without -v."""
+    for where in ({"before": ("-v",)}, {"after": ("--verbose",)}):
+        _sweep(monkeypatch, **where, terminal=False)
+        err = capsys.readouterr().err.splitlines()
+        assert "nhoa-gen: planted: drawing 70 starts in the free space (seed 0)" in err
+        assert "nhoa-gen: planted: 70 trajectories (70 starts x 1 grid points) in 2 batches " \
+               "of up to 64" in err
+        assert not any("batches on 1 worker(s)" in line for line in err)
+    _sweep(monkeypatch, before=("-vv",), terminal=False)
+    err = capsys.readouterr().err
+    assert "nhoa-gen: planted: 2 of 2 batches on 1 worker(s) (serial) in " in err
+    assert "drawing 70 starts" in err
+    import logging
+    assert logging.getLogger("generator").handlers == []     # the CLI's handler is gone
+
+
+def test_progress_bar_for_a_library_caller():
+    """generator.tools.progress.bar: the callback the library's progress= takes; it closes at
+    the total and starts a new bar when a new run begins."""
+    import io
+    from generator.tools import progress
+
+    out = io.StringIO()
+    bar = progress.bar("intervals", file=out)
+    for done in (0, 5, 10):
+        bar(done, 10)
+    for done in (0, 3):
+        bar(done, 3)
+    text = out.getvalue()
+    assert "10/10 [" in text and "3/3 [" in text and text.count("\n") == 2
+    assert progress.close_all() == 0
+    half = progress.bar("intervals", file=out)
+    half(1, 4)
+    assert progress.close_all() == 1 and progress.close_all() == 0

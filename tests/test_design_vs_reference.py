@@ -71,7 +71,7 @@ def test_fmatrix_grad_and_coefficients_agree(case: Case) -> None:
         worst["P"] = max(worst["P"], rel([case.ref.potential(x)], [case.design.potential(x)]))
         betas = np.array(case.design.symbolic.betas_fun(x), dtype=float).ravel()
         worst["betas"] = max(worst["betas"], rel(case.ref.betas(x), betas))
-        assert case.ref.clearance(x) == pytest.approx(case.design.clearance(x), rel=TOL)
+        assert case.ref.clearance(x) == pytest.approx(case.design.min_beta(x), rel=TOL)
     assert all(v <= TOL for v in worst.values()), worst
 
 

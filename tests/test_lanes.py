@@ -53,6 +53,27 @@ def test_lanes_equal_the_scalar_batch_bit_for_bit(rigid_body_package, rigid_body
     assert len(set(scalar["status"].tolist())) >= 3
 
 
+@pytest.mark.parametrize("safeguard", ["off", "eps"])
+def test_lanes_equal_the_scalar_batch_towards_another_target(rigid_body_package, rigid_body,
+                                                             safeguard):
+    """params->target, not the spec's, is P's target in every lane (the lane kernels' xstar):
+    bit for bit the scalar batch towards a free-space target other than the spec's."""
+    ctl = rigid_body_package
+    goal = sample_starts(rigid_body, 1, seed=99)[0]
+    assert not np.allclose(goal, rigid_body.spec.target)
+    starts = _starts(rigid_body, 22)
+    args = dict(tolerance=0.05, safeguard=safeguard, target=goal)
+    scalar = ctl.simulate_batch(starts, 60, **args)
+    assert _bits(ctl.simulate_batch(starts, 60, lanes=True, **args)) == _bits(scalar)
+    # not vacuous: the trajectories go elsewhere than towards the spec's target
+    spec = ctl.simulate_batch(starts, 60, tolerance=0.05, safeguard=safeguard)
+    moved = np.isfinite(scalar["x"]).all(axis=1) & (scalar["completed"] > 0)
+    assert moved.sum() >= 10
+    assert not np.allclose(scalar["x"][moved], spec["x"][moved])
+    assert np.median(scalar["distance"][moved]) < np.median(
+        np.linalg.norm(spec["x"][moved] - goal, axis=1))
+
+
 def test_lanes_equal_the_scalar_batch_with_u_max_and_a_short_budget(rigid_body_package,
                                                                    rigid_body):
     """u_max (the doublings and halvings of prepare()), the transpose rule and a budget that
@@ -64,6 +85,28 @@ def test_lanes_equal_the_scalar_batch_with_u_max_and_a_short_budget(rigid_body_p
     lanes = ctl.simulate_batch(starts, 200, lanes=True, **args)
     assert _bits(lanes) == _bits(scalar)
     assert bindings.WORK_BUDGET in scalar["status"]
+
+
+def test_the_sweep_runs_the_lanes_where_they_vectorize(monkeypatch, rigid_body, rolling_disc):
+    """sweep.run's batches: in lanes on the rigid body, the scalar batch on the disc (its
+    manifest: not vectorized), and the waypoint runner (no batch) when a plan is followed."""
+    from generator.tools import sweep, waypoints as wp
+    calls: list[bool] = []
+    batch = bindings.Controller.simulate_batch
+
+    def recorded(self, *args, lanes=False, **kwargs):
+        calls.append(lanes)
+        return batch(self, *args, lanes=lanes, **kwargs)
+    monkeypatch.setattr(bindings.Controller, "simulate_batch", recorded)
+    sweep.run(rigid_body, 16, duration=2.0, workers=1, waypoints=False)
+    assert calls == [True]
+    calls.clear()
+    sweep.run(rolling_disc, 8, duration=0.5, workers=1, waypoints=False)
+    assert calls == [False]
+    calls.clear()
+    followed = sweep.run(rigid_body, 4, duration=1.0, workers=1,
+                         waypoints=wp.Plan(wp.Chains(), rigid_body.spec.waypoints))
+    assert calls == [] and followed.finished == len(followed.jobs) == 1
 
 
 def test_lanes_refuse_what_the_batch_refuses(rigid_body_package):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import signal
 import threading
@@ -44,6 +45,7 @@ QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 RUNTIME = {"eps": "epsilon", "epsilon": "epsilon", "gamma": "gamma", "substeps": "substeps"}
 NEEDS_PACKAGE = ("kappa", "obstacles", "workspace", "target", "fields", "bounds")  # + potentials
 Progress = Callable[[int, int], None]
+log = logging.getLogger(__name__)
 
 
 class SweepError(ValueError):
@@ -68,28 +70,36 @@ class Point:
 
 
 def parse_vary(text: str | None, design: Design) -> list[Point]:
-    """``eps=0.25:1.0:4,gamma=0.5`` (``start:stop:count``, or one value) crossed in the order
-    given; the design's own value for what is not varied. Only runtime constants may vary:
-    kappa, the obstacles and the rest change the compiled package."""
+    """``eps=0.25:1.0:4,gamma=0.5`` or ``eps=0.1,0.2,0.5`` (``start:stop:count``, one value, or
+    a list of them, each after the name or a comma) crossed in the order given; the design's
+    own value for what is not varied. Only runtime constants may vary: kappa, the obstacles and
+    the rest change the compiled package."""
     values: dict[str, list[float]] = {}
-    for item in (text.split(",") if text else []):
-        name, sep, rng = item.strip().partition("=")
+    items: list[tuple[str, list[str]]] = []       # (NAME=..., the values' texts)
+    for piece in (text.split(",") if text else []):
+        if "=" in piece or not items:
+            items.append((piece.strip(), [piece.partition("=")[2]]))
+        else:                                     # a further value of the NAME before it
+            items[-1][1].append(piece)
+    for item, texts in items:
+        name, sep, _ = item.partition("=")
         name = name.strip()
         if name in NEEDS_PACKAGE or name in potentials.keys():
             raise SweepError("--vary", f"{name} changes the compiled package (P, its gradient "
                              f"and the betas are printed into it); regenerate with a spec per "
                              f"{name} value instead")
         if not sep or name not in RUNTIME:
-            raise SweepError("--vary", f"expected NAME=start:stop:count with NAME one of eps, "
-                             f"gamma, substeps, got {item.strip()!r}")
+            raise SweepError("--vary", f"expected NAME=start:stop:count or NAME=v1,v2,... with "
+                             f"NAME one of eps, gamma, substeps, got {item!r}")
         key = RUNTIME[name]
         if key in values:
             raise SweepError("--vary", f"{name} is given twice")
-        values[key] = _range(name, rng)
+        values[key] = [v for t in texts for v in _range(name, t.strip())]
         repeated = sorted({v for v in values[key] if values[key].count(v) > 1})
         if repeated:
             raise SweepError("--vary", f"{name} = {repeated[0]:g} is given more than once "
-                             f"(in {item.strip()!r}): each grid point must be distinct")
+                             f"(in {','.join([item, *texts[1:]])!r}): each grid point must be "
+                             f"distinct")
     eps = values.get("epsilon", [design.epsilon])
     gamma = values.get("gamma", [design.gamma])
     subs = values.get("substeps", [float(design.substeps)])
@@ -126,8 +136,8 @@ def _range(name: str, text: str) -> list[float]:
                 return [float(v) for v in np.linspace(start, stop, count)]
     except ValueError:
         pass
-    raise SweepError("--vary", f"{name}={text}: expected start:stop:count (count 1 .. 1000) or "
-                     f"one number")
+    raise SweepError("--vary", f"{name}={text}: expected start:stop:count (count 1 .. 1000), "
+                     f"one number or a list of them (v1,v2,...)")
 
 
 # -- the starts -----------------------------------------------------------------------------------
@@ -171,14 +181,26 @@ def _controller(files: dict[str, str]) -> bindings.Controller:
 
 
 #: sweeps run the batch in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar batch)
-#: where its kernels vectorize (the manifest's ``lanes_vectorized``: not with libm's sin, cos)
+#: where its kernels vectorize (the manifest's ``lanes_vectorized``: not with libm's sin, cos);
+#: a waypoint plan runs the switching rule trajectory by trajectory, without them
 LANES = True
 
 
 def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: int,
-            target: Sequence[float], tolerance: float) -> dict[str, np.ndarray]:
+            target: Sequence[float], tolerance: float, plan: Any = None
+            ) -> dict[str, np.ndarray]:
     """One batch on the compiled C (runs in a worker)."""
-    ctl = _controller(files)
+    return _batch(_controller(files), starts, point, intervals, target, tolerance, plan)
+
+
+def _batch(ctl: bindings.Controller, starts: np.ndarray, point: Point, intervals: int,
+           target: Sequence[float], tolerance: float, plan: Any) -> dict[str, np.ndarray]:
+    """``<name>_simulate_batch`` (in lanes: :data:`LANES`), or with a waypoint plan
+    (:class:`waypoints.Plan`) the switching rule over the C safe step (the package's eps, gamma
+    and substeps; one trajectory at a time, no lanes)."""
+    if plan is not None:
+        from . import waypoints
+        return waypoints.simulate_batch(ctl, starts, intervals, plan, target, tolerance)
     return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
                               substeps=point.substeps, target=target, tolerance=tolerance,
                               lanes=LANES and ctl.manifest["lanes_vectorized"])
@@ -191,12 +213,9 @@ def _ignore_sigint(files: dict[str, str]) -> None:
 
 
 def run_pooled(starts: np.ndarray, point: Point, intervals: int, target: Sequence[float],
-               tolerance: float) -> dict[str, np.ndarray]:
+               tolerance: float, plan: Any = None) -> dict[str, np.ndarray]:
     """One batch in a pool worker, on the controller its initializer built (no files sent)."""
-    ctl = _WORKER[0]
-    return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
-                              substeps=point.substeps, target=target, tolerance=tolerance,
-                              lanes=LANES and ctl.manifest["lanes_vectorized"])
+    return _batch(_WORKER[0], starts, point, intervals, target, tolerance, plan)
 
 
 @contextlib.contextmanager
@@ -230,6 +249,7 @@ class Sweep:
     backend: str = "serial"
     interrupted: bool = False
     error: str | None = None            # a worker process died (not Ctrl-C): what happened
+    plan: Any = None                    # the waypoint plan (waypoints.Plan) the runs follow
 
     @property
     def finished(self) -> int:
@@ -239,24 +259,32 @@ class Sweep:
 def run(design: Design, samples: int, seed: int = 0, duration: float | None = None,
         points: list[Point] | None = None, tolerance: float | None = None, workers: int = 1,
         client: Any = None, progress: Progress | None = None,
-        stop: "StopFlag | None" = None) -> Sweep:
+        stop: "StopFlag | None" = None, waypoints: Any = None) -> Sweep:
     """Run a sweep: in this process (``workers == 1``), on a local process pool of ``workers``,
     or on the dask.distributed ``client``. Ctrl-C (KeyboardInterrupt) stops it: the finished
     batches are kept and ``interrupted`` is set. ``stop``: a caller's :class:`StopFlag` that
-    stays installed after the run (Ctrl-C while it writes the outputs is then a flag too)."""
+    stays installed after the run (Ctrl-C while it writes the outputs is then a flag too).
+    ``waypoints``: a :class:`generator.tools.waypoints.Plan`, ``False`` for none; by default the
+    spec's (``navigation.waypoints``, with the safe step on)."""
     from ..codegen import package as codegen
 
     points = points or [Point(design.epsilon, design.gamma, design.substeps)]
     check_size(samples, len(points))
+    plan = _plan(design, points, waypoints)
     files = codegen.render(design)
     with contextlib.nullcontext(stop) if stop is not None else StopFlag() as flag:
+        log.info("%s: drawing %d starts in the free space (seed %d)", design.name, samples,
+                 seed)
         with flag.raising():        # Ctrl-C while sampling: KeyboardInterrupt, nothing to keep
             starts = sample_starts(design, samples, seed)
         sweep = Sweep(design=design, starts=starts, points=points,
                       duration=float(design.spec.duration if duration is None else duration),
                       tolerance=default_tolerance(design) if tolerance is None else tolerance,
-                      seed=seed, jobs=jobs(samples, len(points)))
+                      seed=seed, jobs=jobs(samples, len(points)), plan=plan)
         sweep.done = [None] * len(sweep.jobs)
+        log.info("%s: %d trajectories (%d starts x %d grid points) in %d batches of up to %d",
+                 design.name, samples * len(points), samples, len(points), len(sweep.jobs),
+                 BATCH)
         clock = time.perf_counter()
         try:
             flag.check()
@@ -273,6 +301,8 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
         except KeyboardInterrupt:
             sweep.interrupted = True
     sweep.wall_s = time.perf_counter() - clock
+    log.debug("%s: %d of %d batches on %d worker(s) (%s) in %.3f s", design.name,
+              sweep.finished, len(sweep.jobs), sweep.workers, sweep.backend, sweep.wall_s)
     return sweep
 
 
@@ -363,7 +393,22 @@ def default_tolerance(design: Design) -> float:
 def _args(sweep: Sweep, job: Job) -> tuple[Any, ...]:
     point = sweep.points[job.point]
     return (sweep.starts[job.lo:job.hi], point, point.intervals(sweep.duration),
-            tuple(sweep.design.spec.target), sweep.tolerance)
+            tuple(sweep.design.spec.target), sweep.tolerance, sweep.plan)
+
+
+def _plan(design: Design, points: list[Point], waypoints: Any) -> Any:
+    """The waypoint plan of a sweep (None: the C batch alone): given, or the spec's."""
+    if waypoints is False or (waypoints is None and not (
+            design.spec.waypoints.any and design.spec.safeguard.mode != "off")):
+        return None
+    own = Point(design.epsilon, design.gamma, design.substeps)
+    if any(p != own for p in points):
+        raise SweepError("--vary", "waypoints follow the package's eps, gamma and substeps "
+                         "(its safe step); vary them in the spec, or sweep without waypoints")
+    if waypoints is None:
+        from . import waypoints as wp
+        return wp.Plan.of(design)
+    return waypoints
 
 
 def _serial(sweep: Sweep, files: dict[str, str]) -> Iterator[tuple[int, dict]]:
@@ -533,7 +578,7 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
             groups[label] = groups.get(label, 0) + 1
     lo, hi = wilson(reached, n)
     return {
-        "samples": n,
+        "trajectories": n,
         "reached": reached,
         "collisions": int(np.count_nonzero(rec["status"][rows] == STEP_LEFT_FREE_SPACE)),
         "min_clearance": float(np.min(clearance[~nan])) if np.any(~nan) else None,
@@ -559,29 +604,74 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> float | None:
     return float(np.sum(num)) / total if total > 0 else None
 
 
-def summary(sweep: Sweep, rec: dict[str, np.ndarray]) -> dict[str, Any]:
-    """The sweep's figures: the first ten keys in the order of issue 8, then the details."""
-    every = np.ones(len(rec["status"]), bool)
-    head = _figures(rec, every)
-    done = len(rec["status"])
-    out: dict[str, Any] = {k: head[k] for k in (
-        "samples", "reached", "collisions", "min_clearance", "final_distance_quantiles",
-        "time_to_target_quantiles", "failure_groups")}
-    out["trajectories_per_s"] = done / sweep.wall_s if sweep.wall_s > 0 else None
-    out["wall_s"] = sweep.wall_s
-    out["workers"] = sweep.workers
-    out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control",
-                                 "nan_clearances")}
-    out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
-            "duration": sweep.duration, "tolerance": sweep.tolerance, "backend": sweep.backend,
-            "batch": BATCH, "interrupted": sweep.interrupted,
-            "batches": {"finished": sweep.finished, "total": len(sweep.jobs)}}
-    out["grid"] = [{"epsilon": p.epsilon, "gamma": p.gamma, "substeps": p.substeps,
-                    "intervals": p.intervals(sweep.duration)}
-                   | _figures(rec, (rec["epsilon"] == p.epsilon) & (rec["gamma"] == p.gamma)
-                              & (rec["substeps"] == p.substeps))
-                   for p in sweep.points]
-    return out
+@dataclass(frozen=True)
+class SweepResult:
+    """What ``sweep`` shows: the run and its records (:func:`records`), as ``to_json()`` (the
+    figures: the first ten keys in the order of issue 8, then the details) and ``summary()``
+    (the findings as lines of text)."""
+
+    sweep: Sweep
+    records: dict[str, np.ndarray]
+
+    @classmethod
+    def of(cls, sweep: Sweep) -> "SweepResult":
+        return cls(sweep, records(sweep))
+
+    @property
+    def trajectories(self) -> int:
+        """The finished trajectories: starts x grid points when nothing was cut short."""
+        return len(self.records["status"])
+
+    def to_json(self) -> dict[str, Any]:
+        sweep, rec = self.sweep, self.records
+        head = _figures(rec, np.ones(self.trajectories, bool))
+        out: dict[str, Any] = {k: head[k] for k in (
+            "trajectories", "reached", "collisions", "min_clearance",
+            "final_distance_quantiles", "time_to_target_quantiles", "failure_groups")}
+        out["trajectories_per_s"] = self.trajectories / sweep.wall_s if sweep.wall_s > 0 \
+            else None
+        out["wall_s"] = sweep.wall_s
+        out["workers"] = sweep.workers
+        out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control",
+                                     "nan_clearances")}
+        out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
+                "duration": sweep.duration, "tolerance": sweep.tolerance,
+                "backend": sweep.backend, "batch": BATCH, "interrupted": sweep.interrupted,
+                "batches": {"finished": sweep.finished, "total": len(sweep.jobs)}}
+        out["grid"] = [{"epsilon": p.epsilon, "gamma": p.gamma, "substeps": p.substeps,
+                        "intervals": p.intervals(sweep.duration)}
+                       | _figures(rec, (rec["epsilon"] == p.epsilon)
+                                  & (rec["gamma"] == p.gamma) & (rec["substeps"] == p.substeps))
+                       for p in sweep.points]
+        return out
+
+    def summary(self) -> list[str]:
+        s = self.to_json()
+        lo, hi = s["success_ci95"]
+        nan = float("nan")
+        lines = [
+            f"{s['name']}: {s['trajectories']} trajectories ({s['starts']} starts x "
+            f"{len(s['grid'])} grid points, duration {s['duration']:g}) on {s['workers']} "
+            f"worker(s) ({s['backend']}) in {s['wall_s']:.2f} s, "
+            f"{s['trajectories_per_s'] or 0:.0f} trajectories/s",
+            f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
+            f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. "
+            f"{100 * hi:.1f} %)",
+            f"  left the free space: {s['collisions']}; smallest clearance "
+            f"{nan if s['min_clearance'] is None else s['min_clearance']:.4g}; largest |u_i| "
+            f"{nan if s['max_control'] is None else s['max_control']:.4g}"]
+        for key, what in (("final_distance_quantiles", "final distance"),
+                          ("time_to_target_quantiles", "time to target")):
+            q = s[key]
+            if q:
+                lines.append(f"  {what}: median {q['0.5']:.4g}, 5 % {q['0.05']:.4g}, 95 % "
+                             f"{q['0.95']:.4g}, max {q['1']:.4g}")
+        lines += [f"  failed: {g['count']:>7}  {g['outcome']}" for g in s["failure_groups"]]
+        if len(s["grid"]) > 1:
+            lines += [f"  eps {p['epsilon']:<6g} gamma {p['gamma']:<6g} substeps "
+                      f"{p['substeps']:<4}: reached {p['reached']}/{p['trajectories']}, left the "
+                      f"free space {p['collisions']}" for p in s["grid"]]
+        return lines
 
 
 # -- output ---------------------------------------------------------------------------------------
