@@ -18,6 +18,7 @@ import importlib.util
 import json
 import math
 import os
+import platform
 import re
 import shlex
 import shutil
@@ -35,6 +36,7 @@ import numpy as np
 
 from ..codegen import package as codegen
 from ..codegen.api import C_API, Api
+from ..codegen.backend import C
 from ..output import OutputError, json_text
 from ..symbolic.designer import Design
 
@@ -58,6 +60,32 @@ NEAR_BOUNDARY_CODES = {"hold": 0, "s1": 1}
 #: the horizon (the safe step's mean is 1-2 intervals of SUBSTEPS each)
 BUDGET_PER_INTERVAL = 64
 CFLAGS = ["-std=c99", "-O2"]
+#: the lanes' translation unit (``<name>_lanes.c``, which includes ``<name>_sim.c``): loops
+#: vectorized (-O3, the optional ``omp simd`` marks), no contraction into FMAs (bit for bit the
+#: scalar batch's, which it holds in the same unit)
+LANE_CFLAGS = ["-O3", "-ffp-contract=off", "-fopenmp-simd"]
+#: ``$NHOA_GEN_ARCH``: the instruction set of the host build; ``portable`` (the default: the
+#: compiler's baseline, SSE2 on x86-64) or ``native`` (-march=native: AVX-512 where the machine
+#: has it; the build then runs only on machines like this one, so the cache key names the CPU)
+ARCHES = {"portable": [], "native": ["-march=native", "-ffp-contract=off"]}
+
+
+def arch() -> str:
+    """The instruction set of the host build (``$NHOA_GEN_ARCH``, default portable)."""
+    name = os.environ.get("NHOA_GEN_ARCH", "").strip() or "portable"
+    if name not in ARCHES:
+        raise BuildError(f"NHOA_GEN_ARCH must be one of {', '.join(ARCHES)}, got {name!r}")
+    return name
+
+
+def _cpu() -> str:
+    """What identifies this machine's instruction set: the CPU flags the kernel reports."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return platform.processor() or platform.machine()
+    return next((line for line in text.splitlines() if line.startswith(("flags", "Features"))),
+                platform.machine())
 
 
 class BuildError(RuntimeError):
@@ -110,7 +138,10 @@ def abi_tag() -> str:
     """What an extension module depends on besides the package: the interpreter's cache tag and
     a digest of its extension suffix, the cffi version and the compile flags."""
     ext = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
-    digest = hashlib.sha256(f"{ext}|{cffi.__version__}|{CFLAGS}".encode()).hexdigest()[:8]
+    host = arch()
+    cpu = _cpu() if ARCHES[host] else ""
+    digest = hashlib.sha256(f"{ext}|{cffi.__version__}|{CFLAGS}|{LANE_CFLAGS}|{host}|{cpu}"
+                            .encode()).hexdigest()[:8]
     return f"{sys.implementation.cache_tag}-{digest}"
 
 
@@ -344,9 +375,9 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
             ffi.set_source(module_name, f'#include "{name}.h"', compiler_verbose=False)
             wrapper = build / f"{module_name}.c"
             ffi.emit_c_code(str(wrapper))
-            sources = [wrapper, package / f"{name}.c", package / f"{name}_sim.c"]
+            sources = [wrapper, *(package / f for f in C.names(C.host_library, name))]
             module = build / (module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
-            objects = _objects(sources, package, build)
+            objects = _objects(sources, package, build, name)
             _link(objects, module)
         except (cffi.VerificationError, cffi.CDefError, BuildError) as exc:
             message = " ".join(str(exc).split())
@@ -369,14 +400,16 @@ def _compile(files: dict[str, str], name: str, precision: str, key: str, target:
             shutil.rmtree(work, ignore_errors=True)
 
 
-def _objects(sources: list[Path], package: Path, build: Path) -> list[Path]:
+def _objects(sources: list[Path], package: Path, build: Path, name: str) -> list[Path]:
     cc = shlex.split(sysconfig.get_config_var("CC") or "cc")
     shared = shlex.split(sysconfig.get_config_var("CCSHARED") or "-fPIC")
     include = ["-I", sysconfig.get_paths()["include"], "-I", str(package)]
+    lanes = [*LANE_CFLAGS, f"-D{name.upper()}_OMP_SIMD"]
     objects = []
     for src in sources:
         obj = build / (src.stem + ".o")
-        _run([*cc, *CFLAGS, *shared, *include, "-c", str(src), "-o", str(obj)], src.name)
+        flags = [*CFLAGS, *ARCHES[arch()], *(lanes if src.name == f"{name}_lanes.c" else [])]
+        _run([*cc, *flags, *shared, *include, "-c", str(src), "-o", str(obj)], src.name)
         objects.append(obj)
     return objects
 
@@ -571,9 +604,10 @@ class Controller:
                        safeguard: str | None = None, coefficients: str | None = None,
                        floor: int | None = None, regrowth: int | None = None,
                        margin: float | None = None, u_max: float | None = None,
-                       near_boundary: str | None = None, budget: int | None = None
-                       ) -> dict[str, np.ndarray]:
-        """``<name>_simulate_batch`` over the rows of ``starts`` (defaults: the package's eps,
+                       near_boundary: str | None = None, budget: int | None = None,
+                       lanes: bool = False) -> dict[str, np.ndarray]:
+        """``<name>_simulate_batch`` (``lanes``: ``<name>_simulate_lanes``, the same outcomes
+        computed in SIMD lanes) over the rows of ``starts`` (defaults: the package's eps,
         gamma, substeps, target and safe-step settings; u_max None or inf: no bound; budget:
         BUDGET_PER_INTERVAL x substeps per interval of the horizon, at most 2^31 - 1). Returns
         arrays keyed by the fields of ``<name>_outcome``."""
@@ -606,7 +640,8 @@ class Controller:
         params.budget = (min(2 ** 31 - 1, max(1, intervals) * params.substeps
                              * BUDGET_PER_INTERVAL) if budget is None else budget)
         out = self.ffi.new(f"{self.name}_outcome[]", max(count, 1))
-        self._check("simulate_batch", getattr(self.lib, f"{self.name}_simulate_batch")(
+        entry = "simulate_lanes" if lanes else "simulate_batch"
+        self._check(entry, getattr(self.lib, f"{self.name}_{entry}")(
             self._buf(xs.ravel()), count, intervals, params, out))
         size = self.ffi.sizeof(f"{self.name}_outcome")
         ctypes = {"{p}_real": self.dtype, "{p}_count": np.int32, "int32_t": np.int32}

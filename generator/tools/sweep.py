@@ -180,6 +180,12 @@ def _controller(files: dict[str, str]) -> bindings.Controller:
     return _LOADED[key]
 
 
+#: sweeps run the batch in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar batch)
+#: where its kernels vectorize (the manifest's ``lanes_vectorized``: not with libm's sin, cos);
+#: a waypoint plan runs the switching rule trajectory by trajectory, without them
+LANES = True
+
+
 def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: int,
             target: Sequence[float], tolerance: float, plan: Any = None
             ) -> dict[str, np.ndarray]:
@@ -189,13 +195,15 @@ def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: 
 
 def _batch(ctl: bindings.Controller, starts: np.ndarray, point: Point, intervals: int,
            target: Sequence[float], tolerance: float, plan: Any) -> dict[str, np.ndarray]:
-    """``<name>_simulate_batch``, or with a waypoint plan (:class:`waypoints.Plan`) the
-    switching rule over the C safe step (the package's eps, gamma and substeps)."""
+    """``<name>_simulate_batch`` (in lanes: :data:`LANES`), or with a waypoint plan
+    (:class:`waypoints.Plan`) the switching rule over the C safe step (the package's eps, gamma
+    and substeps; one trajectory at a time, no lanes)."""
     if plan is not None:
         from . import waypoints
         return waypoints.simulate_batch(ctl, starts, intervals, plan, target, tolerance)
     return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
-                              substeps=point.substeps, target=target, tolerance=tolerance)
+                              substeps=point.substeps, target=target, tolerance=tolerance,
+                              lanes=LANES and ctl.manifest["lanes_vectorized"])
 
 
 def _ignore_sigint(files: dict[str, str]) -> None:
