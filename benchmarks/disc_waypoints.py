@@ -38,7 +38,7 @@ def figures(sw: sweep.Sweep) -> dict:
             "success_ci95": s["success_ci95"], "left": s["collisions"],
             "held": s["grid"][0]["held"], "stalled": stalled,
             "timeouts": labels.count("timeout"), "work_budget": s["grid"][0]["work_budget"],
-            "failure_groups": s["failure_groups"], "min_clearance": s["min_clearance"],
+            "failure_groups": s["failure_groups"], "min_beta": s["min_beta"],
             "median_time_to_target": t.get("0.5"), "wall_s": sw.wall_s,
             "trajectories_per_s": s["trajectories_per_s"],
             "substeps_per_time": s["grid"][0]["substeps_per_time"]}

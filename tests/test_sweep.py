@@ -242,7 +242,7 @@ def test_interrupt_keeps_the_finished_batches(planted, planted_serial):
     assert cut.interrupted and cut.finished == 2
     part, full = sweep.records(cut), sweep.records(planted_serial)
     assert len(part["status"]) == 2 * sweep.BATCH
-    for key in ("sample", "status", "final_x1", "min_clearance", "max_control"):
+    for key in ("sample", "status", "final_x1", "min_beta", "max_control"):
         assert _same_bits(part[key], full[key][: 2 * sweep.BATCH]), key
 
 
@@ -281,7 +281,7 @@ def test_vary_grid_is_crossed(planted):
 
 
 # -- the command line -----------------------------------------------------------------------------
-JSON_KEYS = ["trajectories", "reached", "collisions", "min_clearance",
+JSON_KEYS = ["trajectories", "reached", "collisions", "min_beta",
              "final_distance_quantiles", "time_to_target_quantiles", "failure_groups",
              "trajectories_per_s", "wall_s", "workers"]
 
@@ -502,7 +502,7 @@ def symbolic_betas(design, x):
     return symbolic.batch(design.symbolic.betas_fun)(x)
 
 
-def test_summary_with_nan_clearances_is_strict_json(monkeypatch):
+def test_summary_with_nan_min_betas_is_strict_json(monkeypatch):
     """halfspace.toml's obstacle sqrt(x1 + 2) is NaN past x1 = -2: starts just inside it leave
     with a NaN clearance (the plain controller: the safe step refuses such intervals); the
     summary stays valid JSON and counts them."""
@@ -514,13 +514,13 @@ def test_summary_with_nan_clearances_is_strict_json(monkeypatch):
     result = sweep.run(d, 3, duration=25.0, workers=1,
                        points=sweep.parse_vary("gamma=0.4:0.5:2", d))
     rec = sweep.records(result)
-    nan = int(np.count_nonzero(np.isnan(rec["min_clearance"])))
+    nan = int(np.count_nonzero(np.isnan(rec["min_beta"])))
     assert nan >= 2
     summary = json.loads(json.dumps(sweep.SweepResult(result, rec).to_json(), allow_nan=False))
     assert list(summary)[:10] == JSON_KEYS
-    assert summary["nan_clearances"] == nan
-    assert summary["min_clearance"] == float(np.nanmin(rec["min_clearance"]))
-    assert sum(g["nan_clearances"] for g in summary["grid"]) == nan
+    assert summary["nan_min_betas"] == nan
+    assert summary["min_beta"] == float(np.nanmin(rec["min_beta"]))
+    assert sum(g["nan_min_betas"] for g in summary["grid"]) == nan
 
 
 def test_cli_ctrl_c_while_writing_keeps_the_outputs(tmp_path, capsys, monkeypatch):

@@ -504,7 +504,7 @@ def records(sweep: Sweep, groups: "Groups | None" = None) -> dict[str, np.ndarra
     out["min_epsilon"] = col["min_epsilon"]
     out |= {f"final_{s}": col["x"][:, i] for i, s in enumerate(states)}
     out["final_distance"] = col["distance"]
-    out["min_clearance"] = col["min_clearance"]
+    out["min_beta"] = col["min_clearance"]       # min_j beta_j, not a distance
     out["max_control"] = col["max_control"]
     out["outcome"] = np.array([groups.label(int(st), bool(r), x) for st, r, x in
                                zip(col["status"], reached, col["x"])], dtype=object)
@@ -568,7 +568,7 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
     """The per-outcome figures of the rows selected by the mask ``rows``."""
     n = int(np.count_nonzero(rows))
     reached = int(np.count_nonzero(rec["reached"][rows]))
-    clearance = rec["min_clearance"][rows]
+    clearance = rec["min_beta"][rows]
     nan = np.isnan(clearance)
     control = rec["max_control"][rows]
     control = control[np.isfinite(control)]
@@ -581,7 +581,7 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
         "trajectories": n,
         "reached": reached,
         "collisions": int(np.count_nonzero(rec["status"][rows] == STEP_LEFT_FREE_SPACE)),
-        "min_clearance": float(np.min(clearance[~nan])) if np.any(~nan) else None,
+        "min_beta": float(np.min(clearance[~nan])) if np.any(~nan) else None,
         "final_distance_quantiles": _quantiles(rec["final_distance"][rows]),
         "time_to_target_quantiles": _quantiles(rec["time_to_target"][rows]),
         "failure_groups": [{"outcome": k, "count": v} for k, v in
@@ -589,7 +589,7 @@ def _figures(rec: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
         "success_rate": reached / n if n else None,
         "success_ci95": [lo, hi],
         "max_control": float(np.max(control)) if len(control) else None,
-        "nan_clearances": int(np.count_nonzero(nan)),
+        "nan_min_betas": int(np.count_nonzero(nan)),
         "held": int(np.count_nonzero(rec["status"][rows] == NO_SAFE_STEP)),
         "work_budget": int(np.count_nonzero(rec["status"][rows] == WORK_BUDGET)),
         "attempts_per_interval": _ratio(rec["attempts"][rows], rec["completed"][rows]),
@@ -626,14 +626,14 @@ class SweepResult:
         sweep, rec = self.sweep, self.records
         head = _figures(rec, np.ones(self.trajectories, bool))
         out: dict[str, Any] = {k: head[k] for k in (
-            "trajectories", "reached", "collisions", "min_clearance",
+            "trajectories", "reached", "collisions", "min_beta",
             "final_distance_quantiles", "time_to_target_quantiles", "failure_groups")}
         out["trajectories_per_s"] = self.trajectories / sweep.wall_s if sweep.wall_s > 0 \
             else None
         out["wall_s"] = sweep.wall_s
         out["workers"] = sweep.workers
         out |= {k: head[k] for k in ("success_rate", "success_ci95", "max_control",
-                                     "nan_clearances")}
+                                     "nan_min_betas")}
         out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
                 "duration": sweep.duration, "tolerance": sweep.tolerance,
                 "backend": sweep.backend, "batch": BATCH, "interrupted": sweep.interrupted,
@@ -657,8 +657,8 @@ class SweepResult:
             f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
             f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. "
             f"{100 * hi:.1f} %)",
-            f"  left the free space: {s['collisions']}; smallest clearance "
-            f"{nan if s['min_clearance'] is None else s['min_clearance']:.4g}; largest |u_i| "
+            f"  left the free space: {s['collisions']}; smallest min_j beta_j "
+            f"{nan if s['min_beta'] is None else s['min_beta']:.4g}; largest |u_i| "
             f"{nan if s['max_control'] is None else s['max_control']:.4g}"]
         for key, what in (("final_distance_quantiles", "final distance"),
                           ("time_to_target_quantiles", "time to target")):
