@@ -3,7 +3,7 @@
 The flow runs one way: ``load_spec`` (a TOML file; ``loads`` a TOML string, ``spec_from_dict``
 a dict -> Spec) -> ``design`` (CasADi symbolics; ``Design.with_`` changes eps, gamma, ...) ->
 ``build`` (the generated C package, compiled: a ``Controller``) -> ``Controller.simulate`` (a
-``Simulation``: t, x, P, clearance, status, reached, plot()); ``run`` does all of it, with
+``Simulation``: t, x, P, min_beta, status, reached, plot()); ``run`` does all of it, with
 verify and diagnose, and reports how the run ended (:mod:`generator.pipeline`).
 :mod:`generator.checks.reference` is an independent sympy/numpy oracle and imports nothing from
 the CasADi side; importing this package does not import CasADi either.

@@ -39,3 +39,13 @@ def test_the_c_backend_lists_what_its_makefile_builds(rigid_body):
         assert product.endswith("/") or product in makefile, product
     assert [p for p in products if p.endswith("/")] == ["build/"]
     assert "cmake -S . -B build" in files["CMakeLists.txt"]
+
+
+def test_every_file_make_clean_removes_is_a_build_product(rigid_body):
+    """What the generated Makefile builds (its ``clean`` rule) is a declared build product, so
+    regenerating over a built package is not refused as foreign files."""
+    files = render(rigid_body)
+    clean = next(line for line in files["Makefile"].splitlines() if line.startswith("\trm -f "))
+    removed = set(clean.split()[2:]) - {"$(LIB)"}
+    products = set(C.names(C.build_products, "rigid_body"))
+    assert removed <= products, removed - products

@@ -194,3 +194,21 @@ def test_the_lane_row_times_the_lanes_against_the_scalar_batch(result, report):
     assert lane["ratio_to_batch"] == pytest.approx(lane["batch_wall_s"] / lane["wall_s"])
     assert "trajectories per second of the scalar batch (bit for bit)" in "\n".join(
         result.summary())
+
+
+def test_lanes_that_differ_from_the_batch_fail_the_bench(result, monkeypatch, capsys):
+    """Lanes whose outcomes are not the scalar batch's bit for bit make ``agree`` false (exit 1),
+    as a backend ending elsewhere does; a lane row without a ratio still prints."""
+    import dataclasses
+
+    lane = result.lanes
+    assert lane is not None
+    broken = dataclasses.replace(lane, extra=lane.extra | {"bit_for_bit": False})
+    differs = dataclasses.replace(result, lanes=broken)
+    assert result.agree and not differs.agree
+    monkeypatch.setattr(bench, "bench", lambda *a, **k: differs)
+    assert cli.main(["bench", str(EXAMPLES / "rigid_body.toml")]) == 1
+    assert "OUTCOMES DIFFER" in capsys.readouterr().out
+    untimed = dataclasses.replace(result, lanes=dataclasses.replace(
+        lane, extra=lane.extra | {"ratio_to_batch": None}))
+    assert any(line.lstrip().startswith("lanes") for line in untimed.summary())

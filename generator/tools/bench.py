@@ -613,8 +613,10 @@ class BenchResult:
 
     @property
     def agree(self) -> bool:
-        """Every backend that ran ends where ours does (within its :data:`TOLERANCE`)."""
-        return self._entries()[1]
+        """Every backend that ran ends where ours does (within its :data:`TOLERANCE`), and the
+        lanes' outcomes are the scalar batch's bit for bit."""
+        lanes_agree = self.lanes is None or bool(self.lanes.extra.get("bit_for_bit"))
+        return self._entries()[1] and lanes_agree
 
     def _entries(self) -> tuple[dict[str, dict[str, Any]], bool]:
         N, intervals = self.substeps, self.intervals
@@ -692,9 +694,12 @@ def _table(result: dict[str, Any]) -> list[str]:
                      + ("" if e["status"] == "ok" else f"  ({e['status']})"))
     lane = result.get("lanes")
     if lane:
-        lines.append(f"  {'lanes':<15} {lane['wall_s']:>10.4g} {lane['lanes']} trajectories at "
-                     f"once: {lane['ratio_to_batch']:.3g}x the trajectories per second of the "
-                     "scalar batch ("
+        ratio = lane["ratio_to_batch"]
+        wall = lane["wall_s"]
+        lines.append(f"  {'lanes':<15} {'-' if wall is None else format(wall, '.4g'):>10} "
+                     f"{lane['lanes']} trajectories at once: "
+                     f"{'-' if ratio is None else format(ratio, '.3g')}x the trajectories per "
+                     "second of the scalar batch ("
                      + ("bit for bit" if lane["bit_for_bit"] else "OUTCOMES DIFFER") + ")")
     ops = result["ops_per_substep"]
     instr = result["instructions_per_substep"]
