@@ -151,3 +151,24 @@ def test_verify_s_reaches_check_follows_the_spec_waypoints(rolling_disc, disc):
     chained = verify.check_reaches(design, ctl, verify.following(design, ctl))
     assert not plain.ok and plain.details["final_distance"] > 3
     assert chained.ok and chained.details["status"] == 0
+
+
+def test_the_batch_runner_treats_edge_starts_as_the_c_batch(disc):
+    """A start already within the tolerance, one inside an obstacle and a NaN start get the
+    C batch's status, first_within, time_within and min_clearance; a goal outside the free
+    space is refused as the C batch refuses it."""
+    design, ctl = disc
+    target = np.array(design.spec.target)
+    box = np.array(design.rank.box, dtype=float)
+    points = np.random.default_rng(0).uniform(box[:, 0], box[:, 1], (2000, design.n))
+    inside = points[~design.in_free_space(points)][0]           # in an obstacle or outside
+    starts = np.array([target + 1e-4, np.full(design.n, np.nan), inside])
+    plan = wp.Plan(wp.Chains(fixed=HAND), design.spec.waypoints)
+    out = wp.simulate_batch(ctl, starts, 10, plan, tolerance=0.05)
+    ref = ctl.simulate_batch(starts, 10, tolerance=0.05)
+    for key in ("status", "first_within"):       # (the runner stops once reached)
+        assert np.array_equal(out[key], ref[key]), key
+    assert out["time_within"][0] == ref["time_within"][0] == 0.0
+    assert np.array_equal(np.isnan(out["min_clearance"]), np.isnan(ref["min_clearance"]))
+    with pytest.raises(bindings.ControllerError):
+        wp.simulate_batch(ctl, starts[:1], 10, plan, target=[np.nan] * design.n)

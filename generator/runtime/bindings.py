@@ -537,10 +537,18 @@ class Controller:
 
     def potential(self, x: Any, target: Any = None) -> tuple[float, float]:
         """``(P(x), min_j beta_j(x))``, P with the target ``target`` (None: the spec's)."""
+        status, P, c = self.potential_status(x, target)
+        self._check("potential", status)
+        return P, c
+
+    def potential_status(self, x: Any, target: Any = None) -> tuple[int, float, float]:
+        """``<name>_potential`` without raising: ``(status, P, min_j beta_j)``, each value NaN
+        where the C wrote none (OUTSIDE_FREE_SPACE writes the clearance, not P)."""
         xs = self._vector(x, self.n, "x")
         P, c = self.ffi.new(f"{self.name}_real *"), self.ffi.new(f"{self.name}_real *")
-        self._check("potential", self._fn["potential"](self._buf(xs), self._target(target), P, c))
-        return float(P[0]), float(c[0])
+        P[0] = c[0] = math.nan
+        status = int(self._fn["potential"](self._buf(xs), self._target(target), P, c))
+        return status, (float(P[0]) if status in (OK, NONFINITE_RESULT) else math.nan), float(c[0])
 
     def step_with_clearance(self, x: Any, target: Any = None) -> tuple[np.ndarray, float]:
         xs = self._vector(x, self.n, "x").copy()

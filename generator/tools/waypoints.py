@@ -209,6 +209,8 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
     first: np.ndarray | None = None
     first_t = math.nan
     work = Work()
+    if np.linalg.norm(x - np.array(final)) < tolerance:          # within it already: j = 0
+        return Outcome("reached", x, t, 0, escapes, first, first_t, goals, work)
     j = 0
     for j in range(1, max_intervals + 1):
         step = stepper.step_towards(x, goal)
@@ -229,8 +231,10 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
         while len(history) > 1 and history[1][0] <= t - window:
             history.popleft()                # history[0]: the last (t, P) a window ago
         p_old = history[0][1]
-        stalled = t - history[0][0] >= window and \
-            p_old - step.P <= rule.stall_decrease * abs(p_old)
+        # a held step left x and the safe step's state as they were: holding again is certain,
+        # so it is a stall at once (waiting out the window would repeat it up to 2^FLOOR times)
+        stalled = step.held or (t - history[0][0] >= window and
+                                p_old - step.P <= rule.stall_decrease * abs(p_old))
         if not (passed or stalled):
             continue
         if goal == final:            # stalled on the way to the target
@@ -355,15 +359,12 @@ def simulate_batch(controller: Any, starts: np.ndarray, intervals: int, plan: Pl
     rows: dict[str, list[Any]] = {k: [] for k in (
         "status", "completed", "first_within", "x", "distance", "min_clearance", "max_control",
         "time", "time_within", "attempts", "substeps", "min_epsilon", "escapes")}
+    ctl.potential(goal, goal)           # as the C batch: a goal outside the free space raises
     for x0 in np.asarray(starts, float).reshape(-1, ctl.n):
         stepper.reset()
-        try:
-            clearance = ctl.potential(x0, goal)[1]
-        except Exception as exc:        # a start outside the free space or not finite
-            status = getattr(exc, "status", None)
-            if status is None:
-                raise
-            _append(rows, status, 0, -1, x0, goal, math.nan, 0.0, 0.0, -1.0, 0, 0, eps, 0)
+        status, _, clearance = ctl.potential_status(x0, goal)
+        if status != OK:                # a start outside the free space (its clearance) or NaN
+            _append(rows, status, 0, -1, x0, goal, clearance, 0.0, 0.0, -1.0, 0, 0, eps, 0)
             continue
         o = follow(stepper, x0, goal, plan.chains, plan.rule, eps, intervals * eps, tolerance,
                    plan.max_escapes)
