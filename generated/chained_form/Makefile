@@ -42,7 +42,7 @@ chained_form_lanes.o: chained_form_lanes.c chained_form_sim.c chained_form.h cha
 	$(CC) $(CFLAGS) $(LANE_CFLAGS) $(ARCH) -c chained_form_lanes.c -o $@
 
 chained_form_sim.o: chained_form_sim.c chained_form.h chained_form_controls.h
-	$(CC) $(CFLAGS) -c chained_form_sim.c -o $@
+	$(CC) $(CFLAGS) $(ARCH) -c chained_form_sim.c -o $@
 
 $(LIB): $(OBJ)
 	$(AR) rcs $@ $(OBJ)

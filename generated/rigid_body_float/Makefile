@@ -42,7 +42,7 @@ rigid_body_lanes.o: rigid_body_lanes.c rigid_body_sim.c rigid_body.h rigid_body_
 	$(CC) $(CFLAGS) $(LANE_CFLAGS) $(ARCH) -c rigid_body_lanes.c -o $@
 
 rigid_body_sim.o: rigid_body_sim.c rigid_body.h rigid_body_controls.h
-	$(CC) $(CFLAGS) -c rigid_body_sim.c -o $@
+	$(CC) $(CFLAGS) $(ARCH) -c rigid_body_sim.c -o $@
 
 $(LIB): $(OBJ)
 	$(AR) rcs $@ $(OBJ)

@@ -42,7 +42,7 @@ rolling_disc_lanes.o: rolling_disc_lanes.c rolling_disc_sim.c rolling_disc.h rol
 	$(CC) $(CFLAGS) $(LANE_CFLAGS) $(ARCH) -c rolling_disc_lanes.c -o $@
 
 rolling_disc_sim.o: rolling_disc_sim.c rolling_disc.h rolling_disc_controls.h
-	$(CC) $(CFLAGS) -c rolling_disc_sim.c -o $@
+	$(CC) $(CFLAGS) $(ARCH) -c rolling_disc_sim.c -o $@
 
 $(LIB): $(OBJ)
 	$(AR) rcs $@ $(OBJ)
