@@ -107,3 +107,13 @@ def test_output_names_the_file(tmp_path, capsys):
     target.parent.mkdir()
     assert cli.main(["init", "car", "-o", str(target)]) == 0
     assert generator.load_spec(target).name == "car"
+
+
+@pytest.mark.parametrize("text", ['plain', 'a "quoted" \\ back', "tab\tnew\nline\x00\x7f",
+                                  "é ☃ \U0001f600", "\u2028"])
+def test_skeleton_strings_are_toml_basic_strings(text):
+    """The skeleton writes strings as TOML basic strings that read back as the same text."""
+    import tomllib
+
+    from generator.spec.skeleton import toml_value
+    assert tomllib.loads(f"k = {toml_value(text)}\n")["k"] == text

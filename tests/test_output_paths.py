@@ -98,7 +98,7 @@ def test_simulate_writes_into_a_fifo(tmp_path, capsys, via_link):
     reader.join(10)
     assert code == 0
     assert stat.S_ISFIFO(fifo.lstat().st_mode)
-    assert got and got[0].startswith(b"t,x1,x2,x3,distance,P,clearance\n")
+    assert got and got[0].startswith(b"t,x1,x2,x3,distance,P,min_beta,boundary_distance\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted({"pipe", target.name})
 
 
@@ -106,8 +106,8 @@ def test_simulate_dash_writes_the_csv_to_stdout(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert cli.main([*SIM, "-o", "-"]) == 0
     out, err = capsys.readouterr()
-    assert out.startswith("t,x1,x2,x3,distance,P,clearance\n")
-    assert all(len(line.split(",")) == 7 for line in out.splitlines())   # only the CSV
+    assert out.startswith("t,x1,x2,x3,distance,P,min_beta,boundary_distance\n")
+    assert all(len(line.split(",")) == 8 for line in out.splitlines())   # only the CSV
     assert "rigid_body:" in err                                          # the summary
     assert list(tmp_path.iterdir()) == []
 

@@ -7,7 +7,6 @@ the unicycle (``(example)``), and the potential kinds' keys of the registry.
 """
 from __future__ import annotations
 
-import json
 import math
 from typing import Any
 
@@ -43,6 +42,21 @@ HEADER = """\
 """
 
 
+_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f",
+            "\r": "\\r"}
+
+
+def _basic_string(text: str) -> str:
+    """``text`` as a TOML basic string: quotes, backslashes and control characters escaped."""
+    def escaped(c: str) -> str:
+        if c in _ESCAPES:
+            return _ESCAPES[c]
+        if c.isprintable():
+            return c
+        return f"\\u{ord(c):04x}" if ord(c) <= 0xFFFF else f"\\U{ord(c):08x}"
+    return '"' + "".join(escaped(c) for c in text) + '"'
+
+
 def toml_value(value: Any) -> str:
     """``value`` (numbers, strings, arrays, inline tables) as TOML."""
     if isinstance(value, bool):
@@ -52,7 +66,7 @@ def toml_value(value: Any) -> str:
     if isinstance(value, (int, float)):
         return repr(value)
     if isinstance(value, str):
-        return json.dumps(value)        # a TOML basic string: the same escapes
+        return _basic_string(value)
     if isinstance(value, dict):
         return "{ " + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + " }"
     return "[" + ", ".join(toml_value(v) for v in value) + "]"
