@@ -98,7 +98,7 @@ def test_design_reference_report_and_manifest_take_a_registered_kind(tmp_path: P
     line = "a scaled kappa = 1 navigation function, s = 3"
     assert manifest(design, "double")["potential_kind"] == line
     traj = SimpleNamespace(x=np.array([spec.x0]), t=np.array([0.0]), intervals=0, requested=0,
-                           status="OK", min_clearance=1.0)
+                           status="OK", min_clearance=1.0, code=0, steps=None)
     text = report.markdown(design, SimpleNamespace(checks=[]), traj,
                            SimpleNamespace(summary=list), {}, [])
     assert f"- potential: {line}\n" in text

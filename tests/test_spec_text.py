@@ -120,7 +120,8 @@ def test_expressions_reach_the_package_printed_from_the_tree(tmp_path):
     path.write_text(text)
     files = codegen.render(generator.design(generator.load_spec(path)))
     canonical = "c * (x - 1) ** 2 + c * y ** 2"
-    assert f"grad P(x) of the custom potential {canonical}. " in files["plane.c"]
+    assert (f"grad P(x) of the custom potential {canonical} (xstar not read: this potential does "
+            "not move with the target). ") in files["plane.c"]
     assert f"the custom potential {md_text(canonical)}, " in files["README.md"]
     for name, body in files.items():
         assert "(x-1)^2" not in body and "\t" not in body.replace("\n\t", "\n"), name

@@ -262,7 +262,7 @@ static void descent(const real x[CHAINED_FORM_NX], const real xstar[CHAINED_FORM
     g[3] = w[8];
 }
 
-/* P(x) with target x* = xstar and beta_0(x) (workspace), beta_1..beta_2 (obstacles). 65 operations. */
+/* P(x), target x* = xstar, and beta_0(x) (workspace), beta_1..beta_2 (obstacles). 65 operations. */
 static void potential(const real x[CHAINED_FORM_NX], const real xstar[CHAINED_FORM_NX], real P[1], real beta[CHAINED_FORM_NBETA])
 {
     real w[15];

@@ -243,7 +243,7 @@ static void descent(const real x[RIGID_BODY_NX], const real xstar[RIGID_BODY_NX]
     g[2] = w[5];
 }
 
-/* P(x) with target x* = xstar and beta_0(x) (workspace), beta_1..beta_3 (obstacles). 61 operations. */
+/* P(x), target x* = xstar, and beta_0(x) (workspace), beta_1..beta_3 (obstacles). 61 operations. */
 static void potential(const real x[RIGID_BODY_NX], const real xstar[RIGID_BODY_NX], real P[1], real beta[RIGID_BODY_NBETA])
 {
     real w[15];

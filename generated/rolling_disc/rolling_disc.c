@@ -317,7 +317,7 @@ static void descent(const real x[ROLLING_DISC_NX], const real xstar[ROLLING_DISC
     g[3] = w[2];
 }
 
-/* P(x) with target x* = xstar and beta_0(x) (workspace), beta_1..beta_3 (obstacles). 90 operations. */
+/* P(x), target x* = xstar, and beta_0(x) (workspace), beta_1..beta_3 (obstacles). 90 operations. */
 static void potential(const real x[ROLLING_DISC_NX], const real xstar[ROLLING_DISC_NX], real P[1], real beta[ROLLING_DISC_NBETA])
 {
     real w[18];
