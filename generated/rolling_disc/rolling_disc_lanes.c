@@ -4,7 +4,7 @@
 // Kernel operations: fmatrix 4, grad_P 116, descent 126, potential 90, betas 36, dynamics 4.
 //
 // The host build's simulator: rolling_disc_sim.c (included below, unchanged) and rolling_disc_simulate_lanes,
-// which integrates LANES = 8 trajectories of the batch together, in structure-of-arrays form
+// which integrates LANES = 16 trajectories of the batch together, in structure-of-arrays form
 // (x[NX][LANES]): every RK4 substep is a few plain loops over the lane index that a compiler
 // vectorizes (-O3; -march=native for the vector width of the machine; no intrinsics). A lane
 // whose trajectory finishes, fails or is held takes the next start of the queue. Each lane
@@ -15,7 +15,7 @@
 
 #include "rolling_disc_sim.c"
 
-#define LANES 8
+#define LANES 16
 
 /* Define ROLLING_DISC_OMP_SIMD (with -fopenmp-simd) to mark the lane loops `omp simd`. */
 #ifdef ROLLING_DISC_OMP_SIMD
@@ -706,17 +706,24 @@ static void lane_controls(real a[restrict ROLLING_DISC_NX][LANES], real c[restri
     }
 }
 
-/* peak = max(peak, max_i |u_i|) in the live lanes, as track_control(). */
-static void lane_track(real u[restrict ROLLING_DISC_NU][LANES], const flag live[restrict LANES],
-                       real peak[restrict LANES])
+/* peak = max(peak, max_i |u_i|) over the controls of each list in the live lanes, as
+ * track_control() on them one after the other. */
+static void lane_track(real u[restrict ROLLING_DISC_NU][LANES], real v[restrict ROLLING_DISC_NU][LANES],
+                       const flag live[restrict LANES], real peak[restrict LANES])
 {
     int i, l;
-    for (i = 0; i < ROLLING_DISC_NU; ++i) {
-        LANE_LOOP
-        for (l = 0; l < LANES; ++l) {
-            const real v = fabs(u[i][l]);
-            peak[l] = live[l] && v > peak[l] ? v : peak[l];
+    LANE_LOOP
+    for (l = 0; l < LANES; ++l) {
+        real m = peak[l];
+        for (i = 0; i < ROLLING_DISC_NU; ++i) {
+            const real p = fabs(u[i][l]);
+            m = p > m ? p : m;
         }
+        for (i = 0; i < ROLLING_DISC_NU; ++i) {
+            const real q = fabs(v[i][l]);
+            m = q > m ? q : m;
+        }
+        peak[l] = live[l] ? m : peak[l];
     }
 }
 
@@ -781,7 +788,8 @@ typedef struct {
  * substeps is the same in all), each lane stopping where integrate() stops. */
 static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_count stride)
 {
-    real u0[ROLLING_DISC_NU][LANES] ALIGNED, um[ROLLING_DISC_NU][LANES] ALIGNED, u1[ROLLING_DISC_NU][LANES] ALIGNED;
+    real ua[ROLLING_DISC_NU][LANES] ALIGNED, ub[ROLLING_DISC_NU][LANES] ALIGNED, um[ROLLING_DISC_NU][LANES] ALIGNED;
+    real (*u0)[LANES] = ua, (*u1)[LANES] = ub, (*was)[LANES];   /* u1 becomes the next u0 */
     real beta[ROLLING_DISC_NBETA][LANES] ALIGNED;
     real least[LANES] ALIGNED, peak[LANES] ALIGNED;   /* b's, in registers while it runs */
     flag live[LANES] ALIGNED, finite[LANES] ALIGNED, status[LANES] ALIGNED, done[LANES] ALIGNED;
@@ -796,18 +804,13 @@ static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_
         done[l] = 0;
     }
     lane_controls(b->a, b->c, 0, u0);
-    lane_track(u0, live, peak);
+    lane_track(u0, u0, live, peak);   /* u0 alone: twice, the same maximum */
     for (s = 0; s < substeps; ++s) {
         flag alive = 0;
         lane_controls(b->a, b->c, stage + stride, um);
         stage += 2 * stride;
         lane_controls(b->a, b->c, stage, u1);
-        lane_track(um, live, peak);
-        lane_track(u1, live, peak);
-        LANE_LOOP
-        for (l = 0; l < LANES; ++l) {
-            done[l] += live[l];
-        }
+        lane_track(um, u1, live, peak);
         rk4_lanes(b->y, b->h, u0, um, u1, finite);
         betas_lanes(b->y, beta);
         LANE_ANY_ALIVE
@@ -820,9 +823,11 @@ static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_
                 const flag moved = live[l] & finite[l];              /* selects only: */
                 const flag left = clearance > 0.0 ? 0 : moved;   /* vectorizable */
                 const flag broke = finite[l] ? 0 : live[l];
+                const real lower = clearance < least[l] ? clearance : least[l];
+                done[l] += live[l];   /* the substeps integrate() computes */
                 status[l] = broke ? ROLLING_DISC_NONFINITE_RESULT
                             : (left ? ROLLING_DISC_STEP_LEFT_FREE_SPACE : status[l]);
-                least[l] = left ? clearance : (moved && clearance < least[l] ? clearance : least[l]);
+                least[l] = left ? clearance : (moved ? lower : least[l]);
                 live[l] = left ? 0 : moved;
                 alive |= live[l];
             }
@@ -830,7 +835,9 @@ static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_
         if (!alive) {
             break;
         }
-        memcpy(u0, u1, sizeof u0);
+        was = u0;
+        u0 = u1;
+        u1 = was;
     }
     for (l = 0; l < LANES; ++l) {
         b->least[l] = least[l];
