@@ -1,4 +1,5 @@
-"""libFuzzer on the generated C: fuzz_<name>.c against <name>_coefficients, _step and _safe_step.
+"""libFuzzer on the generated C: fuzz_<name>.c against <name>_coefficients, _step and _safe_step,
+and <name>_simulate_lanes against <name>_simulate_batch.
 
 For both paper examples (double) and the float package of the rigid body, and every entry,
 through the package's own `make fuzz` (clang, -fsanitize=fuzzer,address,undefined): the
@@ -132,9 +133,9 @@ def test_make_fuzz_finds_nothing_and_reaches_the_ok_paths(designs, name, precisi
                           f"FUZZ_ARGS=-runs={FUZZ_RUNS} -print_final_stats=1 -seed=1"],
                          cwd=pkg, capture_output=True, text=True, timeout=20 * FUZZ_SECONDS)
     assert run.returncode == 0 and not REPORTS.search(run.stderr), run.stderr[-3000:]
-    stats = final_stats(run.stderr)
-    assert len(stats) == len(ENTRIES) and all(runs > 1000 for runs, _ in stats), stats
-    for entry, (runs, rate) in zip(ENTRIES, stats):
+    stats = final_stats(run.stderr)   # the entries', then the lanes' harness (no corpus)
+    assert len(stats) == len(ENTRIES) + 1 and all(runs > 1000 for runs, _ in stats), stats
+    for entry, (runs, rate) in zip((*ENTRIES, "lanes"), stats):
         print(f"\n{name} {precision} {entry}: {runs} runs, {rate} exec/s")
     assert not list(fuzz_dir.glob("*-crash-*")) and not list(fuzz_dir.glob("*-leak-*"))
     # the corpus left behind reaches OK (and, for step, the failure that is only step's)
@@ -184,3 +185,32 @@ def test_the_harness_aborts_when_the_contract_is_broken(designs, entry, tmp_path
     replay = subprocess.run([f"./fuzz_{name}_{entry}", str(DATA / name / entry / seed)], cwd=pkg,
                             capture_output=True, text=True, timeout=120)
     assert replay.returncode != 0 and "deadly signal" in replay.stderr, replay.stderr[-2000:]
+
+
+def test_the_lanes_harness_aborts_when_the_lanes_differ_from_the_batch(designs, tmp_path):
+    """The lanes harness replays a free-space start clean, and aborts once the lanes broadcast a
+    wrong target (every lane's P and a(x) then differ from the batch's)."""
+    need_fuzzer(tmp_path)
+    from generator.tools import sweep
+    name = "rigid_body"
+    d = designs[name]
+    start = sweep.sample_starts(d, 1, seed=3)[0]
+    seed = tmp_path / "seed"
+    seed.write_bytes(bytes([0, 2, 0]) + np.asarray(start, "<f8").tobytes())   # plain, 2 intervals
+    for broken in (False, True):
+        pkg = package(d, tmp_path / f"{name}-{broken}")
+        if broken:
+            path = pkg / f"{name}_lanes.c"
+            old = "xstar[i][l] = params->target[i];"
+            text = path.read_text()
+            assert text.count(old) == 1
+            path.write_text(text.replace(old, "xstar[i][l] = params->target[0];"))
+        build = subprocess.run(["make", f"fuzz_{name}_lanes"], cwd=pkg, capture_output=True,
+                               text=True)
+        assert build.returncode == 0, build.stderr[-2000:]
+        replay = subprocess.run([f"./fuzz_{name}_lanes", str(seed)], cwd=pkg,
+                                capture_output=True, text=True, timeout=120)
+        if broken:
+            assert replay.returncode != 0 and "deadly signal" in replay.stderr, replay.stderr[-2000:]
+        else:
+            assert replay.returncode == 0 and not REPORTS.search(replay.stderr), replay.stderr[-2000:]

@@ -5,7 +5,8 @@
 #
 #   make          the static library libchained_form.a and the example main_chained_form
 #   make run      run the example (simulates the spec's x0)
-#   make fuzz     build the libFuzzer harnesses of chained_form_coefficients, _step and _safe_step (clang,
+#   make fuzz     build the libFuzzer harnesses of chained_form_coefficients, _step, _safe_step and
+#                 _simulate_lanes against the batch (clang,
 #                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
 #                 FUZZ_DIR (default fuzz-out; nhoa-gen does not regenerate over it)
 #   make clean    remove the objects, the binaries and fuzz-out (never a FUZZ_DIR set elsewhere)
@@ -64,14 +65,18 @@ fuzz_chained_form_step: $(FUZZ_SRC) chained_form.h
 fuzz_chained_form_safe_step: $(FUZZ_SRC) chained_form.h
 	$(FUZZ_CC) $(FUZZ_CFLAGS) -DCHAINED_FORM_FUZZ_SAFE_STEP $(FUZZ_SRC) -lm -o $@
 
-fuzz: fuzz_chained_form_coefficients fuzz_chained_form_step fuzz_chained_form_safe_step
-	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step $(FUZZ_DIR)/safe_step
+fuzz_chained_form_lanes: fuzz_chained_form.c chained_form.c chained_form_lanes.c chained_form_sim.c chained_form.h
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -DCHAINED_FORM_FUZZ_LANES fuzz_chained_form.c chained_form.c chained_form_lanes.c -lm -o $@
+
+fuzz: fuzz_chained_form_coefficients fuzz_chained_form_step fuzz_chained_form_safe_step fuzz_chained_form_lanes
+	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step $(FUZZ_DIR)/safe_step $(FUZZ_DIR)/lanes
 	./fuzz_chained_form_coefficients -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/coefficients- $(FUZZ_ARGS) $(FUZZ_DIR)/coefficients
 	./fuzz_chained_form_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/step- $(FUZZ_ARGS) $(FUZZ_DIR)/step
 	./fuzz_chained_form_safe_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/safe_step- $(FUZZ_ARGS) $(FUZZ_DIR)/safe_step
+	./fuzz_chained_form_lanes -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/lanes- $(FUZZ_ARGS) $(FUZZ_DIR)/lanes
 
 clean:
-	rm -f chained_form.o chained_form_sim.o chained_form_lanes.o $(LIB) main_chained_form fuzz_chained_form_coefficients fuzz_chained_form_step fuzz_chained_form_safe_step
+	rm -f chained_form.o chained_form_sim.o chained_form_lanes.o $(LIB) main_chained_form fuzz_chained_form_coefficients fuzz_chained_form_step fuzz_chained_form_safe_step fuzz_chained_form_lanes
 	rm -rf fuzz-out
 
 .PHONY: all run fuzz clean

@@ -556,8 +556,8 @@ static void origin_lanes(real x[restrict CHAINED_FORM_NX][LANES], real xstar[res
     LANE_LOOP
     for (l = 0; l < LANES; ++l) {
         real smallest = beta[0][l];   /* min_of(): NaN if any beta is */
-        smallest = isnan(beta[1][l]) | (beta[1][l] < smallest) ? beta[1][l] : smallest;
-        smallest = isnan(beta[2][l]) | (beta[2][l] < smallest) ? beta[2][l] : smallest;
+        smallest = (isnan(beta[1][l]) | (beta[1][l] < smallest)) ? beta[1][l] : smallest;
+        smallest = (isnan(beta[2][l]) | (beta[2][l] < smallest)) ? beta[2][l] : smallest;
         clearance[l] = smallest;
         status[l] = smallest > 0.0 ? CHAINED_FORM_OK : CHAINED_FORM_OUTSIDE_FREE_SPACE;
     }
@@ -720,8 +720,8 @@ static void integrate_lanes(block *b, chained_form_count substeps, chained_form_
         LANE_ANY_ALIVE
         for (l = 0; l < LANES; ++l) {
             real clearance = beta[0][l];   /* min_j beta_j, written out */
-            clearance = isnan(beta[1][l]) | (beta[1][l] < clearance) ? beta[1][l] : clearance;   /* nan_min() */
-            clearance = isnan(beta[2][l]) | (beta[2][l] < clearance) ? beta[2][l] : clearance;   /* nan_min() */
+            clearance = (isnan(beta[1][l]) | (beta[1][l] < clearance)) ? beta[1][l] : clearance;   /* nan_min() */
+            clearance = (isnan(beta[2][l]) | (beta[2][l] < clearance)) ? beta[2][l] : clearance;   /* nan_min() */
             {
                 const flag moved = live[l] & finite[l];              /* selects only: */
                 const flag left = clearance > 0.0 ? 0 : moved;   /* vectorizable */

@@ -3,10 +3,11 @@
 // System: chained_form, n = 4 states, m = 2 inputs, double precision.
 // Kernel operations: fmatrix 0, grad_P 92, descent 98, potential 65, betas 24, dynamics 2.
 //
-// libFuzzer harness for chained_form_coefficients (default), chained_form_step (-DCHAINED_FORM_FUZZ_STEP) and
-// chained_form_safe_step (-DCHAINED_FORM_FUZZ_SAFE_STEP):
+// libFuzzer harness for chained_form_coefficients (default), chained_form_step (-DCHAINED_FORM_FUZZ_STEP),
+// chained_form_safe_step (-DCHAINED_FORM_FUZZ_SAFE_STEP) and chained_form_simulate_lanes (-DCHAINED_FORM_FUZZ_LANES):
 //   clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
 //       [-DCHAINED_FORM_FUZZ_STEP | -DCHAINED_FORM_FUZZ_SAFE_STEP] fuzz_chained_form.c chained_form.c chained_form_sim.c -lm
+//   (-DCHAINED_FORM_FUZZ_LANES: chained_form_lanes.c in place of chained_form_sim.c)
 // (`make fuzz`). The fuzz bytes become a state x and, when there are enough of them, a target
 // (else chained_form_target); the harness calls the entry point and
 // abort()s when the result breaks the contract of chained_form.h: a status the entry cannot return,
@@ -97,7 +98,7 @@ static real clearance_of(const real x[CHAINED_FORM_NX], const real target[CHAINE
     return clearance;
 }
 
-#if !defined(CHAINED_FORM_FUZZ_STEP) && !defined(CHAINED_FORM_FUZZ_SAFE_STEP)
+#if !defined(CHAINED_FORM_FUZZ_STEP) && !defined(CHAINED_FORM_FUZZ_SAFE_STEP) && !defined(CHAINED_FORM_FUZZ_LANES)
 /* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
  * clearance of chained_form_potential; a and *clearance untouched on failure. */
 static void check_with_clearance(const real x[CHAINED_FORM_NX], const real target[CHAINED_FORM_NX],
@@ -186,6 +187,60 @@ static void check(const real x0[CHAINED_FORM_NX], const real target[CHAINED_FORM
         require(memcmp(&r, &untouched, sizeof r) == 0 && s.level == 0 && s.streak == 0);
     }
 }
+#elif defined(CHAINED_FORM_FUZZ_LANES)
+#define STARTS 35   /* enough to refill every lane twice */
+
+/* The batch's settings from the settings byte b: the step (off, eps, gain), the rule, u_max
+ * (none or 10), the S1 descent; the package's eps, gamma, substeps and
+ * target. */
+static void params_from(uint8_t b, chained_form_batch_params *q)
+{
+    int i;
+    memset(q, 0, sizeof *q);
+    q->epsilon = CHAINED_FORM_EPSILON;
+    q->gamma = CHAINED_FORM_GAMMA;
+    q->substeps = CHAINED_FORM_SUBSTEPS;
+    for (i = 0; i < CHAINED_FORM_NX; ++i) {
+        q->target[i] = chained_form_target[i];
+    }
+    q->tolerance = 0.05;
+    q->safeguard = b % 3;
+    q->coefficients = (b / 3) % 2;
+    q->u_max = (b / 6) % 2 ? 10.0 : 0.0;
+    q->near_boundary = (b / 12) % 2;
+    q->floor = CHAINED_FORM_FLOOR;
+    q->regrowth = CHAINED_FORM_REGROWTH;
+    q->margin = CHAINED_FORM_MARGIN;
+    q->budget = 64 * CHAINED_FORM_SUBSTEPS;
+}
+
+/* simulate_lanes against simulate_batch on up to STARTS starts from the fuzz bytes (any bits or
+ * box fractions; byte 0 the settings, byte 1 the intervals 0 .. 5): the same return code and
+ * every outcome equal bit for bit (the lanes compute the batch's arithmetic in the same order). */
+static void check_lanes(const uint8_t *data, size_t size)
+{
+    real starts[STARTS][CHAINED_FORM_NX];
+    chained_form_outcome batch[STARTS], lanes[STARTS];
+    chained_form_batch_params q;
+    chained_form_count count = 0, intervals, t;
+    size_t used = 2, more;
+    if (size < 2) {
+        return;
+    }
+    params_from(data[0], &q);
+    intervals = data[1] % 6;
+    while (count < STARTS && (more = state_from(data + used, size - used, starts[count])) != 0) {
+        used += more;
+        ++count;
+    }
+    memset(batch, 0, sizeof batch);   /* the padding too: compared below */
+    memset(lanes, 0, sizeof lanes);
+    require(chained_form_simulate_batch(&starts[0][0], count, intervals, &q, batch)
+            == chained_form_simulate_lanes(&starts[0][0], count, intervals, &q, lanes));
+    for (t = 0; t < count; ++t) {
+        require(memcmp(&batch[t], &lanes[t], sizeof batch[t]) == 0);
+    }
+}
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or
  * NONFINITE_RESULT. On OK x is finite and 0 < *min_clearance <= the clearance at the start and
@@ -222,11 +277,15 @@ static void check(const real x0[CHAINED_FORM_NX], const real target[CHAINED_FORM
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
+#ifdef CHAINED_FORM_FUZZ_LANES
+    check_lanes(data, size);
+#else
     real x[CHAINED_FORM_NX];
     const size_t used = state_from(data, size, x);
     if (used) {
         real target[CHAINED_FORM_NX];
         check(x, state_from(data + used, size - used, target) ? target : chained_form_target);
     }
+#endif
     return 0;
 }

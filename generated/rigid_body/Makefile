@@ -5,7 +5,8 @@
 #
 #   make          the static library librigid_body.a and the example main_rigid_body
 #   make run      run the example (simulates the spec's x0)
-#   make fuzz     build the libFuzzer harnesses of rigid_body_coefficients, _step and _safe_step (clang,
+#   make fuzz     build the libFuzzer harnesses of rigid_body_coefficients, _step, _safe_step and
+#                 _simulate_lanes against the batch (clang,
 #                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
 #                 FUZZ_DIR (default fuzz-out; nhoa-gen does not regenerate over it)
 #   make clean    remove the objects, the binaries and fuzz-out (never a FUZZ_DIR set elsewhere)
@@ -64,14 +65,18 @@ fuzz_rigid_body_step: $(FUZZ_SRC) rigid_body.h
 fuzz_rigid_body_safe_step: $(FUZZ_SRC) rigid_body.h
 	$(FUZZ_CC) $(FUZZ_CFLAGS) -DRIGID_BODY_FUZZ_SAFE_STEP $(FUZZ_SRC) -lm -o $@
 
-fuzz: fuzz_rigid_body_coefficients fuzz_rigid_body_step fuzz_rigid_body_safe_step
-	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step $(FUZZ_DIR)/safe_step
+fuzz_rigid_body_lanes: fuzz_rigid_body.c rigid_body.c rigid_body_lanes.c rigid_body_sim.c rigid_body.h
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -DRIGID_BODY_FUZZ_LANES fuzz_rigid_body.c rigid_body.c rigid_body_lanes.c -lm -o $@
+
+fuzz: fuzz_rigid_body_coefficients fuzz_rigid_body_step fuzz_rigid_body_safe_step fuzz_rigid_body_lanes
+	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step $(FUZZ_DIR)/safe_step $(FUZZ_DIR)/lanes
 	./fuzz_rigid_body_coefficients -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/coefficients- $(FUZZ_ARGS) $(FUZZ_DIR)/coefficients
 	./fuzz_rigid_body_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/step- $(FUZZ_ARGS) $(FUZZ_DIR)/step
 	./fuzz_rigid_body_safe_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/safe_step- $(FUZZ_ARGS) $(FUZZ_DIR)/safe_step
+	./fuzz_rigid_body_lanes -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/lanes- $(FUZZ_ARGS) $(FUZZ_DIR)/lanes
 
 clean:
-	rm -f rigid_body.o rigid_body_sim.o rigid_body_lanes.o $(LIB) main_rigid_body fuzz_rigid_body_coefficients fuzz_rigid_body_step fuzz_rigid_body_safe_step
+	rm -f rigid_body.o rigid_body_sim.o rigid_body_lanes.o $(LIB) main_rigid_body fuzz_rigid_body_coefficients fuzz_rigid_body_step fuzz_rigid_body_safe_step fuzz_rigid_body_lanes
 	rm -rf fuzz-out
 
 .PHONY: all run fuzz clean

@@ -3,10 +3,11 @@
 // System: rigid_body, n = 3 states, m = 2 inputs, float precision.
 // Kernel operations: fmatrix 3, grad_P 88, descent 93, potential 61, betas 23, dynamics 5.
 //
-// libFuzzer harness for rigid_body_coefficients (default), rigid_body_step (-DRIGID_BODY_FUZZ_STEP) and
-// rigid_body_safe_step (-DRIGID_BODY_FUZZ_SAFE_STEP):
+// libFuzzer harness for rigid_body_coefficients (default), rigid_body_step (-DRIGID_BODY_FUZZ_STEP),
+// rigid_body_safe_step (-DRIGID_BODY_FUZZ_SAFE_STEP) and rigid_body_simulate_lanes (-DRIGID_BODY_FUZZ_LANES):
 //   clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
 //       [-DRIGID_BODY_FUZZ_STEP | -DRIGID_BODY_FUZZ_SAFE_STEP] fuzz_rigid_body.c rigid_body.c rigid_body_sim.c -lm
+//   (-DRIGID_BODY_FUZZ_LANES: rigid_body_lanes.c in place of rigid_body_sim.c)
 // (`make fuzz`). The fuzz bytes become a state x and, when there are enough of them, a target
 // (else rigid_body_target); the harness calls the entry point and
 // abort()s when the result breaks the contract of rigid_body.h: a status the entry cannot return,
@@ -97,7 +98,7 @@ static real clearance_of(const real x[RIGID_BODY_NX], const real target[RIGID_BO
     return clearance;
 }
 
-#if !defined(RIGID_BODY_FUZZ_STEP) && !defined(RIGID_BODY_FUZZ_SAFE_STEP)
+#if !defined(RIGID_BODY_FUZZ_STEP) && !defined(RIGID_BODY_FUZZ_SAFE_STEP) && !defined(RIGID_BODY_FUZZ_LANES)
 /* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
  * clearance of rigid_body_potential; a and *clearance untouched on failure. */
 static void check_with_clearance(const real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX],
@@ -186,6 +187,60 @@ static void check(const real x0[RIGID_BODY_NX], const real target[RIGID_BODY_NX]
         require(memcmp(&r, &untouched, sizeof r) == 0 && s.level == 0 && s.streak == 0);
     }
 }
+#elif defined(RIGID_BODY_FUZZ_LANES)
+#define STARTS 67   /* enough to refill every lane twice */
+
+/* The batch's settings from the settings byte b: the step (off, eps, gain), the rule, u_max
+ * (none or 10), the S1 descent; the package's eps, gamma, substeps and
+ * target. */
+static void params_from(uint8_t b, rigid_body_batch_params *q)
+{
+    int i;
+    memset(q, 0, sizeof *q);
+    q->epsilon = RIGID_BODY_EPSILON;
+    q->gamma = RIGID_BODY_GAMMA;
+    q->substeps = RIGID_BODY_SUBSTEPS;
+    for (i = 0; i < RIGID_BODY_NX; ++i) {
+        q->target[i] = rigid_body_target[i];
+    }
+    q->tolerance = 0.05f;
+    q->safeguard = b % 3;
+    q->coefficients = (b / 3) % 2;
+    q->u_max = (b / 6) % 2 ? 10.0f : 0.0f;
+    q->near_boundary = (b / 12) % 2;
+    q->floor = RIGID_BODY_FLOOR;
+    q->regrowth = RIGID_BODY_REGROWTH;
+    q->margin = RIGID_BODY_MARGIN;
+    q->budget = 64 * RIGID_BODY_SUBSTEPS;
+}
+
+/* simulate_lanes against simulate_batch on up to STARTS starts from the fuzz bytes (any bits or
+ * box fractions; byte 0 the settings, byte 1 the intervals 0 .. 5): the same return code and
+ * every outcome equal bit for bit (the lanes compute the batch's arithmetic in the same order). */
+static void check_lanes(const uint8_t *data, size_t size)
+{
+    real starts[STARTS][RIGID_BODY_NX];
+    rigid_body_outcome batch[STARTS], lanes[STARTS];
+    rigid_body_batch_params q;
+    rigid_body_count count = 0, intervals, t;
+    size_t used = 2, more;
+    if (size < 2) {
+        return;
+    }
+    params_from(data[0], &q);
+    intervals = data[1] % 6;
+    while (count < STARTS && (more = state_from(data + used, size - used, starts[count])) != 0) {
+        used += more;
+        ++count;
+    }
+    memset(batch, 0, sizeof batch);   /* the padding too: compared below */
+    memset(lanes, 0, sizeof lanes);
+    require(rigid_body_simulate_batch(&starts[0][0], count, intervals, &q, batch)
+            == rigid_body_simulate_lanes(&starts[0][0], count, intervals, &q, lanes));
+    for (t = 0; t < count; ++t) {
+        require(memcmp(&batch[t], &lanes[t], sizeof batch[t]) == 0);
+    }
+}
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or
  * NONFINITE_RESULT. On OK x is finite and 0 < *min_clearance <= the clearance at the start and
@@ -222,11 +277,15 @@ static void check(const real x0[RIGID_BODY_NX], const real target[RIGID_BODY_NX]
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
+#ifdef RIGID_BODY_FUZZ_LANES
+    check_lanes(data, size);
+#else
     real x[RIGID_BODY_NX];
     const size_t used = state_from(data, size, x);
     if (used) {
         real target[RIGID_BODY_NX];
         check(x, state_from(data + used, size - used, target) ? target : rigid_body_target);
     }
+#endif
     return 0;
 }

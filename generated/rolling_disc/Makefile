@@ -5,7 +5,8 @@
 #
 #   make          the static library librolling_disc.a and the example main_rolling_disc
 #   make run      run the example (simulates the spec's x0)
-#   make fuzz     build the libFuzzer harnesses of rolling_disc_coefficients, _step and _safe_step (clang,
+#   make fuzz     build the libFuzzer harnesses of rolling_disc_coefficients, _step, _safe_step and
+#                 _simulate_lanes against the batch (clang,
 #                 ASan, UBSan) and run each for FUZZ_SECONDS; corpora and crash inputs go to
 #                 FUZZ_DIR (default fuzz-out; nhoa-gen does not regenerate over it)
 #   make clean    remove the objects, the binaries and fuzz-out (never a FUZZ_DIR set elsewhere)
@@ -64,14 +65,18 @@ fuzz_rolling_disc_step: $(FUZZ_SRC) rolling_disc.h
 fuzz_rolling_disc_safe_step: $(FUZZ_SRC) rolling_disc.h
 	$(FUZZ_CC) $(FUZZ_CFLAGS) -DROLLING_DISC_FUZZ_SAFE_STEP $(FUZZ_SRC) -lm -o $@
 
-fuzz: fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_safe_step
-	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step $(FUZZ_DIR)/safe_step
+fuzz_rolling_disc_lanes: fuzz_rolling_disc.c rolling_disc.c rolling_disc_lanes.c rolling_disc_sim.c rolling_disc.h
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -DROLLING_DISC_FUZZ_LANES fuzz_rolling_disc.c rolling_disc.c rolling_disc_lanes.c -lm -o $@
+
+fuzz: fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_safe_step fuzz_rolling_disc_lanes
+	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step $(FUZZ_DIR)/safe_step $(FUZZ_DIR)/lanes
 	./fuzz_rolling_disc_coefficients -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/coefficients- $(FUZZ_ARGS) $(FUZZ_DIR)/coefficients
 	./fuzz_rolling_disc_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/step- $(FUZZ_ARGS) $(FUZZ_DIR)/step
 	./fuzz_rolling_disc_safe_step -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/safe_step- $(FUZZ_ARGS) $(FUZZ_DIR)/safe_step
+	./fuzz_rolling_disc_lanes -max_total_time=$(FUZZ_SECONDS) -artifact_prefix=$(FUZZ_DIR)/lanes- $(FUZZ_ARGS) $(FUZZ_DIR)/lanes
 
 clean:
-	rm -f rolling_disc.o rolling_disc_sim.o rolling_disc_lanes.o $(LIB) main_rolling_disc fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_safe_step
+	rm -f rolling_disc.o rolling_disc_sim.o rolling_disc_lanes.o $(LIB) main_rolling_disc fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_safe_step fuzz_rolling_disc_lanes
 	rm -rf fuzz-out
 
 .PHONY: all run fuzz clean

@@ -3,10 +3,11 @@
 // System: rolling_disc, n = 4 states, m = 2 inputs, double precision.
 // Kernel operations: fmatrix 4, grad_P 116, descent 126, potential 90, betas 36, dynamics 4.
 //
-// libFuzzer harness for rolling_disc_coefficients (default), rolling_disc_step (-DROLLING_DISC_FUZZ_STEP) and
-// rolling_disc_safe_step (-DROLLING_DISC_FUZZ_SAFE_STEP):
+// libFuzzer harness for rolling_disc_coefficients (default), rolling_disc_step (-DROLLING_DISC_FUZZ_STEP),
+// rolling_disc_safe_step (-DROLLING_DISC_FUZZ_SAFE_STEP) and rolling_disc_simulate_lanes (-DROLLING_DISC_FUZZ_LANES):
 //   clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
 //       [-DROLLING_DISC_FUZZ_STEP | -DROLLING_DISC_FUZZ_SAFE_STEP] fuzz_rolling_disc.c rolling_disc.c rolling_disc_sim.c -lm
+//   (-DROLLING_DISC_FUZZ_LANES: rolling_disc_lanes.c in place of rolling_disc_sim.c)
 // (`make fuzz`). The fuzz bytes become a state x and, when there are enough of them, a target
 // (else rolling_disc_target); the harness calls the entry point and
 // abort()s when the result breaks the contract of rolling_disc.h: a status the entry cannot return,
@@ -97,7 +98,7 @@ static real clearance_of(const real x[ROLLING_DISC_NX], const real target[ROLLIN
     return clearance;
 }
 
-#if !defined(ROLLING_DISC_FUZZ_STEP) && !defined(ROLLING_DISC_FUZZ_SAFE_STEP)
+#if !defined(ROLLING_DISC_FUZZ_STEP) && !defined(ROLLING_DISC_FUZZ_SAFE_STEP) && !defined(ROLLING_DISC_FUZZ_LANES)
 /* coefficients_with_clearance: the status and a of coefficients (status, a), and on OK the
  * clearance of rolling_disc_potential; a and *clearance untouched on failure. */
 static void check_with_clearance(const real x[ROLLING_DISC_NX], const real target[ROLLING_DISC_NX],
@@ -186,6 +187,60 @@ static void check(const real x0[ROLLING_DISC_NX], const real target[ROLLING_DISC
         require(memcmp(&r, &untouched, sizeof r) == 0 && s.level == 0 && s.streak == 0);
     }
 }
+#elif defined(ROLLING_DISC_FUZZ_LANES)
+#define STARTS 35   /* enough to refill every lane twice */
+
+/* The batch's settings from the settings byte b: the step (off, eps, gain), the rule, u_max
+ * (none or 10), the S1 descent; the package's eps, gamma, substeps and
+ * target. */
+static void params_from(uint8_t b, rolling_disc_batch_params *q)
+{
+    int i;
+    memset(q, 0, sizeof *q);
+    q->epsilon = ROLLING_DISC_EPSILON;
+    q->gamma = ROLLING_DISC_GAMMA;
+    q->substeps = ROLLING_DISC_SUBSTEPS;
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        q->target[i] = rolling_disc_target[i];
+    }
+    q->tolerance = 0.05;
+    q->safeguard = b % 3;
+    q->coefficients = (b / 3) % 2;
+    q->u_max = (b / 6) % 2 ? 10.0 : 0.0;
+    q->near_boundary = (b / 12) % 2;
+    q->floor = ROLLING_DISC_FLOOR;
+    q->regrowth = ROLLING_DISC_REGROWTH;
+    q->margin = ROLLING_DISC_MARGIN;
+    q->budget = 64 * ROLLING_DISC_SUBSTEPS;
+}
+
+/* simulate_lanes against simulate_batch on up to STARTS starts from the fuzz bytes (any bits or
+ * box fractions; byte 0 the settings, byte 1 the intervals 0 .. 5): the same return code and
+ * every outcome equal bit for bit (the lanes compute the batch's arithmetic in the same order). */
+static void check_lanes(const uint8_t *data, size_t size)
+{
+    real starts[STARTS][ROLLING_DISC_NX];
+    rolling_disc_outcome batch[STARTS], lanes[STARTS];
+    rolling_disc_batch_params q;
+    rolling_disc_count count = 0, intervals, t;
+    size_t used = 2, more;
+    if (size < 2) {
+        return;
+    }
+    params_from(data[0], &q);
+    intervals = data[1] % 6;
+    while (count < STARTS && (more = state_from(data + used, size - used, starts[count])) != 0) {
+        used += more;
+        ++count;
+    }
+    memset(batch, 0, sizeof batch);   /* the padding too: compared below */
+    memset(lanes, 0, sizeof lanes);
+    require(rolling_disc_simulate_batch(&starts[0][0], count, intervals, &q, batch)
+            == rolling_disc_simulate_lanes(&starts[0][0], count, intervals, &q, lanes));
+    for (t = 0; t < count; ++t) {
+        require(memcmp(&batch[t], &lanes[t], sizeof batch[t]) == 0);
+    }
+}
 #else
 /* step: the codes of coefficients at x, or (when they are OK) OK, STEP_LEFT_FREE_SPACE or
  * NONFINITE_RESULT. On OK x is finite and 0 < *min_clearance <= the clearance at the start and
@@ -222,11 +277,15 @@ static void check(const real x0[ROLLING_DISC_NX], const real target[ROLLING_DISC
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
+#ifdef ROLLING_DISC_FUZZ_LANES
+    check_lanes(data, size);
+#else
     real x[ROLLING_DISC_NX];
     const size_t used = state_from(data, size, x);
     if (used) {
         real target[ROLLING_DISC_NX];
         check(x, state_from(data + used, size - used, target) ? target : rolling_disc_target);
     }
+#endif
     return 0;
 }

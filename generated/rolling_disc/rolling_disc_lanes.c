@@ -651,9 +651,9 @@ static void origin_lanes(real x[restrict ROLLING_DISC_NX][LANES], real xstar[res
     LANE_LOOP
     for (l = 0; l < LANES; ++l) {
         real smallest = beta[0][l];   /* min_of(): NaN if any beta is */
-        smallest = isnan(beta[1][l]) | (beta[1][l] < smallest) ? beta[1][l] : smallest;
-        smallest = isnan(beta[2][l]) | (beta[2][l] < smallest) ? beta[2][l] : smallest;
-        smallest = isnan(beta[3][l]) | (beta[3][l] < smallest) ? beta[3][l] : smallest;
+        smallest = (isnan(beta[1][l]) | (beta[1][l] < smallest)) ? beta[1][l] : smallest;
+        smallest = (isnan(beta[2][l]) | (beta[2][l] < smallest)) ? beta[2][l] : smallest;
+        smallest = (isnan(beta[3][l]) | (beta[3][l] < smallest)) ? beta[3][l] : smallest;
         clearance[l] = smallest;
         status[l] = smallest > 0.0 ? ROLLING_DISC_OK : ROLLING_DISC_OUTSIDE_FREE_SPACE;
     }
@@ -816,9 +816,9 @@ static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_
         LANE_ANY_ALIVE
         for (l = 0; l < LANES; ++l) {
             real clearance = beta[0][l];   /* min_j beta_j, written out */
-            clearance = isnan(beta[1][l]) | (beta[1][l] < clearance) ? beta[1][l] : clearance;   /* nan_min() */
-            clearance = isnan(beta[2][l]) | (beta[2][l] < clearance) ? beta[2][l] : clearance;   /* nan_min() */
-            clearance = isnan(beta[3][l]) | (beta[3][l] < clearance) ? beta[3][l] : clearance;   /* nan_min() */
+            clearance = (isnan(beta[1][l]) | (beta[1][l] < clearance)) ? beta[1][l] : clearance;   /* nan_min() */
+            clearance = (isnan(beta[2][l]) | (beta[2][l] < clearance)) ? beta[2][l] : clearance;   /* nan_min() */
+            clearance = (isnan(beta[3][l]) | (beta[3][l] < clearance)) ? beta[3][l] : clearance;   /* nan_min() */
             {
                 const flag moved = live[l] & finite[l];              /* selects only: */
                 const flag left = clearance > 0.0 ? 0 : moved;   /* vectorizable */

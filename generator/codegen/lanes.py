@@ -40,10 +40,13 @@ def context(kernels: dict[str, Kernel], stage: dict[str, Any], precision: Precis
     """What ``lanes.c.j2`` needs: the lane count, the lane kernels, whether they vectorize
     (no :data:`SCALAR_CALLS`: the rolling disc's sin and cos do not) and, per input, the C
     expression of ``u_k`` of one lane (``a[i][l]``, ``c[slot][l]``; the trigonometric factors
-    are the same in every lane)."""
+    are the same in every lane); ``exact``: every lane computes the scalar batch's arithmetic
+    (the same statements and calls), so the outcomes are equal bit for bit (the fuzz harness
+    checks it)."""
     per_lane = re.compile(r"\b([ac])\[(\d+)\]")
     printed = {name: lane_kernel(kernels[name]) for name in LANE_KERNELS + ORIGIN_KERNELS}
     return {"count": lane_count(precision, lanes), "kernels": printed,
             "vectorized": not any(SCALAR_CALLS.search(line) for name in LANE_KERNELS
                                   for line in printed[name].lines),
+            "exact": True,
             "inputs": [per_lane.sub(r"\1[\2][l]", expr) for expr in stage["inputs"]]}
