@@ -210,7 +210,6 @@ def test_the_lanes_harness_aborts_when_the_lanes_differ_from_the_batch(designs, 
         assert build.returncode == 0, build.stderr[-2000:]
         replay = subprocess.run([f"./fuzz_{name}_lanes", str(seed)], cwd=pkg,
                                 capture_output=True, text=True, timeout=120)
-        if broken:
-            assert replay.returncode != 0 and "deadly signal" in replay.stderr, replay.stderr[-2000:]
-        else:
-            assert replay.returncode == 0 and not REPORTS.search(replay.stderr), replay.stderr[-2000:]
+        aborted = replay.returncode != 0 and "deadly signal" in replay.stderr
+        clean = replay.returncode == 0 and not REPORTS.search(replay.stderr)
+        assert aborted if broken else clean, replay.stderr[-2000:]
