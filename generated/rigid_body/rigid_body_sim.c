@@ -439,34 +439,6 @@ static verdict judge(const origin *st, int rule, const guard *g, rigid_body_stat
     return SAFE;
 }
 
-/* One attempt at lambda_max 2^-level with the coefficients of st (rule 2: the S1 descent):
- * prepare(), the prediction y, judge(). */
-static verdict attempt(const origin *st, int rule, rigid_body_count level, const guard *g, real y[RIGID_BODY_NX],
-                       rigid_body_safe_report *r, effort *e)
-{
-    constants k;
-    real a[RIGID_BODY_NX], c[1], least = st->clearance, peak = 0.0;
-    rigid_body_status status;
-    verdict v = prepare(st, level, g, &k, a, c, r);
-    if (v != SAFE) {
-        return v;
-    }
-    status = integrate(st->x, a, c, &k, y, &least, &peak, e);
-    return judge(st, rule, g, status, y, least, peak, a, r);
-}
-
-/* The first safe attempt from level down to the floor (rule as st's coefficients). */
-static verdict descend(const origin *st, int rule, rigid_body_count *level, const guard *g,
-                       real y[RIGID_BODY_NX], rigid_body_safe_report *r, effort *e)
-{
-    verdict v = UNSAFE;
-    for (; *level <= g->floor && v == UNSAFE; ++*level) {
-        v = attempt(st, rule, *level, g, y, r, e);
-    }
-    --*level;   /* the level of the last attempt */
-    return v;
-}
-
 /* r before the attempts of a safe step from st: kind 0, the base eps and gamma, none made. */
 static void reset_report(const guard *g, const origin *st, rigid_body_safe_report *r)
 {
@@ -526,38 +498,108 @@ static void settle(verdict v, const guard *g, rigid_body_safe_state *s, rigid_bo
     }
 }
 
+/* A safe step as a sequence of predictions, the one rule of safe_step() and of the lanes'
+ * trajectories (rigid_body_lanes.c), which predict many at once: from begin_safe()'s st,
+ * begin_attempts(), then while next_prediction() asks for one, y from x over the interval k,
+ * a (and c), and predicted(); done, v is the step's verdict (s and r settled). The attempts
+ * run from lambda_max 2^-level down to the floor by st's rule; when none is safe, the S1
+ * descent (rule 2) from level 0 if g allows it and its coefficients exist at x. */
+typedef struct {
+    origin st;
+    constants k;
+    real a[RIGID_BODY_NX], c[1], y[RIGID_BODY_NX];
+    rigid_body_count level;
+    int rule, descending, done;
+    verdict v;
+} attempts;
+
+/* The attempts of a step begin at the level of the safe state s, by g's rule. */
+static void begin_attempts(attempts *t, const guard *g, const rigid_body_safe_state *s)
+{
+    t->level = s->level;
+    t->rule = g->rule;
+    t->descending = 0;
+    t->done = 0;
+}
+
+/* The attempts end with t->v: the S1 descent begins instead if it may, else the step settles. */
+static void conclude(attempts *t, const guard *g, rigid_body_safe_state *s, rigid_body_safe_report *r)
+{
+    if (!t->descending && t->v != SAFE && g->near_boundary
+        && rigid_body_coefficients_rule(t->st.x, t->st.target, 2, t->st.a0, &t->st.clearance) == RIGID_BODY_OK) {
+        t->level = 0;
+        t->rule = 2;
+        t->descending = 1;
+        r->kind = 1;
+        return;
+    }
+    if (!t->descending && t->v == SAFE) {
+        regrow(s, t->level, g);
+    }
+    settle(t->v, g, s, r);
+    t->done = 1;
+}
+
+/* 1: the attempt at t->level wants its prediction (t->k, a and c set); 0: the step is done. */
+static int next_prediction(attempts *t, const guard *g, rigid_body_safe_state *s, rigid_body_safe_report *r)
+{
+    while (!t->done) {
+        if (t->level > g->floor) {
+            --t->level;   /* the level of the last attempt */
+            t->v = UNSAFE;
+            conclude(t, g, s, r);
+            continue;
+        }
+        t->v = prepare(&t->st, t->level, g, &t->k, t->a, t->c, r);
+        if (t->v == SAFE) {
+            return 1;
+        }
+        if (t->v == NO_GAIN) {
+            conclude(t, g, s, r);
+        } else {
+            ++t->level;
+        }
+    }
+    return 0;
+}
+
+/* The prediction t->y of the attempt (status and least, peak as integrate() left them). */
+static void predicted(attempts *t, const guard *g, rigid_body_safe_state *s, rigid_body_safe_report *r,
+                      rigid_body_status status, real least, real peak)
+{
+    t->v = judge(&t->st, t->rule, g, status, t->y, least, peak, t->a, r);
+    if (t->v == SAFE) {
+        conclude(t, g, s, r);
+    } else {
+        ++t->level;
+    }
+}
+
 /* The safe step from x towards target with the settings g (the rule of rigid_body_safe_step); s is
  * valid, e counts the work. OK: x advanced; NO_SAFE_STEP: x unchanged; else the codes of the
  * coefficients or of P at x (r not written). */
 static rigid_body_status safe_step(real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX], const guard *g,
                                    rigid_body_safe_state *s, rigid_body_safe_report *r, effort *e)
 {
-    origin st;
-    real y[RIGID_BODY_NX];
+    attempts t;
     const int64_t before = e->substeps;
-    rigid_body_count level = s->level;
-    rigid_body_status status = begin_safe(x, target, g, &st, r);
-    verdict v;
+    rigid_body_status status = begin_safe(x, target, g, &t.st, r);
     int i;
     if (status != RIGID_BODY_OK) {
         return status;
     }
-    v = descend(&st, g->rule, &level, g, y, r, e);
-    if (v == SAFE) {
-        regrow(s, level, g);
-    } else if (g->near_boundary
-               && rigid_body_coefficients_rule(x, target, 2, st.a0, &st.clearance) == RIGID_BODY_OK) {
-        level = 0;
-        v = descend(&st, 2, &level, g, y, r, e);
-        r->kind = 1;
+    begin_attempts(&t, g, s);
+    while (next_prediction(&t, g, s, r)) {
+        real least = t.st.clearance, peak = 0.0;
+        status = integrate(x, t.a, t.c, &t.k, t.y, &least, &peak, e);
+        predicted(&t, g, s, r, status, least, peak);
     }
-    settle(v, g, s, r);
     r->substeps = (rigid_body_count)(e->substeps - before);   /* <= 2 (FLOOR + 1) SUBSTEPS */
-    if (v != SAFE) {
+    if (t.v != SAFE) {
         return RIGID_BODY_NO_SAFE_STEP;
     }
     for (i = 0; i < RIGID_BODY_NX; ++i) {
-        x[i] = y[i];
+        x[i] = t.y[i];
     }
     return RIGID_BODY_OK;
 }
@@ -614,11 +656,26 @@ static void record(const real x[RIGID_BODY_NX], rigid_body_count j, real eps, re
     }
 }
 
+/* Interval j of a plain run ended with status and clearance (OK: x is its end): *smallest
+ * lowered to it (a NaN clearance is kept, never hidden; a failure other than leaving the free
+ * space has none), the end recorded when OK. */
+static void plain_taken(rigid_body_status status, real clearance, const real x[RIGID_BODY_NX], rigid_body_count j,
+                        real eps, real *smallest, real *trajectory, watch *w)
+{
+    if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
+        && (isnan(clearance) || clearance < *smallest)) {
+        *smallest = clearance;
+    }
+    if (status == RIGID_BODY_OK) {
+        record(x, j, eps, trajectory, w);
+    }
+}
+
 /* Up to `intervals` intervals from x towards target; the caller has checked both (x in the free
  * space).
  * Writes rows 1.. of trajectory (may be NULL), lowers *smallest to each interval's clearance
- * (a NaN clearance is kept, never hidden), sets *done to the intervals completed and returns
- * the first failing status (x at the start of that interval) or OK. w may be NULL. */
+ * (plain_taken()), sets *done to the intervals completed and returns the first failing status
+ * (x at the start of that interval) or OK. w may be NULL. */
 static rigid_body_status run(real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX], rigid_body_count intervals,
                              const constants *k, real *trajectory, real *smallest, rigid_body_count *done,
                              watch *w)
@@ -628,17 +685,44 @@ static rigid_body_status run(real x[RIGID_BODY_NX], const real target[RIGID_BODY
     rigid_body_status status = RIGID_BODY_OK;
     for (j = 0; j < intervals; ++j) {
         status = interval(x, target, k, &clearance, w ? &w->max_control : NULL, w ? &w->work : NULL);
-        if ((status == RIGID_BODY_OK || status == RIGID_BODY_STEP_LEFT_FREE_SPACE)
-            && (isnan(clearance) || clearance < *smallest)) {
-            *smallest = clearance;
-        }
+        plain_taken(status, clearance, x, j, k->epsilon, smallest, trajectory, w);
         if (status != RIGID_BODY_OK) {
             break;
         }
-        record(x, j, k->epsilon, trajectory, w);
     }
     *done = j;
     return status;
+}
+
+/* Whether a safe run that has completed j intervals takes another: j < intervals and, with w
+ * (may be NULL), the time short of horizon and the worst case of the next interval within
+ * budget (else *status = WORK_BUDGET). */
+static int safe_turn(rigid_body_count j, rigid_body_count intervals, const guard *g, real horizon,
+                     rigid_body_count budget, const watch *w, rigid_body_status *status)
+{
+    const int64_t worst = 2 * ((int64_t)g->floor + 1) * g->substeps;
+    if (j >= intervals || (w && w->time >= horizon)) {
+        return 0;
+    }
+    if (w && w->work.substeps + worst > budget) {
+        *status = RIGID_BODY_WORK_BUDGET;
+        return 0;
+    }
+    return 1;
+}
+
+/* Safe step j of a run took x to its end with the report r: *smallest lowered to its clearance
+ * (a NaN kept), the largest control and the end recorded. */
+static void safe_taken(const rigid_body_safe_report *r, const real x[RIGID_BODY_NX], rigid_body_count j,
+                       real *smallest, real *trajectory, watch *w)
+{
+    if (isnan(r->min_clearance) || r->min_clearance < *smallest) {
+        *smallest = r->min_clearance;
+    }
+    if (w) {
+        w->max_control = r->max_control > w->max_control ? r->max_control : w->max_control;
+    }
+    record(x, j, r->epsilon, trajectory, w);
 }
 
 /* As run() with the safe step of g from the zero state: up to `intervals` intervals, and with w
@@ -648,28 +732,17 @@ static rigid_body_status run_safe(real x[RIGID_BODY_NX], const real target[RIGID
                                   const guard *g, real horizon, rigid_body_count budget, real *trajectory,
                                   real *smallest, rigid_body_count *done, watch *w)
 {
-    const int64_t worst = 2 * ((int64_t)g->floor + 1) * g->substeps;
     rigid_body_safe_state s = { 0, 0 };
     rigid_body_safe_report r;
     rigid_body_count j;
     rigid_body_status status = RIGID_BODY_OK;
-    for (j = 0; j < intervals && !(w && w->time >= horizon); ++j) {
+    for (j = 0; safe_turn(j, intervals, g, horizon, budget, w, &status); ++j) {
         effort e = { 0, 0 };   /* without w: this interval's work only */
-        if (w && w->work.substeps + worst > budget) {
-            status = RIGID_BODY_WORK_BUDGET;
-            break;
-        }
         status = safe_step(x, target, g, &s, &r, w ? &w->work : &e);
         if (status != RIGID_BODY_OK) {
             break;
         }
-        if (isnan(r.min_clearance) || r.min_clearance < *smallest) {
-            *smallest = r.min_clearance;
-        }
-        if (w) {
-            w->max_control = r.max_control > w->max_control ? r.max_control : w->max_control;
-        }
-        record(x, j, r.epsilon, trajectory, w);
+        safe_taken(&r, x, j, smallest, trajectory, w);
     }
     *done = j;
     return status;

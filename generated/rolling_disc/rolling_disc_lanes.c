@@ -708,7 +708,7 @@ static void lane_controls(real a[restrict ROLLING_DISC_NX][LANES], real c[restri
 
 /* peak = max(peak, max_i |u_i|) over the controls of each list in the live lanes, as
  * track_control() on them one after the other. */
-static void lane_track(real u[restrict ROLLING_DISC_NU][LANES], real v[restrict ROLLING_DISC_NU][LANES],
+static void lane_track(real u[ROLLING_DISC_NU][LANES], real v[ROLLING_DISC_NU][LANES],
                        const flag live[restrict LANES], real peak[restrict LANES])
 {
     int i, l;
@@ -848,9 +848,11 @@ static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_
 }
 
 /* -- The lanes' trajectories ---------------------------------------------------------------------
- * Each lane runs batch_trajectory() as a state machine that stops where it needs an interval
- * predicted (PENDING), so that all lanes' predictions run together. */
-typedef enum { BEGIN, ORIGIN, ATTEMPT, CONCLUDE, PENDING, IDLE } phase;
+ * Each lane runs batch_trajectory() in turns that stop where it needs a(x) (ORIGIN) or an
+ * interval predicted (PENDING), so that all lanes' a(x) and predictions run together: the plain
+ * turns of run(), the safe ones of run_safe() with the attempts of safe_step() (next_prediction()
+ * and predicted() of rolling_disc_sim.c, the one rule of both). */
+typedef enum { BEGIN, ORIGIN, PENDING, IDLE } phase;
 
 /* The queue of starts and what every trajectory shares (g NULL: the plain step). */
 typedef struct {
@@ -861,25 +863,19 @@ typedef struct {
     const constants *k;
     const guard *g;
     real horizon;
-    int64_t worst;   /* the safe step's substeps at most per interval */
 } queue;
 
 /* One lane: its trajectory (the state is out->x, as batch_trajectory()'s), the interval it
- * waits for and, for the safe step, the state of descend() and safe_step(). */
+ * waits for in t (least and peak: integrate()'s at its start) and, for the safe step, the
+ * state and report of the step in progress. */
 typedef struct {
     phase at;
     rolling_disc_outcome *out;
     watch w;
     real smallest, least, peak;
-    constants k;
-    real a[ROLLING_DISC_NX], y[ROLLING_DISC_NX];
-    real c[3];
+    attempts t;
     rolling_disc_safe_state s;
     rolling_disc_safe_report r;
-    origin st;
-    int rule, descending;
-    rolling_disc_count level;
-    verdict v;
 } lane;
 
 /* The lane takes the next start whose trajectory can begin (the others end at once, as in
@@ -909,26 +905,44 @@ static void finish(lane *ln, rolling_disc_status status, queue *q)
     refill(ln, q);
 }
 
-/* The next interval of the lane, as run() (plain) or run_safe(): done, or a(x) needed (ORIGIN). */
+/* The next turn of the lane, as run()'s or run_safe()'s loop: done, or a(x) needed (ORIGIN). */
 static void begin(lane *ln, queue *q)
 {
-    if (!q->g) {
-        if (ln->out->completed >= q->intervals) {
-            finish(ln, ROLLING_DISC_OK, q);
-            return;
-        }
-    } else if (ln->out->completed >= INT32_MAX || ln->w.time >= q->horizon) {
-        finish(ln, ROLLING_DISC_OK, q);
-        return;
-    } else if (ln->w.work.substeps + q->worst > q->params->budget) {
-        finish(ln, ROLLING_DISC_WORK_BUDGET, q);
+    rolling_disc_status status = ROLLING_DISC_OK;
+    if (!q->g ? ln->out->completed >= q->intervals
+        : !safe_turn(ln->out->completed, INT32_MAX, q->g, q->horizon, q->params->budget, &ln->w,
+                     &status)) {
+        finish(ln, status, q);
         return;
     }
     ln->at = ORIGIN;
 }
 
-/* The interval from a(x) (column l of origin_lanes(), status its status): interval()'s start
- * (plain) or begin_safe()'s. */
+/* The safe step goes on: the next prediction (PENDING), or the step's end as safe_step()'s and
+ * run_safe()'s. */
+static void step_on(lane *ln, queue *q)
+{
+    int i;
+    if (next_prediction(&ln->t, q->g, &ln->s, &ln->r)) {
+        ln->least = ln->t.st.clearance;
+        ln->peak = 0.0;
+        ln->at = PENDING;
+        return;
+    }
+    if (ln->t.v != SAFE) {
+        finish(ln, ROLLING_DISC_NO_SAFE_STEP, q);
+        return;
+    }
+    for (i = 0; i < ROLLING_DISC_NX; ++i) {
+        ln->out->x[i] = ln->t.y[i];
+    }
+    safe_taken(&ln->r, ln->out->x, ln->out->completed, &ln->smallest, NULL, &ln->w);
+    ++ln->out->completed;
+    ln->at = BEGIN;
+}
+
+/* The turn from a(x) (column l of origin_lanes(), status its status): interval()'s start
+ * (plain) or begin_safe()'s and the first attempt. */
 static void originate(lane *ln, queue *q, rolling_disc_status status, real a[ROLLING_DISC_NX][LANES],
                       const real clearance[LANES], real P[1][LANES], int l)
 {
@@ -938,100 +952,34 @@ static void originate(lane *ln, queue *q, rolling_disc_status status, real a[ROL
         return;
     }
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
-        ln->st.a0[i] = a[i][l];
+        ln->t.st.a0[i] = a[i][l];
     }
-    ln->st.clearance = clearance[l];
+    ln->t.st.clearance = clearance[l];
     if (!q->g) {
         ln->least = clearance[l];
-        status = hold(ln->st.a0, q->k, ln->a, ln->c);
+        status = hold(ln->t.st.a0, q->k, ln->t.a, ln->t.c);
         if (status != ROLLING_DISC_OK) {
             finish(ln, status, q);
             return;
         }
-        ln->k = *q->k;
+        ln->t.k = *q->k;
         ln->peak = ln->w.max_control;
         ln->at = PENDING;
         return;
     }
-    ln->st.x = ln->out->x;
-    ln->st.target = q->params->target;
-    ln->st.P = P[0][l];
-    reset_report(q->g, &ln->st, &ln->r);
-    ln->level = ln->s.level;
-    ln->rule = q->g->rule;
-    ln->descending = 0;
-    ln->at = ATTEMPT;
-}
-
-/* One turn of descend()'s loop: the attempt at ln->level waits for its prediction (PENDING), or
- * is unsafe without one (the next level), or the descent ends (CONCLUDE). */
-static void next_attempt(lane *ln, const queue *q)
-{
-    if (ln->level > q->g->floor) {
-        --ln->level;   /* the level of the last attempt */
-        ln->v = UNSAFE;
-        ln->at = CONCLUDE;
-        return;
-    }
-    ln->v = prepare(&ln->st, ln->level, q->g, &ln->k, ln->a, ln->c, &ln->r);
-    if (ln->v == SAFE) {
-        ln->least = ln->st.clearance;
-        ln->peak = 0.0;
-        ln->at = PENDING;
-    } else if (ln->v == NO_GAIN) {
-        ln->at = CONCLUDE;
-    } else {
-        ++ln->level;
-    }
-}
-
-/* The rest of safe_step() after a descent with the verdict ln->v, and of run_safe()'s turn. */
-static void conclude(lane *ln, queue *q)
-{
-    const guard *g = q->g;
-    int i;
-    if (!ln->descending) {
-        if (ln->v == SAFE) {
-            regrow(&ln->s, ln->level, g);
-        } else if (g->near_boundary
-                   && rolling_disc_coefficients_rule(ln->out->x, ln->st.target, 2, ln->st.a0, &ln->st.clearance)
-                      == ROLLING_DISC_OK) {
-            ln->level = 0;
-            ln->rule = 2;
-            ln->descending = 1;
-            ln->r.kind = 1;
-            ln->at = ATTEMPT;
-            return;
-        }
-    }
-    settle(ln->v, g, &ln->s, &ln->r);
-    if (ln->v != SAFE) {
-        finish(ln, ROLLING_DISC_NO_SAFE_STEP, q);
-        return;
-    }
-    for (i = 0; i < ROLLING_DISC_NX; ++i) {
-        ln->out->x[i] = ln->y[i];
-    }
-    if (isnan(ln->r.min_clearance) || ln->r.min_clearance < ln->smallest) {
-        ln->smallest = ln->r.min_clearance;
-    }
-    ln->w.max_control = ln->r.max_control > ln->w.max_control ? ln->r.max_control : ln->w.max_control;
-    record(ln->out->x, ln->out->completed, ln->r.epsilon, NULL, &ln->w);
-    ++ln->out->completed;
-    ln->at = BEGIN;
+    ln->t.st.x = ln->out->x;
+    ln->t.st.target = q->params->target;
+    ln->t.st.P = P[0][l];
+    reset_report(q->g, &ln->t.st, &ln->r);
+    begin_attempts(&ln->t, q->g, &ln->s);
+    step_on(ln, q);
 }
 
 /* The lane runs until it waits for a(x) or a prediction, or the queue is empty. */
 static void advance(lane *ln, queue *q)
 {
-    while (ln->at != ORIGIN && ln->at != PENDING && ln->at != IDLE) {
-        if (ln->at == BEGIN) {
-            begin(ln, q);
-        } else if (ln->at == ATTEMPT) {
-            next_attempt(ln, q);
-        } else {
-            conclude(ln, q);
-        }
+    while (ln->at == BEGIN) {
+        begin(ln, q);
     }
 }
 
@@ -1045,52 +993,45 @@ static void load(block *b, int l, const lane *ln)
     }
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         b->x[i][l] = ln->out->x[i];
-        b->a[i][l] = ln->a[i];
+        b->a[i][l] = ln->t.a[i];
     }
     for (i = 0; i < 3; ++i) {
-        b->c[i][l] = ln->c[i];
+        b->c[i][l] = ln->t.c[i];
     }
-    b->h[l] = ln->k.h;
+    b->h[l] = ln->t.k.h;
     b->least[l] = ln->least;
     b->peak[l] = ln->peak;
 }
 
-/* The prediction of column l for its lane: interval()/run() (plain) or judge() and descend(). */
+/* The prediction of column l for its lane: the end of run()'s interval (plain) or predicted(). */
 static void take(const block *b, int l, lane *ln, queue *q)
 {
     const rolling_disc_status status = (rolling_disc_status)b->status[l];
-    const real least = b->least[l];
     int i;
     ++ln->w.work.attempts;
     ln->w.work.substeps += b->substeps[l];
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
-        ln->y[i] = b->y[i][l];
+        ln->t.y[i] = b->y[i][l];
     }
-    if (!q->g) {
-        ln->w.max_control = b->peak[l];
-        if ((status == ROLLING_DISC_OK || status == ROLLING_DISC_STEP_LEFT_FREE_SPACE)
-            && (isnan(least) || least < ln->smallest)) {
-            ln->smallest = least;
-        }
-        if (status != ROLLING_DISC_OK) {
-            finish(ln, status, q);
-            return;
-        }
-        for (i = 0; i < ROLLING_DISC_NX; ++i) {
-            ln->out->x[i] = ln->y[i];
-        }
-        record(ln->out->x, ln->out->completed, ln->k.epsilon, NULL, &ln->w);
-        ++ln->out->completed;
-        ln->at = BEGIN;
+    if (q->g) {
+        predicted(&ln->t, q->g, &ln->s, &ln->r, status, b->least[l], b->peak[l]);
+        step_on(ln, q);
         return;
     }
-    ln->v = judge(&ln->st, ln->rule, q->g, status, ln->y, least, b->peak[l], ln->a, &ln->r);
-    if (ln->v == SAFE) {
-        ln->at = CONCLUDE;
-    } else {
-        ++ln->level;
-        ln->at = ATTEMPT;
+    ln->w.max_control = b->peak[l];
+    if (status == ROLLING_DISC_OK) {
+        for (i = 0; i < ROLLING_DISC_NX; ++i) {
+            ln->out->x[i] = ln->t.y[i];
+        }
     }
+    plain_taken(status, b->least[l], ln->out->x, ln->out->completed, ln->t.k.epsilon, &ln->smallest,
+                NULL, &ln->w);
+    if (status != ROLLING_DISC_OK) {
+        finish(ln, status, q);
+        return;
+    }
+    ++ln->out->completed;
+    ln->at = BEGIN;
 }
 
 rolling_disc_status rolling_disc_simulate_lanes(const real *starts, rolling_disc_count count, rolling_disc_count intervals,
@@ -1118,7 +1059,6 @@ rolling_disc_status rolling_disc_simulate_lanes(const real *starts, rolling_disc
     q.k = &k;
     q.g = params->safeguard ? &g : NULL;
     q.horizon = (real)intervals * params->epsilon;
-    q.worst = 2 * ((int64_t)g.floor + 1) * g.substeps;
     memset(&b, 0, sizeof b);   /* idle lanes compute on zeros, never on garbage */
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         for (l = 0; l < LANES; ++l) {
