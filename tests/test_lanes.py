@@ -1,6 +1,9 @@
 """``<name>_simulate_lanes`` (issue 16): the batch in SIMD lanes gives the scalar batch's
 outcomes bit for bit (same compiler flags: one translation unit), on both safeguard settings,
-with trajectories of very different lengths and a count that is not a multiple of the lanes."""
+with trajectories of very different lengths and a count that is not a multiple of the lanes,
+where no sin or cos of the state is computed (the rigid body); on the disc, whose lane kernels
+compute them with lane_sin/lane_cos (within 1 ulp of libm: tests/test_sincos.py), the same
+statuses and counts and end states within a stated bound."""
 from __future__ import annotations
 
 import dataclasses
@@ -88,8 +91,9 @@ def test_lanes_equal_the_scalar_batch_with_u_max_and_a_short_budget(rigid_body_p
 
 
 def test_the_sweep_runs_the_lanes_where_they_vectorize(monkeypatch, rigid_body, rolling_disc):
-    """sweep.run's batches: in lanes on the rigid body, the scalar batch on the disc (its
-    manifest: not vectorized), and the waypoint runner (no batch) when a plan is followed."""
+    """sweep.run's batches: in lanes on the rigid body and on the disc (its sin and cos are
+    lane_sin/lane_cos: the manifest says vectorized), and the waypoint runner (no batch) when a
+    plan is followed."""
     from generator.tools import sweep, waypoints as wp
     calls: list[bool] = []
     batch = bindings.Controller.simulate_batch
@@ -102,7 +106,7 @@ def test_the_sweep_runs_the_lanes_where_they_vectorize(monkeypatch, rigid_body, 
     assert calls == [True]
     calls.clear()
     sweep.run(rolling_disc, 8, duration=0.5, workers=1, waypoints=False)
-    assert calls == [False]
+    assert calls == [True]
     calls.clear()
     followed = sweep.run(rigid_body, 4, duration=1.0, workers=1,
                          waypoints=wp.Plan(wp.Chains(), rigid_body.spec.waypoints))
@@ -183,23 +187,46 @@ def test_native_lanes_equal_the_native_scalar_batch(monkeypatch, rigid_body):
 
 
 def test_the_manifest_says_where_the_lanes_vectorize(rigid_body, rolling_disc):
-    """The disc's state-dependent sin and cos are libm calls lane by lane: the sweep keeps the
-    scalar batch there (the outcomes are the same either way)."""
+    """The disc's state-dependent sin and cos are lane_sin/lane_cos in its lane kernels (libm
+    only on the exact path): vectorized. The kinematic car's tan(phi) is a libm call lane by
+    lane: not vectorized, its sin and cos are lane functions all the same."""
     import json
     assert json.loads(codegen.render(rigid_body)["manifest.json"])["lanes_vectorized"] is True
+    assert "lane_sin" not in codegen.render(rigid_body)["rigid_body_lanes.c"]
     disc = codegen.render(rolling_disc)
-    assert json.loads(disc["manifest.json"])["lanes_vectorized"] is False
-    assert re.search(r"\bsin\(w\d+\)", disc["rolling_disc_lanes.c"])
+    assert json.loads(disc["manifest.json"])["lanes_vectorized"] is True
+    lanes = disc["rolling_disc_lanes.c"]
+    assert re.search(r"= exact \? sin\(w\d+\) : lane_sin\(w\d+\);", lanes)
+    assert not re.search(r"(?<!\? )\b(sin|cos)\(w\d+\)", lanes)    # no other libm call
+    car = codegen.render(generator.design(generator.load_spec(EXAMPLES / "kinematic_car.toml")))
+    assert json.loads(car["manifest.json"])["lanes_vectorized"] is False
+    assert re.search(r"\btan\(w\d+\)", car["kinematic_car_lanes.c"])
+    assert re.search(r"lane_cos\(w\d+\)", car["kinematic_car_lanes.c"])
 
 
-def test_the_disc_lanes_equal_its_scalar_batch_bit_for_bit(rolling_disc):
-    """The same libm sin and cos in every lane: bit for bit on the disc too."""
-    ctl = bindings.build(rolling_disc)
-    starts = _starts(rolling_disc, 12)
+#: the disc's lanes against its scalar batch, 41 starts x 30 intervals: the largest difference
+#: of an end state's coordinate (measured 8.3e-14 in double, 5.2e-5 in float, the safe step on)
+DISC_END_STATE_BOUND = {"double": 1e-12, "float": 5e-4}
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_the_disc_lanes_follow_its_scalar_batch(rolling_disc, precision):
+    """lane_sin/lane_cos differ from libm by at most 1 ulp, so the disc's lanes are not its
+    scalar batch bit for bit: the same statuses, completed intervals and safe-step attempts,
+    end states within DISC_END_STATE_BOUND (starts that end at once included)."""
+    ctl = bindings.build(rolling_disc, precision)
+    starts = _starts(rolling_disc, 38)
     for safeguard in ("off", "eps"):
         scalar = ctl.simulate_batch(starts, 30, safeguard=safeguard, tolerance=0.1)
-        assert _bits(ctl.simulate_batch(starts, 30, safeguard=safeguard, tolerance=0.1,
-                                        lanes=True)) == _bits(scalar)
+        lanes = ctl.simulate_batch(starts, 30, safeguard=safeguard, tolerance=0.1, lanes=True)
+        for key in ("status", "completed", "attempts", "first_within"):
+            assert np.array_equal(lanes[key], scalar[key]), (safeguard, key)
+        finite = np.isfinite(scalar["x"]).all(axis=1)
+        assert np.array_equal(np.isfinite(lanes["x"]).all(axis=1), finite)
+        assert finite.sum() >= 38
+        gap = np.abs(lanes["x"][finite] - scalar["x"][finite]).max()
+        assert gap <= DISC_END_STATE_BOUND[precision], (safeguard, gap)
+        assert len(set(scalar["status"].tolist())) >= 3
 
 
 def test_generate_lanes_option(tmp_path, capsys):

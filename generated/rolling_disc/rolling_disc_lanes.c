@@ -35,25 +35,139 @@ typedef int64_t flag;
 #define ALIGNED
 #endif
 
+/* sin and cos for the lane kernels: branch-free (no branch, no selection, no libm call, no
+ * intrinsics, no -ffast-math), so that a lane loop calling them vectorizes. In double, and in a
+ * float package in double too, rounded to float at the end. Only the lane kernels use them: the
+ * scalar kernels, <name>_sim.c and the embedded targets call libm.
+ *
+ * x = k pi/2 + r: k the nearest integer to x 2/pi (adding and subtracting 0x1.8p52 rounds to
+ * an integer in round-to-nearest, without a conversion), r = x - k pi/2 by Cody-Waite with
+ * fdlibm's (e_rem_pio2.c) three 33-bit parts of pi/2 and its tail, pi/2 = P1 + P2 + P3 + P3T,
+ * so that k P1, k P2 and k P3 are exact for |k| < 2^20, kept as a double-double hi + lo. Then
+ * sin r and cos r by fdlibm's minimax polynomials on [-pi/4, pi/4] (__kernel_sin with its tail
+ * term, __kernel_cos in FreeBSD's branch-free form: k_sin.c, k_cos.c), and k mod 4 makes
+ * them +-sin r or +-cos r by exact multiplications with 0, 1 and -1.
+ *
+ * Range: |x| <= LANE_TRIG_LIMIT = 2^19 pi/2 (|k| <= 2^19). A lane with an argument outside it
+ * (or not finite) is recomputed by its kernel with libm's sin and cos (lane_far()), so it gets
+ * libm's result exactly. Error (tests/test_sincos.py, against glibc and against mpmath over
+ * 10^6 arguments): at most 1 ulp from glibc's sin/cos and below 1 ulp of the exact value in
+ * double; in float, at most 1 ulp from sinf/cosf. */
+#define LANE_TRIG_LIMIT 0x1.921fb54442d18p+19
+#define LANE_MAGIC 0x1.8p52              /* 1.5 2^52: x + LANE_MAGIC - LANE_MAGIC rounds x */
 
-/* x' = sum_i u_i f_i(x) (eq. Sigma), lane by lane: the statements of dynamics(). */
+/* 1 where lane_sin(x)/lane_cos(x) may differ from libm by more than the bound: |x| > 2^19 pi/2,
+ * infinite or NaN (a real, not a flag: a mask of the lane's own width on every vector unit). */
+static inline real lane_far(real x)
+{
+    return fabs(x) <= (real)LANE_TRIG_LIMIT ? 0.0 : 1.0;
+}
+
+/* x - k pi/2 = hi + lo for |x| <= LANE_TRIG_LIMIT, k = 2 m + e: e = -1, 1 or -0 (k even: -0,
+ * so that e c + s is s, -0 too at x = -0) and sign = (-1)^m. */
+static inline void lane_reduce(double x, double *hi, double *lo, double *e, double *sign)
+{
+    const double invpio2 = 0x1.45f306dc9c883p-1;    /* 2/pi */
+    const double p1 = 0x1.921fb544p+0;             /* pi/2: three 33-bit parts ... */
+    const double p2 = 0x1.0b4611a6p-34;
+    const double p3 = 0x1.3198a2ep-69;
+    const double p3t = 0x1.b839a252049c1p-104;     /* ... and the rest */
+    const double k = (x * invpio2 + LANE_MAGIC) - LANE_MAGIC;
+    const double m = (k * 0.5 + LANE_MAGIC) - LANE_MAGIC;
+    const double half = m - 2.0 * ((m * 0.5 + LANE_MAGIC) - LANE_MAGIC);   /* m mod 2: -1, 0, 1 */
+    const double r1 = x - k * p1;                  /* exact: k p1 is, and x is within 2x of it */
+    const double a2 = k * p2, a3 = k * p3;         /* exact */
+    const double s2 = r1 - a2, b2 = s2 - r1;       /* two-sums: s + e = the exact difference */
+    const double e2 = (r1 - (s2 - b2)) - (a2 + b2);
+    const double s3 = s2 - a3, b3 = s3 - s2;
+    const double e3 = (s2 - (s3 - b3)) - (a3 + b3);
+    const double t = -(k * p3t - (e2 + e3));       /* -0 at x = +-0: hi is then x */
+    *hi = s3 + t;
+    *lo = t - (*hi - s3);
+    *e = -(m + m - k);
+    *sign = 1.0 - 2.0 * half * half;
+}
+
+/* sin(x + y), |x + y| <= pi/4, y the tail of x: fdlibm's __kernel_sin(x, y, 1). */
+static inline double lane_ksin(double x, double y)
+{
+    const double s1 = -0x1.5555555555549p-3, s2 = 0x1.111111110f8a6p-7;
+    const double s3 = -0x1.a01a019c161d5p-13, s4 = 0x1.71de357b1fe7dp-19;
+    const double s5 = -0x1.ae5e68a2b9cebp-26, s6 = 0x1.5d93a5acfd57cp-33;
+    const double z = x * x, w = z * z, v = z * x;
+    const double r = s2 + z * (s3 + z * s4) + z * w * (s5 + z * s6);
+    return x - ((z * (0.5 * y - v * r) - y) - v * s1);
+}
+
+/* cos(x + y), |x + y| <= pi/4, y the tail of x: FreeBSD's __kernel_cos(x, y) (fdlibm's
+ * coefficients, no branch). */
+static inline double lane_kcos(double x, double y)
+{
+    const double c1 = 0x1.555555555554cp-5, c2 = -0x1.6c16c16c15177p-10;
+    const double c3 = 0x1.a01a019cb159p-16, c4 = -0x1.27e4f809c52adp-22;
+    const double c5 = 0x1.1ee9ebdb4b1c4p-29, c6 = -0x1.8fae9be8838d4p-37;
+    const double z = x * x, w = z * z;
+    const double r = z * (c1 + z * (c2 + z * c3)) + w * w * (c4 + z * (c5 + z * c6));
+    const double hz = 0.5 * z, v = 1.0 - hz;
+    return v + (((1.0 - v) - hz) + (z * r - x * y));
+}
+
+/* sin(x) for |x| <= LANE_TRIG_LIMIT: sin(m pi + e pi/2 + r) = (-1)^m (sin r, cos r or -cos r
+ * for e = 0, 1, -1), in exact arithmetic on e and the sign, without a selection (gcc turns the
+ * selections of a sin and a cos of one argument into branches that do not if-convert). */
+static inline real lane_sin(real x)
+{
+    double hi, lo, e, sign;
+    lane_reduce((double)x, &hi, &lo, &e, &sign);
+    return (real)(sign * (e * lane_kcos(hi, lo) + (1.0 - e * e) * lane_ksin(hi, lo)));
+}
+
+/* cos(x) for |x| <= LANE_TRIG_LIMIT: (-1)^m (cos r, -sin r or sin r for e = 0, 1, -1). */
+static inline real lane_cos(real x)
+{
+    double hi, lo, e, sign;
+    lane_reduce((double)x, &hi, &lo, &e, &sign);
+    return (real)(sign * ((1.0 - e * e) * lane_kcos(hi, lo) - e * lane_ksin(hi, lo)));
+}
+
+
+
+/* x' = sum_i u_i f_i(x) (eq. Sigma), lane l: the statements of dynamics(), sin and cos by lane_sin and
+ * lane_cos (libm's where exact); nonzero where an argument is outside their range. */
+static inline real dynamics_lane(real x[restrict 4][LANES], real u[restrict 2][LANES], real xdot[restrict 4][LANES], int l, int exact)
+{
+    real far = 0.0;
+    real w0, w1, w2;
+    w0 = u[0][l];
+    w1 = x[2][l];
+    far += lane_far(w1);
+    w2 = exact ? cos(w1) : lane_cos(w1);
+    w2 = w0 * w2;
+    xdot[0][l] = w2;
+    far += lane_far(w1);
+    w1 = exact ? sin(w1) : lane_sin(w1);
+    w1 = w0 * w1;
+    xdot[1][l] = w1;
+    w1 = u[1][l];
+    xdot[2][l] = w1;
+    xdot[3][l] = w0;
+    return far;
+}
+
+/* x' = sum_i u_i f_i(x) (eq. Sigma), lane by lane: dynamics_lane() in every lane, then again with libm's
+ * sin and cos in the lanes it flags, which thus get dynamics()'s result exactly. */
 static void dynamics_lanes(real x[restrict 4][LANES], real u[restrict 2][LANES], real xdot[restrict 4][LANES])
 {
+    real far[LANES] ALIGNED;
     int l;
     LANE_LOOP
     for (l = 0; l < LANES; ++l) {
-        real w0, w1, w2;
-        w0 = u[0][l];
-        w1 = x[2][l];
-        w2 = cos(w1);
-        w2 = w0 * w2;
-        xdot[0][l] = w2;
-        w1 = sin(w1);
-        w1 = w0 * w1;
-        xdot[1][l] = w1;
-        w1 = u[1][l];
-        xdot[2][l] = w1;
-        xdot[3][l] = w0;
+        far[l] = dynamics_lane(x, u, xdot, l, 0);
+    }
+    for (l = 0; l < LANES; ++l) {
+        if (far[l] != 0.0) {
+            (void)dynamics_lane(x, u, xdot, l, 1);
+        }
     }
 }
 
@@ -113,34 +227,52 @@ static void betas_lanes(real x[restrict 4][LANES], real beta[restrict 4][LANES])
 }
 
 
-/* F(x), row-major: columns f1, f2, [f1, f2], [[f1, f2], f2], lane by lane: the statements of fmatrix(). */
+/* F(x), row-major: columns f1, f2, [f1, f2], [[f1, f2], f2], lane l: the statements of fmatrix(), sin and cos by lane_sin and
+ * lane_cos (libm's where exact); nonzero where an argument is outside their range. */
+static inline real fmatrix_lane(real x[restrict 4][LANES], real F[restrict 16][LANES], int l, int exact)
+{
+    real far = 0.0;
+    real w0, w1;
+    w0 = x[2][l];
+    far += lane_far(w0);
+    w1 = exact ? cos(w0) : lane_cos(w0);
+    F[0][l] = w1;
+    F[1][l] = 0.0;
+    far += lane_far(w0);
+    w0 = exact ? sin(w0) : lane_sin(w0);
+    F[2][l] = w0;
+    w1 = -w1;
+    F[3][l] = w1;
+    F[4][l] = w0;
+    F[5][l] = 0.0;
+    F[6][l] = w1;
+    w0 = -w0;
+    F[7][l] = w0;
+    F[8][l] = 0.0;
+    F[9][l] = 1.0;
+    F[10][l] = 0.0;
+    F[11][l] = 0.0;
+    F[12][l] = 1.0;
+    F[13][l] = 0.0;
+    F[14][l] = 0.0;
+    F[15][l] = 0.0;
+    return far;
+}
+
+/* F(x), row-major: columns f1, f2, [f1, f2], [[f1, f2], f2], lane by lane: fmatrix_lane() in every lane, then again with libm's
+ * sin and cos in the lanes it flags, which thus get fmatrix()'s result exactly. */
 static void fmatrix_lanes(real x[restrict 4][LANES], real F[restrict 16][LANES])
 {
+    real far[LANES] ALIGNED;
     int l;
     LANE_LOOP
     for (l = 0; l < LANES; ++l) {
-        real w0, w1;
-        w0 = x[2][l];
-        w1 = cos(w0);
-        F[0][l] = w1;
-        F[1][l] = 0.0;
-        w0 = sin(w0);
-        F[2][l] = w0;
-        w1 = -w1;
-        F[3][l] = w1;
-        F[4][l] = w0;
-        F[5][l] = 0.0;
-        F[6][l] = w1;
-        w0 = -w0;
-        F[7][l] = w0;
-        F[8][l] = 0.0;
-        F[9][l] = 1.0;
-        F[10][l] = 0.0;
-        F[11][l] = 0.0;
-        F[12][l] = 1.0;
-        F[13][l] = 0.0;
-        F[14][l] = 0.0;
-        F[15][l] = 0.0;
+        far[l] = fmatrix_lane(x, F, l, 0);
+    }
+    for (l = 0; l < LANES; ++l) {
+        if (far[l] != 0.0) {
+            (void)fmatrix_lane(x, F, l, 1);
+        }
     }
 }
 
@@ -284,151 +416,169 @@ static void grad_P_lanes(real x[restrict 4][LANES], real xstar[restrict 4][LANES
 }
 
 
-/* F(x)^T grad P(x): the transpose coefficients, lane by lane: the statements of descent(). */
+/* F(x)^T grad P(x): the transpose coefficients, lane l: the statements of descent(), sin and cos by lane_sin and
+ * lane_cos (libm's where exact); nonzero where an argument is outside their range. */
+static inline real descent_lane(real x[restrict 4][LANES], real xstar[restrict 4][LANES], real g[restrict 4][LANES], int l, int exact)
+{
+    real far = 0.0;
+    real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17, w18, w19, w20, w21, w22;
+    w0 = x[2][l];
+    far += lane_far(w0);
+    w1 = exact ? cos(w0) : lane_cos(w0);
+    w2 = x[0][l];
+    w3 = x[1][l];
+    w4 = w2 - w3;
+    w6 = w4 + 1.5;
+    w7 = w6 + w6;
+    w9 = w4 * w4;
+    w9 = w9 * 0.125;
+    w9 = 1.0 - w9;
+    w10 = w2 + w3;
+    w11 = w10 * w10;
+    w11 = w11 * 0.03125;
+    w9 = w9 - w11;
+    w11 = w0 * w0;
+    w11 = w11 / 10.0;
+    w9 = w9 - w11;
+    w11 = x[3][l];
+    w13 = w11 * w11;
+    w13 = w13 / 10.0;
+    w9 = w9 - w13;
+    w13 = w4 - 1.5;
+    w12 = w13 * w13;
+    w12 = w12 + w12;
+    w14 = w10 + 2.5;
+    w14 = w14 / 3.0;
+    w12 = w12 + w14;
+    w12 = w12 - 1.0;
+    w14 = w9 * w12;
+    w17 = w2 - 1.0;
+    w18 = w17 * w17;
+    w18 = 4.0 * w18;
+    w19 = w3 - 1.75;
+    w19 = 4.0 * w19;
+    w19 = w19 / 3.0;
+    w18 = w18 + w19;
+    w18 = w18 - 1.0;
+    w19 = xstar[0][l];
+    w2 = w2 - w19;
+    w19 = w2 * w2;
+    w20 = xstar[1][l];
+    w3 = w3 - w20;
+    w20 = w3 * w3;
+    w19 = w19 + w20;
+    w20 = xstar[2][l];
+    w20 = w0 - w20;
+    w21 = w20 * w20;
+    w19 = w19 + w21;
+    w21 = xstar[3][l];
+    w21 = w11 - w21;
+    w22 = w21 * w21;
+    w19 = w19 + w22;
+    w22 = w19 * w19;
+    w6 = w6 * w6;
+    w6 = w6 + w6;
+    w5 = w10 + 1.5;
+    w5 = w5 / 3.0;
+    w6 = w6 + w5;
+    w6 = w6 - 1.0;
+    w8 = w14 * w6;
+    w5 = w8 * w18;
+    w22 = w22 + w5;
+    w22 = sqrt(w22);
+    w5 = w19 / w22;
+    w5 = w5 / w22;
+    w15 = w22 + w22;
+    w5 = w5 / w15;
+    w18 = w18 * w5;
+    w14 = w14 * w18;
+    w15 = -w14;
+    w15 = w15 + w15;
+    w7 = w7 * w15;
+    w17 = w17 + w17;
+    w8 = w8 * w5;
+    w16 = 4.0 * w8;
+    w17 = w17 * w16;
+    w14 = 0.3333333333333333 * w14;
+    w17 = w17 + w14;
+    w17 = w7 - w17;
+    w6 = w6 * w18;
+    w9 = w9 * w6;
+    w16 = 0.3333333333333333 * w9;
+    w17 = w17 - w16;
+    w13 = w13 + w13;
+    w9 = -w9;
+    w9 = w9 + w9;
+    w13 = w13 * w9;
+    w17 = w17 + w13;
+    w10 = w10 + w10;
+    w12 = w12 * w6;
+    w9 = 0.03125 * w12;
+    w10 = w10 * w9;
+    w17 = w17 + w10;
+    w4 = w4 + w4;
+    w9 = 0.125 * w12;
+    w4 = w4 * w9;
+    w17 = w17 + w4;
+    w2 = w2 + w2;
+    w22 = 1.0 / w22;
+    w19 = w19 + w19;
+    w19 = w19 * w5;
+    w22 = w22 - w19;
+    w2 = w2 * w22;
+    w17 = w17 + w2;
+    w2 = w1 * w17;
+    far += lane_far(w0);
+    w19 = exact ? sin(w0) : lane_sin(w0);
+    w5 = 1.3333333333333333 * w8;
+    w5 = w5 + w14;
+    w5 = w5 + w7;
+    w5 = w5 + w16;
+    w5 = w5 + w13;
+    w10 = w10 - w5;
+    w10 = w10 - w4;
+    w3 = w3 + w3;
+    w3 = w3 * w22;
+    w10 = w10 + w3;
+    w3 = w19 * w10;
+    w2 = w2 + w3;
+    w11 = w11 + w11;
+    w3 = 0.1 * w12;
+    w11 = w11 * w3;
+    w21 = w21 + w21;
+    w21 = w21 * w22;
+    w11 = w11 + w21;
+    w11 = w2 + w11;
+    g[0][l] = w11;
+    w0 = w0 + w0;
+    w0 = w0 * w3;
+    w20 = w20 + w20;
+    w20 = w20 * w22;
+    w0 = w0 + w20;
+    g[1][l] = w0;
+    w19 = w19 * w17;
+    w1 = w1 * w10;
+    w19 = w19 - w1;
+    g[2][l] = w19;
+    w2 = -w2;
+    g[3][l] = w2;
+    return far;
+}
+
+/* F(x)^T grad P(x): the transpose coefficients, lane by lane: descent_lane() in every lane, then again with libm's
+ * sin and cos in the lanes it flags, which thus get descent()'s result exactly. */
 static void descent_lanes(real x[restrict 4][LANES], real xstar[restrict 4][LANES], real g[restrict 4][LANES])
 {
+    real far[LANES] ALIGNED;
     int l;
     LANE_LOOP
     for (l = 0; l < LANES; ++l) {
-        real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17, w18, w19, w20, w21, w22;
-        w0 = x[2][l];
-        w1 = cos(w0);
-        w2 = x[0][l];
-        w3 = x[1][l];
-        w4 = w2 - w3;
-        w6 = w4 + 1.5;
-        w7 = w6 + w6;
-        w9 = w4 * w4;
-        w9 = w9 * 0.125;
-        w9 = 1.0 - w9;
-        w10 = w2 + w3;
-        w11 = w10 * w10;
-        w11 = w11 * 0.03125;
-        w9 = w9 - w11;
-        w11 = w0 * w0;
-        w11 = w11 / 10.0;
-        w9 = w9 - w11;
-        w11 = x[3][l];
-        w13 = w11 * w11;
-        w13 = w13 / 10.0;
-        w9 = w9 - w13;
-        w13 = w4 - 1.5;
-        w12 = w13 * w13;
-        w12 = w12 + w12;
-        w14 = w10 + 2.5;
-        w14 = w14 / 3.0;
-        w12 = w12 + w14;
-        w12 = w12 - 1.0;
-        w14 = w9 * w12;
-        w17 = w2 - 1.0;
-        w18 = w17 * w17;
-        w18 = 4.0 * w18;
-        w19 = w3 - 1.75;
-        w19 = 4.0 * w19;
-        w19 = w19 / 3.0;
-        w18 = w18 + w19;
-        w18 = w18 - 1.0;
-        w19 = xstar[0][l];
-        w2 = w2 - w19;
-        w19 = w2 * w2;
-        w20 = xstar[1][l];
-        w3 = w3 - w20;
-        w20 = w3 * w3;
-        w19 = w19 + w20;
-        w20 = xstar[2][l];
-        w20 = w0 - w20;
-        w21 = w20 * w20;
-        w19 = w19 + w21;
-        w21 = xstar[3][l];
-        w21 = w11 - w21;
-        w22 = w21 * w21;
-        w19 = w19 + w22;
-        w22 = w19 * w19;
-        w6 = w6 * w6;
-        w6 = w6 + w6;
-        w5 = w10 + 1.5;
-        w5 = w5 / 3.0;
-        w6 = w6 + w5;
-        w6 = w6 - 1.0;
-        w8 = w14 * w6;
-        w5 = w8 * w18;
-        w22 = w22 + w5;
-        w22 = sqrt(w22);
-        w5 = w19 / w22;
-        w5 = w5 / w22;
-        w15 = w22 + w22;
-        w5 = w5 / w15;
-        w18 = w18 * w5;
-        w14 = w14 * w18;
-        w15 = -w14;
-        w15 = w15 + w15;
-        w7 = w7 * w15;
-        w17 = w17 + w17;
-        w8 = w8 * w5;
-        w16 = 4.0 * w8;
-        w17 = w17 * w16;
-        w14 = 0.3333333333333333 * w14;
-        w17 = w17 + w14;
-        w17 = w7 - w17;
-        w6 = w6 * w18;
-        w9 = w9 * w6;
-        w16 = 0.3333333333333333 * w9;
-        w17 = w17 - w16;
-        w13 = w13 + w13;
-        w9 = -w9;
-        w9 = w9 + w9;
-        w13 = w13 * w9;
-        w17 = w17 + w13;
-        w10 = w10 + w10;
-        w12 = w12 * w6;
-        w9 = 0.03125 * w12;
-        w10 = w10 * w9;
-        w17 = w17 + w10;
-        w4 = w4 + w4;
-        w9 = 0.125 * w12;
-        w4 = w4 * w9;
-        w17 = w17 + w4;
-        w2 = w2 + w2;
-        w22 = 1.0 / w22;
-        w19 = w19 + w19;
-        w19 = w19 * w5;
-        w22 = w22 - w19;
-        w2 = w2 * w22;
-        w17 = w17 + w2;
-        w2 = w1 * w17;
-        w19 = sin(w0);
-        w5 = 1.3333333333333333 * w8;
-        w5 = w5 + w14;
-        w5 = w5 + w7;
-        w5 = w5 + w16;
-        w5 = w5 + w13;
-        w10 = w10 - w5;
-        w10 = w10 - w4;
-        w3 = w3 + w3;
-        w3 = w3 * w22;
-        w10 = w10 + w3;
-        w3 = w19 * w10;
-        w2 = w2 + w3;
-        w11 = w11 + w11;
-        w3 = 0.1 * w12;
-        w11 = w11 * w3;
-        w21 = w21 + w21;
-        w21 = w21 * w22;
-        w11 = w11 + w21;
-        w11 = w2 + w11;
-        g[0][l] = w11;
-        w0 = w0 + w0;
-        w0 = w0 * w3;
-        w20 = w20 + w20;
-        w20 = w20 * w22;
-        w0 = w0 + w20;
-        g[1][l] = w0;
-        w19 = w19 * w17;
-        w1 = w1 * w10;
-        w19 = w19 - w1;
-        g[2][l] = w19;
-        w2 = -w2;
-        g[3][l] = w2;
+        far[l] = descent_lane(x, xstar, g, l, 0);
+    }
+    for (l = 0; l < LANES; ++l) {
+        if (far[l] != 0.0) {
+            (void)descent_lane(x, xstar, g, l, 1);
+        }
     }
 }
 

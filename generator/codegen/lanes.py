@@ -20,9 +20,9 @@ LANE_RANGE = range(1, 65)
 LANE_KERNELS = ("dynamics", "betas")
 ORIGIN_KERNELS = ("fmatrix", "grad_P", "descent", "potential")
 #: <math.h> calls a compiler cannot vectorize in portable C (no vector libm without
-#: -ffast-math): a lane kernel that makes them runs them lane by lane
-SCALAR_CALLS = re.compile(r"\b(sin|cos|tan|asin|acos|atan|atan2|exp|log|pow|sinh|cosh|tanh|"
-                          r"cbrt)f?\(")
+#: -ffast-math): a lane kernel that makes them runs them lane by lane. Not sin and cos: the lane
+#: kernels call lane_sin/lane_cos (``templates/c/_sincos.j2``) instead, libm only where exact
+SCALAR_CALLS = re.compile(r"\b(tan|asin|acos|atan|atan2|exp|log|pow|sinh|cosh|tanh|cbrt)f?\(")
 
 
 def lane_count(precision: Precision, lanes: int | None) -> int:
@@ -36,12 +36,14 @@ def lane_count(precision: Precision, lanes: int | None) -> int:
 def context(kernels: dict[str, Kernel], stage: dict[str, Any], precision: Precision,
             lanes: int | None) -> dict[str, Any]:
     """What ``lanes.c.j2`` needs: the lane count, the lane kernels, whether they vectorize
-    (no :data:`SCALAR_CALLS`: the rolling disc's sin and cos do not) and, per input, the C
-    expression of ``u_k`` of one lane (``a[i][l]``, ``c[slot][l]``; the trigonometric factors
-    are the same in every lane)."""
+    (no :data:`SCALAR_CALLS`: the rolling disc's sin and cos do, as lane_sin/lane_cos), whether
+    some kernel calls lane_sin/lane_cos (``trig``: ``_sincos.j2`` is included) and, per input,
+    the C expression of ``u_k`` of one lane (``a[i][l]``, ``c[slot][l]``; the trigonometric
+    factors of the controls are the same in every lane)."""
     per_lane = re.compile(r"\b([ac])\[(\d+)\]")
     printed = {name: lane_kernel(kernels[name]) for name in LANE_KERNELS + ORIGIN_KERNELS}
     return {"count": lane_count(precision, lanes), "kernels": printed,
             "vectorized": not any(SCALAR_CALLS.search(line) for name in LANE_KERNELS
                                   for line in printed[name].lines),
+            "trig": any(kernel.trig for kernel in printed.values()),
             "inputs": [per_lane.sub(r"\1[\2][l]", expr) for expr in stage["inputs"]]}

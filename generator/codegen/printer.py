@@ -54,6 +54,7 @@ class Kernel:
     inputs: tuple[tuple[str, int], ...] = ()    # (C array name, length) of each input
     outputs: tuple[tuple[str, int], ...] = ()   # and of each output
     locals: tuple[str, ...] = ()   # lane form: the scalar work slots a lane declares
+    trig: bool = False             # lane form: calls lane_sin/lane_cos (libm's where ``exact``)
 
 
 _UNARY = {
@@ -166,18 +167,31 @@ def _constpow(base: str, exponent: float | None, exponent_slot: str, prec: Preci
     return f"{prec.fn('pow')}({base}, {exponent_slot})"
 
 
+#: a scalar kernel's sin/cos statement (``w2 = cos(w1);``, ``sinf`` in float)
+_TRIG = re.compile(r"^(\w+) = ((sin|cos)f?)\(([^()]+)\);$")
+
+
 def lane_kernel(kernel: Kernel) -> Kernel:
     """``kernel`` (a scalar kernel of :func:`print_kernel`) in structure-of-arrays form: the
     same statements, in the same order, over every lane ``l`` of ``name[i][l]`` arrays, the work
     slots ``w[k]`` as scalars ``wk`` local to a lane (so a compiler keeps them in vector
-    registers). Each lane computes exactly what the scalar kernel computes from its row."""
+    registers). Each lane computes exactly what the scalar kernel computes from its row, except
+    that ``sin``/``cos`` become ``exact ? sin(w) : lane_sin(w)`` (``templates/c/_sincos.j2``),
+    each after a statement that counts an argument outside lane_sin's range into ``far``."""
     names = [name for name, _ in kernel.inputs + kernel.outputs]
     arrays = re.compile(rf"\b({'|'.join(map(re.escape, names))})\[(\d+)\]")
     slots = re.compile(r"\bw\[(\d+)\]")
     lines = []
     for line in kernel.lines:
-        lines.append(slots.sub(r"w\1", arrays.sub(r"\1[\2][l]", line)))
+        line = slots.sub(r"w\1", arrays.sub(r"\1[\2][l]", line))
+        trig = _TRIG.match(line)
+        if trig:
+            out, libm, name, arg = trig.groups()
+            lines.append(f"far += lane_far({arg});")
+            line = f"{out} = exact ? {libm}({arg}) : lane_{name}({arg});"
+        lines.append(line)
     used = sorted({int(k) for line in lines for k in re.findall(r"\bw(\d+)\b", line)})
     return Kernel(name=kernel.name, lines=tuple(lines), work=len(used), ops=kernel.ops,
                   inputs=kernel.inputs, outputs=kernel.outputs,
-                  locals=tuple(f"w{k}" for k in used))
+                  locals=tuple(f"w{k}" for k in used),
+                  trig=any(line.startswith("far += ") for line in lines))
