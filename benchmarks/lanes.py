@@ -5,10 +5,13 @@ For the rigid body and the rolling disc, safe step off and on (the spec's settin
 free-space starts (``sweep.sample_starts``, seed 16) run by ``<name>_simulate_batch`` (scalar) and
 ``<name>_simulate_lanes`` in one process, one thread, taking turns (``--rounds`` rounds, the
 median of each; the sweep chunk by chunk): trajectories per second per core, their ratio, and
-whether the outcomes are equal bit for bit. Then callgrind's instructions per RK4 substep per
-trajectory of each (a C driver; valgrind has no AVX-512, so it is compiled for x86-64-v3, AVX2 +
-FMA, with the same flags otherwise), and the 10,000-start safeguarded rigid-body sweep to
-T = 1000 (``--sweep``). Prints Markdown; ``--json FILE`` keeps the figures.
+whether the outcomes are equal bit for bit (where the manifest promises it), or else (the disc:
+its lane kernels' lane_sin/lane_cos) whether the statuses, completed intervals and attempts are
+equal, with the largest end-state difference (``bench.lanes_compared``). Then callgrind's
+instructions per RK4 substep per trajectory of each (a C driver; valgrind has no AVX-512, so it
+is compiled for x86-64-v3, AVX2 + FMA, with the same flags otherwise), and the 10,000-start
+safeguarded rigid-body sweep to T = 1000 (``--sweep``). Prints Markdown; ``--json FILE`` keeps
+the figures.
 """
 from __future__ import annotations
 
@@ -32,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 import generator  # noqa: E402
 from generator.codegen import package as codegen  # noqa: E402
 from generator.runtime import bindings  # noqa: E402
-from generator.tools import sweep  # noqa: E402
+from generator.tools import bench, sweep  # noqa: E402
 
 DRIVER = r"""
 #include <stdio.h>
@@ -72,17 +75,32 @@ def timed(ctl: bindings.Controller, starts: np.ndarray, intervals: int, rounds: 
             start = time.perf_counter()
             outs[lanes] = ctl.simulate_batch(starts, intervals, lanes=lanes, **args)
             times[lanes].append(time.perf_counter() - start)
-    same = all(np.ascontiguousarray(outs[False][k]).tobytes()
-               == np.ascontiguousarray(outs[True][k]).tobytes() for k in outs[False])
+    compared = bench.lanes_compared(outs[False], outs[True],
+                                    bool(ctl.manifest["lanes_bit_for_bit"]))
     scalar, lane = (statistics.median(times[v]) for v in (False, True))
     substeps = int(outs[False]["substeps"].astype(np.int64).sum())
     return {"starts": len(starts), "intervals": intervals, "scalar_s": scalar, "lanes_s": lane,
             "scalar_per_s": len(starts) / scalar, "lanes_per_s": len(starts) / lane,
-            "ratio": scalar / lane, "bit_for_bit": same, "substeps": substeps,
+            "ratio": scalar / lane, **compared, "substeps": substeps,
+            "statuses_equal": bool(np.array_equal(outs[False]["status"], outs[True]["status"])),
+            "apart": int((np.abs(outs[False]["x"] - outs[True]["x"]) > 1e-8).any(axis=1).sum()),
             "scalar_ns_per_substep": scalar / substeps * 1e9,
             "lanes_ns_per_substep": lane / substeps * 1e9,
             "statuses": {int(s): int(n) for s, n in zip(*np.unique(outs[False]["status"],
                                                                     return_counts=True))}}
+
+
+def outcomes(row: dict[str, Any]) -> str:
+    """The outcomes column: bit for bit, or the same course (statuses, completed intervals and
+    attempts) with the largest end-state difference and how many starts end more than 1e-8
+    apart, or how they differ."""
+    if row["bit_for_bit"]:
+        return "bit for bit"
+    state = (f"max end-state difference {row['end_state_diff']:.1e} ({row['apart']} of "
+             f"{row['starts']} starts over 1e-8)")
+    if row["same_course"]:
+        return f"statuses, completed intervals, attempts equal; {state}"
+    return f"NO: statuses {'equal' if row['statuses_equal'] else 'DIFFER'}; {state}"
 
 
 def callgrind(design: Any, starts: np.ndarray, intervals: int, safeguard: int
@@ -135,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"instruction set: {bindings.arch()} (NHOA_GEN_ARCH); one thread; "
           f"{args.rounds} rounds, medians\n")
     print("| system | safe step | starts x intervals | scalar traj/s | lanes traj/s | ratio | "
-          "bit for bit | ns/substep scalar | lanes | instr/substep scalar | lanes |")
+          "outcomes | ns/substep scalar | lanes | instr/substep scalar | lanes |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, intervals in () if args.only_sweep else (("rigid_body", 200), ("rolling_disc", 100)):
         design = generator.design(generator.load_spec(ROOT / "examples" / f"{name}.toml"))
@@ -151,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             cg = row["callgrind"] or {}
             print(f"| {name} | {safeguard} | {row['starts']} x {intervals} | "
                   f"{row['scalar_per_s']:.4g} | {row['lanes_per_s']:.4g} | {row['ratio']:.2f}x | "
-                  f"{'yes' if row['bit_for_bit'] else 'NO'} | {row['scalar_ns_per_substep']:.3g} | "
+                  f"{outcomes(row)} | {row['scalar_ns_per_substep']:.3g} | "
                   f"{row['lanes_ns_per_substep']:.3g} | {cg.get('batch', float('nan')):.0f} | "
                   f"{cg.get('lanes', float('nan')):.0f} |", flush=True)
     if args.sweep:
@@ -163,12 +181,17 @@ def main(argv: list[str] | None = None) -> int:
         row = {key: sum(c[key] for c in chunks) for key in ("scalar_s", "lanes_s", "substeps")}
         row.update(ratio=row["scalar_s"] / row["lanes_s"], chunks=len(chunks),
                    bit_for_bit=all(c["bit_for_bit"] for c in chunks),
+                   agrees=all(c["agrees"] for c in chunks),
+                   same_course=all(c["same_course"] for c in chunks),
+                   apart=sum(c["apart"] for c in chunks), starts=len(starts),
+                   statuses_equal=all(c["statuses_equal"] for c in chunks),
+                   end_state_diff=max(c["end_state_diff"] for c in chunks),
                    reached=sum(c["statuses"].get(0, 0) for c in chunks))
         figures["sweep"] = row
         print(f"\nsafeguarded rigid body, {args.sweep} starts, T = 1000, one thread: scalar batch "
               f"{row['scalar_s']:.1f} s, lanes {row['lanes_s']:.1f} s ({row['ratio']:.2f}x, "
-              f"{row['lanes_s'] / row['scalar_s']:.2f} of the scalar time), bit for bit: "
-              f"{'yes' if row['bit_for_bit'] else 'NO'}; {row['substeps']} substeps; the two "
+              f"{row['lanes_s'] / row['scalar_s']:.2f} of the scalar time), outcomes: "
+              f"{outcomes(row)}; {row['substeps']} substeps; the two "
               f"alternating in {row['chunks']} chunks of {args.chunk} starts")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")

@@ -197,13 +197,14 @@ def test_the_lane_row_times_the_lanes_against_the_scalar_batch(result, report):
 
 
 def test_lanes_that_differ_from_the_batch_fail_the_bench(result, monkeypatch, capsys):
-    """Lanes whose outcomes are not the scalar batch's bit for bit make ``agree`` false (exit 1),
-    as a backend ending elsewhere does; a lane row without a ratio still prints."""
+    """Lanes whose outcomes are not the scalar batch's make ``agree`` false (exit 1), as a
+    backend ending elsewhere does; a lane row without a ratio still prints."""
     import dataclasses
 
     lane = result.lanes
     assert lane is not None
-    broken = dataclasses.replace(lane, extra=lane.extra | {"bit_for_bit": False})
+    broken = dataclasses.replace(lane, extra=lane.extra | {"bit_for_bit": False,
+                                                           "agrees": False})
     differs = dataclasses.replace(result, lanes=broken)
     assert result.agree and not differs.agree
     monkeypatch.setattr(bench, "bench", lambda *a, **k: differs)

@@ -229,6 +229,27 @@ def test_the_disc_lanes_follow_its_scalar_batch(rolling_disc, precision):
         assert len(set(scalar["status"].tolist())) >= 3
 
 
+def test_bench_compares_the_disc_lanes_by_their_course(rigid_body, rolling_disc):
+    """``nhoa-gen bench``'s lane row: bit for bit on the rigid body (its manifest promises it);
+    on the disc the same course with end states within LANES_TOLERANCE, and not when a status
+    or a completed count differs or an end state is off by more."""
+    from generator.tools import bench
+    x0 = np.array(rolling_disc.spec.x0, dtype=float)
+    _, _, disc = bench.batch_runs(rolling_disc, x0, 200)
+    assert disc["agrees"] and not disc["bit_for_bit"]
+    assert 0 < disc["end_state_diff"] <= bench.LANES_TOLERANCE
+    _, _, rigid = bench.batch_runs(rigid_body, np.array(rigid_body.spec.x0, dtype=float), 50)
+    assert rigid["agrees"] and rigid["bit_for_bit"] and rigid["end_state_diff"] == 0
+    ctl = bindings.build(rolling_disc)
+    starts = np.tile(x0, (3, 1))
+    one = ctl.simulate_batch(starts, 20)
+    for key, change in (("status", 1), ("completed", -1), ("attempts", 1), ("x", 1e-6)):
+        other = {k: v.copy() for k, v in one.items()}
+        other[key][1] += change
+        assert not bench.lanes_compared(one, other, False)["agrees"], key
+    assert bench.lanes_compared(one, one, False)["agrees"]
+
+
 def test_generate_lanes_option(tmp_path, capsys):
     import cli
     out = tmp_path / "pkg"

@@ -198,6 +198,7 @@ def render(design: Design, precision: str = "double", *, backend: Backend = C,
     lane = lane_form.context(printed, stage, prec, lanes)
     meta["lanes"] = lane["count"]
     meta["lanes_vectorized"] = lane["vectorized"]
+    meta["lanes_bit_for_bit"] = not lane["trig"]     # no lane_sin/lane_cos: the scalar batch's bits
     box = sampling_box(design.spec, design.symbolic)
     shown = meta | {key: SpecText(meta[key]) for key in SPEC_TEXT_FIELDS}
     context = {"m": shown, "kernels": printed, "controls": control_terms(design),

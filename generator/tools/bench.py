@@ -14,7 +14,9 @@ In one process run, N pi_eps intervals from x0 with the spec's SUBSTEPS, by
 
 and the ``lanes`` row: ``<name>_simulate_lanes`` on LANES copies of x0 against the scalar
 ``<name>_simulate_batch`` on the same starts, in the same rounds (its ``ratio_to_batch`` is the
-trajectories per second of the lanes over the batch's; the outcomes must be equal bit for bit).
+trajectories per second of the lanes over the batch's; the outcomes must be equal bit for bit,
+or where the lane kernels compute sin/cos with lane_sin/lane_cos follow the same course with
+end states within ``LANES_TOLERANCE``).
 
 Wall times are medians of several repeats; ``ns_per_substep`` divides by ``intervals *
 SUBSTEPS`` (for scipy too, whose adaptive steps are not RK4 substeps) and ``ratio_to_ours`` by
@@ -56,6 +58,9 @@ BACKENDS = ("ours", "casadi_vm", "casadi_codegen", "reference", "scipy")
 #: the ODE to rtol 1e-8 while ours carries RK4's truncation error: SUBSTEPS and 2 SUBSTEPS
 #: agree to 1e-3 of the displacement (verify's "substeps" check), so 1e-3 of |x| bounds it.
 TOLERANCE = {"casadi_vm": 1e-8, "casadi_codegen": 1e-8, "reference": 1e-8, "scipy": 1e-3}
+#: the lanes' end states against the scalar batch's where the lane kernels compute sin and cos
+#: with lane_sin/lane_cos (within 1 ulp of libm): relative to max(1, |x|), as CasADi's backends
+LANES_TOLERANCE = 1e-8
 WARNING = ("wall times are noisy (other processes, frequency scaling, caches): compare the "
            "ratios, measured in the same run, and the instruction counts, which repeat")
 SCIPY = {"method": "RK45", "rtol": 1e-8, "atol": 1e-10}
@@ -414,9 +419,9 @@ def ours_run(design: Design, x0: np.ndarray, intervals: int) -> Run:
 
 
 def batch_runs(design: Design, x0: np.ndarray, intervals: int
-               ) -> tuple[dict[str, Run], int, bool]:
+               ) -> tuple[dict[str, Run], int, dict[str, Any]]:
     """The scalar batch and the lanes on LANES copies of x0: the two runs, the lane count and
-    whether their outcomes are equal bit for bit."""
+    how their outcomes compare (:func:`lanes_compared`)."""
     ctl = bindings.build(design, "double")
     lanes = int(ctl.manifest["lanes"])
     starts = np.tile(x0, (lanes, 1))
@@ -429,8 +434,26 @@ def batch_runs(design: Design, x0: np.ndarray, intervals: int
                     "ok" if status == bindings.OK else bindings.STATUS[status])
         return once
     one, two = (ctl.simulate_batch(starts, intervals, lanes=v) for v in (False, True))
-    same = all(np.array_equal(one[k].view(np.uint8), two[k].view(np.uint8)) for k in one)
-    return {"batch": run(False), "lanes": run(True)}, lanes, same
+    return ({"batch": run(False), "lanes": run(True)}, lanes,
+            lanes_compared(one, two, bool(ctl.manifest["lanes_bit_for_bit"])))
+
+
+def lanes_compared(batch: dict[str, np.ndarray], lanes: dict[str, np.ndarray],
+                   bit_for_bit: bool) -> dict[str, Any]:
+    """``bit_for_bit`` (the outcomes' bytes equal), ``end_state_diff`` (the largest difference
+    of an end-state coordinate, relative to max(1, |x|)), ``same_course`` (the statuses,
+    completed intervals and attempts equal, the same end states finite) and ``agrees``: bit for
+    bit where the manifest promises it (``bit_for_bit``, no lane_sin/lane_cos), else the same
+    course with end states within :data:`LANES_TOLERANCE`."""
+    bits = all(np.array_equal(batch[k].view(np.uint8), lanes[k].view(np.uint8)) for k in batch)
+    finite = np.isfinite(batch["x"])
+    course = all(np.array_equal(batch[k], lanes[k]) for k in ("status", "completed", "attempts"))
+    course = course and np.array_equal(finite, np.isfinite(lanes["x"]))
+    gap = np.abs(batch["x"][finite] - lanes["x"][finite]) / np.maximum(
+        1.0, np.abs(batch["x"][finite]))
+    diff = float(gap.max(initial=0.0))
+    return {"bit_for_bit": bits, "end_state_diff": diff, "same_course": course,
+            "agrees": bits if bit_for_bit else course and diff <= LANES_TOLERANCE}
 
 
 def casadi_vm_run(fun: ca.Function, x0: np.ndarray, intervals: int) -> Run:
@@ -560,10 +583,10 @@ def bench(design: Design, intervals: int = 200, repeats: int = 5, budget_s: floa
             results.update(timed({"scipy": scipy_fn}, repeats, budget_s))
             results["scipy"].extra["solver"] = dict(SCIPY)
         say("timing the scalar batch and the lanes")
-        runs, count, same = batch_runs(design, x0, intervals)
+        runs, count, compared = batch_runs(design, x0, intervals)
         pair = timed(runs, repeats, budget_s)
         lane = pair["lanes"]
-        lane.extra.update(lanes=count, bit_for_bit=same, ratio_to_batch=(
+        lane.extra.update(lanes=count, **compared, ratio_to_batch=(
             None if not lane.wall_s or pair["batch"].wall_s is None
             else pair["batch"].wall_s / lane.wall_s), batch_wall_s=pair["batch"].wall_s)
         ours = results["ours"]
@@ -614,8 +637,9 @@ class BenchResult:
     @property
     def agree(self) -> bool:
         """Every backend that ran ends where ours does (within its :data:`TOLERANCE`), and the
-        lanes' outcomes are the scalar batch's bit for bit."""
-        lanes_agree = self.lanes is None or bool(self.lanes.extra.get("bit_for_bit"))
+        lanes' outcomes are the scalar batch's (bit for bit, or with lane_sin/lane_cos the same
+        course within :data:`LANES_TOLERANCE`: :func:`lanes_compared`)."""
+        lanes_agree = self.lanes is None or bool(self.lanes.extra.get("agrees"))
         return self._entries()[1] and lanes_agree
 
     def _entries(self) -> tuple[dict[str, dict[str, Any]], bool]:
@@ -700,7 +724,10 @@ def _table(result: dict[str, Any]) -> list[str]:
                      f"{lane['lanes']} trajectories at once: "
                      f"{'-' if ratio is None else format(ratio, '.3g')}x the trajectories per "
                      "second of the scalar batch ("
-                     + ("bit for bit" if lane["bit_for_bit"] else "OUTCOMES DIFFER") + ")")
+                     + ("bit for bit" if lane["bit_for_bit"] else
+                        "the same course, end states within "
+                        f"{lane['end_state_diff']:.1e} (lane_sin/lane_cos)" if lane["agrees"]
+                        else "OUTCOMES DIFFER") + ")")
     ops = result["ops_per_substep"]
     instr = result["instructions_per_substep"]
     lines.append(f"  operations per substep in the expression graph (after CSE): {ops:.1f}"

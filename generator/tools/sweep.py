@@ -180,8 +180,9 @@ def _controller(files: dict[str, str]) -> bindings.Controller:
     return _LOADED[key]
 
 
-#: sweeps run the batch in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar batch)
-#: where its kernels vectorize (the manifest's ``lanes_vectorized``: not with libm's sin, cos);
+#: sweeps run the batch in SIMD lanes (``<name>_simulate_lanes``: the scalar batch's outcomes,
+#: bit for bit where no lane kernel takes sin/cos of the state) where its kernels vectorize (the
+#: manifest's ``lanes_vectorized``: not with libm's tan, exp, ... of the state);
 #: a waypoint plan runs the switching rule trajectory by trajectory, without them
 LANES = True
 
