@@ -63,8 +63,9 @@ static inline real lane_far(real x)
     return fabs(x) <= (real)LANE_TRIG_LIMIT ? 0.0 : 1.0;
 }
 
-/* x - k pi/2 = hi + lo for |x| <= LANE_TRIG_LIMIT, k = 2 m + e: e = -1, 1 or -0 (k even: -0,
- * so that e c + s is s, -0 too at x = -0) and sign = (-1)^m. */
+/* x - k pi/2 = hi + lo for |x| <= LANE_TRIG_LIMIT (hi = x at |x| < pi/4, -0 too), k = 2 m + e:
+ * e = -1, 1 or -0 (k even: -0, so that e c + s is s, -0 too) and sign = (-1)^m. lo is not
+ * renormalised (|lo| <= ulp(hi) / 2 + 2^-66): the kernels take it to first order. */
 static inline void lane_reduce(double x, double *hi, double *lo, double *e, double *sign)
 {
     const double invpio2 = 0x1.45f306dc9c883p-1;    /* 2/pi */
@@ -77,13 +78,10 @@ static inline void lane_reduce(double x, double *hi, double *lo, double *e, doub
     const double half = m - 2.0 * ((m * 0.5 + LANE_MAGIC) - LANE_MAGIC);   /* m mod 2: -1, 0, 1 */
     const double r1 = x - k * p1;                  /* exact: k p1 is, and x is within 2x of it */
     const double a2 = k * p2, a3 = k * p3;         /* exact */
-    const double s2 = r1 - a2, b2 = s2 - r1;       /* two-sums: s + e = the exact difference */
-    const double e2 = (r1 - (s2 - b2)) - (a2 + b2);
-    const double s3 = s2 - a3, b3 = s3 - s2;
-    const double e3 = (s2 - (s3 - b3)) - (a3 + b3);
-    const double t = -(k * p3t - (e2 + e3));       /* -0 at x = +-0: hi is then x */
-    *hi = s3 + t;
-    *lo = t - (*hi - s3);
+    const double a = a2 + a3, alo = a3 - (a - a2); /* a + alo = k (p2 + p3) exactly */
+    const double s = r1 - a, b = s - r1;           /* two-sum: s + (r1 - (s - b)) - (a + b) */
+    *hi = s;
+    *lo = ((r1 - (s - b)) - (a + b)) - (alo + k * p3t);
     *e = -(m + m - k);
     *sign = 1.0 - 2.0 * half * half;
 }
