@@ -35,29 +35,31 @@ typedef int64_t flag;
 #define ALIGNED
 #endif
 
-/* sin and cos for the lane kernels: branch-free (no branch, no selection, no libm call, no
- * intrinsics, no -ffast-math), so that a lane loop calling them vectorizes. In double, and in a
- * float package in double too, rounded to float at the end. Only the lane kernels use them: the
+/* sin and cos for the lane kernels: branch-free (no branch, no libm call, no intrinsics, no
+ * -ffast-math; one selection, lane_far's), so that a lane loop calling them vectorizes, with
+ * SSE2 as with AVX-512. In double, and in a float package in double too, rounded to float at the
+ * end. Their two-sums need -ffp-contract=off (the package's flags). Only the lane kernels use them: the
  * scalar kernels, <name>_sim.c and the embedded targets call libm.
  *
  * x = k pi/2 + r: k the nearest integer to x 2/pi (adding and subtracting 0x1.8p52 rounds to
  * an integer in round-to-nearest, without a conversion), r = x - k pi/2 by Cody-Waite with
  * fdlibm's (e_rem_pio2.c) three 33-bit parts of pi/2 and its tail, pi/2 = P1 + P2 + P3 + P3T,
- * so that k P1, k P2 and k P3 are exact for |k| < 2^20, kept as a double-double hi + lo. Then
+ * so that k P1, k P2 and k P3 are exact for |k| < 2^20, kept as hi + lo (a two-sum). Then
  * sin r and cos r by fdlibm's minimax polynomials on [-pi/4, pi/4] (__kernel_sin with its tail
  * term, __kernel_cos in FreeBSD's branch-free form: k_sin.c, k_cos.c), and k mod 4 makes
  * them +-sin r or +-cos r by exact multiplications with 0, 1 and -1.
  *
- * Range: |x| <= LANE_TRIG_LIMIT = 2^19 pi/2 (|k| <= 2^19). A lane with an argument outside it
- * (or not finite) is recomputed by its kernel with libm's sin and cos (lane_far()), so it gets
- * libm's result exactly. Error (tests/test_sincos.py, against glibc and against mpmath over
- * 10^6 arguments): at most 1 ulp from glibc's sin/cos and below 1 ulp of the exact value in
- * double; in float, at most 1 ulp from sinf/cosf. */
+ * Range: |x| <= LANE_TRIG_LIMIT = 2^19 pi/2 (|k| <= 2^19; in float rounded to float). A lane
+ * with an argument outside it (or not finite) is recomputed by its kernel with libm's sin and
+ * cos (lane_far()), so it gets libm's result exactly. Error bound (nhoa-gen's
+ * tests/test_sincos.py, over 1.3 10^6 arguments against glibc and 3.8 10^4 against mpmath): at
+ * most 1 ulp from glibc's sin/cos (sinf/cosf in float) and below 1 ulp of the exact value
+ * (largest measured: 0.71 ulp in double, 0.50 in float). */
 #define LANE_TRIG_LIMIT 0x1.921fb54442d18p+19
 #define LANE_MAGIC 0x1.8p52              /* 1.5 2^52: x + LANE_MAGIC - LANE_MAGIC rounds x */
 
 /* 1 where lane_sin(x)/lane_cos(x) may differ from libm by more than the bound: |x| > 2^19 pi/2,
- * infinite or NaN (a real, not a flag: a mask of the lane's own width on every vector unit). */
+ * infinite or NaN (a real, not a flag: SSE2 vectorizes a select of doubles, not of int64). */
 static inline real lane_far(real x)
 {
     return fabs(x) <= (real)LANE_TRIG_LIMIT ? 0.0 : 1.0;
