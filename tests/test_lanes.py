@@ -143,6 +143,24 @@ def test_lane_kernels_are_the_scalar_statements_per_lane(rigid_body):
         assert lane.inputs == scalar.inputs and lane.outputs == scalar.outputs
 
 
+def test_each_trig_argument_is_range_checked_before_its_first_use():
+    """sin/cos become ``exact ? libm : lane_`` calls; ``far`` counts an argument once until its
+    slot is assigned again (then again), float's sinf/cosf keep their libm names."""
+    from generator.codegen.printer import Kernel
+    scalar = Kernel(name="k", lines=("w[0] = x[0];", "w[1] = sinf(w[0]);", "w[2] = cosf(w[0]);",
+                                     "w[0] = x[1];", "w[3] = cosf(w[0]);", "y[0] = w[3];"),
+                    work=4, ops=3, inputs=(("x", 2),), outputs=(("y", 1),))
+    lane = lane_kernel(scalar)
+    plain = Kernel(name="k", lines=("w[0] = x[0];", "y[0] = w[0] * w[0];"), work=1, ops=1,
+                   inputs=(("x", 2),), outputs=(("y", 1),))
+    assert lane.trig and not lane_kernel(plain).trig
+    assert lane.lines == ("w0 = x[0][l];", "far += lane_far(w0);",
+                          "w1 = exact ? sinf(w0) : lane_sin(w0);",
+                          "w2 = exact ? cosf(w0) : lane_cos(w0);", "w0 = x[1][l];",
+                          "far += lane_far(w0);", "w3 = exact ? cosf(w0) : lane_cos(w0);",
+                          "y[0][l] = w3;")
+
+
 def test_a_new_kernel_input_reaches_the_lane_signature():
     """An input added to a kernel's Function (the runtime target x*) is read per lane too."""
     import casadi as ca

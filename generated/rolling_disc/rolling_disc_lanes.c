@@ -144,7 +144,6 @@ static inline real dynamics_lane(real x[restrict 4][LANES], real u[restrict 2][L
     w2 = exact ? cos(w1) : lane_cos(w1);
     w2 = w0 * w2;
     xdot[0][l] = w2;
-    far += lane_far(w1);
     w1 = exact ? sin(w1) : lane_sin(w1);
     w1 = w0 * w1;
     xdot[1][l] = w1;
@@ -238,7 +237,6 @@ static inline real fmatrix_lane(real x[restrict 4][LANES], real F[restrict 16][L
     w1 = exact ? cos(w0) : lane_cos(w0);
     F[0][l] = w1;
     F[1][l] = 0.0;
-    far += lane_far(w0);
     w0 = exact ? sin(w0) : lane_sin(w0);
     F[2][l] = w0;
     w1 = -w1;
@@ -528,7 +526,6 @@ static inline real descent_lane(real x[restrict 4][LANES], real xstar[restrict 4
     w2 = w2 * w22;
     w17 = w17 + w2;
     w2 = w1 * w17;
-    far += lane_far(w0);
     w19 = exact ? sin(w0) : lane_sin(w0);
     w5 = 1.3333333333333333 * w8;
     w5 = w5 + w14;

@@ -177,18 +177,23 @@ def lane_kernel(kernel: Kernel) -> Kernel:
     slots ``w[k]`` as scalars ``wk`` local to a lane (so a compiler keeps them in vector
     registers). Each lane computes exactly what the scalar kernel computes from its row, except
     that ``sin``/``cos`` become ``exact ? sin(w) : lane_sin(w)`` (``templates/c/_sincos.j2``),
-    each after a statement that counts an argument outside lane_sin's range into ``far``."""
+    the first of an argument after a statement that counts it into ``far`` when it is outside
+    lane_sin's range."""
     names = [name for name, _ in kernel.inputs + kernel.outputs]
     arrays = re.compile(rf"\b({'|'.join(map(re.escape, names))})\[(\d+)\]")
     slots = re.compile(r"\bw\[(\d+)\]")
     lines = []
+    flagged: set[str] = set()     # arguments counted into far since they were last assigned
     for line in kernel.lines:
         line = slots.sub(r"w\1", arrays.sub(r"\1[\2][l]", line))
         trig = _TRIG.match(line)
         if trig:
             out, libm, name, arg = trig.groups()
-            lines.append(f"far += lane_far({arg});")
+            if arg not in flagged:       # once for the sin and the cos of one argument
+                lines.append(f"far += lane_far({arg});")
+                flagged.add(arg)
             line = f"{out} = exact ? {libm}({arg}) : lane_{name}({arg});"
+        flagged.discard(line.split(" = ", 1)[0])
         lines.append(line)
     used = sorted({int(k) for line in lines for k in re.findall(r"\bw(\d+)\b", line)})
     return Kernel(name=kernel.name, lines=tuple(lines), work=len(used), ops=kernel.ops,
