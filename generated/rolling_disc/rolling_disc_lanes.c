@@ -66,9 +66,11 @@ static inline real lane_far(real x)
 }
 
 /* x - k pi/2 = hi + lo for |x| <= LANE_TRIG_LIMIT (hi = x at |x| < pi/4, -0 too), k = 2 m + e:
- * e = -1, 1 or -0 (k even: -0, so that e c + s is s, -0 too) and sign = (-1)^m. lo is not
- * renormalised (|lo| <= ulp(hi) / 2 + 2^-66): the kernels take it to first order. */
-static inline void lane_reduce(double x, double *hi, double *lo, double *e, double *sign)
+ * e = -1, 1 or -0 (k even: -0), and the exact weights sin x = odd cos r + even sin r,
+ * cos x = even cos r - odd sin r: odd = (-1)^m e (-0 at k = 0, so that sin(-0) = -0), even =
+ * (-1)^m (1 - e^2). lo is not renormalised (|lo| <= ulp(hi) / 2 + 2^-66): the kernels take it
+ * to first order. */
+static inline void lane_reduce(double x, double *hi, double *lo, double *odd, double *even)
 {
     const double invpio2 = 0x1.45f306dc9c883p-1;    /* 2/pi */
     const double p1 = 0x1.921fb544p+0;             /* pi/2: three 33-bit parts ... */
@@ -77,15 +79,16 @@ static inline void lane_reduce(double x, double *hi, double *lo, double *e, doub
     const double p3t = 0x1.b839a252049c1p-104;     /* ... and the rest */
     const double k = (x * invpio2 + LANE_MAGIC) - LANE_MAGIC;
     const double m = (k * 0.5 + LANE_MAGIC) - LANE_MAGIC;
-    const double half = m - 2.0 * ((m * 0.5 + LANE_MAGIC) - LANE_MAGIC);   /* m mod 2: -1, 0, 1 */
+    const double parity = m - 2.0 * ((m * 0.5 + LANE_MAGIC) - LANE_MAGIC);   /* m mod 2: -1, 0, 1 */
     const double r1 = x - k * p1;                  /* exact: k p1 is, and x is within 2x of it */
     const double a2 = k * p2, a3 = k * p3;         /* exact */
     const double a = a2 + a3, alo = a3 - (a - a2); /* a + alo = k (p2 + p3) exactly */
     const double s = r1 - a, b = s - r1;           /* two-sum: s + (r1 - (s - b)) - (a + b) */
+    const double e = -(m + m - k), sign = 1.0 - 2.0 * parity * parity;
     *hi = s;
     *lo = ((r1 - (s - b)) - (a + b)) - (alo + k * p3t);
-    *e = -(m + m - k);
-    *sign = 1.0 - 2.0 * half * half;
+    *odd = sign * e;
+    *even = sign * (1.0 - e * e);
 }
 
 /* sin(x + y), |x + y| <= pi/4, y the tail of x: fdlibm's __kernel_sin(x, y, 1). */
@@ -113,21 +116,21 @@ static inline double lane_kcos(double x, double y)
 }
 
 /* sin(x) for |x| <= LANE_TRIG_LIMIT: sin(m pi + e pi/2 + r) = (-1)^m (sin r, cos r or -cos r
- * for e = 0, 1, -1), in exact arithmetic on e and the sign, without a selection (gcc turns the
- * selections of a sin and a cos of one argument into branches that do not if-convert). */
+ * for e = 0, 1, -1), by exact weights, not a selection (gcc turns the selections of a sin and a
+ * cos of one argument into branches that do not if-convert). */
 static inline real lane_sin(real x)
 {
-    double hi, lo, e, sign;
-    lane_reduce((double)x, &hi, &lo, &e, &sign);
-    return (real)(sign * (e * lane_kcos(hi, lo) + (1.0 - e * e) * lane_ksin(hi, lo)));
+    double hi, lo, odd, even;
+    lane_reduce((double)x, &hi, &lo, &odd, &even);
+    return (real)(odd * lane_kcos(hi, lo) + even * lane_ksin(hi, lo));
 }
 
 /* cos(x) for |x| <= LANE_TRIG_LIMIT: (-1)^m (cos r, -sin r or sin r for e = 0, 1, -1). */
 static inline real lane_cos(real x)
 {
-    double hi, lo, e, sign;
-    lane_reduce((double)x, &hi, &lo, &e, &sign);
-    return (real)(sign * ((1.0 - e * e) * lane_kcos(hi, lo) - e * lane_ksin(hi, lo)));
+    double hi, lo, odd, even;
+    lane_reduce((double)x, &hi, &lo, &odd, &even);
+    return (real)(even * lane_kcos(hi, lo) - odd * lane_ksin(hi, lo));
 }
 
 
