@@ -603,6 +603,9 @@ def _sweep_parser(sub: Any) -> None:
     where = sw.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, help="local processes (default: the cores)")
     where.add_argument("--scheduler", help="dask.distributed scheduler address (host:port)")
+    sw.add_argument("--no-lanes", dest="lanes", action="store_false",
+                    help="the scalar batch, for comparison; the lanes are bit for bit the same "
+                         "outcomes")
     sw.add_argument("-o", "--output", help="per-trajectory records, .parquet or .csv")
     sw.add_argument("--plot", help="PNG of the starts by outcome (default: next to -o)")
     sw.add_argument("--plot-states", help="the two states of the PNG, e.g. x1,x3 "
@@ -657,7 +660,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         try:
             result = sweep.run(d, args.samples, args.seed, duration, points, args.tolerance,
                                workers=workers, client=client, progress=_bar("trajectories"),
-                               stop=stop)
+                               stop=stop, lanes=args.lanes)
         except FreeSpaceError as exc:
             raise UsageError(f"--samples: cannot draw {args.samples} starts: {exc}") from None
         finally:

@@ -220,6 +220,60 @@ def test_dask_local_cluster_matches_one_worker(planted, planted_serial):
     _assert_same_records(planted_serial, remote)
 
 
+def test_lanes_and_the_scalar_batch_give_the_same_sweep(rigid_body):
+    """The safeguarded rigid body swept in SIMD lanes and with the scalar batch: the same
+    records bit for bit (statuses, ends, times, attempts, substeps, smallest eps)."""
+    lanes = sweep.run(rigid_body, 100, seed=16, duration=40.0, workers=1)
+    scalar = sweep.run(rigid_body, 100, seed=16, duration=40.0, workers=1, lanes=False)
+    assert lanes.lanes and not scalar.lanes
+    assert sweep.SweepResult.of(lanes).to_json()["lanes"] is True
+    rec = sweep.records(scalar)
+    assert rec["attempts"].sum() > rec["completed"].sum() > 0     # the safe step rejected some
+    _assert_same_records(lanes, scalar)
+
+
+def test_cli_no_lanes_reaches_the_scalar_batch(capsys, monkeypatch):
+    """``--no-lanes`` runs the sweep's two batches through ``<name>_simulate_batch``; by default
+    they run in ``<name>_simulate_lanes`` (the C entry points called, counted in this process
+    with ``--workers 1``; the failure grouping's own scalar batches are the same in both)."""
+    calls: list[str] = []
+    real = bindings.Controller._check
+
+    def spy(self, entry, code):
+        calls.append(entry)
+        return real(self, entry, code)
+
+    monkeypatch.setattr(bindings.Controller, "_check", spy)
+    counts, shown = [], []
+    for flag in ([], ["--no-lanes"]):
+        calls.clear()
+        cli.main(["sweep", str(ROOT / "examples" / "rigid_body.toml"), "--samples", "70",
+                  "--workers", "1", "--duration", "5", "--json", *flag])
+        shown.append(json.loads(capsys.readouterr().out)["lanes"])
+        counts.append((calls.count("simulate_lanes"), calls.count("simulate_batch")))
+    (lanes, scalar), (no_lanes, no_lanes_scalar) = counts
+    assert (lanes, no_lanes) == (2, 0) and no_lanes_scalar == scalar + 2, counts
+    assert shown == [True, False]
+
+
+def test_the_pool_and_the_cluster_batches_carry_the_lanes_switch(planted, monkeypatch):
+    """The switch travels with each batch to the workers (the pool's and dask's submit take
+    the same arguments): False with ``lanes=False``, True by default."""
+    flags: list[bool] = []
+
+    class Spy(sweep.ProcessPoolExecutor):
+        def submit(self, fn, *args, **kwargs):
+            flags.append(args[-1])
+            return super().submit(fn, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "ProcessPoolExecutor", Spy)
+    sweep.run(planted, 100, seed=7, workers=2, duration=5.0, lanes=False)
+    assert flags == [False, False]
+    flags.clear()
+    sweep.run(planted, 100, seed=7, workers=2, duration=5.0)
+    assert flags == [True, True]
+
+
 def test_planted_spurious_minimum_is_a_failure_group(planted, planted_serial):
     rec = sweep.records(planted_serial)
     summary = sweep.SweepResult(planted_serial, rec).to_json()

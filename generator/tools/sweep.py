@@ -180,30 +180,32 @@ def _controller(files: dict[str, str]) -> bindings.Controller:
     return _LOADED[key]
 
 
-#: sweeps run the batch in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar batch)
-#: where its kernels vectorize (the manifest's ``lanes_vectorized``: not with libm's sin, cos);
-#: a waypoint plan runs the switching rule trajectory by trajectory, without them
-LANES = True
-
-
 def run_job(files: dict[str, str], starts: np.ndarray, point: Point, intervals: int,
-            target: Sequence[float], tolerance: float, plan: Any = None
+            target: Sequence[float], tolerance: float, plan: Any = None, lanes: bool = False
             ) -> dict[str, np.ndarray]:
     """One batch on the compiled C (runs in a worker)."""
-    return _batch(_controller(files), starts, point, intervals, target, tolerance, plan)
+    return _batch(_controller(files), starts, point, intervals, target, tolerance, plan, lanes)
 
 
 def _batch(ctl: bindings.Controller, starts: np.ndarray, point: Point, intervals: int,
-           target: Sequence[float], tolerance: float, plan: Any) -> dict[str, np.ndarray]:
-    """``<name>_simulate_batch`` (in lanes: :data:`LANES`), or with a waypoint plan
-    (:class:`waypoints.Plan`) the switching rule over the C safe step (the package's eps, gamma
-    and substeps; one trajectory at a time, no lanes)."""
+           target: Sequence[float], tolerance: float, plan: Any, lanes: bool
+           ) -> dict[str, np.ndarray]:
+    """``<name>_simulate_batch`` (``lanes``: ``<name>_simulate_lanes``, see :func:`use_lanes`),
+    or with a waypoint plan (:class:`waypoints.Plan`) the switching rule over the C safe step
+    (the package's eps, gamma and substeps; one trajectory at a time, no lanes)."""
     if plan is not None:
         from . import waypoints
         return waypoints.simulate_batch(ctl, starts, intervals, plan, target, tolerance)
     return ctl.simulate_batch(starts, intervals, epsilon=point.epsilon, gamma=point.gamma,
                               substeps=point.substeps, target=target, tolerance=tolerance,
-                              lanes=LANES and ctl.manifest["lanes_vectorized"])
+                              lanes=lanes)
+
+
+def use_lanes(files: dict[str, str], plan: Any, lanes: bool) -> bool:
+    """Whether the batches run in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar
+    batch): asked for, and where the kernels vectorize (the manifest's ``lanes_vectorized``:
+    not with libm's sin, cos) and no waypoint plan runs trajectory by trajectory."""
+    return lanes and plan is None and bool(json.loads(files["manifest.json"])["lanes_vectorized"])
 
 
 def _ignore_sigint(files: dict[str, str]) -> None:
@@ -213,9 +215,10 @@ def _ignore_sigint(files: dict[str, str]) -> None:
 
 
 def run_pooled(starts: np.ndarray, point: Point, intervals: int, target: Sequence[float],
-               tolerance: float, plan: Any = None) -> dict[str, np.ndarray]:
+               tolerance: float, plan: Any = None, lanes: bool = False
+               ) -> dict[str, np.ndarray]:
     """One batch in a pool worker, on the controller its initializer built (no files sent)."""
-    return _batch(_WORKER[0], starts, point, intervals, target, tolerance, plan)
+    return _batch(_WORKER[0], starts, point, intervals, target, tolerance, plan, lanes)
 
 
 @contextlib.contextmanager
@@ -250,6 +253,7 @@ class Sweep:
     interrupted: bool = False
     error: str | None = None            # a worker process died (not Ctrl-C): what happened
     plan: Any = None                    # the waypoint plan (waypoints.Plan) the runs follow
+    lanes: bool = False                 # the batches run in SIMD lanes (use_lanes)
 
     @property
     def finished(self) -> int:
@@ -259,13 +263,15 @@ class Sweep:
 def run(design: Design, samples: int, seed: int = 0, duration: float | None = None,
         points: list[Point] | None = None, tolerance: float | None = None, workers: int = 1,
         client: Any = None, progress: Progress | None = None,
-        stop: "StopFlag | None" = None, waypoints: Any = None) -> Sweep:
+        stop: "StopFlag | None" = None, waypoints: Any = None, lanes: bool = True) -> Sweep:
     """Run a sweep: in this process (``workers == 1``), on a local process pool of ``workers``,
     or on the dask.distributed ``client``. Ctrl-C (KeyboardInterrupt) stops it: the finished
     batches are kept and ``interrupted`` is set. ``stop``: a caller's :class:`StopFlag` that
     stays installed after the run (Ctrl-C while it writes the outputs is then a flag too).
     ``waypoints``: a :class:`generator.tools.waypoints.Plan`, ``False`` for none; by default the
-    spec's (``navigation.waypoints``, with the safe step on)."""
+    spec's (``navigation.waypoints``, with the safe step on). ``lanes``: run the batches in SIMD
+    lanes where they vectorize (:func:`use_lanes`); False: the scalar batch, for comparison (the
+    records are the same bit for bit)."""
     from ..codegen import package as codegen
 
     points = points or [Point(design.epsilon, design.gamma, design.substeps)]
@@ -280,7 +286,8 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
         sweep = Sweep(design=design, starts=starts, points=points,
                       duration=float(design.spec.duration if duration is None else duration),
                       tolerance=default_tolerance(design) if tolerance is None else tolerance,
-                      seed=seed, jobs=jobs(samples, len(points)), plan=plan)
+                      seed=seed, jobs=jobs(samples, len(points)), plan=plan,
+                      lanes=use_lanes(files, plan, lanes))
         sweep.done = [None] * len(sweep.jobs)
         log.info("%s: %d trajectories (%d starts x %d grid points) in %d batches of up to %d",
                  design.name, samples * len(points), samples, len(points), len(sweep.jobs),
@@ -393,7 +400,7 @@ def default_tolerance(design: Design) -> float:
 def _args(sweep: Sweep, job: Job) -> tuple[Any, ...]:
     point = sweep.points[job.point]
     return (sweep.starts[job.lo:job.hi], point, point.intervals(sweep.duration),
-            tuple(sweep.design.spec.target), sweep.tolerance, sweep.plan)
+            tuple(sweep.design.spec.target), sweep.tolerance, sweep.plan, sweep.lanes)
 
 
 def _plan(design: Design, points: list[Point], waypoints: Any) -> Any:
@@ -636,7 +643,8 @@ class SweepResult:
                                      "nan_min_betas")}
         out |= {"name": sweep.design.name, "starts": len(sweep.starts), "seed": sweep.seed,
                 "duration": sweep.duration, "tolerance": sweep.tolerance,
-                "backend": sweep.backend, "batch": BATCH, "interrupted": sweep.interrupted,
+                "backend": sweep.backend, "batch": BATCH, "lanes": sweep.lanes,
+                "interrupted": sweep.interrupted,
                 "batches": {"finished": sweep.finished, "total": len(sweep.jobs)}}
         out["grid"] = [{"epsilon": p.epsilon, "gamma": p.gamma, "substeps": p.substeps,
                         "intervals": p.intervals(sweep.duration)}
@@ -652,7 +660,8 @@ class SweepResult:
         lines = [
             f"{s['name']}: {s['trajectories']} trajectories ({s['starts']} starts x "
             f"{len(s['grid'])} grid points, duration {s['duration']:g}) on {s['workers']} "
-            f"worker(s) ({s['backend']}) in {s['wall_s']:.2f} s, "
+            f"worker(s) ({s['backend']}{', SIMD lanes' if s['lanes'] else ''}) in "
+            f"{s['wall_s']:.2f} s, "
             f"{s['trajectories_per_s'] or 0:.0f} trajectories/s",
             f"  reached the target (|x - x*| < {s['tolerance']:.3g}): {s['reached']} "
             f"({100 * (s['success_rate'] or 0):.1f} %, 95 % CI {100 * lo:.1f} .. "
