@@ -10,7 +10,7 @@ worker the batches run in this process, as ``nhoa-gen sweep --workers 1`` does; 
 spawned processes) and a dask.distributed LocalCluster of single-threaded worker processes, each
 with the scalar batch (``lanes=False``) and the lanes. Within a round the runs are interleaved
 (for each worker count: local scalar, local lanes, cluster scalar, cluster lanes), every cluster
-started (and its workers' build loaded) before the first clock, so all of them see the same load on a shared machine. Reports
+started (its workers' build loaded) before the first clock, so all see the same load. Reports
 each run's time and trajectories per second as ``sweep.run`` measures them (the local pool's time
 includes starting its processes; the cluster's, shipping the package and loading the build on
 its workers), the lanes against the scalar batch per backend and worker count (trajectories/s
