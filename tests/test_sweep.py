@@ -256,9 +256,9 @@ def test_cli_no_lanes_reaches_the_scalar_batch(capsys, monkeypatch):
     assert shown == [True, False]
 
 
-def test_the_pool_and_the_cluster_batches_carry_the_lanes_switch(planted, monkeypatch):
-    """The switch travels with each batch to the workers (the pool's and dask's submit take
-    the same arguments): False with ``lanes=False``, True by default."""
+def test_the_pool_batches_carry_the_lanes_switch(planted, monkeypatch):
+    """The switch travels with each batch to the pool's workers (dask's submit takes the same
+    arguments, ``_args``): False with ``lanes=False``, True by default."""
     flags: list[bool] = []
 
     class Spy(sweep.ProcessPoolExecutor):
