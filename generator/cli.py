@@ -127,7 +127,7 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("--precision", choices=["double", "float"], default="double")
     gen.add_argument("--lanes", type=int, default=None,
                      help="trajectories per SIMD batch of <name>_simulate_lanes, 1 .. 64 "
-                          "(default: 16 doubles, 32 floats: two AVX-512 vectors)")
+                          "(default: 8 doubles, 16 floats: AVX-512)")
     gen.add_argument("--force", action="store_true",
                      help="write into an existing directory that nhoa-gen did not write "
                           "(deletes nothing)")

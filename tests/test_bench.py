@@ -189,7 +189,7 @@ def test_the_lane_row_times_the_lanes_against_the_scalar_batch(result, report):
     """The lanes row: LANES copies of x0, the same outcomes as the scalar batch bit for bit."""
     _, r = report
     lane = r["lanes"]
-    assert lane["lanes"] == 16 and lane["bit_for_bit"] is True
+    assert lane["lanes"] == 8 and lane["bit_for_bit"] is True
     assert lane["wall_s"] > 0 and lane["batch_wall_s"] > 0
     assert lane["ratio_to_batch"] == pytest.approx(lane["batch_wall_s"] / lane["wall_s"])
     assert "trajectories per second of the scalar batch (bit for bit)" in "\n".join(

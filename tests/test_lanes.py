@@ -175,8 +175,8 @@ def test_lanes_is_a_generation_option(rigid_body):
     files = codegen.render(rigid_body, "float", lanes=4)
     assert "#define LANES 4\n" in files["rigid_body_lanes.c"]
     assert '"lanes": 4' in files["manifest.json"]
-    assert "#define LANES 32\n" in codegen.render(rigid_body, "float")["rigid_body_lanes.c"]
-    assert "#define LANES 16\n" in codegen.render(rigid_body)["rigid_body_lanes.c"]
+    assert "#define LANES 16\n" in codegen.render(rigid_body, "float")["rigid_body_lanes.c"]
+    assert "#define LANES 8\n" in codegen.render(rigid_body)["rigid_body_lanes.c"]
     with pytest.raises(ValueError, match="lanes must be in 1 .. 64"):
         codegen.render(rigid_body, lanes=0)
     assert dataclasses.is_dataclass(rigid_body)

@@ -4,7 +4,7 @@
 // Kernel operations: fmatrix 3, grad_P 88, descent 93, potential 61, betas 23, dynamics 5.
 //
 // The host build's simulator: rigid_body_sim.c (included below, unchanged) and rigid_body_simulate_lanes,
-// which integrates LANES = 16 trajectories of the batch together, in structure-of-arrays form
+// which integrates LANES = 8 trajectories of the batch together, in structure-of-arrays form
 // (x[NX][LANES]): every RK4 substep is a few plain loops over the lane index that a compiler
 // vectorizes (-O3; -march=native for the vector width of the machine; no intrinsics). A lane
 // whose trajectory finishes, fails or is held takes the next start of the queue. Each lane
@@ -15,7 +15,7 @@
 
 #include "rigid_body_sim.c"
 
-#define LANES 16
+#define LANES 8
 
 /* Define RIGID_BODY_OMP_SIMD (with -fopenmp-simd) to mark the lane loops `omp simd`. */
 #ifdef RIGID_BODY_OMP_SIMD
@@ -668,8 +668,7 @@ typedef struct {
  * substeps is the same in all), each lane stopping where integrate() stops. */
 static void integrate_lanes(block *b, rigid_body_count substeps, rigid_body_count stride)
 {
-    real ua[RIGID_BODY_NU][LANES] ALIGNED, ub[RIGID_BODY_NU][LANES] ALIGNED, um[RIGID_BODY_NU][LANES] ALIGNED;
-    real (*u0)[LANES] = ua, (*u1)[LANES] = ub, (*was)[LANES];   /* u1 becomes the next u0 */
+    real u0[RIGID_BODY_NU][LANES] ALIGNED, um[RIGID_BODY_NU][LANES] ALIGNED, u1[RIGID_BODY_NU][LANES] ALIGNED;
     real beta[RIGID_BODY_NBETA][LANES] ALIGNED;
     real least[LANES] ALIGNED, peak[LANES] ALIGNED;   /* b's, in registers while it runs */
     flag live[LANES] ALIGNED, finite[LANES] ALIGNED, status[LANES] ALIGNED, done[LANES] ALIGNED;
@@ -715,9 +714,7 @@ static void integrate_lanes(block *b, rigid_body_count substeps, rigid_body_coun
         if (!alive) {
             break;
         }
-        was = u0;
-        u0 = u1;
-        u1 = was;
+        memcpy(u0, u1, sizeof u0);   /* a copy: swapping pointers to them ran 16 % slower */
     }
     for (l = 0; l < LANES; ++l) {
         b->least[l] = least[l];

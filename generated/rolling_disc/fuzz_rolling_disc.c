@@ -188,7 +188,7 @@ static void check(const real x0[ROLLING_DISC_NX], const real target[ROLLING_DISC
     }
 }
 #elif defined(ROLLING_DISC_FUZZ_LANES)
-#define STARTS 35   /* enough to refill every lane twice */
+#define STARTS 19   /* enough to refill every lane twice */
 
 /* The batch's settings from the settings byte b: the step (off, eps, gain), the rule, u_max
  * (none or 10), the S1 descent; the package's eps, gamma, substeps and

@@ -4,7 +4,7 @@
 // Kernel operations: fmatrix 4, grad_P 116, descent 126, potential 90, betas 36, dynamics 4.
 //
 // The host build's simulator: rolling_disc_sim.c (included below, unchanged) and rolling_disc_simulate_lanes,
-// which integrates LANES = 16 trajectories of the batch together, in structure-of-arrays form
+// which integrates LANES = 8 trajectories of the batch together, in structure-of-arrays form
 // (x[NX][LANES]): every RK4 substep is a few plain loops over the lane index that a compiler
 // vectorizes (-O3; -march=native for the vector width of the machine; no intrinsics). A lane
 // whose trajectory finishes, fails or is held takes the next start of the queue. Each lane
@@ -15,7 +15,7 @@
 
 #include "rolling_disc_sim.c"
 
-#define LANES 16
+#define LANES 8
 
 /* Define ROLLING_DISC_OMP_SIMD (with -fopenmp-simd) to mark the lane loops `omp simd`. */
 #ifdef ROLLING_DISC_OMP_SIMD
@@ -938,8 +938,7 @@ typedef struct {
  * substeps is the same in all), each lane stopping where integrate() stops. */
 static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_count stride)
 {
-    real ua[ROLLING_DISC_NU][LANES] ALIGNED, ub[ROLLING_DISC_NU][LANES] ALIGNED, um[ROLLING_DISC_NU][LANES] ALIGNED;
-    real (*u0)[LANES] = ua, (*u1)[LANES] = ub, (*was)[LANES];   /* u1 becomes the next u0 */
+    real u0[ROLLING_DISC_NU][LANES] ALIGNED, um[ROLLING_DISC_NU][LANES] ALIGNED, u1[ROLLING_DISC_NU][LANES] ALIGNED;
     real beta[ROLLING_DISC_NBETA][LANES] ALIGNED;
     real least[LANES] ALIGNED, peak[LANES] ALIGNED;   /* b's, in registers while it runs */
     flag live[LANES] ALIGNED, finite[LANES] ALIGNED, status[LANES] ALIGNED, done[LANES] ALIGNED;
@@ -985,9 +984,7 @@ static void integrate_lanes(block *b, rolling_disc_count substeps, rolling_disc_
         if (!alive) {
             break;
         }
-        was = u0;
-        u0 = u1;
-        u1 = was;
+        memcpy(u0, u1, sizeof u0);   /* a copy: swapping pointers to them ran 16 % slower */
     }
     for (l = 0; l < LANES; ++l) {
         b->least[l] = least[l];

@@ -12,10 +12,10 @@ from typing import Any
 
 from .printer import Kernel, Precision, lane_kernel
 
-#: the lane count by precision: two 512-bit vectors (AVX-512) of doubles or floats, so that two
-#: independent vector chains hide the arithmetic's latency (benchmarks/RESULTS.md: 16 doubles
-#: ran the rigid body's batch 1.09x (plain) and 1.15x (safe step) faster than 8, 32 no faster)
-DEFAULT_LANES = {"double": 16, "float": 32}
+#: the lane count by precision: a 512-bit vector (AVX-512) of doubles or floats (16 doubles ran
+#: the rigid body's batch 4-9 % faster, the disc's 3 % (plain) and 18 % (safe step) slower:
+#: benchmarks/RESULTS.md)
+DEFAULT_LANES = {"double": 8, "float": 16}
 #: the lane counts offered (``nhoa-gen generate --lanes``)
 LANE_RANGE = range(1, 65)
 #: the kernels the lanes integrate with (every substep), and those of a(x) and P (every interval)
