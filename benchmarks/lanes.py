@@ -70,8 +70,8 @@ def timed(ctl: bindings.Controller, starts: np.ndarray, intervals: int, rounds: 
     """Scalar batch and lanes taking turns: median seconds, trajectories per second, ratio."""
     times: dict[bool, list[float]] = {False: [], True: []}
     outs: dict[bool, dict[str, np.ndarray]] = {}
-    for _ in range(rounds):
-        for lanes in (False, True):
+    for turn in range(rounds):
+        for lanes in ((False, True) if turn % 2 == 0 else (True, False)):   # who goes first
             start = time.perf_counter()
             outs[lanes] = ctl.simulate_batch(starts, intervals, lanes=lanes, **args)
             times[lanes].append(time.perf_counter() - start)

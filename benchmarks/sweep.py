@@ -99,31 +99,34 @@ def main() -> int:
     cluster_start = time.perf_counter() - clock
     walls: dict[Cell, list[float]] = {}
     first: sweep.Sweep | None = None
-    reference: dict[str, np.ndarray] | None = None
-    identical = True
+    reference: dict[bool, dict[str, np.ndarray]] = {}   # per batch kind: the lanes' may differ
+    identical = True                                    # from the scalar's by sin/cos roundoff
+    exact = bool(ctl.manifest["lanes_bit_for_bit"])
     try:
-        for _ in range(args.rounds):
+        for turn in range(args.rounds):
             for w in args.workers:
                 for backend in BACKENDS:
-                    for lanes in BATCHES:
+                    for lanes in (BATCHES if turn % 2 == 0 else reversed(list(BATCHES))):
                         client = clusters[w][1] if backend == "dask" else None
                         run = sweep.run(d, args.samples, 0, args.duration, workers=w,
                                         client=client, lanes=lanes)
                         assert run.lanes is lanes and run.finished == len(run.jobs)
                         walls.setdefault(Cell(backend, w, lanes), []).append(run.wall_s)
                         rec = sweep.records(run)
-                        if reference is None:
-                            first, reference = run, rec
-                        else:
-                            identical &= _same(reference, rec)
+                        kind = lanes and not exact
+                        if first is None:
+                            first = run
+                        if kind not in reference:
+                            reference[kind] = rec
+                        identical &= _same(reference[kind], rec)
                         print(f"  {BACKENDS[backend]}, {w} worker(s), {BATCHES[lanes]}: "
                               f"{run.wall_s:.1f} s", file=sys.stderr)
     finally:
         for cluster, client in clusters.values():
             client.close()
             cluster.close()
-    assert first is not None and reference is not None
-    result = _result(args, d, ctl, first, reference, walls, identical)
+    assert first is not None and reference
+    result = _result(args, d, ctl, first, reference[False], walls, identical)
     result |= {"cluster_start_s": cluster_start, "date": started.isoformat(timespec="seconds"),
                "machine": {"cpus": os.cpu_count(), "load_average_start": load_start,
                            "load_average_end": os.getloadavg()}}
@@ -165,6 +168,7 @@ def _result(args: argparse.Namespace, d: Any, ctl: Any, first: sweep.Sweep,
         "safeguard": d.spec.safeguard.mode, "lanes": ctl.manifest["lanes"],
         "arch": bindings.arch(), "workers": args.workers, "rounds": args.rounds,
         "batch": sweep.BATCH, "rows": rows, "identical_records": identical,
+        "lanes_bit_for_bit": bool(ctl.manifest["lanes_bit_for_bit"]),
         "rk4_substeps_per_sweep": int(np.sum(rec["rk4_substeps"])),
         "reached": summary["reached"], "held": _count(rec, bindings.NO_SAFE_STEP),
         "collisions": summary["collisions"],
@@ -194,7 +198,8 @@ def _print(r: dict[str, Any]) -> None:
               f"{row['trajectories_per_s']:.0f} | {ratio} | {frac} | "
               f"{'' if scale is None else f'{scale:.2f}x'} |")
     m = r["machine"]
-    print(f"\nrecords identical across all {len(r['rows']) * r['rounds']} runs: "
+    scope = "" if r["lanes_bit_for_bit"] else " (within each batch kind: lane sin/cos)"
+    print(f"\nrecords identical across all {len(r['rows']) * r['rounds']} runs{scope}: "
           f"{r['identical_records']}; LocalClusters started and warmed up before the clocks in "
           f"{r['cluster_start_s']:.1f} s; {r['date']}, {m['cpus']} cpus, load average "
           f"{m['load_average_start'][0]:.2f} at the start, {m['load_average_end'][0]:.2f} at "

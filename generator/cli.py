@@ -604,8 +604,8 @@ def _sweep_parser(sub: Any) -> None:
     where.add_argument("--workers", type=int, help="local processes (default: the cores)")
     where.add_argument("--scheduler", help="dask.distributed scheduler address (host:port)")
     sw.add_argument("--no-lanes", dest="lanes", action="store_false",
-                    help="the scalar batch, for comparison; the lanes are bit for bit the same "
-                         "outcomes")
+                    help="the scalar batch, for comparison (the lanes' outcomes are the same bit "
+                         "for bit, or within sin/cos roundoff where a field takes them)")
     sw.add_argument("-o", "--output", help="per-trajectory records, .parquet or .csv")
     sw.add_argument("--plot", help="PNG of the starts by outcome (default: next to -o)")
     sw.add_argument("--plot-states", help="the two states of the PNG, e.g. x1,x3 "

@@ -187,16 +187,20 @@ def test_the_harness_aborts_when_the_contract_is_broken(designs, entry, tmp_path
     assert replay.returncode != 0 and "deadly signal" in replay.stderr, replay.stderr[-2000:]
 
 
-def test_the_lanes_harness_aborts_when_the_lanes_differ_from_the_batch(designs, tmp_path):
-    """The lanes harness replays a free-space start clean, and aborts once the lanes broadcast a
-    wrong target (every lane's P and a(x) then differ from the batch's)."""
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("settings", [0, 1], ids=["plain", "safe step"])
+def test_the_lanes_harness_aborts_when_the_lanes_differ_from_the_batch(designs, name, settings,
+                                                                         tmp_path):
+    """The lanes harness replays a free-space start clean, plain and with the safe step (the
+    disc's harness with libm's sin and cos in the lanes, -D<P>_LANES_LIBM, so bit for bit too),
+    and aborts once the lanes broadcast a wrong target (every lane's P and a(x) then differ from
+    the batch's)."""
     need_fuzzer(tmp_path)
     from generator.tools import sweep
-    name = "rigid_body"
     d = designs[name]
     start = sweep.sample_starts(d, 1, seed=3)[0]
     seed = tmp_path / "seed"
-    seed.write_bytes(bytes([0, 2, 0]) + np.asarray(start, "<f8").tobytes())   # plain, 2 intervals
+    seed.write_bytes(bytes([settings, 2, 0]) + np.asarray(start, "<f8").tobytes())   # 2 intervals
     for broken in (False, True):
         pkg = package(d, tmp_path / f"{name}-{broken}")
         if broken:

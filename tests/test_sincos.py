@@ -98,7 +98,8 @@ def ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def arguments(dtype: type, seed: int = 16) -> dict[str, np.ndarray]:
     """More than 10^6 arguments in groups: uniform in [-4, 4] (the disc's angles), log-uniform
     magnitudes up to the limit, the nearest numbers to k pi/2 (k up to 2^19) and their
-    neighbours, signed zeros and subnormals, the limit and its neighbours, beyond it, inf, NaN."""
+    neighbours, to (k + 1/2) pi/2 (|r| near pi/4, where the error peaks), signed zeros and
+    subnormals, the limit and its neighbours, beyond it, inf, NaN."""
     rng = np.random.default_rng(seed)
     big = np.finfo(dtype)
     sign = lambda count: rng.choice([-1.0, 1.0], count)   # noqa: E731
@@ -114,6 +115,9 @@ def arguments(dtype: type, seed: int = 16) -> dict[str, np.ndarray]:
         steps += [up, down]
     near = np.concatenate(steps)
     near = np.concatenate([near, -near])
+    halves = np.array([float((k + mpmath.mpf(0.5)) * mpmath.pi / 2)
+                       for k in ks[::4]]).astype(dtype)
+    halves = np.concatenate([halves, np.nextafter(halves, dtype(np.inf)), -halves])   # |r| ~ pi/4
     tiny = big.smallest_subnormal
     limit = dtype(LIMIT)
     edge = [limit, np.nextafter(limit, dtype(0)), np.nextafter(limit, dtype(np.inf))]
@@ -122,6 +126,9 @@ def arguments(dtype: type, seed: int = 16) -> dict[str, np.ndarray]:
         "log-uniform to the limit": sign(300000) * np.exp2(rng.uniform(-40, np.log2(LIMIT),
                                                                        300000)),
         "near k pi/2": near,
+        "near (k + 1/2) pi/2": halves,
+        "the worst found by an exhaustive check": np.array(
+            [float.fromhex("0x1.3f8a755f4a60ep+19"), float.fromhex("-0x1.e3e3f18e13773p+18")]),
         "zeros, subnormals": np.array([0.0, -0.0, tiny, -tiny, big.smallest_normal,
                                        -big.smallest_normal,
                                        *(sign(1000) * rng.uniform(1, 2 ** 20, 1000) * tiny)]),

@@ -259,9 +259,10 @@ rigid_body_status rigid_body_simulate_batch(const rigid_body_real *starts, rigid
                                             const rigid_body_batch_params *params,
                                             rigid_body_outcome *outcomes);
 
-/* As rigid_body_simulate_batch, with the same arguments and bit for bit the same outcomes,
- * LANES trajectories at a time in structure-of-arrays form (vectorized on the host; a lane that
- * finishes takes the next start). Defined in rigid_body_lanes.c, the host build's simulator.
+/* As rigid_body_simulate_batch, with the same arguments and the same outcomes (bit for bit
+ * where no field takes sin or cos of the state, else within their roundoff), LANES trajectories
+ * at a time in structure-of-arrays form (vectorized on the host; a lane that finishes takes the
+ * next start). Defined in rigid_body_lanes.c, the host build's simulator.
  * Returns OK, NONFINITE_INPUT (a non-finite target), BAD_ARGUMENT (NULL pointer, count or
  * intervals < 0, eps or gamma not positive and finite, tolerance negative or not finite,
  * substeps not a divisor of SUBSTEPS, a target outside the free space or where P is not finite,

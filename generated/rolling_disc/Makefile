@@ -66,7 +66,7 @@ fuzz_rolling_disc_safe_step: $(FUZZ_SRC) rolling_disc.h
 	$(FUZZ_CC) $(FUZZ_CFLAGS) -DROLLING_DISC_FUZZ_SAFE_STEP $(FUZZ_SRC) -lm -o $@
 
 fuzz_rolling_disc_lanes: fuzz_rolling_disc.c rolling_disc.c rolling_disc_lanes.c rolling_disc_sim.c rolling_disc.h
-	$(FUZZ_CC) $(FUZZ_CFLAGS) -DROLLING_DISC_FUZZ_LANES fuzz_rolling_disc.c rolling_disc.c rolling_disc_lanes.c -lm -o $@
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -DROLLING_DISC_FUZZ_LANES -DROLLING_DISC_LANES_LIBM fuzz_rolling_disc.c rolling_disc.c rolling_disc_lanes.c -lm -o $@
 
 fuzz: fuzz_rolling_disc_coefficients fuzz_rolling_disc_step fuzz_rolling_disc_safe_step fuzz_rolling_disc_lanes
 	mkdir -p $(FUZZ_DIR)/coefficients $(FUZZ_DIR)/step $(FUZZ_DIR)/safe_step $(FUZZ_DIR)/lanes

@@ -188,6 +188,9 @@ static void check(const real x0[ROLLING_DISC_NX], const real target[ROLLING_DISC
     }
 }
 #elif defined(ROLLING_DISC_FUZZ_LANES)
+#ifndef ROLLING_DISC_LANES_LIBM
+#error "build the lanes' harness with -DROLLING_DISC_LANES_LIBM (make fuzz does)"
+#endif
 #define STARTS 19   /* enough to refill every lane twice */
 
 /* The batch's settings from the settings byte b: the step (off, eps, gain), the rule, u_max
@@ -216,8 +219,9 @@ static void params_from(uint8_t b, rolling_disc_batch_params *q)
 
 /* simulate_lanes against simulate_batch on up to STARTS starts from the fuzz bytes (any bits or
  * box fractions; byte 0 the settings, byte 1 the intervals 0 .. 5): the same return code and
- * the same statuses and interval counts (the lanes' sin and cos differ from libm's by
- * roundoff). */
+ * every outcome equal bit for bit (the lanes compute the batch's arithmetic in the same order;
+ * built with -DROLLING_DISC_LANES_LIBM, they take libm's sin and cos: lane_sin and lane_cos are
+ * tests/test_sincos.py's). */
 static void check_lanes(const uint8_t *data, size_t size)
 {
     real starts[STARTS][ROLLING_DISC_NX];
@@ -239,7 +243,7 @@ static void check_lanes(const uint8_t *data, size_t size)
     require(rolling_disc_simulate_batch(&starts[0][0], count, intervals, &q, batch)
             == rolling_disc_simulate_lanes(&starts[0][0], count, intervals, &q, lanes));
     for (t = 0; t < count; ++t) {
-        require(batch[t].status == lanes[t].status && batch[t].completed == lanes[t].completed);
+        require(memcmp(&batch[t], &lanes[t], sizeof batch[t]) == 0);
     }
 }
 #else

@@ -10,7 +10,9 @@
 // whose trajectory finishes, fails or is held takes the next start of the queue. Each lane
 // computes exactly the scalar batch's arithmetic in the same order, so with the same compiler
 // flags (and -ffp-contract=off, which strict -std=c99 implies) the outcomes equal
-// rolling_disc_simulate_batch's bit for bit. Compile this file instead of rolling_disc_sim.c, not beside it.
+// rolling_disc_simulate_batch's bit for bit, except for sin and cos of the state: lane_sin and lane_cos below
+// (at most 1 ulp from libm) make the outcomes equal within their roundoff (-DROLLING_DISC_LANES_LIBM:
+// libm's in every lane, bit for bit again). Compile this file instead of rolling_disc_sim.c, not beside it.
 #include <string.h>
 
 #include "rolling_disc_sim.c"
@@ -38,7 +40,7 @@ typedef int64_t flag;
 /* sin and cos for the lane kernels: branch-free (no branch, no libm call, no intrinsics, no
  * -ffast-math; one selection, lane_far's), so that a lane loop calling them vectorizes, with
  * SSE2 as with AVX-512. In double, and in a float package in double too, rounded to float at the
- * end. Their two-sums need -ffp-contract=off (the package's flags). Only the lane kernels use them: the
+ * end. Only the lane kernels use them: the
  * scalar kernels, <name>_sim.c and the embedded targets call libm.
  *
  * x = k pi/2 + r: k the nearest integer to x 2/pi (adding and subtracting 0x1.8p52 rounds to
@@ -54,15 +56,24 @@ typedef int64_t flag;
  * cos (lane_far()), so it gets libm's result exactly. Error bound (nhoa-gen's
  * tests/test_sincos.py, over 1.3 10^6 arguments against glibc and 3.8 10^4 against mpmath): at
  * most 1 ulp from glibc's sin/cos (sinf/cosf in float) and below 1 ulp of the exact value
- * (largest measured: 0.71 ulp in double, 0.50 in float). */
+ * (largest measured: 0.78 ulp in double, near |r| = pi/4, 0.50 in float). */
 #define LANE_TRIG_LIMIT 0x1.921fb54442d18p+19
 #define LANE_MAGIC 0x1.8p52              /* 1.5 2^52: x + LANE_MAGIC - LANE_MAGIC rounds x */
 
 /* 1 where lane_sin(x)/lane_cos(x) may differ from libm by more than the bound: |x| > 2^19 pi/2,
- * infinite or NaN (a real, not a flag: SSE2 vectorizes a select of doubles, not of int64). */
+ * infinite or NaN (a real, not a flag: SSE2 vectorizes a select of doubles, not of int64).
+ * Everywhere 1, so that every lane takes libm's sin and cos and the lanes equal the scalar batch
+ * bit for bit, with ROLLING_DISC_LANES_LIBM defined (the fuzz harness) or where expressions are
+ * evaluated wider than their type (FLT_EVAL_METHOD != 0, x87: the rounding to an integer by
+ * LANE_MAGIC needs double arithmetic). */
 static inline real lane_far(real x)
 {
+#if defined(ROLLING_DISC_LANES_LIBM) || !defined(FLT_EVAL_METHOD) || FLT_EVAL_METHOD != 0
+    (void)x;
+    return 1.0;
+#else
     return fabs(x) <= (real)LANE_TRIG_LIMIT ? 0.0 : 1.0;
+#endif
 }
 
 /* x - k pi/2 = hi + lo for |x| <= LANE_TRIG_LIMIT (hi = x at |x| < pi/4, -0 too), k = 2 m + e:

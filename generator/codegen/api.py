@@ -353,7 +353,8 @@ C_API = Api(
               "that left (2 at x: the clearance of x; not written for 1, 6 at x, or 7)"),
         _BATCH,
         replace(_BATCH, name="simulate_lanes", summary="As {p}_simulate_batch, with the "
-                "same arguments and bit for bit the same outcomes, LANES trajectories at a "
+                "same arguments and the same outcomes (bit for bit where no field takes sin or "
+                "cos of the state, else within their roundoff), LANES trajectories at a "
                 "time in structure-of-arrays form (vectorized on the host; a lane that finishes "
                 "takes the next start). Defined in {p}_lanes.c, the host build's simulator."),
     ),

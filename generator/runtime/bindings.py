@@ -615,7 +615,8 @@ class Controller:
                        near_boundary: str | None = None, budget: int | None = None,
                        lanes: bool = False) -> dict[str, np.ndarray]:
         """``<name>_simulate_batch`` (``lanes``: ``<name>_simulate_lanes``, the same outcomes
-        computed in SIMD lanes) over the rows of ``starts`` (defaults: the package's eps,
+        computed in SIMD lanes: bit for bit, or within sin/cos roundoff where the manifest's
+        ``lanes_bit_for_bit`` is false) over the rows of ``starts`` (defaults: the package's eps,
         gamma, substeps, target and safe-step settings; u_max None or inf: no bound; budget:
         BUDGET_PER_INTERVAL x substeps per interval of the horizon, at most 2^31 - 1). Returns
         arrays keyed by the fields of ``<name>_outcome``."""

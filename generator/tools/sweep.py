@@ -202,8 +202,9 @@ def _batch(ctl: bindings.Controller, starts: np.ndarray, point: Point, intervals
 
 
 def use_lanes(files: dict[str, str], plan: Any, lanes: bool) -> bool:
-    """Whether the batches run in SIMD lanes (``<name>_simulate_lanes``: bit for bit the scalar
-    batch; bit for bit where no lane kernel takes sin/cos of the state): asked for, and where
+    """Whether the batches run in SIMD lanes (``<name>_simulate_lanes``: the scalar batch's
+    outcomes, bit for bit where no lane kernel takes sin/cos of the state, the manifest's
+    ``lanes_bit_for_bit``, else within their roundoff): asked for, and where
     the kernels vectorize (the manifest's ``lanes_vectorized``: not with libm's tan, exp, ... of
     the state) and no waypoint plan runs trajectory by trajectory."""
     return lanes and plan is None and bool(json.loads(files["manifest.json"])["lanes_vectorized"])
@@ -272,7 +273,7 @@ def run(design: Design, samples: int, seed: int = 0, duration: float | None = No
     ``waypoints``: a :class:`generator.tools.waypoints.Plan`, ``False`` for none; by default the
     spec's (``navigation.waypoints``, with the safe step on). ``lanes``: run the batches in SIMD
     lanes where they vectorize (:func:`use_lanes`); False: the scalar batch, for comparison (the
-    records are the same bit for bit)."""
+    records are the same bit for bit where the manifest says ``lanes_bit_for_bit``)."""
     from ..codegen import package as codegen
 
     points = points or [Point(design.epsilon, design.gamma, design.substeps)]
