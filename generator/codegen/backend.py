@@ -70,5 +70,5 @@ C = Backend(
     host_library=("{p}.c", "{p}_lanes.c"),     # {p}_lanes.c includes {p}_sim.c
     build_products=("{p}.o", "{p}_sim.o", "{p}_lanes.o", "lib{p}.a", "main_{p}",  # make's
                     "fuzz_{p}_coefficients", "fuzz_{p}_step", "fuzz_{p}_safe_step",
-                    "fuzz_{p}_lanes", "build/"),                      # a CMake binary directory (cmake -B build)
+                    "fuzz_{p}_lanes", "build/"),    # build/: a CMake binary directory
     precisions=PRECISIONS, printer=print_kernel)
