@@ -143,6 +143,21 @@ def test_lane_kernels_are_the_scalar_statements_per_lane(rigid_body):
         assert lane.inputs == scalar.inputs and lane.outputs == scalar.outputs
 
 
+def test_a_sin_the_lane_form_does_not_take_counts_as_a_scalar_call():
+    """A sin/cos statement of another shape than ``w = sin(w);`` (a parenthesized argument)
+    stays a libm call in the lane kernel, so it must count as not vectorized; the ones the lane
+    form rewrites do not, nor does lane_far."""
+    from generator.codegen.lanes import SCALAR_CALLS
+    from generator.codegen.printer import Kernel
+    odd = Kernel(name="k", lines=("w[0] = sin((-1.5));", "y[0] = w[0];"), work=1, ops=1,
+                 inputs=(("x", 1),), outputs=(("y", 1),))
+    usual = Kernel(name="k", lines=("w[0] = x[0];", "w[1] = cos(w[0]);", "y[0] = w[1];"),
+                   work=2, ops=1, inputs=(("x", 1),), outputs=(("y", 1),))
+    assert any(SCALAR_CALLS.search(line) for line in lane_kernel(odd).lines)
+    assert not any(SCALAR_CALLS.search(line) for line in lane_kernel(usual).lines)
+    assert lane_kernel(usual).trig
+
+
 def test_each_trig_argument_is_range_checked_before_its_first_use():
     """sin/cos become ``exact ? libm : lane_`` calls; ``far`` counts an argument once until its
     slot is assigned again (then again), float's sinf/cosf keep their libm names."""

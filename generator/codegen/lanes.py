@@ -24,7 +24,8 @@ ORIGIN_KERNELS = ("fmatrix", "grad_P", "descent", "potential")
 #: <math.h> calls a compiler cannot vectorize in portable C (no vector libm without
 #: -ffast-math): a lane kernel that makes them runs them lane by lane. Not sin and cos: the lane
 #: kernels call lane_sin/lane_cos (``templates/c/_sincos.j2``) instead, libm only where exact
-SCALAR_CALLS = re.compile(r"\b(tan|asin|acos|atan|atan2|exp|log|pow|sinh|cosh|tanh|cbrt)f?\(")
+SCALAR_CALLS = re.compile(r"\b(tan|asin|acos|atan|atan2|exp|log|pow|sinh|cosh|tanh|cbrt)f?\(|"
+                          r"(?<!exact \? )\b(sin|cos)f?\(")   # a sin/cos lane_kernel() left as is
 
 
 def lane_count(precision: Precision, lanes: int | None) -> int:
