@@ -20,10 +20,10 @@
 /* Define RIGID_BODY_OMP_SIMD (with -fopenmp-simd) to mark the lane loops `omp simd`. */
 #ifdef RIGID_BODY_OMP_SIMD
 #define LANE_LOOP _Pragma("omp simd")
-#define LANE_ANY_ALIVE _Pragma("omp simd reduction(|:alive)")
+#define LANE_ANY_STOP _Pragma("omp simd reduction(|:stop)")
 #else
 #define LANE_LOOP
-#define LANE_ANY_ALIVE
+#define LANE_ANY_STOP
 #endif
 
 /* A lane's flag or status: an integer as wide as real, so that a vector of them is a mask. */
@@ -586,10 +586,9 @@ static void lane_controls(real a[restrict RIGID_BODY_NX][LANES], real c[restrict
     }
 }
 
-/* peak = max(peak, max_i |u_i|) over the controls of each list in the live lanes, as
+/* peak = max(peak, max_i |u_i|) over the controls of each list in every lane, as
  * track_control() on them one after the other. */
-static void lane_track(real u[RIGID_BODY_NU][LANES], real v[RIGID_BODY_NU][LANES],
-                       const flag live[restrict LANES], real peak[restrict LANES])
+static void lane_track(real u[RIGID_BODY_NU][LANES], real v[RIGID_BODY_NU][LANES], real peak[restrict LANES])
 {
     int i, l;
     LANE_LOOP
@@ -603,15 +602,15 @@ static void lane_track(real u[RIGID_BODY_NU][LANES], real v[RIGID_BODY_NU][LANES
             const real q = fabsf(v[i][l]);
             m = q > m ? q : m;
         }
-        peak[l] = live[l] ? m : peak[l];
+        peak[l] = m;
     }
 }
 
-/* One classic RK4 step of length h[l] in place in every lane, as rk4(); finite[l]: x stayed
- * finite in lane l. */
+/* One classic RK4 step of length h[l] in place in every lane, as rk4() (the finite test is
+ * integrate_lanes()'s). */
 static void rk4_lanes(real x[restrict RIGID_BODY_NX][LANES], const real h[restrict LANES],
                       real u0[restrict RIGID_BODY_NU][LANES], real um[restrict RIGID_BODY_NU][LANES],
-                      real u1[restrict RIGID_BODY_NU][LANES], flag finite[restrict LANES])
+                      real u1[restrict RIGID_BODY_NU][LANES])
 {
     real k1[RIGID_BODY_NX][LANES] ALIGNED, k2[RIGID_BODY_NX][LANES] ALIGNED, k3[RIGID_BODY_NX][LANES] ALIGNED;
     real k4[RIGID_BODY_NX][LANES] ALIGNED, y[RIGID_BODY_NX][LANES] ALIGNED;
@@ -638,15 +637,10 @@ static void rk4_lanes(real x[restrict RIGID_BODY_NX][LANES], const real h[restri
         }
     }
     dynamics_lanes(y, u1, k4);
-    LANE_LOOP
-    for (l = 0; l < LANES; ++l) {
-        finite[l] = 1;
-    }
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         LANE_LOOP
         for (l = 0; l < LANES; ++l) {
             x[i][l] += h[l] / 6.0f * (k1[i][l] + 2.0f * (k2[i][l] + k3[i][l]) + k4[i][l]);
-            finite[l] &= isfinite(x[i][l]) != 0;
         }
     }
 }
@@ -664,63 +658,95 @@ typedef struct {
     flag substeps[LANES] ALIGNED;
 } block;
 
+/* The lanes that stop at substep done (those live whose state is not finite, rk4()'s test, or
+ * whose clearance is not positive): their interval ends as integrate()'s there, into b. */
+static void stop_lanes(block *b, const real clearance[LANES], const real least[LANES],
+                       const real peak[LANES], flag live[LANES], rigid_body_count done)
+{
+    int i, l;
+    for (l = 0; l < LANES; ++l) {
+        int finite = 1;
+        for (i = 0; i < RIGID_BODY_NX; ++i) {
+            finite &= isfinite(b->y[i][l]) != 0;
+        }
+        if (live[l] && !(finite && clearance[l] > 0.0f)) {
+            b->status[l] = finite ? RIGID_BODY_STEP_LEFT_FREE_SPACE : RIGID_BODY_NONFINITE_RESULT;
+            b->least[l] = finite ? clearance[l] : least[l];
+            b->peak[l] = peak[l];
+            b->substeps[l] = (flag)done;
+            live[l] = 0;
+        }
+    }
+}
+
 /* substeps RK4 steps of h[l] over [0, eps) in every lane (the phase stride SUBSTEPS /
- * substeps is the same in all), each lane stopping where integrate() stops. */
+ * substeps is the same in all), each lane stopping where integrate() stops. A substep where no
+ * lane stops only tests for it (one sum, one comparison per lane); stop_lanes() then finds which
+ * and how. Every lane computes on; a stopped lane's least and peak are kept in b at its stop. */
 static void integrate_lanes(block *b, rigid_body_count substeps, rigid_body_count stride)
 {
     real u0[RIGID_BODY_NU][LANES] ALIGNED, um[RIGID_BODY_NU][LANES] ALIGNED, u1[RIGID_BODY_NU][LANES] ALIGNED;
-    real beta[RIGID_BODY_NBETA][LANES] ALIGNED;
+    real beta[RIGID_BODY_NBETA][LANES] ALIGNED, clearance[LANES] ALIGNED;
     real least[LANES] ALIGNED, peak[LANES] ALIGNED;   /* b's, in registers while it runs */
-    flag live[LANES] ALIGNED, finite[LANES] ALIGNED, status[LANES] ALIGNED, done[LANES] ALIGNED;
+    flag live[LANES] ALIGNED;
     rigid_body_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    int l;
+    int alive = 0, l;
     memcpy(b->y, b->x, sizeof b->y);
     for (l = 0; l < LANES; ++l) {
         least[l] = b->least[l];
         peak[l] = b->peak[l];
-        status[l] = b->status[l];
-        live[l] = status[l] == RIGID_BODY_OK;
-        done[l] = 0;
+        live[l] = b->status[l] == RIGID_BODY_OK;
+        b->substeps[l] = 0;
+        alive |= live[l] != 0;
+    }
+    if (!alive) {
+        return;
     }
     lane_controls(b->a, b->c, 0, u0);
-    lane_track(u0, u0, live, peak);   /* u0 alone: twice, the same maximum */
+    lane_track(u0, u0, peak);   /* u0 alone: twice, the same maximum */
     for (s = 0; s < substeps; ++s) {
-        flag alive = 0;
+        flag stop = 0;
         lane_controls(b->a, b->c, stage + stride, um);
         stage += 2 * stride;
         lane_controls(b->a, b->c, stage, u1);
-        lane_track(um, u1, live, peak);
-        rk4_lanes(b->y, b->h, u0, um, u1, finite);
+        lane_track(um, u1, peak);
+        rk4_lanes(b->y, b->h, u0, um, u1);
         betas_lanes(b->y, beta);
-        LANE_ANY_ALIVE
+        LANE_ANY_STOP
         for (l = 0; l < LANES; ++l) {
-            real clearance = beta[0][l];   /* min_j beta_j, written out */
-            clearance = (isnan(beta[1][l]) | (beta[1][l] < clearance)) ? beta[1][l] : clearance;   /* nan_min() */
-            clearance = (isnan(beta[2][l]) | (beta[2][l] < clearance)) ? beta[2][l] : clearance;   /* nan_min() */
-            clearance = (isnan(beta[3][l]) | (beta[3][l] < clearance)) ? beta[3][l] : clearance;   /* nan_min() */
-            {
-                const flag moved = live[l] & finite[l];              /* selects only: */
-                const flag left = clearance > 0.0f ? 0 : moved;   /* vectorizable */
-                const flag broke = finite[l] ? 0 : live[l];
-                const real lower = clearance < least[l] ? clearance : least[l];
-                done[l] += live[l];   /* the substeps integrate() computes */
-                status[l] = broke ? RIGID_BODY_NONFINITE_RESULT
-                            : (left ? RIGID_BODY_STEP_LEFT_FREE_SPACE : status[l]);
-                least[l] = left ? clearance : (moved ? lower : least[l]);
-                live[l] = left ? 0 : moved;
-                alive |= live[l];
+            real c = beta[0][l], z = 0.0f;   /* z: 0, or NaN where some y_i is not finite */
+            int i;
+            c = (isnan(beta[1][l]) | (beta[1][l] < c)) ? beta[1][l] : c;   /* nan_min() */
+            c = (isnan(beta[2][l]) | (beta[2][l] < c)) ? beta[2][l] : c;   /* nan_min() */
+            c = (isnan(beta[3][l]) | (beta[3][l] < c)) ? beta[3][l] : c;   /* nan_min() */
+            for (i = 0; i < RIGID_BODY_NX; ++i) {
+                z += b->y[i][l] - b->y[i][l];
+            }
+            clearance[l] = c;
+            stop |= c > 0.0f && z == 0.0f ? 0 : live[l];
+        }
+        if (stop) {
+            stop_lanes(b, clearance, least, peak, live, s + 1);
+            alive = 0;
+            for (l = 0; l < LANES; ++l) {
+                alive |= live[l] != 0;
+            }
+            if (!alive) {
+                return;
             }
         }
-        if (!alive) {
-            break;
+        LANE_LOOP
+        for (l = 0; l < LANES; ++l) {
+            least[l] = clearance[l] < least[l] ? clearance[l] : least[l];
         }
         memcpy(u0, u1, sizeof u0);   /* a copy: swapping pointers to them ran 16 % slower */
     }
     for (l = 0; l < LANES; ++l) {
-        b->least[l] = least[l];
-        b->peak[l] = peak[l];
-        b->status[l] = status[l];
-        b->substeps[l] = done[l];
+        if (live[l]) {
+            b->least[l] = least[l];
+            b->peak[l] = peak[l];
+            b->substeps[l] = (flag)substeps;
+        }
     }
 }
 
