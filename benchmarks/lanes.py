@@ -9,9 +9,11 @@ whether the outcomes are equal bit for bit (where the manifest promises it), or 
 its lane kernels' lane_sin/lane_cos) whether the statuses, completed intervals and attempts are
 equal, with the largest end-state difference (``bench.lanes_compared``). Then callgrind's
 instructions per RK4 substep per trajectory of each (a C driver; valgrind has no AVX-512, so it
-is compiled for x86-64-v3, AVX2 + FMA, with the same flags otherwise), and the 10,000-start
-safeguarded rigid-body sweep to T = 1000 (``--sweep``). Prints Markdown; ``--json FILE`` keeps
-the figures.
+is compiled for x86-64-v3, AVX2 + FMA, with the same flags otherwise); the graph's operations per
+substep (``bench.ops_per_substep``) per second of each as a fraction of the machine's peak,
+measured (:data:`PEAK`: independent multiply-add chains in vectors of the build's widest width,
+no contraction, as the package's flags); and the 10,000-start safeguarded rigid-body sweep to
+T = 1000 (``--sweep``). Prints Markdown; ``--json FILE`` keeps the figures.
 """
 from __future__ import annotations
 
@@ -63,6 +65,89 @@ int main(int argc, char **argv)
     return 0;
 }
 """
+
+
+#: the machine's peak: 16 independent multiply-add chains (a multiply and an add each, never
+#: contracted), in plain doubles and in vectors of the widest width the build has (GCC vector
+#: extensions, not the package's code); the best of 3 rounds of each, in double operations per s
+PEAK = r"""
+#include <stdio.h>
+#include <time.h>
+#if defined(__AVX512F__)
+#define W 8
+#elif defined(__AVX__)
+#define W 4
+#else
+#define W 2
+#endif
+typedef double vec __attribute__((vector_size(8 * W)));
+static double now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+#define CHAINS(T) T c0 = a * 1, c1 = a * 2, c2 = a * 3, c3 = a * 4, c4 = a * 5, c5 = a * 6, \
+    c6 = a * 7, c7 = a * 8, c8 = a * 9, c9 = a * 10, c10 = a * 11, c11 = a * 12, c12 = a * 13, \
+    c13 = a * 14, c14 = a * 15, c15 = a * 16;
+#define STEP(c) c = c * m + a;
+#define ALL STEP(c0) STEP(c1) STEP(c2) STEP(c3) STEP(c4) STEP(c5) STEP(c6) STEP(c7) STEP(c8) \
+    STEP(c9) STEP(c10) STEP(c11) STEP(c12) STEP(c13) STEP(c14) STEP(c15)
+#define SUM (c0 + c1 + c2 + c3 + c4 + c5 + c6 + c7 + c8 + c9 + c10 + c11 + c12 + c13 + c14 + c15)
+int main(int argc, char **argv)
+{
+    const long n = 100000000L;
+    long i;
+    double t, scalar = 0, vector = 0, sink = 0;
+    int round;
+    (void)argv;
+    for (round = 0; round < 3; ++round) {
+        {
+            volatile double mv = 0.999999, av = 1e-6 * argc;
+            const double m = mv, a = av;
+            CHAINS(double)
+            t = now();
+            for (i = 0; i < n; ++i) {
+                ALL
+            }
+            t = now() - t;
+            sink += SUM;
+            scalar = 32.0 * n / t > scalar ? 32.0 * n / t : scalar;
+        }
+        {
+            volatile double mv = 0.999999, av = 1e-6 * argc;
+            const vec m = (vec){0} + mv, a = (vec){0} + av;
+            CHAINS(vec)
+            vec s;
+            t = now();
+            for (i = 0; i < n / W; ++i) {
+                ALL
+            }
+            t = now() - t;
+            s = SUM;
+            sink += s[0];
+            vector = 32.0 * (n / W) * W / t > vector ? 32.0 * (n / W) * W / t : vector;
+        }
+    }
+    printf("%d %g %g %g\n", W, scalar, vector, sink);
+    return 0;
+}
+"""
+
+
+def peak() -> dict[str, float]:
+    """The machine's peak double operations per second, scalar and vector (:data:`PEAK`, built
+    with the host build's instruction set, loops not vectorized by the compiler)."""
+    with tempfile.TemporaryDirectory(prefix="nhoa-peak-") as tmp:
+        src, binary = Path(tmp) / "peak.c", Path(tmp) / "peak"
+        src.write_text(PEAK)
+        subprocess.run(["cc", "-std=gnu99", "-O2", "-fno-tree-vectorize", "-fno-tree-slp-vectorize",
+                        "-ffp-contract=off", *bindings.ARCHES[bindings.arch()], str(src), "-o",
+                        str(binary)], check=True)
+        width, scalar, vector, _ = subprocess.run([str(binary)], capture_output=True, text=True,
+                                                  check=True).stdout.split()
+    return {"width": int(width), "scalar_ops_per_s": float(scalar),
+            "vector_ops_per_s": float(vector)}
 
 
 def timed(ctl: bindings.Controller, starts: np.ndarray, intervals: int, rounds: int,
@@ -149,12 +234,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only-sweep", action="store_true")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    figures: dict[str, Any] = {"arch": bindings.arch(), "cases": []}
+    figures: dict[str, Any] = {"arch": bindings.arch(), "cases": [], "peak": peak()}
+    top = figures["peak"]
     print(f"instruction set: {bindings.arch()} (NHOA_GEN_ARCH); one thread; "
-          f"{args.rounds} rounds, medians\n")
+          f"{args.rounds} rounds, medians; peak (measured): {top['scalar_ops_per_s'] / 1e9:.3g} "
+          f"G double operations/s scalar, {top['vector_ops_per_s'] / 1e9:.3g} in vectors of "
+          f"{top['width']}\n")
     print("| system | safe step | starts x intervals | scalar traj/s | lanes traj/s | ratio | "
-          "outcomes | ns/substep scalar | lanes | instr/substep scalar | lanes |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "outcomes | ns/substep scalar | lanes | instr/substep scalar | lanes | "
+          "of peak scalar | lanes |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, intervals in () if args.only_sweep else (("rigid_body", 200), ("rolling_disc", 100)):
         design = generator.design(generator.load_spec(ROOT / "examples" / f"{name}.toml"))
         ctl = bindings.build(design)
@@ -162,7 +251,12 @@ def main(argv: list[str] | None = None) -> int:
         for safeguard in ("off", "eps"):
             row = timed(ctl, starts, intervals, args.rounds, safeguard=safeguard,
                         tolerance=0.05)
-            row.update(system=name, safeguard=safeguard,
+            ops = bench.ops_per_substep(design)
+            row.update(system=name, safeguard=safeguard, ops_per_substep=ops,
+                       scalar_of_peak=ops / row["scalar_ns_per_substep"] * 1e9
+                       / top["vector_ops_per_s"],
+                       lanes_of_peak=ops / row["lanes_ns_per_substep"] * 1e9
+                       / top["vector_ops_per_s"],
                        callgrind=callgrind(design, starts[:64], min(intervals, 40),
                                            bindings.SAFEGUARD_CODES[safeguard]))
             figures["cases"].append(row)
@@ -171,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{row['scalar_per_s']:.4g} | {row['lanes_per_s']:.4g} | {row['ratio']:.2f}x | "
                   f"{outcomes(row)} | {row['scalar_ns_per_substep']:.3g} | "
                   f"{row['lanes_ns_per_substep']:.3g} | {cg.get('batch', float('nan')):.0f} | "
-                  f"{cg.get('lanes', float('nan')):.0f} |", flush=True)
+                  f"{cg.get('lanes', float('nan')):.0f} | {row['scalar_of_peak']:.1%} | "
+                  f"{row['lanes_of_peak']:.1%} |", flush=True)
     if args.sweep:
         design = generator.design(generator.load_spec(ROOT / "examples" / "rigid_body.toml"))
         ctl = bindings.build(design)

@@ -181,16 +181,19 @@ static chained_form_status rk4(real x[CHAINED_FORM_NX], real h, const real u0[CH
  * s2_scale = (EPSILON / eps)^(1/2) on the S2 amplitudes of amplitudes(),
  * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). chained_form_step and
  * chained_form_simulate use the package's own constants, where the gain and the scales are exactly 1;
- * chained_form_simulate_batch takes them from its caller. */
+ * chained_form_simulate_batch takes them from its caller.
+ * scales_of: the eps that the scales are of (0: none), so that scaled_constants() computes them
+ * once per eps while k lives. */
 typedef struct {
     real epsilon, h, gain;
     real s2_scale;
     real s3_scale;
+    real scales_of;
     chained_form_count substeps, stride;
 } constants;
 
 static const constants package_constants = {
-    .epsilon = CHAINED_FORM_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0,
+    .epsilon = CHAINED_FORM_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0, .scales_of = 0.0,
     .substeps = CHAINED_FORM_SUBSTEPS, .stride = 1
 };
 
@@ -355,16 +358,20 @@ static real half_power(chained_form_count e)
     return p;
 }
 
-/* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's. */
+/* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's (k's
+ * scales kept if they are of this eps already). */
 static void scaled_constants(const guard *g, chained_form_count e, chained_form_count h, constants *k)
 {
     const real eps = g->epsilon * half_power(e);
-    const real ratio = CHAINED_FORM_EPSILON / eps;
     k->epsilon = eps;
     k->h = eps / (real)g->substeps;
     k->gain = g->gamma * half_power(h) / CHAINED_FORM_GAMMA;
-    k->s2_scale = sqrt(ratio);
-    k->s3_scale = cbrt(ratio * ratio);
+    if (!(k->scales_of == eps)) {
+        const real ratio = CHAINED_FORM_EPSILON / eps;
+        k->s2_scale = sqrt(ratio);
+        k->s3_scale = cbrt(ratio * ratio);
+        k->scales_of = eps;
+    }
     k->substeps = g->substeps;
     k->stride = CHAINED_FORM_SUBSTEPS / g->substeps;
 }
@@ -593,6 +600,7 @@ static chained_form_status safe_step(real x[CHAINED_FORM_NX], const real target[
     if (status != CHAINED_FORM_OK) {
         return status;
     }
+    t.k.scales_of = 0.0;
     begin_attempts(&t, g, s);
     while (next_prediction(&t, g, s, r)) {
         real least = t.st.clearance, peak = 0.0;
@@ -913,6 +921,7 @@ static chained_form_status batch_setup(const real *starts, chained_form_count co
     if (chained_form_potential(params->target, params->target, &P, &clearance) != CHAINED_FORM_OK) {
         return CHAINED_FORM_BAD_ARGUMENT;
     }
+    k->scales_of = 0.0;
     scaled_constants(g, 0, 0, k);
     return CHAINED_FORM_OK;
 }

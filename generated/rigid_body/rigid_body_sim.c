@@ -177,15 +177,18 @@ static rigid_body_status rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_
  * SUBSTEPS / substeps, the gain gamma / GAMMA on a,
  * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). rigid_body_step and
  * rigid_body_simulate use the package's own constants, where the gain and the scales are exactly 1;
- * rigid_body_simulate_batch takes them from its caller. */
+ * rigid_body_simulate_batch takes them from its caller.
+ * scales_of: the eps that the scales are of (0: none), so that scaled_constants() computes them
+ * once per eps while k lives. */
 typedef struct {
     real epsilon, h, gain;
     real s3_scale;
+    real scales_of;
     rigid_body_count substeps, stride;
 } constants;
 
 static const constants package_constants = {
-    .epsilon = RIGID_BODY_EPSILON, .h = H, .gain = 1.0, .s3_scale = 1.0,
+    .epsilon = RIGID_BODY_EPSILON, .h = H, .gain = 1.0, .s3_scale = 1.0, .scales_of = 0.0,
     .substeps = RIGID_BODY_SUBSTEPS, .stride = 1
 };
 
@@ -351,15 +354,19 @@ static real half_power(rigid_body_count e)
     return p;
 }
 
-/* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's. */
+/* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's (k's
+ * scales kept if they are of this eps already). */
 static void scaled_constants(const guard *g, rigid_body_count e, rigid_body_count h, constants *k)
 {
     const real eps = g->epsilon * half_power(e);
-    const real ratio = RIGID_BODY_EPSILON / eps;
     k->epsilon = eps;
     k->h = eps / (real)g->substeps;
     k->gain = g->gamma * half_power(h) / RIGID_BODY_GAMMA;
-    k->s3_scale = cbrt(ratio * ratio);
+    if (!(k->scales_of == eps)) {
+        const real ratio = RIGID_BODY_EPSILON / eps;
+        k->s3_scale = cbrt(ratio * ratio);
+        k->scales_of = eps;
+    }
     k->substeps = g->substeps;
     k->stride = RIGID_BODY_SUBSTEPS / g->substeps;
 }
@@ -588,6 +595,7 @@ static rigid_body_status safe_step(real x[RIGID_BODY_NX], const real target[RIGI
     if (status != RIGID_BODY_OK) {
         return status;
     }
+    t.k.scales_of = 0.0;
     begin_attempts(&t, g, s);
     while (next_prediction(&t, g, s, r)) {
         real least = t.st.clearance, peak = 0.0;
@@ -908,6 +916,7 @@ static rigid_body_status batch_setup(const real *starts, rigid_body_count count,
     if (rigid_body_potential(params->target, params->target, &P, &clearance) != RIGID_BODY_OK) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
+    k->scales_of = 0.0;
     scaled_constants(g, 0, 0, k);
     return RIGID_BODY_OK;
 }

@@ -195,16 +195,19 @@ static rolling_disc_status rk4(real x[ROLLING_DISC_NX], real h, const real u0[RO
  * s2_scale = (EPSILON / eps)^(1/2) on the S2 amplitudes of amplitudes(),
  * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). rolling_disc_step and
  * rolling_disc_simulate use the package's own constants, where the gain and the scales are exactly 1;
- * rolling_disc_simulate_batch takes them from its caller. */
+ * rolling_disc_simulate_batch takes them from its caller.
+ * scales_of: the eps that the scales are of (0: none), so that scaled_constants() computes them
+ * once per eps while k lives. */
 typedef struct {
     real epsilon, h, gain;
     real s2_scale;
     real s3_scale;
+    real scales_of;
     rolling_disc_count substeps, stride;
 } constants;
 
 static const constants package_constants = {
-    .epsilon = ROLLING_DISC_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0,
+    .epsilon = ROLLING_DISC_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0, .scales_of = 0.0,
     .substeps = ROLLING_DISC_SUBSTEPS, .stride = 1
 };
 
@@ -370,16 +373,20 @@ static real half_power(rolling_disc_count e)
     return p;
 }
 
-/* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's. */
+/* The constants of an interval eps = epsilon 2^-e, gamma = gamma 2^-g, as the batch's (k's
+ * scales kept if they are of this eps already). */
 static void scaled_constants(const guard *g, rolling_disc_count e, rolling_disc_count h, constants *k)
 {
     const real eps = g->epsilon * half_power(e);
-    const real ratio = ROLLING_DISC_EPSILON / eps;
     k->epsilon = eps;
     k->h = eps / (real)g->substeps;
     k->gain = g->gamma * half_power(h) / ROLLING_DISC_GAMMA;
-    k->s2_scale = sqrt(ratio);
-    k->s3_scale = cbrt(ratio * ratio);
+    if (!(k->scales_of == eps)) {
+        const real ratio = ROLLING_DISC_EPSILON / eps;
+        k->s2_scale = sqrt(ratio);
+        k->s3_scale = cbrt(ratio * ratio);
+        k->scales_of = eps;
+    }
     k->substeps = g->substeps;
     k->stride = ROLLING_DISC_SUBSTEPS / g->substeps;
 }
@@ -608,6 +615,7 @@ static rolling_disc_status safe_step(real x[ROLLING_DISC_NX], const real target[
     if (status != ROLLING_DISC_OK) {
         return status;
     }
+    t.k.scales_of = 0.0;
     begin_attempts(&t, g, s);
     while (next_prediction(&t, g, s, r)) {
         real least = t.st.clearance, peak = 0.0;
@@ -928,6 +936,7 @@ static rolling_disc_status batch_setup(const real *starts, rolling_disc_count co
     if (rolling_disc_potential(params->target, params->target, &P, &clearance) != ROLLING_DISC_OK) {
         return ROLLING_DISC_BAD_ARGUMENT;
     }
+    k->scales_of = 0.0;
     scaled_constants(g, 0, 0, k);
     return ROLLING_DISC_OK;
 }
