@@ -992,7 +992,7 @@ chained_form_status chained_form_simulate_lanes(const real *starts, chained_form
         }
     }
     for (l = 0; l < LANES; ++l) {
-        ln[l].t.k.scales_of = 0.0;   /* the lane's attempts keep their scales */
+        ln[l].t.k.scales_of = -1.0;   /* the lane's attempts keep their scales */
         refill(&ln[l], &q);
     }
     for (;;) {

@@ -182,8 +182,8 @@ static chained_form_status rk4(real x[CHAINED_FORM_NX], real h, const real u0[CH
  * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). chained_form_step and
  * chained_form_simulate use the package's own constants, where the gain and the scales are exactly 1;
  * chained_form_simulate_batch takes them from its caller.
- * scales_of: the eps that the scales are of (0: none), so that scaled_constants() computes them
- * once per eps while k lives. */
+ * scales_of: the eps that the scales are of (-1: none; eps >= 0, and 0 where it underflows), so
+ * that scaled_constants() computes them once per eps while k lives. */
 typedef struct {
     real epsilon, h, gain;
     real s2_scale;
@@ -193,7 +193,7 @@ typedef struct {
 } constants;
 
 static const constants package_constants = {
-    .epsilon = CHAINED_FORM_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0, .scales_of = 0.0,
+    .epsilon = CHAINED_FORM_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0, .scales_of = -1.0,
     .substeps = CHAINED_FORM_SUBSTEPS, .stride = 1
 };
 
@@ -600,7 +600,7 @@ static chained_form_status safe_step(real x[CHAINED_FORM_NX], const real target[
     if (status != CHAINED_FORM_OK) {
         return status;
     }
-    t.k.scales_of = 0.0;
+    t.k.scales_of = -1.0;
     begin_attempts(&t, g, s);
     while (next_prediction(&t, g, s, r)) {
         real least = t.st.clearance, peak = 0.0;
@@ -921,7 +921,7 @@ static chained_form_status batch_setup(const real *starts, chained_form_count co
     if (chained_form_potential(params->target, params->target, &P, &clearance) != CHAINED_FORM_OK) {
         return CHAINED_FORM_BAD_ARGUMENT;
     }
-    k->scales_of = 0.0;
+    k->scales_of = -1.0;
     scaled_constants(g, 0, 0, k);
     return CHAINED_FORM_OK;
 }

@@ -969,7 +969,7 @@ rigid_body_status rigid_body_simulate_lanes(const real *starts, rigid_body_count
         }
     }
     for (l = 0; l < LANES; ++l) {
-        ln[l].t.k.scales_of = 0.0;   /* the lane's attempts keep their scales */
+        ln[l].t.k.scales_of = -1.0;   /* the lane's attempts keep their scales */
         refill(&ln[l], &q);
     }
     for (;;) {

@@ -178,8 +178,8 @@ static rigid_body_status rk4(real x[RIGID_BODY_NX], real h, const real u0[RIGID_
  * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). rigid_body_step and
  * rigid_body_simulate use the package's own constants, where the gain and the scales are exactly 1;
  * rigid_body_simulate_batch takes them from its caller.
- * scales_of: the eps that the scales are of (0: none), so that scaled_constants() computes them
- * once per eps while k lives. */
+ * scales_of: the eps that the scales are of (-1: none; eps >= 0, and 0 where it underflows), so
+ * that scaled_constants() computes them once per eps while k lives. */
 typedef struct {
     real epsilon, h, gain;
     real s3_scale;
@@ -188,7 +188,7 @@ typedef struct {
 } constants;
 
 static const constants package_constants = {
-    .epsilon = RIGID_BODY_EPSILON, .h = H, .gain = 1.0, .s3_scale = 1.0, .scales_of = 0.0,
+    .epsilon = RIGID_BODY_EPSILON, .h = H, .gain = 1.0, .s3_scale = 1.0, .scales_of = -1.0,
     .substeps = RIGID_BODY_SUBSTEPS, .stride = 1
 };
 
@@ -595,7 +595,7 @@ static rigid_body_status safe_step(real x[RIGID_BODY_NX], const real target[RIGI
     if (status != RIGID_BODY_OK) {
         return status;
     }
-    t.k.scales_of = 0.0;
+    t.k.scales_of = -1.0;
     begin_attempts(&t, g, s);
     while (next_prediction(&t, g, s, r)) {
         real least = t.st.clearance, peak = 0.0;
@@ -916,7 +916,7 @@ static rigid_body_status batch_setup(const real *starts, rigid_body_count count,
     if (rigid_body_potential(params->target, params->target, &P, &clearance) != RIGID_BODY_OK) {
         return RIGID_BODY_BAD_ARGUMENT;
     }
-    k->scales_of = 0.0;
+    k->scales_of = -1.0;
     scaled_constants(g, 0, 0, k);
     return RIGID_BODY_OK;
 }

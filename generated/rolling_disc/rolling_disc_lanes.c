@@ -1250,7 +1250,7 @@ rolling_disc_status rolling_disc_simulate_lanes(const real *starts, rolling_disc
         }
     }
     for (l = 0; l < LANES; ++l) {
-        ln[l].t.k.scales_of = 0.0;   /* the lane's attempts keep their scales */
+        ln[l].t.k.scales_of = -1.0;   /* the lane's attempts keep their scales */
         refill(&ln[l], &q);
     }
     for (;;) {

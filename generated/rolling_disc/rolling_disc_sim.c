@@ -196,8 +196,8 @@ static rolling_disc_status rk4(real x[ROLLING_DISC_NX], real h, const real u0[RO
  * s3_scale = (EPSILON / eps)^(2/3) on the S3 amplitudes of amplitudes(). rolling_disc_step and
  * rolling_disc_simulate use the package's own constants, where the gain and the scales are exactly 1;
  * rolling_disc_simulate_batch takes them from its caller.
- * scales_of: the eps that the scales are of (0: none), so that scaled_constants() computes them
- * once per eps while k lives. */
+ * scales_of: the eps that the scales are of (-1: none; eps >= 0, and 0 where it underflows), so
+ * that scaled_constants() computes them once per eps while k lives. */
 typedef struct {
     real epsilon, h, gain;
     real s2_scale;
@@ -207,7 +207,7 @@ typedef struct {
 } constants;
 
 static const constants package_constants = {
-    .epsilon = ROLLING_DISC_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0, .scales_of = 0.0,
+    .epsilon = ROLLING_DISC_EPSILON, .h = H, .gain = 1.0, .s2_scale = 1.0, .s3_scale = 1.0, .scales_of = -1.0,
     .substeps = ROLLING_DISC_SUBSTEPS, .stride = 1
 };
 
@@ -615,7 +615,7 @@ static rolling_disc_status safe_step(real x[ROLLING_DISC_NX], const real target[
     if (status != ROLLING_DISC_OK) {
         return status;
     }
-    t.k.scales_of = 0.0;
+    t.k.scales_of = -1.0;
     begin_attempts(&t, g, s);
     while (next_prediction(&t, g, s, r)) {
         real least = t.st.clearance, peak = 0.0;
@@ -936,7 +936,7 @@ static rolling_disc_status batch_setup(const real *starts, rolling_disc_count co
     if (rolling_disc_potential(params->target, params->target, &P, &clearance) != ROLLING_DISC_OK) {
         return ROLLING_DISC_BAD_ARGUMENT;
     }
-    k->scales_of = 0.0;
+    k->scales_of = -1.0;
     scaled_constants(g, 0, 0, k);
     return ROLLING_DISC_OK;
 }
