@@ -690,17 +690,13 @@ static void integrate_lanes(block *b, rigid_body_count substeps, rigid_body_coun
     real least[LANES] ALIGNED, peak[LANES] ALIGNED;   /* b's, in registers while it runs */
     flag live[LANES] ALIGNED;
     rigid_body_count s, stage = 0;   /* tau = stage * H / 2: the row of the phase tables */
-    int alive = 0, l;
+    int l;
     memcpy(b->y, b->x, sizeof b->y);
-    for (l = 0; l < LANES; ++l) {
+    for (l = 0; l < LANES; ++l) {   /* some lane is live: the caller has one pending */
         least[l] = b->least[l];
         peak[l] = b->peak[l];
         live[l] = b->status[l] == RIGID_BODY_OK;
         b->substeps[l] = 0;
-        alive |= live[l] != 0;
-    }
-    if (!alive) {
-        return;
     }
     lane_controls(b->a, b->c, 0, u0);
     lane_track(u0, u0, peak);   /* u0 alone: twice, the same maximum */
@@ -726,8 +722,8 @@ static void integrate_lanes(block *b, rigid_body_count substeps, rigid_body_coun
             stop |= c > 0.0f && z == 0.0f ? 0 : live[l];
         }
         if (stop) {
+            int alive = 0;
             stop_lanes(b, clearance, least, peak, live, s + 1);
-            alive = 0;
             for (l = 0; l < LANES; ++l) {
                 alive |= live[l] != 0;
             }
