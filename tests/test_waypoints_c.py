@@ -5,7 +5,9 @@ same runs, and the batch runner that ``run`` and ``sweep`` use."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
+import weakref
 
 import numpy as np
 import pytest
@@ -148,9 +150,26 @@ def test_verify_s_reaches_check_follows_the_spec_waypoints(rolling_disc, disc):
     design = dataclasses.replace(rolling_disc, spec=spec)
     assert verify.following(rolling_disc, ctl) is None          # no waypoints: the plain run
     plain = verify.check_reaches(design, ctl, verify.from_x0(design, ctl))
-    chained = verify.check_reaches(design, ctl, verify.following(design, ctl))
+    run = verify.following(design, ctl)
+    chained = verify.check_reaches(design, ctl, run)
     assert not plain.ok and plain.details["final_distance"] > 3
     assert chained.ok and chained.details["status"] == 0
+    # the rule stops on arrival, before the duration: the line gives the run's time, not T's
+    assert 0 < run.time < T and chained.details["time"] == run.time
+    assert f"t = {run.time:g})" in chained.summary and f"t = {T:g}" not in chained.summary
+
+
+def test_a_kept_plan_does_not_keep_its_design_alive(rolling_disc):
+    """Plan.of keeps a design's plan while the design lives (verify and run ask for the same
+    one), and no longer: the design is freed once its last user lets it go."""
+    design = dataclasses.replace(rolling_disc)              # a new object: its own plans
+    rule = Waypoints(points=HAND)
+    plan = wp.Plan.of(design, rule)
+    assert wp.Plan.of(design, rule) is plan and wp.Plan.of(rolling_disc, rule) is not plan
+    alive = weakref.ref(design)
+    del design
+    gc.collect()
+    assert alive() is None
 
 
 def test_the_batch_runner_treats_edge_starts_as_the_c_batch(disc):

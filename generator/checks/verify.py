@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -82,7 +82,7 @@ def following(d: Design, controller: Controller) -> Run | None:
     from ..tools import waypoints
     traj = waypoints.simulate_trajectory(d, controller, d.spec.x0, d.spec.duration,
                                          waypoints.Plan.of(d))
-    return traj.x, traj.min_clearance, traj.intervals, traj.code
+    return Run(traj.x, traj.min_clearance, traj.intervals, traj.code, float(traj.t[-1]))
 
 
 def _staying(controller: Controller, points: np.ndarray, count: int) -> np.ndarray:
@@ -232,7 +232,14 @@ def check_substeps(d: Design, controller: Controller, points: np.ndarray) -> Che
                   "tolerance": SUBSTEP_TOL})
 
 
-Run = tuple[np.ndarray, float, int, int]   # Controller.run: states, clearance, completed, status
+class Run(NamedTuple):
+    """The simulation from x0: its states, least clearance, intervals completed, status and the
+    time it ended at (before the duration where it stopped: held, arrived or failed)."""
+    x: np.ndarray
+    clearance: float
+    completed: int
+    status: int
+    time: float
 
 
 def from_x0(d: Design, controller: Controller) -> Run:
@@ -240,16 +247,17 @@ def from_x0(d: Design, controller: Controller) -> Run:
     intervals, or (safeguard on) safe steps until the time reaches the duration (they may be
     shorter than eps), as :func:`generator.tools.simulate.simulate_compiled` runs it."""
     if d.spec.safeguard.mode == "off":
-        return controller.run(d.spec.x0, d.spec.intervals())
+        x, clearance, completed, status = controller.run(d.spec.x0, d.spec.intervals())
+        return Run(x, clearance, completed, status, completed * d.epsilon)
     traj = simulate_safe(d, controller, d.spec.x0, d.spec.duration)
-    return traj.x, traj.min_clearance, traj.intervals, traj.code
+    return Run(traj.x, traj.min_clearance, traj.intervals, traj.code, float(traj.t[-1]))
 
 
 def check_monotone(d: Design, controller: Controller, run: Run | None = None) -> Check:
     """P decreases over every interval of the simulation from x0 (Step 3 of the proof);
     ``run``: that simulation, if done already."""
     intervals = d.spec.intervals()
-    traj, clearance, completed, status = run or from_x0(d, controller)
+    traj, clearance, completed, status, _ = run or from_x0(d, controller)
     P = np.array(d.symbolic.P_fun.map(len(traj))(traj.T), dtype=float).ravel()
     flags = decrease_flags(P)
     first = flags["first_increase"]
@@ -279,7 +287,7 @@ def check_reaches(d: Design, controller: Controller, run: Run | None = None) -> 
     """The simulation from x0 ends within the reach tolerance (1 % of the sampling box's
     diagonal, as ``sweep``) of the target, inside the free space."""
     intervals = d.spec.intervals()
-    traj, clearance, completed, status = run or from_x0(d, controller)
+    traj, clearance, completed, status, end = run or from_x0(d, controller)
     tolerance = default_tolerance(d)
     distance = float(np.linalg.norm(traj[-1] - np.array(d.spec.target)))
     ok = status in (0, NO_SAFE_STEP) and distance < tolerance   # held at the target: arrived
@@ -287,9 +295,9 @@ def check_reaches(d: Design, controller: Controller, run: Run | None = None) -> 
         summary = (f"the simulation from x0 stopped in interval {completed}: "
                    f"{STATUS.get(status, status)}, {distance:.4g} from the target")
     else:
-        summary = (f"after {completed} intervals from x0 (t = {d.spec.duration:g}) the state "
+        summary = (f"after {completed} intervals from x0 (t = {end:g}) the state "
                    f"is {distance:.4g} from the target (need < {tolerance:.3g}, 1 % of the "
                    f"sampling box's diagonal)")
     return Check("reaches", ok, summary,
                  {"intervals": intervals, "completed": completed, "status": status,
-                  "final_distance": distance, "tolerance": tolerance})
+                  "final_distance": distance, "tolerance": tolerance, "time": end})

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Protocol, Sequence
@@ -330,16 +331,17 @@ class Plan:
     @classmethod
     def of(cls, design: Design, rule: Waypoints | None = None) -> "Plan":
         """The spec's waypoints or ``rule``'s; ``"auto"`` chains computed once per design
-        object (``verify`` and ``run`` ask for the same)."""
+        object (``verify`` and ``run`` ask for the same) and kept while it lives."""
         rule = rule or design.spec.waypoints
         key = (id(design), rule)
-        kept = _PLANS.get(key)
-        if kept is None or kept[0] is not design:
-            kept = _PLANS[key] = (design, cls(Chains.of(design, rule), rule))
-        return kept[1]
+        plan = _PLANS.get(key)
+        if plan is None:
+            plan = _PLANS[key] = cls(Chains.of(design, rule), rule)
+            weakref.finalize(design, _PLANS.pop, key, None)   # before its id can be reused
+        return plan
 
 
-_PLANS: dict[tuple[int, Waypoints], tuple[Design, Plan]] = {}
+_PLANS: dict[tuple[int, Waypoints], Plan] = {}   # by (id(design), rule) of living designs
 
 
 def simulate_batch(controller: Any, starts: np.ndarray, intervals: int, plan: Plan,
