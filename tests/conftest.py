@@ -31,6 +31,14 @@ def rolling_disc():
     return generator.design(generator.load_spec(EXAMPLES / "rolling_disc.toml"))
 
 
+@pytest.fixture(scope="session")
+def rigid_at_a_fifth(rigid_body):
+    """The rigid body at eps = 0.2, no power of two (ten of it sum to 1.9999999999999998), and
+    its controller."""
+    d = rigid_body.with_(epsilon=0.2)
+    return d, generator.build(d)
+
+
 def plain(design):
     """The design with ``safeguard = "off"``: the paper's plain controller in simulate."""
     from generator.spec.reader import Safeguard

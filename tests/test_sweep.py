@@ -78,7 +78,7 @@ def test_safeguarded_batch_equals_a_loop_of_safe_steps(rigid_body, settings):
     horizon = intervals * d.epsilon
     for i, x in enumerate(starts):
         level = streak = attempts = substeps = 0
-        t, t_within, smallest, status, done = 0.0, -1.0, d.epsilon, 0, 0
+        t, elapsed, t_within, smallest, status, done = 0.0, 0.0, -1.0, d.epsilon, 0, 0
         if np.linalg.norm(x - np.array(d.spec.target)) < tol:
             t_within = 0.0
         while t < horizon:
@@ -86,7 +86,8 @@ def test_safeguarded_batch_equals_a_loop_of_safe_steps(rigid_body, settings):
             attempts, substeps = attempts + report["attempts"], substeps + report["substeps"]
             if status != 0:
                 break
-            done, t = done + 1, t + report["epsilon"]
+            done, elapsed = done + 1, elapsed + report["epsilon"] / d.epsilon   # 2^-k: exact
+            t = d.epsilon * elapsed
             smallest = min(smallest, report["epsilon"])
             if t_within < 0 and np.linalg.norm(x - np.array(d.spec.target)) < tol:
                 t_within = t
@@ -98,6 +99,32 @@ def test_safeguarded_batch_equals_a_loop_of_safe_steps(rigid_body, settings):
         assert np.any(out["completed"] > intervals)  # some intervals were shorter than eps
     else:
         assert np.all(out["completed"] <= intervals) and np.all(out["min_epsilon"] == d.epsilon)
+
+
+@pytest.mark.parametrize("lanes", [False, True])
+def test_a_safe_batch_at_a_non_dyadic_eps_ends_at_its_horizon(rigid_at_a_fifth, lanes):
+    """The batch counts its time in intervals of eps (the safe step's are eps 2^-k: an exact
+    sum), as ``run`` does (``simulate_safe``): a run of whole intervals ends at the horizon, not
+    one interval past it, and each outcome's intervals, status and time are simulate_safe's."""
+    from generator.tools.simulate import simulate_safe
+
+    d, ctl = rigid_at_a_fifth
+    starts = sweep.sample_starts(d, 16, seed=5)
+    budget = 2**31 - 1                                     # the two budgets' rules differ
+    out = ctl.simulate_batch(starts, 10, lanes=lanes, budget=budget)
+    for i, x0 in enumerate(starts):
+        traj = simulate_safe(d, ctl, x0, 10 * d.epsilon, budget=budget)
+        assert (out["completed"][i], out["status"][i]) == (traj.intervals, traj.code), i
+        assert out["time"][i] == traj.t[-1] >= 2.0, i
+    assert np.count_nonzero(out["completed"] == 10) >= 4   # whole intervals: time exactly 2
+
+
+def test_the_plain_batch_s_time_is_its_intervals_times_eps(rigid_at_a_fifth):
+    """Without the safe step the time of a run is its completed intervals times eps (the same
+    count), not a sum of eps that drifts below it."""
+    d, ctl = rigid_at_a_fifth
+    out = ctl.simulate_batch(sweep.sample_starts(d, 16, seed=5), 10, safeguard="off")
+    assert np.array_equal(out["time"], out["completed"] * 0.2) and np.any(out["completed"] == 10)
 
 
 def test_batch_first_within_and_max_control_from_control_calls(planted, planted_c):

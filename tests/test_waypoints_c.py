@@ -172,6 +172,24 @@ def test_a_kept_plan_does_not_keep_its_design_alive(rolling_disc):
     assert alive() is None
 
 
+def test_the_rule_counts_time_in_intervals_of_eps(rigid_at_a_fifth):
+    """At eps = 0.2 (ten of it sum to 1.9999999999999998) a run that times out ends where the
+    C safe step run to the same time ends (simulate_safe, as ``run``): the same intervals and
+    time, not one interval past the duration."""
+    from generator.tools.simulate import simulate_safe
+
+    d, ctl = rigid_at_a_fifth
+    timeouts = 0
+    for x0 in sample_starts(d, 12, seed=5):
+        o = wp.follow(wp.CompiledStepper(ctl), x0, d.spec.target, wp.Chains(), d.spec.waypoints,
+                      d.epsilon, 2.0, 1e-9)
+        traj = simulate_safe(d, ctl, x0, 2.0, budget=2**31 - 1)
+        if o.outcome == "timeout":
+            timeouts += 1
+            assert (o.intervals, o.time) == (traj.intervals, traj.t[-1]) and o.time >= 2.0
+    assert timeouts >= 4
+
+
 def test_the_batch_runner_treats_edge_starts_as_the_c_batch(disc):
     """A start already within the tolerance, one inside an obstacle and a NaN start get the
     C batch's status, first_within, time_within and min_clearance; a goal outside the free

@@ -111,7 +111,8 @@ typedef struct {
                                              = s h / 2, s = 0 .. 2 substeps, of every interval
                                              started (up to the failing substep; safe step: of
                                              every interval applied) */
-    chained_form_real time;               /* the time reached (the intervals' eps summed) */
+    chained_form_real time;               /* the time reached: eps times the intervals applied,
+                                             each counted as its eps / eps = 2^-k (an exact sum) */
     chained_form_real time_within;        /* the time of the first_within-th interval end, -1 if
                                              none */
     chained_form_count attempts;          /* intervals integrated (safe step: predictions) */

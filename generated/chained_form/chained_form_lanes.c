@@ -980,7 +980,7 @@ chained_form_status chained_form_simulate_lanes(const real *starts, chained_form
     q.outcomes = outcomes;
     q.k = &k;
     q.g = params->safeguard ? &g : NULL;
-    q.horizon = (real)intervals * params->epsilon;
+    q.horizon = (real)intervals;   /* in intervals of eps, as batch_trajectory()'s */
     memset(&b, 0, sizeof b);   /* idle lanes compute on zeros, never on garbage */
     for (i = 0; i < CHAINED_FORM_NX; ++i) {
         for (l = 0; l < LANES; ++l) {

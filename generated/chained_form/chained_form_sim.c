@@ -640,12 +640,15 @@ static real squared_distance(const real x[CHAINED_FORM_NX], const real target[CH
 }
 
 /* What a batch trajectory watches besides the clearance: the first interval end within the
- * tolerance of the target, the largest control, the time and the work. */
+ * tolerance of the target, the largest control, the time and the work. The time is counted in
+ * intervals of the batch's eps (elapsed; the time is epsilon * elapsed): the safe step's are
+ * eps 2^-k, so the sum is exact and a run of whole intervals ends at its horizon (a sum of an
+ * eps such as 0.2 drifts below it: ten of them make 1.9999999999999998, and an eleventh ran). */
 typedef struct {
     const real *target;
-    real tol2;
+    real tol2, epsilon;
     chained_form_count first_within;
-    real max_control, time, time_within, min_epsilon;
+    real max_control, elapsed, time_within, min_epsilon;
     effort work;
 } watch;
 
@@ -660,11 +663,11 @@ static void record(const real x[CHAINED_FORM_NX], chained_form_count j, real eps
         }
     }
     if (w) {
-        w->time += eps;
+        w->elapsed += eps / w->epsilon;   /* 2^-k exactly */
         w->min_epsilon = eps < w->min_epsilon ? eps : w->min_epsilon;
         if (w->first_within < 0 && squared_distance(x, w->target) < w->tol2) {
             w->first_within = j + 1;
-            w->time_within = w->time;
+            w->time_within = w->epsilon * w->elapsed;
         }
     }
 }
@@ -708,13 +711,13 @@ static chained_form_status run(real x[CHAINED_FORM_NX], const real target[CHAINE
 }
 
 /* Whether a safe run that has completed j intervals takes another: j < intervals and, with w
- * (may be NULL), the time short of horizon and the worst case of the next interval within
- * budget (else *status = WORK_BUDGET). */
+ * (may be NULL), the time short of horizon (in intervals of the batch's eps) and the worst case
+ * of the next interval within budget (else *status = WORK_BUDGET). */
 static int safe_turn(chained_form_count j, chained_form_count intervals, const guard *g, real horizon,
                      chained_form_count budget, const watch *w, chained_form_status *status)
 {
     const int64_t worst = 2 * ((int64_t)g->floor + 1) * g->substeps;
-    if (j >= intervals || (w && w->time >= horizon)) {
+    if (j >= intervals || (w && w->elapsed >= horizon)) {
         return 0;
     }
     if (w && w->work.substeps + worst > budget) {
@@ -739,7 +742,7 @@ static void safe_taken(const chained_form_safe_report *r, const real x[CHAINED_F
 }
 
 /* As run() with the safe step of g from the zero state: up to `intervals` intervals, and with w
- * (may be NULL) until the time horizon, stopping before an interval whose worst case
+ * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an interval whose worst case
  * (2 (floor + 1) substeps) could take the work beyond budget (WORK_BUDGET). */
 static chained_form_status run_safe(real x[CHAINED_FORM_NX], const real target[CHAINED_FORM_NX], chained_form_count intervals,
                                     const guard *g, real horizon, chained_form_count budget, real *trajectory,
@@ -811,8 +814,9 @@ static chained_form_status batch_begin(const real start[CHAINED_FORM_NX], const 
     int i;
     w->target = params->target;
     w->tol2 = params->tolerance * params->tolerance;
+    w->epsilon = params->epsilon;
     w->first_within = -1;
-    w->max_control = w->time = 0.0;
+    w->max_control = w->elapsed = 0.0;
     w->time_within = -1.0;
     w->min_epsilon = params->epsilon;
     w->work.attempts = w->work.substeps = 0;
@@ -840,7 +844,7 @@ static void batch_end(chained_form_status status, const watch *w, real smallest,
     out->max_control = w->max_control;
     out->distance = sqrt(squared_distance(out->x, params->target));
     out->min_clearance = smallest;
-    out->time = w->time;
+    out->time = w->epsilon * w->elapsed;
     out->time_within = w->time_within;
     out->attempts = saturated(w->work.attempts);
     out->substeps = saturated(w->work.substeps);
@@ -859,8 +863,8 @@ static void batch_trajectory(const real start[CHAINED_FORM_NX], chained_form_cou
     chained_form_status status = batch_begin(start, params, &w, &smallest, out);
     if (status == CHAINED_FORM_OK) {
         if (g) {
-            status = run_safe(out->x, w.target, INT32_MAX, g, (real)intervals * params->epsilon,
-                              params->budget, NULL, &smallest, &out->completed, &w);
+            status = run_safe(out->x, w.target, INT32_MAX, g, (real)intervals, params->budget, NULL,
+                              &smallest, &out->completed, &w);
         } else {
             status = run(out->x, w.target, intervals, k, NULL, &smallest, &out->completed, &w);
         }

@@ -108,7 +108,8 @@ typedef struct {
                                          h / 2, s = 0 .. 2 substeps, of every interval started (up
                                          to the failing substep; safe step: of every interval
                                          applied) */
-    rigid_body_real time;             /* the time reached (the intervals' eps summed) */
+    rigid_body_real time;             /* the time reached: eps times the intervals applied, each
+                                         counted as its eps / eps = 2^-k (an exact sum) */
     rigid_body_real time_within;      /* the time of the first_within-th interval end, -1 if none */
     rigid_body_count attempts;        /* intervals integrated (safe step: predictions) */
     rigid_body_count substeps;        /* RK4 substeps computed */

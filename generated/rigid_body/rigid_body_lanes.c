@@ -957,7 +957,7 @@ rigid_body_status rigid_body_simulate_lanes(const real *starts, rigid_body_count
     q.outcomes = outcomes;
     q.k = &k;
     q.g = params->safeguard ? &g : NULL;
-    q.horizon = (real)intervals * params->epsilon;
+    q.horizon = (real)intervals;   /* in intervals of eps, as batch_trajectory()'s */
     memset(&b, 0, sizeof b);   /* idle lanes compute on zeros, never on garbage */
     for (i = 0; i < RIGID_BODY_NX; ++i) {
         for (l = 0; l < LANES; ++l) {

@@ -635,12 +635,15 @@ static real squared_distance(const real x[RIGID_BODY_NX], const real target[RIGI
 }
 
 /* What a batch trajectory watches besides the clearance: the first interval end within the
- * tolerance of the target, the largest control, the time and the work. */
+ * tolerance of the target, the largest control, the time and the work. The time is counted in
+ * intervals of the batch's eps (elapsed; the time is epsilon * elapsed): the safe step's are
+ * eps 2^-k, so the sum is exact and a run of whole intervals ends at its horizon (a sum of an
+ * eps such as 0.2 drifts below it: ten of them make 1.9999999999999998, and an eleventh ran). */
 typedef struct {
     const real *target;
-    real tol2;
+    real tol2, epsilon;
     rigid_body_count first_within;
-    real max_control, time, time_within, min_epsilon;
+    real max_control, elapsed, time_within, min_epsilon;
     effort work;
 } watch;
 
@@ -655,11 +658,11 @@ static void record(const real x[RIGID_BODY_NX], rigid_body_count j, real eps, re
         }
     }
     if (w) {
-        w->time += eps;
+        w->elapsed += eps / w->epsilon;   /* 2^-k exactly */
         w->min_epsilon = eps < w->min_epsilon ? eps : w->min_epsilon;
         if (w->first_within < 0 && squared_distance(x, w->target) < w->tol2) {
             w->first_within = j + 1;
-            w->time_within = w->time;
+            w->time_within = w->epsilon * w->elapsed;
         }
     }
 }
@@ -703,13 +706,13 @@ static rigid_body_status run(real x[RIGID_BODY_NX], const real target[RIGID_BODY
 }
 
 /* Whether a safe run that has completed j intervals takes another: j < intervals and, with w
- * (may be NULL), the time short of horizon and the worst case of the next interval within
- * budget (else *status = WORK_BUDGET). */
+ * (may be NULL), the time short of horizon (in intervals of the batch's eps) and the worst case
+ * of the next interval within budget (else *status = WORK_BUDGET). */
 static int safe_turn(rigid_body_count j, rigid_body_count intervals, const guard *g, real horizon,
                      rigid_body_count budget, const watch *w, rigid_body_status *status)
 {
     const int64_t worst = 2 * ((int64_t)g->floor + 1) * g->substeps;
-    if (j >= intervals || (w && w->time >= horizon)) {
+    if (j >= intervals || (w && w->elapsed >= horizon)) {
         return 0;
     }
     if (w && w->work.substeps + worst > budget) {
@@ -734,7 +737,7 @@ static void safe_taken(const rigid_body_safe_report *r, const real x[RIGID_BODY_
 }
 
 /* As run() with the safe step of g from the zero state: up to `intervals` intervals, and with w
- * (may be NULL) until the time horizon, stopping before an interval whose worst case
+ * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an interval whose worst case
  * (2 (floor + 1) substeps) could take the work beyond budget (WORK_BUDGET). */
 static rigid_body_status run_safe(real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX], rigid_body_count intervals,
                                   const guard *g, real horizon, rigid_body_count budget, real *trajectory,
@@ -806,8 +809,9 @@ static rigid_body_status batch_begin(const real start[RIGID_BODY_NX], const rigi
     int i;
     w->target = params->target;
     w->tol2 = params->tolerance * params->tolerance;
+    w->epsilon = params->epsilon;
     w->first_within = -1;
-    w->max_control = w->time = 0.0;
+    w->max_control = w->elapsed = 0.0;
     w->time_within = -1.0;
     w->min_epsilon = params->epsilon;
     w->work.attempts = w->work.substeps = 0;
@@ -835,7 +839,7 @@ static void batch_end(rigid_body_status status, const watch *w, real smallest,
     out->max_control = w->max_control;
     out->distance = sqrt(squared_distance(out->x, params->target));
     out->min_clearance = smallest;
-    out->time = w->time;
+    out->time = w->epsilon * w->elapsed;
     out->time_within = w->time_within;
     out->attempts = saturated(w->work.attempts);
     out->substeps = saturated(w->work.substeps);
@@ -854,8 +858,8 @@ static void batch_trajectory(const real start[RIGID_BODY_NX], rigid_body_count i
     rigid_body_status status = batch_begin(start, params, &w, &smallest, out);
     if (status == RIGID_BODY_OK) {
         if (g) {
-            status = run_safe(out->x, w.target, INT32_MAX, g, (real)intervals * params->epsilon,
-                              params->budget, NULL, &smallest, &out->completed, &w);
+            status = run_safe(out->x, w.target, INT32_MAX, g, (real)intervals, params->budget, NULL,
+                              &smallest, &out->completed, &w);
         } else {
             status = run(out->x, w.target, intervals, k, NULL, &smallest, &out->completed, &w);
         }

@@ -1238,7 +1238,7 @@ rolling_disc_status rolling_disc_simulate_lanes(const real *starts, rolling_disc
     q.outcomes = outcomes;
     q.k = &k;
     q.g = params->safeguard ? &g : NULL;
-    q.horizon = (real)intervals * params->epsilon;
+    q.horizon = (real)intervals;   /* in intervals of eps, as batch_trajectory()'s */
     memset(&b, 0, sizeof b);   /* idle lanes compute on zeros, never on garbage */
     for (i = 0; i < ROLLING_DISC_NX; ++i) {
         for (l = 0; l < LANES; ++l) {

@@ -218,7 +218,8 @@ C_API = Api(
                   "max |u_i| over the inputs and the RK4 stage times tau = s h / 2, "
                   "s = 0 .. 2 substeps, of every interval started (up to the failing substep; "
                   "safe step: of every interval applied)"),
-            Param("time", "{p}_real", "the time reached (the intervals' eps summed)"),
+            Param("time", "{p}_real", "the time reached: eps times the intervals applied, "
+                  "each counted as its eps / eps = 2^-k (an exact sum)"),
             Param("time_within", "{p}_real",
                   "the time of the first_within-th interval end, -1 if none"),
             Param("attempts", "{p}_count", "intervals integrated (safe step: predictions)"),

@@ -118,6 +118,16 @@ def interval_count(duration: float, epsilon: float) -> int:
     return max(1, round(duration / epsilon))
 
 
+TIME_ROUNDOFF = 1e-12    # relative: a run within this of its duration has reached it
+
+
+def horizon(duration: float, epsilon: float) -> float:
+    """``duration`` in intervals of ``epsilon``, less TIME_ROUNDOFF: a run whose time, counted
+    in intervals of eps (the safe step's are eps 2^-k: an exact sum, where a sum of an eps such
+    as 0.2 drifts below the duration), reaches it has run its duration."""
+    return duration / epsilon * (1 - TIME_ROUNDOFF)
+
+
 def duration_error(duration: float, shortest: float, longest: float | None = None) -> str | None:
     """Why ``duration`` cannot be simulated at every eps in [shortest, longest], or None: it
     must be finite, at most MAX_DURATION and MAX_INTERVALS intervals of ``shortest``, and (when

@@ -15,13 +15,13 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..spec.reader import horizon
 from ..symbolic.designer import Design
 
 if TYPE_CHECKING:
     from ..runtime.bindings import Controller
 
 
-TIME_ROUNDOFF = 1e-12    # relative: a run within this of its duration has reached it
 
 
 class Stepper(Protocol):
@@ -198,9 +198,9 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
     # The time in intervals of eps: the safe step's intervals are eps 2^-k, so the sum is exact
     # (a sum of the intervals' eps would drift: ten of eps = 0.2 end at 1.9999999999999998 and
     # a run to t = 2 would take an eleventh).
-    elapsed, horizon = 0.0, duration / design.epsilon * (1 - TIME_ROUNDOFF)
+    elapsed, end = 0.0, horizon(duration, design.epsilon)
     record: dict[str, list[Any]] = {key: [] for key in (*SAFE_STEP_FIELDS, "applied")}
-    while elapsed < horizon:
+    while elapsed < end:
         if substeps > limit:
             text = f"the work budget ({limit} RK4 substeps) ran out at t = {ts[-1]:.6g}"
             status = WORK_BUDGET

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 
 from ..checks import diagnose
 from ..checks.reference import Reference, SafeState, safe_step
-from ..spec.reader import Waypoints
+from ..spec.reader import Waypoints, horizon
 from ..symbolic.designer import Design
 
 Point = tuple[float, ...]
@@ -206,7 +206,8 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
     queue: list[Point] = []
     window = rule.stall_window * epsilon
     history: deque[tuple[float, float]] = deque()        # (t, P) since the goal was set
-    t, escapes, goals = 0.0, 0, [goal]
+    t, elapsed, end = 0.0, 0.0, horizon(duration, epsilon)   # time in intervals of eps: exact
+    escapes, goals = 0, [goal]
     first: np.ndarray | None = None
     first_t = math.nan
     work = Work()
@@ -218,14 +219,15 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
         work.add(step)
         if work.status:
             return Outcome("failed", x, t, j - 1, escapes, first, first_t, goals, work)
-        x, t = step.x, t + step.time
+        x, elapsed = step.x, elapsed + step.time / epsilon
+        t = epsilon * elapsed
         if record is not None and not step.held:
             record.append((t, x))
         if not step.free:
             return Outcome("left the free space", x, t, j, escapes, first, first_t, goals, work)
         if np.linalg.norm(x - np.array(final)) < tolerance:
             return Outcome("reached", x, t, j, escapes, first, first_t, goals, work)
-        if t >= duration:
+        if elapsed >= end:
             break
         passed = goal != final and np.linalg.norm(x - np.array(goal)) <= rule.tolerance
         history.append((t, step.P))
