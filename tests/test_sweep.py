@@ -75,13 +75,12 @@ def test_safeguarded_batch_equals_a_loop_of_safe_steps(rigid_body, settings):
     starts = sweep.sample_starts(d, 12, seed=4)
     intervals, tol = 40, 0.5
     out = ctl.simulate_batch(starts, intervals, tolerance=tol)
-    horizon = intervals * d.epsilon
     for i, x in enumerate(starts):
         level = streak = attempts = substeps = 0
         t, elapsed, t_within, smallest, status, done = 0.0, 0.0, -1.0, d.epsilon, 0, 0
         if np.linalg.norm(x - np.array(d.spec.target)) < tol:
             t_within = 0.0
-        while t < horizon:
+        while elapsed < intervals:                               # time in intervals of eps
             x, level, streak, status, report = ctl.safe_step(x, level, streak)
             attempts, substeps = attempts + report["attempts"], substeps + report["substeps"]
             if status != 0:
@@ -119,11 +118,12 @@ def test_a_safe_batch_at_a_non_dyadic_eps_ends_at_its_horizon(rigid_at_a_fifth, 
     assert np.count_nonzero(out["completed"] == 10) >= 4   # whole intervals: time exactly 2
 
 
-def test_the_plain_batch_s_time_is_its_intervals_times_eps(rigid_at_a_fifth):
+@pytest.mark.parametrize("lanes", [False, True])
+def test_the_plain_batch_s_time_is_its_intervals_times_eps(rigid_at_a_fifth, lanes):
     """Without the safe step the time of a run is its completed intervals times eps (the same
     count), not a sum of eps that drifts below it."""
     d, ctl = rigid_at_a_fifth
-    out = ctl.simulate_batch(sweep.sample_starts(d, 16, seed=5), 10, safeguard="off")
+    out = ctl.simulate_batch(sweep.sample_starts(d, 16, seed=5), 10, safeguard="off", lanes=lanes)
     assert np.array_equal(out["time"], out["completed"] * 0.2) and np.any(out["completed"] == 10)
 
 

@@ -166,19 +166,23 @@ def test_a_kept_plan_does_not_keep_its_design_alive(rolling_disc):
     rule = Waypoints(points=HAND)
     plan = wp.Plan.of(design, rule)
     assert wp.Plan.of(design, rule) is plan and wp.Plan.of(rolling_disc, rule) is not plan
-    alive = weakref.ref(design)
+    alive, key = weakref.ref(design), (id(design), rule)
     del design
     gc.collect()
-    assert alive() is None
+    assert alive() is None and key not in wp._PLANS
 
 
-def test_the_rule_counts_time_in_intervals_of_eps(rigid_at_a_fifth):
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_the_rule_counts_time_in_intervals_of_eps(rigid_at_a_fifth, precision):
     """At eps = 0.2 (ten of it sum to 1.9999999999999998) a run that times out ends where the
     C safe step run to the same time ends (simulate_safe, as ``run``): the same intervals and
-    time, not one interval past the duration."""
+    time, not one interval past the duration; also where the package reports its intervals in
+    float (0.2f is not 0.2)."""
     from generator.tools.simulate import simulate_safe
 
     d, ctl = rigid_at_a_fifth
+    if precision == "float":
+        ctl = bindings.build(d, precision="float")
     timeouts = 0
     for x0 in sample_starts(d, 12, seed=5):
         o = wp.follow(wp.CompiledStepper(ctl), x0, d.spec.target, wp.Chains(), d.spec.waypoints,

@@ -112,7 +112,8 @@ typedef struct {
                                              started (up to the failing substep; safe step: of
                                              every interval applied) */
     chained_form_real time;               /* the time reached: eps times the intervals applied,
-                                             each counted as its eps / eps = 2^-k (an exact sum) */
+                                             each counted as its eps / eps = 2^-k (a sum exact
+                                             below 2^(53 - k) intervals, 2^(24 - k) in float) */
     chained_form_real time_within;        /* the time of the first_within-th interval end, -1 if
                                              none */
     chained_form_count attempts;          /* intervals integrated (safe step: predictions) */

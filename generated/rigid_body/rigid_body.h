@@ -109,7 +109,8 @@ typedef struct {
                                          to the failing substep; safe step: of every interval
                                          applied) */
     rigid_body_real time;             /* the time reached: eps times the intervals applied, each
-                                         counted as its eps / eps = 2^-k (an exact sum) */
+                                         counted as its eps / eps = 2^-k (a sum exact below 2^(53 -
+                                         k) intervals, 2^(24 - k) in float) */
     rigid_body_real time_within;      /* the time of the first_within-th interval end, -1 if none */
     rigid_body_count attempts;        /* intervals integrated (safe step: predictions) */
     rigid_body_count substeps;        /* RK4 substeps computed */

@@ -637,8 +637,9 @@ static real squared_distance(const real x[RIGID_BODY_NX], const real target[RIGI
 /* What a batch trajectory watches besides the clearance: the first interval end within the
  * tolerance of the target, the largest control, the time and the work. The time is counted in
  * intervals of the batch's eps (elapsed; the time is epsilon * elapsed): the safe step's are
- * eps 2^-k, so the sum is exact and a run of whole intervals ends at its horizon (a sum of an
- * eps such as 0.2 drifts below it: ten of them make 1.9999999999999998, and an eleventh ran). */
+ * eps 2^-k, so the sum is exact (while below 2^(53 - k) intervals in double, 2^(24 - k) in
+ * float) and a run of whole intervals ends at its horizon, where a sum of an eps such as 0.2
+ * drifts below it (ten of them make 1.9999999999999998, and an eleventh ran). */
 typedef struct {
     const real *target;
     real tol2, epsilon;
@@ -658,7 +659,7 @@ static void record(const real x[RIGID_BODY_NX], rigid_body_count j, real eps, re
         }
     }
     if (w) {
-        w->elapsed += eps / w->epsilon;   /* 2^-k exactly */
+        w->elapsed += eps / w->epsilon;   /* 2^-k exactly (1 in a plain run) */
         w->min_epsilon = eps < w->min_epsilon ? eps : w->min_epsilon;
         if (w->first_within < 0 && squared_distance(x, w->target) < w->tol2) {
             w->first_within = j + 1;

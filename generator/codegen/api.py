@@ -219,7 +219,8 @@ C_API = Api(
                   "s = 0 .. 2 substeps, of every interval started (up to the failing substep; "
                   "safe step: of every interval applied)"),
             Param("time", "{p}_real", "the time reached: eps times the intervals applied, "
-                  "each counted as its eps / eps = 2^-k (an exact sum)"),
+                  "each counted as its eps / eps = 2^-k (a sum exact below 2^(53 - k) "
+                  "intervals, 2^(24 - k) in float)"),
             Param("time_within", "{p}_real",
                   "the time of the first_within-th interval end, -1 if none"),
             Param("attempts", "{p}_count", "intervals integrated (safe step: predictions)"),

@@ -123,9 +123,17 @@ TIME_ROUNDOFF = 1e-12    # relative: a run within this of its duration has reach
 
 def horizon(duration: float, epsilon: float) -> float:
     """``duration`` in intervals of ``epsilon``, less TIME_ROUNDOFF: a run whose time, counted
-    in intervals of eps (the safe step's are eps 2^-k: an exact sum, where a sum of an eps such
-    as 0.2 drifts below the duration), reaches it has run its duration."""
+    in intervals of eps (:func:`share`), reaches it has run its duration. Counted so, the time
+    of the safe step's intervals (eps 2^-k) sums exactly while it stays below 2^(53 - k)
+    intervals, where a sum of an eps such as 0.2 drifts below the duration (ten of it make
+    1.9999999999999998, and an eleventh would run)."""
     return duration / epsilon * (1 - TIME_ROUNDOFF)
+
+
+def share(interval: float, epsilon: float) -> float:
+    """A safe step's interval eps 2^-k in intervals of eps: 2^-k exactly (the nearest power of
+    two: a float package reports its interval to float precision)."""
+    return 2.0 ** round(math.log2(interval / epsilon))
 
 
 def duration_error(duration: float, shortest: float, longest: float | None = None) -> str | None:

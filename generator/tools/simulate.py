@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..spec.reader import horizon
+from ..spec.reader import horizon, share
 from ..symbolic.designer import Design
 
 if TYPE_CHECKING:
@@ -216,7 +216,7 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
             break
         min_clearance = least(min_clearance, report["min_clearance"])
         xs.append(x)
-        elapsed += 2.0 ** round(math.log2(report["epsilon"] / design.epsilon))
+        elapsed += share(report["epsilon"], design.epsilon)
         ts.append(design.epsilon * elapsed)
         if progress and len(xs) % 256 == 0:
             progress(min(requested, int(elapsed)), requested)

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 
 from ..checks import diagnose
 from ..checks.reference import Reference, SafeState, safe_step
-from ..spec.reader import Waypoints, horizon
+from ..spec.reader import Waypoints, horizon, share
 from ..symbolic.designer import Design
 
 Point = tuple[float, ...]
@@ -199,14 +199,15 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
     """Run from x0 towards the target for ``duration`` (time, not intervals), escaping through
     ``chains`` when stalled away from the target, at most ``max_escapes`` times. The stall
     window is ``rule.stall_window * epsilon`` of time. ``record`` (if given) receives (t, x)
-    after every applied interval."""
+    after every applied interval. The time is counted in intervals of eps (the steps' eps 2^-k:
+    an exact sum, :func:`generator.spec.reader.horizon`), as the C batch counts it."""
     x = np.array(x0, dtype=float)
     goal: Point = tuple(float(v) for v in target)
     final = goal
     queue: list[Point] = []
-    window = rule.stall_window * epsilon
-    history: deque[tuple[float, float]] = deque()        # (t, P) since the goal was set
-    t, elapsed, end = 0.0, 0.0, horizon(duration, epsilon)   # time in intervals of eps: exact
+    window = rule.stall_window                           # intervals of eps
+    history: deque[tuple[float, float]] = deque()        # (elapsed, P) since the goal was set
+    t, elapsed, end = 0.0, 0.0, horizon(duration, epsilon)   # elapsed: the time / eps
     escapes, goals = 0, [goal]
     first: np.ndarray | None = None
     first_t = math.nan
@@ -219,7 +220,7 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
         work.add(step)
         if work.status:
             return Outcome("failed", x, t, j - 1, escapes, first, first_t, goals, work)
-        x, elapsed = step.x, elapsed + step.time / epsilon
+        x, elapsed = step.x, elapsed + share(step.time, epsilon)
         t = epsilon * elapsed
         if record is not None and not step.held:
             record.append((t, x))
@@ -230,13 +231,13 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
         if elapsed >= end:
             break
         passed = goal != final and np.linalg.norm(x - np.array(goal)) <= rule.tolerance
-        history.append((t, step.P))
-        while len(history) > 1 and history[1][0] <= t - window:
-            history.popleft()                # history[0]: the last (t, P) a window ago
+        history.append((elapsed, step.P))
+        while len(history) > 1 and history[1][0] <= elapsed - window:
+            history.popleft()                # history[0]: the last (elapsed, P) a window ago
         p_old = history[0][1]
         # a held step left x and the safe step's state as they were: holding again is certain,
         # so it is a stall at once (waiting out the window would repeat it up to 2^FLOOR times)
-        stalled = step.held or (t - history[0][0] >= window and
+        stalled = step.held or (elapsed - history[0][0] >= window and
                                 p_old - step.P <= rule.stall_decrease * abs(p_old))
         if not (passed or stalled):
             continue
