@@ -22,8 +22,6 @@ if TYPE_CHECKING:
     from ..runtime.bindings import Controller
 
 
-
-
 class Stepper(Protocol):
     def step_with_clearance(self, x: np.ndarray) -> tuple[np.ndarray, float]: ...
 
