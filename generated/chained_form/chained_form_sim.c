@@ -743,8 +743,9 @@ static void safe_taken(const chained_form_safe_report *r, const real x[CHAINED_F
 }
 
 /* As run() with the safe step of g from the zero state: up to `intervals` intervals, and with w
- * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an interval whose worst case
- * (2 (floor + 1) substeps) could take the work beyond budget (WORK_BUDGET). */
+ * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an
+ * interval whose worst case (2 (floor + 1) substeps) could take the work beyond budget
+ * (WORK_BUDGET). */
 static chained_form_status run_safe(real x[CHAINED_FORM_NX], const real target[CHAINED_FORM_NX], chained_form_count intervals,
                                     const guard *g, real horizon, chained_form_count budget, real *trajectory,
                                     real *smallest, chained_form_count *done, watch *w)

@@ -738,8 +738,9 @@ static void safe_taken(const rigid_body_safe_report *r, const real x[RIGID_BODY_
 }
 
 /* As run() with the safe step of g from the zero state: up to `intervals` intervals, and with w
- * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an interval whose worst case
- * (2 (floor + 1) substeps) could take the work beyond budget (WORK_BUDGET). */
+ * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an
+ * interval whose worst case (2 (floor + 1) substeps) could take the work beyond budget
+ * (WORK_BUDGET). */
 static rigid_body_status run_safe(real x[RIGID_BODY_NX], const real target[RIGID_BODY_NX], rigid_body_count intervals,
                                   const guard *g, real horizon, rigid_body_count budget, real *trajectory,
                                   real *smallest, rigid_body_count *done, watch *w)

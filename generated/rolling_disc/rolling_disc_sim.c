@@ -758,8 +758,9 @@ static void safe_taken(const rolling_disc_safe_report *r, const real x[ROLLING_D
 }
 
 /* As run() with the safe step of g from the zero state: up to `intervals` intervals, and with w
- * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an interval whose worst case
- * (2 (floor + 1) substeps) could take the work beyond budget (WORK_BUDGET). */
+ * (may be NULL) until the time horizon (in intervals of the batch's eps), stopping before an
+ * interval whose worst case (2 (floor + 1) substeps) could take the work beyond budget
+ * (WORK_BUDGET). */
 static rolling_disc_status run_safe(real x[ROLLING_DISC_NX], const real target[ROLLING_DISC_NX], rolling_disc_count intervals,
                                     const guard *g, real horizon, rolling_disc_count budget, real *trajectory,
                                     real *smallest, rolling_disc_count *done, watch *w)

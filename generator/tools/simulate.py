@@ -193,9 +193,7 @@ def simulate_safe(design: Design, controller: "Controller", x0: ArrayLike, durat
     min_clearance = design.min_beta(xs[0])
     level = streak = substeps = 0
     status, text = OK, "ok"
-    # The time in intervals of eps: the safe step's intervals are eps 2^-k, so the sum is exact
-    # (a sum of the intervals' eps would drift: ten of eps = 0.2 end at 1.9999999999999998 and
-    # a run to t = 2 would take an eleventh).
+    # the time in intervals of eps (exact: generator.spec.reader.horizon)
     elapsed, end = 0.0, horizon(duration, design.epsilon)
     record: dict[str, list[Any]] = {key: [] for key in (*SAFE_STEP_FIELDS, "applied")}
     while elapsed < end:

@@ -205,7 +205,6 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
     goal: Point = tuple(float(v) for v in target)
     final = goal
     queue: list[Point] = []
-    window = rule.stall_window                           # intervals of eps
     history: deque[tuple[float, float]] = deque()        # (elapsed, P) since the goal was set
     t, elapsed, end = 0.0, 0.0, horizon(duration, epsilon)   # elapsed: the time / eps
     escapes, goals = 0, [goal]
@@ -232,12 +231,12 @@ def follow(stepper: Stepper, x0: ArrayLike, target: Sequence[float], chains: Cha
             break
         passed = goal != final and np.linalg.norm(x - np.array(goal)) <= rule.tolerance
         history.append((elapsed, step.P))
-        while len(history) > 1 and history[1][0] <= elapsed - window:
+        while len(history) > 1 and history[1][0] <= elapsed - rule.stall_window:
             history.popleft()                # history[0]: the last (elapsed, P) a window ago
         p_old = history[0][1]
         # a held step left x and the safe step's state as they were: holding again is certain,
         # so it is a stall at once (waiting out the window would repeat it up to 2^FLOOR times)
-        stalled = step.held or (elapsed - history[0][0] >= window and
+        stalled = step.held or (elapsed - history[0][0] >= rule.stall_window and
                                 p_old - step.P <= rule.stall_decrease * abs(p_old))
         if not (passed or stalled):
             continue
